@@ -1,0 +1,120 @@
+"""Rotations in closed form, batched over any leading shape (radians).
+
+Small 3x3 products are written out component by component: for millions of frames numpy's
+stacked ``matmul`` on 3x3 matrices costs several times more than the same arithmetic on arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _stack33(*entries) -> np.ndarray:
+    shape = np.broadcast_shapes(*(np.shape(e) for e in entries))
+    m = np.empty(shape + (9,))
+    for i, e in enumerate(entries):
+        m[..., i] = e
+    return m.reshape(shape + (3, 3))
+
+
+def rotation_x(angle) -> np.ndarray:
+    """``(..., 3, 3)`` rotation about X by ``angle`` (rad)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return _stack33(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
+
+
+def rotation_y(angle) -> np.ndarray:
+    """``(..., 3, 3)`` rotation about Y by ``angle`` (rad)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return _stack33(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
+
+
+def rotation_z(angle) -> np.ndarray:
+    """``(..., 3, 3)`` rotation about Z by ``angle`` (rad)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return _stack33(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
+
+
+def joint_rotation(flexion, abduction, twist=0.0) -> np.ndarray:
+    """``(..., 3, 3)`` a joint's local rotation ``Rx(flexion) @ Rz(abduction) @ Ry(twist)`` (rad)."""
+    ca, sa = np.cos(flexion), np.sin(flexion)
+    cb, sb = np.cos(abduction), np.sin(abduction)
+    cc, sc = np.cos(twist), np.sin(twist)
+    return _stack33(
+        cb * cc, -sb, cb * sc,
+        ca * sb * cc + sa * sc, ca * cb, ca * sb * sc - sa * cc,
+        sa * sb * cc - ca * sc, sa * cb, sa * sb * sc + ca * cc,
+    )  # fmt: skip
+
+
+def matrix_from_rotvec(rotvec) -> np.ndarray:
+    """``(..., 3, 3)`` rotation matrices from ``(..., 3)`` rotation vectors (axis * angle, rad)."""
+    rotvec = np.asarray(rotvec, float)
+    angle = np.linalg.norm(rotvec, axis=-1)
+    small = angle < 1e-8
+    safe = np.where(small, 1.0, angle)
+    # sin(t)/t and (1 - cos t)/t^2, with their series near zero.
+    a = np.where(small, 1.0 - angle**2 / 6.0, np.sin(angle) / safe)
+    b = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(angle)) / safe**2)
+    x, y, z = rotvec[..., 0], rotvec[..., 1], rotvec[..., 2]
+    return _stack33(
+        1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y,
+        b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x,
+        b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y),
+    )  # fmt: skip
+
+
+def _quaternion_shepperd(m: np.ndarray) -> np.ndarray:
+    """``(n, 4)`` unnormalised quaternions (w, x, y, z) of ``(n, 3, 3)`` matrices, best pivot each."""
+    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
+    m20, m21, m22 = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
+    trace = m00 + m11 + m22
+    cand = np.stack(
+        [
+            np.stack([1.0 + trace, m21 - m12, m02 - m20, m10 - m01], -1),
+            np.stack([m21 - m12, 1.0 + m00 - m11 - m22, m01 + m10, m02 + m20], -1),
+            np.stack([m02 - m20, m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21], -1),
+            np.stack([m10 - m01, m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22], -1),
+        ],
+        -2,
+    )
+    pivot = np.argmax(np.stack([trace, m00, m11, m22], -1), axis=-1)
+    return np.take_along_axis(cand, pivot[:, None, None], axis=-2)[:, 0, :]
+
+
+def rotvec_from_matrix(matrix) -> np.ndarray:
+    """``(..., 3)`` rotation vectors (rad, angle in [0, pi]) of ``(..., 3, 3)`` rotation matrices.
+
+    Goes through the unit quaternion: the trace formula where it is well conditioned (angles
+    below 120 degrees), Shepperd's best-pivot choice elsewhere, so it is accurate near pi too.
+    """
+    m = np.asarray(matrix, float)
+    lead = m.shape[:-2]
+    m = m.reshape(-1, 3, 3)
+    trace = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    q = np.empty((m.shape[0], 4))
+    q[:, 0] = 1.0 + trace
+    q[:, 1] = m[:, 2, 1] - m[:, 1, 2]
+    q[:, 2] = m[:, 0, 2] - m[:, 2, 0]
+    q[:, 3] = m[:, 1, 0] - m[:, 0, 1]
+    far = trace < 0.0
+    if far.any():
+        q[far] = _quaternion_shepperd(m[far])
+    q *= np.where(q[:, :1] < 0.0, -1.0, 1.0)  # w >= 0: angle in [0, pi]
+    vec_norm = np.sqrt(q[:, 1] ** 2 + q[:, 2] ** 2 + q[:, 3] ** 2)
+    # The scale of q cancels: angle = 2 atan2(|v|, w), rotvec = angle * v / |v|.
+    angle = 2.0 * np.arctan2(vec_norm, q[:, 0])
+    small = vec_norm < 1e-300
+    scale = np.where(small, 0.0, angle / np.where(small, 1.0, vec_norm))
+    return (q[:, 1:] * scale[:, None]).reshape(lead + (3,))
+
+
+def rodrigues(vectors, axis, angle) -> np.ndarray:
+    """Rotate ``vectors (..., 3)`` about unit ``axis (..., 3)`` by ``angle`` (rad), supplement Eq. (1).
+
+    ``v cos t + (n x v) sin t + n (n . v)(1 - cos t)``.
+    """
+    c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
+    dot = np.sum(axis * vectors, axis=-1, keepdims=True)
+    return vectors * c + np.cross(axis, vectors) * s + axis * dot * (1.0 - c)
