@@ -1,0 +1,44 @@
+"""Shared test fixtures: where the reference data lives, and seeded pose strategies."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from handfusion import conventions as cv
+
+#: ``../shared/data`` beside the repository (absent in a user's clone).
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def shared_data(name: str) -> Path:
+    """Path to a reference data folder, or skip the test with the reason."""
+    path = SHARED_DATA / name
+    if not path.exists():
+        pytest.skip(f"reference data {path} is absent (it lives in ../shared/data beside the repository)")
+    return path
+
+
+def dofs_within_limits(unit: np.ndarray, translation=None, rotvec=None) -> np.ndarray:
+    """Map ``unit (..., 20)`` in [0, 1] onto the articulation limits; build a full DOF vector."""
+    lo, hi = cv.DOF_LOWER[cv.ARTICULATION], cv.DOF_UPPER[cv.ARTICULATION]
+    dofs = np.zeros(unit.shape[:-1] + (cv.N_DOF,))
+    dofs[..., cv.ARTICULATION] = lo + unit * (hi - lo)
+    if translation is not None:
+        dofs[..., cv.GLOBAL_TRANSLATION] = translation
+    if rotvec is not None:
+        dofs[..., cv.GLOBAL_ROTATION] = rotvec
+    return dofs
+
+
+unit_poses = hnp.arrays(float, (4, len(cv.ARTICULATION)), elements=st.floats(0.0, 1.0))
+translations = hnp.arrays(float, 3, elements=st.floats(-1000.0, 1000.0))
+# Rotation vectors with angle below pi (one rotation, one representation).
+rotvecs = hnp.arrays(float, 3, elements=st.floats(-1.8, 1.8))
+sides = st.sampled_from(cv.SIDES)
+hand_lengths = st.floats(150.0, 220.0)
+hand_breadths = st.floats(65.0, 105.0)
