@@ -64,10 +64,10 @@ class AngleErrorTable:
         head = f"{'Joint':<15}{'DOF':<20}{'Fixed plane':^27}{'Dynamic plane':^27}"
         sub = f"{'':<35}" + f"{'mu rad':>9}{'med rad':>9}{'var rad2':>9}" * 2
         rows = [self.title, head, sub]
-        for j, label in enumerate(FLEXION_LABELS):
-            if joints is None or label in joints:
-                values = "".join(f"{v:>9.3f}" for m in ("fixed", "dynamic") for v in self.stats[m][j])
-                rows.append(f"{label:<15}{cv.DOF_NAMES[FLEXION_DOFS[j]]:<20}{values}")
+        for label in FLEXION_LABELS if joints is None else joints:
+            j = FLEXION_LABELS.index(label)
+            values = "".join(f"{v:>9.3f}" for m in ("fixed", "dynamic") for v in self.stats[m][j])
+            rows.append(f"{label:<15}{cv.DOF_NAMES[FLEXION_DOFS[j]]:<20}{values}")
         return "\n".join(rows)
 
 

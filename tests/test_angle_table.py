@@ -1,0 +1,55 @@
+import numpy as np
+import pytest
+
+from handfusion import conventions as cv
+from handfusion.eval.angle_table import FLEXION_LABELS, SUPPLEMENT_JOINTS, angle_error_table, off_plane_noise, reproduce_table1
+from handfusion.hand.kinematics import forward_kinematics
+from handfusion.hand.model import default_hand
+from handfusion.sim.motion import random_motion
+
+
+@pytest.fixture(scope="module")
+def tables():
+    return reproduce_table1(n_sequences=4, n_frames=600, seed=11)
+
+
+def test_fixed_plane_beats_dynamic_plane_on_every_finger_flexion_joint(tables):
+    off_plane, _ = tables
+    finger_joints = [i for i, label in enumerate(FLEXION_LABELS) if not label.startswith("Thumb")]
+    assert len(finger_joints) == 12
+    for stat in (0, 1):  # mean, median
+        fixed = off_plane.stats["fixed"][finger_joints, stat]
+        dynamic = off_plane.stats["dynamic"][finger_joints, stat]
+        assert np.all(fixed < dynamic), (stat, fixed, dynamic)
+    assert off_plane.wins(0) and off_plane.wins(1)
+
+
+def test_tables_are_printed_in_the_supplement_layout(tables):
+    text = tables[0].format(SUPPLEMENT_JOINTS)
+    lines = text.splitlines()
+    assert [line.split()[0] + " " + line.split()[1] for line in lines[3:]] == list(SUPPLEMENT_JOINTS)
+    assert all(len(line.split()) == 2 + 1 + 6 for line in lines[3:])  # label, DOF, 2 x (mu, med, var)
+
+
+def test_errors_vanish_without_noise_for_the_fixed_plane_method():
+    rng = np.random.default_rng(2)
+    dofs = random_motion(200, rng)
+    joints = forward_kinematics(dofs, default_hand()).joints
+    table = angle_error_table(dofs, joints, "clean")
+    assert table.stats["fixed"].max() < 1e-9
+    # Dynamic plane measures the base joint's bend in the plane of abduction and flexion.
+    assert table.stats["dynamic"][[FLEXION_LABELS.index("Index Bottom")], 0] > 1e-3
+
+
+def test_off_plane_noise_moves_joints_along_the_digit_normals_only():
+    rng = np.random.default_rng(4)
+    kin = forward_kinematics(random_motion(50, rng))
+    normals = kin.rotations[:, cv.FINGER_PHALANGES[:, 0]][..., 0]
+    noisy = off_plane_noise(kin.joints, normals, rng, isotropic_mm=0.0)
+    delta = noisy - kin.joints
+    assert np.all(delta[:, cv.PALM_JOINTS] == 0)
+    moved = delta[:, cv.FINGER_CHAINS[:, 1:]]
+    along = np.sum(moved * normals[:, :, None, :], axis=-1, keepdims=True)
+    np.testing.assert_allclose(moved, along * normals[:, :, None, :], atol=1e-9)
+    spread = np.std(along[..., 0], axis=(0, 2))
+    assert np.all((spread > 2.5) & (spread < 10.0))

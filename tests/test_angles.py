@@ -1,0 +1,93 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from scipy.spatial.transform import Rotation
+
+from handfusion import conventions as cv
+from handfusion.hand.angles import angles_from_joints, hand_frame_from_joints
+from handfusion.hand.kinematics import forward_kinematics
+from handfusion.hand.model import default_hand
+from handfusion.hand.rotations import matrix_from_rotvec
+
+from conftest import dofs_within_limits, hand_breadths, hand_lengths, rotvecs, sides, translations, unit_poses
+
+
+@settings(max_examples=200, deadline=None)
+@given(unit_poses, translations, rotvecs, sides, hand_lengths, hand_breadths)
+def test_fixed_plane_inverts_fk_exactly(unit, translation, rotvec, side, length, breadth):
+    hand = default_hand(side, length, breadth)
+    dofs = dofs_within_limits(unit, translation, rotvec)
+    measured = angles_from_joints(forward_kinematics(dofs, hand).joints, "fixed", hand)
+    np.testing.assert_allclose(measured[:, cv.ARTICULATION], dofs[:, cv.ARTICULATION], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(measured[:, cv.GLOBAL_TRANSLATION], dofs[:, cv.GLOBAL_TRANSLATION], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        matrix_from_rotvec(measured[:, cv.GLOBAL_ROTATION]), matrix_from_rotvec(dofs[:, cv.GLOBAL_ROTATION]), atol=1e-12
+    )
+
+
+@settings(max_examples=50, deadline=None)
+@given(unit_poses, sides)
+def test_the_default_size_measures_every_size_of_the_family(unit, side):
+    # The project's hands share rest frames across sizes, so one default model serves all users.
+    dofs = dofs_within_limits(unit)
+    joints = forward_kinematics(dofs, default_hand(side, 172.0, 78.0)).joints
+    measured = angles_from_joints(joints, "fixed", default_hand(side))
+    np.testing.assert_allclose(measured[:, cv.ARTICULATION], dofs[:, cv.ARTICULATION], atol=1e-9)
+
+
+@settings(max_examples=100, deadline=None)
+@given(unit_poses, translations, rotvecs, sides)
+def test_angles_are_invariant_to_global_rotation_and_translation(unit, translation, rotvec, side):
+    hand = default_hand(side)
+    joints = forward_kinematics(dofs_within_limits(unit), hand).joints
+    moved = joints @ Rotation.from_rotvec(rotvec).as_matrix().T + translation
+    for method in ("fixed", "dynamic"):
+        a = angles_from_joints(joints, method, hand)[:, cv.ARTICULATION]
+        b = angles_from_joints(moved, method, hand)[:, cv.ARTICULATION]
+        np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+@settings(max_examples=50, deadline=None)
+@given(unit_poses, sides)
+def test_dynamic_plane_equals_fixed_plane_on_unabducted_planar_fingers(unit, side):
+    hand = default_hand(side)
+    dofs = dofs_within_limits(unit)
+    dofs[:, cv.ABDUCTION] = 0.0
+    joints = forward_kinematics(dofs, hand).joints
+    dynamic = angles_from_joints(joints, "dynamic", hand)
+    np.testing.assert_allclose(dynamic[:, cv.ARTICULATION], dofs[:, cv.ARTICULATION], atol=1e-9)
+
+
+def test_dynamic_plane_bends_a_straight_finger_whose_joints_leave_its_plane():
+    # Supplement Fig. 1: a straight finger regressed slightly off its plane looks bent to the
+    # dynamic-plane method and stays straight for the fixed-plane one.
+    hand = default_hand()
+    joints = forward_kinematics(np.zeros(cv.N_DOF), hand).joints.copy()
+    pip = cv.HD_INDEX["index_pip"]
+    joints[pip, 0] += 5.0  # 5 mm sideways, in the palm plane
+    fixed = angles_from_joints(joints, "fixed", hand)
+    dynamic = angles_from_joints(joints, "dynamic", hand)
+    pip_flexion, dip_flexion = cv.DOF_INDEX["index_pip_flexion"], cv.DOF_INDEX["index_dip_flexion"]
+    assert abs(fixed[pip_flexion]) < 1e-12 and abs(fixed[dip_flexion]) < 1e-12
+    # The bend between the two tilted phalanges: the sum of their tilts.
+    l1, l2 = hand.phalange_lengths[1, :2]
+    expected = np.arctan2(5.0, l1) + np.arctan2(5.0, l2)
+    assert abs(dynamic[pip_flexion]) == pytest.approx(expected, abs=0.02)
+    assert abs(dynamic[pip_flexion]) > 0.2
+
+
+def test_hand_frame_of_a_posed_hand():
+    hand = default_hand("left")
+    rng = np.random.default_rng(7)
+    dofs = dofs_within_limits(rng.uniform(size=(20, 20)), rng.normal(0, 200, (20, 3)), rng.normal(0, 1, (20, 3)))
+    kin = forward_kinematics(dofs, hand)
+    rot, origin = hand_frame_from_joints(kin.joints, hand)
+    np.testing.assert_allclose(rot, kin.rotations[:, cv.HAND], atol=1e-12)
+    np.testing.assert_allclose(origin, kin.translations[:, cv.HAND], atol=1e-9)
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="method"):
+        angles_from_joints(np.zeros((21, 3)), "curved")
+    with pytest.raises(ValueError, match="shape"):
+        angles_from_joints(np.zeros((20, 3)))
