@@ -24,6 +24,9 @@ from .model import HandModel, default_hand
 from .rotations import rotvec_from_matrix
 
 METHODS = ("fixed", "dynamic")
+#: Frames processed per vectorised block: large enough to amortise numpy's per-call cost,
+#: small enough for the working set to stay in cache (measured fastest at 4k–16k).
+BLOCK_FRAMES = 8192
 
 
 def _palm_axes(wrist, radial, middle, ulnar) -> tuple:
@@ -148,6 +151,16 @@ def _digit_angles(local: np.ndarray, model: HandModel, method: str) -> tuple[np.
         w = (ca * vx + cf * sa * vy + sf * sa * vz, -sa * vx + cf * ca * vy + sf * ca * vz, cf * vz - sf * vy)
         return w if straight else _transposed_times(rest_rot[:, 1], w)
 
+    if method == "dynamic":
+        # Bend between consecutive raw phalange vectors (the base phalange against its rest
+        # direction), signed about the digit's flexion axis; all in the base rest frame.
+        axis = (ca, cf * sa, sf * sa)
+        bone = [(x[:, k], y[:, k], z[:, k]) for k in range(3)]
+        rest_dir = tuple(u[:, 0, i][:, None] for i in range(3))
+        for k, parent in enumerate([rest_dir] + bone[:2]):
+            flexion[:, k] = _signed_angle(parent, bone[k], axis)
+        return flexion, abd
+
     w2 = in_base_frame(1)
     flex2 = flexion[:, 1]
     np.subtract(np.arctan2(w2[2], w2[1]), rest_flex[:, 1, None], out=flex2)
@@ -158,18 +171,21 @@ def _digit_angles(local: np.ndarray, model: HandModel, method: str) -> tuple[np.
     if not straight:
         w3 = _transposed_times(rest_rot[:, 2], w3)
     np.subtract(np.arctan2(w3[2], w3[1]), rest_flex[:, 2, None], out=flexion[:, 2])
-
-    if method == "dynamic":
-        # Bend between consecutive raw phalange vectors (the base phalange against its rest
-        # direction), signed about the digit's flexion axis; all in the base rest frame.
-        axis = (ca, cf * sa, sf * sa)
-        bone = [(x[:, k], y[:, k], z[:, k]) for k in range(3)]
-        rest_dir = tuple(u[:, 0, i][:, None] for i in range(3))
-        flexion = np.stack(
-            [_signed_angle(rest_dir, bone[0], axis), _signed_angle(bone[0], bone[1], axis), _signed_angle(bone[1], bone[2], axis)],
-            axis=1,
-        )
     return flexion, abd
+
+
+def _angles_block(joints: np.ndarray, method: str, model: HandModel, out: np.ndarray) -> None:
+    """Fill ``out (n, N_DOF)`` with the DOFs of ``joints (n, 21, 3)``."""
+    components = np.ascontiguousarray(joints.transpose(2, 1, 0))
+    hand_rot, hand_pos = _hand_frame_soa(components, model)
+    flexion, abduction = _digit_angles(_rest_frame_bones(components, hand_rot, model), model, method)
+    out[:, cv.GLOBAL_TRANSLATION] = hand_pos.T
+    root = np.einsum("ijn,kj->nik", hand_rot, model.rest_rotations[cv.HAND])  # hand frame @ rest^T
+    out[:, cv.GLOBAL_ROTATION] = rotvec_from_matrix(root)
+    out[:, cv.WRIST_DOFS] = 0.0
+    signs = model.dof_signs
+    out[:, cv.FLEXION] = flexion.transpose(2, 0, 1) * signs[cv.FLEXION]
+    out[:, cv.ABDUCTION] = abduction.T * signs[cv.ABDUCTION]
 
 
 def angles_from_joints(joints, method: str = "fixed", model: HandModel | None = None) -> np.ndarray:
@@ -190,16 +206,9 @@ def angles_from_joints(joints, method: str = "fixed", model: HandModel | None = 
     if joints.ndim < 2 or joints.shape[-2:] != (cv.N_HD_JOINTS, 3):
         raise ValueError(f"joints must have shape (..., {cv.N_HD_JOINTS}, 3), got {joints.shape}")
     lead = joints.shape[:-2]
-    components = np.ascontiguousarray(joints.reshape(-1, cv.N_HD_JOINTS, 3).transpose(2, 1, 0))
-    hand_rot, hand_pos = _hand_frame_soa(components, model)
-    flexion, abduction = _digit_angles(_rest_frame_bones(components, hand_rot, model), model, method)
-
-    dofs = np.empty((components.shape[-1], cv.N_DOF))
-    dofs[:, cv.GLOBAL_TRANSLATION] = hand_pos.T
-    root = np.einsum("ijn,kj->nik", hand_rot, model.rest_rotations[cv.HAND])  # hand frame @ rest^T
-    dofs[:, cv.GLOBAL_ROTATION] = rotvec_from_matrix(root)
-    dofs[:, cv.WRIST_DOFS] = 0.0
-    signs = model.dof_signs
-    dofs[:, cv.FLEXION] = flexion.transpose(2, 0, 1) * signs[cv.FLEXION]
-    dofs[:, cv.ABDUCTION] = abduction.T * signs[cv.ABDUCTION]
+    flat = joints.reshape(-1, cv.N_HD_JOINTS, 3)
+    dofs = np.empty((flat.shape[0], cv.N_DOF))
+    for start in range(0, flat.shape[0], BLOCK_FRAMES):  # cache-sized blocks, each vectorised
+        block = slice(start, start + BLOCK_FRAMES)
+        _angles_block(flat[block], method, model, dofs[block])
     return dofs.reshape(lead + (cv.N_DOF,))

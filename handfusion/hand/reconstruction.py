@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import conventions as cv
-from .angles import _hand_frame_soa, angles_from_joints
+from .angles import BLOCK_FRAMES, _hand_frame_soa, angles_from_joints
 from .kinematics import check_dofs
 from .model import HandModel, default_hand
 
@@ -89,16 +89,25 @@ def reconstruct_joints(palm_joints, dofs, phalange_lengths=None, perpendicular=N
     n = palm.shape[0]
     raw = np.broadcast_to(dofs, lead + dofs.shape[-1:]).reshape(n, -1)[:, : cv.N_DOF] * model.dof_signs[: cv.N_DOF]
     lengths = model.phalange_lengths if phalange_lengths is None else np.asarray(phalange_lengths, float)
-    lengths = np.broadcast_to(lengths, lead + (len(cv.FINGERS), 3)).reshape(n, len(cv.FINGERS), 3).transpose(1, 2, 0)
+    lengths = np.broadcast_to(lengths, lead + (len(cv.FINGERS), 3)).reshape(n, len(cv.FINGERS), 3)
+    if perpendicular is not None:
+        perpendicular = np.broadcast_to(np.asarray(perpendicular, float), lead + (len(cv.FINGERS), 3)).reshape(n, len(cv.FINGERS), 3)
+    out = np.empty((n, cv.N_HD_JOINTS, 3))
+    for start in range(0, n, BLOCK_FRAMES):  # cache-sized blocks, each vectorised
+        block = slice(start, start + BLOCK_FRAMES)
+        perp = None if perpendicular is None else perpendicular[block]
+        out[block] = _reconstruct_block(palm[block], raw[block], lengths[block], perp, model)
+    return out.reshape(lead + (cv.N_HD_JOINTS, 3))
 
+
+def _reconstruct_block(palm, raw, lengths, perpendicular, model: HandModel) -> np.ndarray:
+    """``(n, 21, 3)`` joints from ``palm (n, 6, 3)``, raw angles ``(n, N_DOF)``, ``lengths (n, 5, 3)``."""
+    n = palm.shape[0]
+    lengths = lengths.transpose(1, 2, 0)
     hand_rot, _ = _hand_frame_soa(_palm_components(palm), model)
     flexion = raw[:, cv.FLEXION].transpose(1, 2, 0)  # (5, 3, n)
     bone, normal = _digit_planes(hand_rot, flexion[:, 0], raw[:, cv.ABDUCTION].T, model)
-    if perpendicular is None:
-        perp = (0.0, 0.0, 0.0)
-    else:
-        perp = np.broadcast_to(np.asarray(perpendicular, float), lead + (len(cv.FINGERS), 3)).reshape(n, len(cv.FINGERS), 3)
-        perp = tuple(perp[..., i].T for i in range(3))
+    perp = (0.0, 0.0, 0.0) if perpendicular is None else tuple(perpendicular[..., i].T for i in range(3))
 
     out = np.empty((3, cv.N_HD_JOINTS, n))
     out[:, cv.PALM_JOINTS] = palm.transpose(2, 1, 0)
@@ -111,7 +120,7 @@ def reconstruct_joints(palm_joints, dofs, phalange_lengths=None, perpendicular=N
         scale = lengths[:, k] / np.sqrt(_dot(v, v))  # Eq. (3)
         for i in range(3):
             digits[i, :, k + 1] = digits[i, :, k] + v[i] * scale
-    return out.transpose(2, 1, 0).reshape(lead + (cv.N_HD_JOINTS, 3))
+    return out.transpose(2, 1, 0)
 
 
 def phalange_lengths_from_joints(joints) -> np.ndarray:
