@@ -224,13 +224,20 @@ DEFAULT_BLOCKS: tuple[tuple[str, ...], ...] = tuple(
 _MIRROR = np.diag([-1.0, 1.0, 1.0])
 
 
-def default_hand(side: str = "right", length_mm: float = REFERENCE_LENGTH_MM, breadth_mm: float = REFERENCE_BREADTH_MM) -> HandModel:
+def default_hand(
+    side: str = "right",
+    length_mm: float = REFERENCE_LENGTH_MM,
+    breadth_mm: float = REFERENCE_BREADTH_MM,
+    digit_scale=(1.0, 1.0, 1.0, 1.0, 1.0),
+) -> HandModel:
     """The project's default sphere-mesh hand.
 
     Args:
         side: ``"right"`` or ``"left"`` (the left hand is the mirror image of the right).
         length_mm: hand length, wrist crease to the middle fingertip (adults ≈ 170–205 mm).
         breadth_mm: hand breadth across the knuckles (adults ≈ 75–95 mm).
+        digit_scale: per digit (thumb … pinky), a factor on its phalange lengths: individual
+            variation around the proportions (1.0 each by default).
 
     Segment lengths follow Buchholz et al. (1992) as fractions of hand length; knuckle spacing,
     radii and palm centres scale with breadth.  At the rest pose the digits are straight.
@@ -239,6 +246,9 @@ def default_hand(side: str = "right", length_mm: float = REFERENCE_LENGTH_MM, br
     if not (50.0 <= length_mm <= 400.0 and 20.0 <= breadth_mm <= 200.0):
         raise ValueError(f"hand size out of range: length {length_mm} mm, breadth {breadth_mm} mm")
     L, B = float(length_mm), float(breadth_mm)
+    digit_scale = np.broadcast_to(np.asarray(digit_scale, float), (len(cv.FINGERS),))
+    if not np.all((digit_scale > 0.5) & (digit_scale < 1.5)):
+        raise ValueError(f"digit_scale must lie in (0.5, 1.5), got {digit_scale}")
     r_scale = B / REFERENCE_BREADTH_MM
     n_p = len(cv.PHALANGES)
     rest_rot = np.tile(np.eye(3), (n_p, 1, 1))
@@ -256,11 +266,11 @@ def default_hand(side: str = "right", length_mm: float = REFERENCE_LENGTH_MM, br
             y = np.array([np.sin(rad) * np.cos(vol), np.cos(rad) * np.cos(vol), np.sin(vol)])
             # Flexion axis close to dorsal; pronation turns the thumb's flexion towards the palm.
             rest_rot[p1] = _frame_from_y(y, [0.0, 0.0, -1.0]) @ rotation_y(np.radians(_THUMB_PRONATION_DEG))
-            lengths = np.array(fr) * L
+            lengths = np.array(fr) * L * digit_scale[f]
         else:
             base = np.array([_MCP_X[digit] * B, (_WRIST_TO_CMC + fr[0]) * L, _MCP_Z[digit] * B])
             rest_rot[p1] = rotation_z(_SPLAY[digit])
-            lengths = np.array(fr[1:]) * L
+            lengths = np.array(fr[1:]) * L * digit_scale[f]
         r_base, r_bottom, r_middle, r_top = (r * r_scale for r in _DIGIT_RADII[digit])
         # The top centre sits one tip radius inside the fingertip.
         lengths[2] -= r_top
