@@ -19,6 +19,30 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text}")
+    return value
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 640x480, got {text!r}") from None
+    if not (16 <= width <= 4096 and 16 <= height <= 4096):
+        raise argparse.ArgumentTypeError(f"resolution {text} is out of range")
+    return width, height
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not 0 < value < 1e6:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
 def _cmd_angles(args) -> int:
     from . import conventions as cv
     from .hand.angles import angles_from_joints
@@ -53,6 +77,34 @@ def _cmd_table1(args) -> int:
     return 0
 
 
+def _cmd_simulate(args) -> int:
+    from .sim.scenarios import DEFAULT_SCENARIO, Scenario
+    from .sim.session import SessionConfig, simulate_session
+
+    from .sim.depth import CameraIntrinsics
+
+    scenario = Scenario.from_argument(args.scenario or DEFAULT_SCENARIO, args.duration)
+    width, height = args.resolution
+    config = SessionConfig(
+        duration_s=scenario.duration_s, scenario=scenario, seed=args.seed, user=args.user, side=args.side,
+        intrinsics=CameraIntrinsics.sr300_like(width, height),
+    )  # fmt: skip
+    start = time.perf_counter()
+    path = simulate_session(config, args.output, progress=not args.quiet)
+    elapsed = time.perf_counter() - start
+    periods = ", ".join(f"{p.kind} {p.end_s - p.start_s:.1f} s" for p in scenario.periods)
+    print(f"{path}: {config.duration_s:.1f} s session (user {args.user}, {args.side} hand, seed {args.seed}; {periods})")
+    print(f"simulated in {elapsed:.1f} s ({config.duration_s / elapsed:.1f}x real time)")
+    return 0
+
+
+def _cmd_info(args) -> int:
+    from .io.recording import describe, read_recording
+
+    print(describe(read_recording(args.session)))
+    return 0
+
+
 def _cmd_demo(args) -> int:
     print("handfusion demo: the supplement's Table 1 reproduced on simulated hands")
     print("(fixed-plane vs dynamic-plane angle extraction from joints regressed off the finger planes)\n")
@@ -70,6 +122,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hand", choices=("right", "left"), default="right")
     p.set_defaults(run=_cmd_angles)
 
+    p = sub.add_parser("simulate", help="simulate a session of glove, IMUs and depth camera with ground truth")
+    p.add_argument("-o", "--output", required=True, help="recording to write (.mcap)")
+    p.add_argument("--duration", type=_positive_float, default=60.0, help="seconds (default 60; a scenario file sets its own)")
+    p.add_argument("--scenario", help="visible, partly_occluded, fully_occluded, out_of_view, holding_object, mixed (default) or a JSON file")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--user", type=_non_negative_int, default=0, help="simulated user (hand and arm shape), default 0")
+    p.add_argument("--side", choices=("right", "left"), default="right")
+    p.add_argument("--resolution", type=_resolution, default=(320, 240), help="depth image WxH (default 320x240; same field of view)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_cmd_simulate)
+
+    p = sub.add_parser("info", help="streams, rates, durations and metadata of a recording")
+    p.add_argument("session")
+    p.set_defaults(run=_cmd_info)
+
     for name, run, text in (
         ("table1", _cmd_table1, "reproduce the supplement's Table 1 on seeded simulated sequences"),
         ("demo", _cmd_demo, "run the main demonstration on the embedded default"),
@@ -84,13 +151,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     from .io.joint_files import InputError
+    from .io.recording import RecordingError
+    from .sim.scenarios import ScenarioError
 
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except InputError as exc:
+    except (InputError, RecordingError, ScenarioError) as exc:
         print(f"handfusion {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_INPUT_ERROR
+    except BrokenPipeError:  # the reader of our output went away (e.g. `| head`)
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

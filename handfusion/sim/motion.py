@@ -30,7 +30,7 @@ _FINGERS = cv.FINGERS[1:]
 # MCP flexion, IP flexion.  The thumb flexes towards the palm with negative angles (hmodel).
 _FINGER = {"straight": (0.05, 0.05), "half": (0.6, 0.8), "curled": (1.45, 1.75), "pinch": (0.75, 0.65),
            "cylinder": (0.85, 1.05), "sphere": (0.55, 0.7), "relaxed": (0.25, 0.35)}  # fmt: skip
-_THUMB = {"out": (0.3, 0.45, 0.1, 0.1), "across": (0.6, -0.45, -0.6, -0.8), "opposed": (0.85, -0.3, -0.3, -0.35),
+_THUMB = {"out": (0.25, 0.1, 0.05, 0.05), "across": (0.6, -0.45, -0.6, -0.8), "opposed": (0.85, -0.3, -0.3, -0.35),
           "up": (0.2, 0.3, 0.0, 0.05), "relaxed": (0.35, 0.1, -0.1, -0.2), "wrap": (0.7, -0.2, -0.3, -0.3)}  # fmt: skip
 _SPREAD = {"together": (0.08, 0.0, -0.05, -0.1), "natural": (-0.08, 0.0, 0.08, 0.2), "wide": (-0.28, 0.05, 0.25, 0.55)}
 
