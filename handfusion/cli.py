@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 EXIT_INPUT_ERROR = 2
 
@@ -106,9 +107,41 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    print("handfusion demo: the supplement's Table 1 reproduced on simulated hands")
+    import numpy as np
+
+    from .io.recording import read_recording
+    from .sim.scenarios import PERIOD_KINDS
+    from .sim.session import SessionConfig, simulate_session
+
+    print("handfusion demo, part 1: the supplement's Table 1 reproduced on simulated hands")
     print("(fixed-plane vs dynamic-plane angle extraction from joints regressed off the finger planes)\n")
-    return _cmd_table1(args)
+    _cmd_table1(args)
+
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "demo_session.mcap"
+    print(f"\nhandfusion demo, part 2: a {args.duration:.0f} s simulated session of the wearable -> {path}")
+    start = time.perf_counter()
+    simulate_session(SessionConfig(duration_s=args.duration, seed=args.seed), path, progress=True)
+    elapsed = time.perf_counter() - start
+    rec = read_recording(path)
+    truth, depth = rec["truth/depth"], rec["depth"]["depth"]
+    period = truth["period"][:, 0]
+    print(f"simulated and written in {elapsed:.1f} s ({args.duration / elapsed:.1f}x real time), {path.stat().st_size / 1e6:.1f} MB")
+    for name, stream in rec.streams.items():
+        print(f"  {name:<15}{len(stream):>6} samples at {stream.rate_hz:6.1f} Hz")
+    print(f"\n  {'period':<17}{'frames':>7}{'joints visible':>16}{'depth pixels':>13}")
+    for k, kind in enumerate(PERIOD_KINDS):
+        sel = period == k
+        if sel.any():
+            pixels = (depth[sel] > 0).sum(axis=(1, 2)).mean()
+            print(f"  {kind:<17}{sel.sum():>7}{truth['visibility'][sel].mean():>15.0%}{pixels:>13.0f}")
+    glove = rec["glove"]["readings"]
+    gyro = rec["imu/hand"]["gyro"]
+    print(f"\n  glove: {glove.shape[1]} sensors, {glove.min():.1f}-{glove.max():.1f} pF; "
+          f"hand IMU gyro RMS {np.degrees(np.sqrt((gyro ** 2).mean())):.1f} deg/s")
+    print(f"  inspect it with: handfusion info {path}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -145,6 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--sequences", type=_positive_int, default=8, help="number of seeded sequences (default 8)")
         p.add_argument("--frames", type=_positive_int, default=900, help="frames per sequence at 30 Hz (default 900)")
         p.add_argument("--seed", type=int, default=0)
+        if name == "demo":
+            p.add_argument("--duration", type=_positive_float, default=30.0, help="simulated session, s (default 30)")
+            p.add_argument("-o", "--output", default="out", help="folder for the demo's files (default ./out)")
         p.set_defaults(run=run)
     return parser
 
