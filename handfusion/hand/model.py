@@ -126,6 +126,41 @@ class HandModel:
         return _readonly(local / np.linalg.norm(local, axis=-1, keepdims=True))
 
 
+    def with_shape(self, phalange_lengths, base_joints=None) -> "HandModel":
+        """This hand with other bone lengths (and knuckle positions): a personalised shape.
+
+        ``phalange_lengths (5, 3)`` mm, base joint to tip per digit; ``base_joints (5, 3)`` mm, the
+        digits' base joints in the hand frame (the knuckles' layout; kept if None).  Rest
+        rotations, radii and the offsets of centres off the bone axes stay; centres along a
+        phalange move with its length.
+        """
+        lengths = np.asarray(phalange_lengths, float)
+        if lengths.shape != (len(cv.FINGERS), 3) or not np.all(np.isfinite(lengths) & (lengths > 1.0)):
+            raise ValueError(f"phalange_lengths must be (5, 3) finite lengths above 1 mm, got {lengths!r}")
+        old = self.phalange_lengths
+        offsets = np.array(self.centre_offsets)
+        trans = np.array(self.rest_translations)
+        for k in (1, 2):  # the second and third phalanges start one bone further along +Y
+            trans[cv.FINGER_PHALANGES[:, k]] = trans[cv.FINGER_PHALANGES[:, k]] * (lengths[:, k - 1] / old[:, k - 1])[:, None]
+        if base_joints is not None:
+            base = np.asarray(base_joints, float)
+            if base.shape != (len(cv.FINGERS), 3) or not np.all(np.isfinite(base)):
+                raise ValueError(f"base_joints must be (5, 3) finite positions in mm, got {base!r}")
+            rot, pos = self.rest_frames
+            trans[cv.FINGER_PHALANGES[:, 0]] = (base - pos[cv.HAND]) @ rot[cv.HAND]
+        # Centres on a digit's last phalange (its tip, the thumb's pulp) stretch with its length.
+        for f in range(len(cv.FINGERS)):
+            on_last = self.centre_phalange == cv.FINGER_PHALANGES[f, 2]
+            offsets[on_last, 1] *= lengths[f, 2] / old[f, 2]
+        moved = HandModel(self.side, self.rest_centres, self.radii, self.blocks, self.rest_rotations, trans,
+                          self.centre_phalange, self.dof_signs, self.centre_names)  # fmt: skip
+        rot, pos = moved.rest_frames
+        ph = self.centre_phalange
+        centres = np.einsum("nij,nj->ni", rot[ph], offsets) + pos[ph]
+        return HandModel(self.side, centres, self.radii, self.blocks, self.rest_rotations, trans,
+                         self.centre_phalange, self.dof_signs, self.centre_names)  # fmt: skip
+
+
 #: ``(P,)`` parent phalange index (-1 for the root).
 PARENTS = np.array(
     [-1 if p == "hand" else cv.HAND if p.endswith("1") or p == "forearm" else cv.PHALANGE_INDEX[p[:-1] + str(int(p[-1]) - 1)]
