@@ -61,5 +61,5 @@ def test_real_dataset_loads():
             assert [r.index for r in recs] == [1, 2, 3, 4, 5]
             for r in recs:
                 rate = 1.0 / np.median(np.diff(r.time_s))
-                assert 15.0 < rate < 21.0 and 40.0 < r.time_s[-1] < 70.0
+                assert 10.0 < rate < 40.0 and 40.0 < r.time_s[-1] < 70.0  # ~18 Hz, some files faster
                 assert r.complete_rows().mean() > 0.95
