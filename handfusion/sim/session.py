@@ -87,15 +87,23 @@ def stream_specs(config: SessionConfig) -> list[StreamSpec]:
         StreamSpec("depth", {"depth": ("uint16", (h, w))}, config.depth_hz, {"depth": "depth_unit"}),
         StreamSpec(
             "truth/glove",
-            {"dofs": ("float64", (cv.N_DOF,)), "joints": ("float64", (cv.N_HD_JOINTS, 3))},
+            {
+                "dofs": ("float64", (cv.N_DOF,)),
+                "joints": ("float64", (cv.N_HD_JOINTS, 3)),
+                "centres": ("float64", (len(cv.HG_CENTRES), 3)),
+            },
             config.glove_hz,
-            {"dofs": "mm|rad", "joints": "mm"},
+            {"dofs": "mm|rad", "joints": "mm", "centres": "mm"},
         ),
         StreamSpec(
             "truth/imu",
-            {"orientation_wxyz": ("float64", (n_imu, 4)), "position": ("float64", (n_imu, 3))},
+            {
+                "dofs": ("float64", (cv.N_DOF,)),
+                "orientation_wxyz": ("float64", (n_imu, 4)),
+                "position": ("float64", (n_imu, 3)),
+            },
             config.imu_hz,
-            {"orientation_wxyz": "sensor-to-camera quaternion, wxyz", "position": "mm"},
+            {"dofs": "mm|rad", "orientation_wxyz": "sensor-to-camera quaternion, wxyz", "position": "mm"},
         ),
         StreamSpec(
             "truth/depth",
@@ -214,11 +222,11 @@ def simulate_session(config: SessionConfig, path, progress: bool = False) -> Pat
             lo, hi = b * WRITE_BLOCK_S, (b + 1) * WRITE_BLOCK_S
             g = (t_glove >= lo) & (t_glove < hi)
             writer.write("glove", t_glove[g], readings=readings[g])
-            writer.write("truth/glove", t_glove[g], dofs=glove_motion.dofs[g], joints=glove_kin.joints[g])
+            writer.write("truth/glove", t_glove[g], dofs=glove_motion.dofs[g], joints=glove_kin.joints[g], centres=glove_kin.centres[g])
             i = (t_imu >= lo) & (t_imu < hi)
             for segment, s in imu_samples.items():
                 writer.write(f"imu/{segment}", t_imu[i], gyro=s.gyro[i], accel=s.accel[i], mag=s.mag[i])
-            writer.write("truth/imu", t_imu[i], orientation_wxyz=imu_truth_rot[i], position=imu_truth_pos[i])
+            writer.write("truth/imu", t_imu[i], dofs=imu_motion.dofs[i], orientation_wxyz=imu_truth_rot[i], position=imu_truth_pos[i])
             t = t_depth[(t_depth >= lo) & (t_depth < hi)]
             if len(t):
                 _write_depth(writer, t, motion, model, config, rngs["depth"])
