@@ -45,3 +45,13 @@ def test_rodrigues_is_eq1_and_a_rotation(v, n, theta):
     n = n / np.linalg.norm(n)
     expected = v @ Rotation.from_rotvec(n * theta).as_matrix().T
     np.testing.assert_allclose(rodrigues(v, np.broadcast_to(n, v.shape), np.full(len(v), theta)), expected, atol=1e-12)
+
+
+@given(vectors)
+def test_quaternion_wxyz_against_scipy(v):
+    from handfusion.hand.rotations import quaternion_from_matrix
+
+    q = quaternion_from_matrix(Rotation.from_rotvec(v).as_matrix())
+    expected = Rotation.from_rotvec(v).as_quat(scalar_first=True)
+    expected *= np.where(expected[:, :1] < 0, -1.0, 1.0)
+    np.testing.assert_allclose(q, expected, atol=1e-12)

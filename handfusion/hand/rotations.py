@@ -83,11 +83,11 @@ def _quaternion_shepperd(m: np.ndarray) -> np.ndarray:
     return np.take_along_axis(cand, pivot[:, None, None], axis=-2)[:, 0, :]
 
 
-def rotvec_from_matrix(matrix) -> np.ndarray:
-    """``(..., 3)`` rotation vectors (rad, angle in [0, pi]) of ``(..., 3, 3)`` rotation matrices.
+def quaternion_from_matrix(matrix) -> np.ndarray:
+    """``(..., 4)`` unit quaternions **(w, x, y, z)**, w >= 0, of ``(..., 3, 3)`` rotation matrices.
 
-    Goes through the unit quaternion: the trace formula where it is well conditioned (angles
-    below 120 degrees), Shepperd's best-pivot choice elsewhere, so it is accurate near pi too.
+    The trace formula where it is well conditioned (angles below 120 degrees), Shepperd's
+    best-pivot choice elsewhere, so it is accurate near pi too.
     """
     m = np.asarray(matrix, float)
     lead = m.shape[:-2]
@@ -101,13 +101,18 @@ def rotvec_from_matrix(matrix) -> np.ndarray:
     far = trace < 0.0
     if far.any():
         q[far] = _quaternion_shepperd(m[far])
-    q *= np.where(q[:, :1] < 0.0, -1.0, 1.0)  # w >= 0: angle in [0, pi]
-    vec_norm = np.sqrt(q[:, 1] ** 2 + q[:, 2] ** 2 + q[:, 3] ** 2)
-    # The scale of q cancels: angle = 2 atan2(|v|, w), rotvec = angle * v / |v|.
-    angle = 2.0 * np.arctan2(vec_norm, q[:, 0])
+    q *= np.where(q[:, :1] < 0.0, -1.0, 1.0) / np.linalg.norm(q, axis=-1, keepdims=True)
+    return q.reshape(lead + (4,))
+
+
+def rotvec_from_matrix(matrix) -> np.ndarray:
+    """``(..., 3)`` rotation vectors (rad, angle in [0, pi]) of ``(..., 3, 3)`` rotation matrices."""
+    q = quaternion_from_matrix(matrix)
+    vec_norm = np.linalg.norm(q[..., 1:], axis=-1)
+    angle = 2.0 * np.arctan2(vec_norm, q[..., 0])
     small = vec_norm < 1e-300
     scale = np.where(small, 0.0, angle / np.where(small, 1.0, vec_norm))
-    return (q[:, 1:] * scale[:, None]).reshape(lead + (3,))
+    return q[..., 1:] * scale[..., None]
 
 
 def rodrigues(vectors, axis, angle) -> np.ndarray:

@@ -18,6 +18,7 @@ from .. import __version__
 from .. import conventions as cv
 from ..hand.kinematics import forward_kinematics
 from ..hand.mapping import palm_centre
+from ..hand.rotations import quaternion_from_matrix
 from ..io.recording import RecordingWriter, StreamSpec
 from .depth import CameraIntrinsics, DepthNoise, Occluder, capture, joint_visibility, render
 from .glove import GloveSimulator, GloveWear
@@ -63,15 +64,6 @@ class SessionConfig:
 
 def _times(duration_s: float, rate_hz: float) -> np.ndarray:
     return np.arange(int(np.floor(duration_s * rate_hz + 1e-9))) / rate_hz
-
-
-def _quaternion_wxyz(rot: np.ndarray) -> np.ndarray:
-    from ..hand.rotations import rotvec_from_matrix
-
-    rv = rotvec_from_matrix(rot)
-    angle = np.linalg.norm(rv, axis=-1, keepdims=True)
-    axis = np.divide(rv, angle, out=np.zeros_like(rv), where=angle > 0)
-    return np.concatenate([np.cos(angle / 2), axis * np.sin(angle / 2)], axis=-1)
 
 
 def stream_specs(config: SessionConfig) -> list[StreamSpec]:
@@ -205,7 +197,7 @@ def simulate_session(config: SessionConfig, path, progress: bool = False) -> Pat
         imu_samples[placement.segment] = placement.simulate(
             t_imu, rot, origin, rngs["imu"], mounting=mountings[placement.name], noise=config.imu_noise, disturbance=disturbance
         )
-        imu_truth_rot.append(_quaternion_wxyz(rot @ mountings[placement.name]))
+        imu_truth_rot.append(quaternion_from_matrix(rot @ mountings[placement.name]))
         imu_truth_pos.append(placement.sensor_positions(rot, origin))
     imu_truth_rot = np.stack(imu_truth_rot, axis=1)
     imu_truth_pos = np.stack(imu_truth_pos, axis=1)
