@@ -10,6 +10,8 @@ import sys
 import time
 from pathlib import Path
 
+from .io.joint_files import InputError
+
 EXIT_INPUT_ERROR = 2
 
 
@@ -106,6 +108,22 @@ def _cmd_info(args) -> int:
     return 0
 
 
+def _cmd_glove_benchmark(args) -> int:
+    import json
+
+    from .eval.glove_benchmark import format_results, results_json, run_benchmark
+
+    results = run_benchmark(args.data_dir, args.calibration_seconds)
+    print(format_results(results, args.calibration_seconds))
+    if args.json:
+        try:
+            Path(args.json).write_text(json.dumps(results_json(results), indent=1))
+        except OSError as exc:
+            raise InputError(f"{args.json}: cannot write ({exc.strerror})") from None
+        print(f"-> {args.json}")
+    return 0
+
+
 def _cmd_demo(args) -> int:
     import numpy as np
 
@@ -166,9 +184,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_simulate)
 
+    p = sub.add_parser("glove-benchmark", help="self-calibration on real smart-textile glove recordings")
+    p.add_argument("data_dir", help="folder of subjectK/randomN_{l,r}.csv recordings")
+    p.add_argument("--calibration-seconds", type=_positive_float, default=20.0)
+    p.add_argument("--json", help="write the results as JSON here")
+    p.set_defaults(run=_cmd_glove_benchmark)
+
     p = sub.add_parser("info", help="streams, rates, durations and metadata of a recording")
     p.add_argument("session")
     p.set_defaults(run=_cmd_info)
+
+    from .sensors.imu.cli import add_commands as add_imu_commands
+
+    add_imu_commands(sub)
 
     for name, run, text in (
         ("table1", _cmd_table1, "reproduce the supplement's Table 1 on seeded simulated sequences"),
@@ -186,7 +214,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from .io.joint_files import InputError
     from .io.recording import RecordingError
     from .sim.scenarios import ScenarioError
 

@@ -16,7 +16,7 @@ from handfusion.sim.users import User
 def every_period(tmp_path_factory):
     """A 12 s session through every kind of period, 2.4 s each."""
     path = tmp_path_factory.mktemp("session") / "every.mcap"
-    scenario = Scenario._from_durations("every", [(k, 2.4) for k in PERIOD_KINDS])
+    scenario = Scenario.from_durations("every", [(k, 2.4) for k in PERIOD_KINDS])
     simulate_session(SessionConfig(duration_s=12.0, scenario=scenario, seed=3, user=5), path)
     return read_recording(path)
 
@@ -32,7 +32,8 @@ def test_streams_rates_and_metadata(every_period):
     assert meta["camera"]["fx"] == pytest.approx(287.26) and meta["camera"]["width"] == 320
     assert len(meta["glove"]["sensor_layout"]["sensors"]) == rec["glove"]["readings"].shape[1] == 44
     assert {p["segment"] for p in meta["imus"]["placements"]} == {"hand", "forearm", "upper_arm"}
-    assert meta["user"] == User.from_index(5).to_dict() | {"shoulder_mm": list(User.from_index(5).shoulder_mm), "digit_scale": list(User.from_index(5).digit_scale)}
+    assert User.from_dict(meta["user"]) == User.from_index(5)
+    assert set(meta["truth"]["imu_errors"]) == {p["name"] for p in meta["imus"]["placements"]}
     json.dumps(meta)
 
 

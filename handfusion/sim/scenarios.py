@@ -64,7 +64,7 @@ class Scenario:
         if name not in NAMED_SCENARIOS:
             raise ScenarioError(f"unknown scenario {name!r}; known: {', '.join(NAMED_SCENARIOS)} (or a .json file)")
         shares = NAMED_SCENARIOS[name]
-        return cls._from_durations(name, [(k, share * duration_s) for k, share in shares])
+        return cls.from_durations(name, [(k, share * duration_s) for k, share in shares])
 
     @classmethod
     def from_file(cls, path) -> "Scenario":
@@ -88,7 +88,7 @@ class Scenario:
             if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not 0 < duration < 1e6:
                 raise ScenarioError(f"{where}.duration_s: {duration!r} is not a positive number of seconds")
             durations.append((kind, float(duration)))
-        return cls._from_durations(str(data.get("name", path.stem)), durations)
+        return cls.from_durations(str(data.get("name", path.stem)), durations)
 
     @classmethod
     def from_argument(cls, text: str, duration_s: float | None) -> "Scenario":
@@ -100,7 +100,8 @@ class Scenario:
         return cls.from_name(text, duration_s)
 
     @classmethod
-    def _from_durations(cls, name, durations) -> "Scenario":
+    def from_durations(cls, name: str, durations) -> "Scenario":
+        """Back-to-back periods from ``(kind, duration_s)`` pairs."""
         ends = np.cumsum([d for _, d in durations])
         starts = np.concatenate([[0.0], ends[:-1]])
         return cls(name, tuple(Period(k, float(s), float(e)) for (k, _), s, e in zip(durations, starts, ends)))

@@ -22,7 +22,7 @@ from ..hand.rotations import quaternion_from_matrix
 from ..io.recording import RecordingWriter, StreamSpec
 from .depth import CameraIntrinsics, DepthNoise, Occluder, capture, joint_visibility, render
 from .glove import GloveSimulator, GloveWear
-from .imu import DEFAULT_PLACEMENTS, ImuNoise, MagneticDisturbance
+from .imu import DEFAULT_PLACEMENTS, ImuErrors, ImuNoise, MagneticDisturbance
 from .scenarios import DEFAULT_SCENARIO, PERIOD_KINDS, Scenario
 from .session_motion import SessionMotion
 from .users import User
@@ -141,7 +141,7 @@ def _rngs(seed: int) -> dict:
     return {name: np.random.default_rng(child) for name, child in zip(names, children)}
 
 
-def metadata(config: SessionConfig, user: User, wear: GloveWear, mountings: dict) -> dict:
+def metadata(config: SessionConfig, user: User, wear: GloveWear, mountings: dict, imu_errors: dict) -> dict:
     """Session metadata: devices, units, user, scenario, and the simulator's hidden truth."""
     return {
         "kind": "simulated session",
@@ -160,6 +160,7 @@ def metadata(config: SessionConfig, user: User, wear: GloveWear, mountings: dict
             "imu_mounting_rotation": {name: m.tolist() for name, m in mountings.items()},
             "glove_simulator": config.glove.to_dict(),
             "imu_noise": config.imu_noise.to_dict(),
+            "imu_errors": {name: e.to_dict() for name, e in imu_errors.items()},
         },
     }
 
@@ -190,13 +191,16 @@ def simulate_session(config: SessionConfig, path, progress: bool = False) -> Pat
         "upper_arm": (imu_motion.arm.upper_arm_rotation, imu_motion.arm.elbow),
     }
     holding = [p for p in scenario.periods if p.kind == "holding_object"]
-    imu_samples, imu_truth_rot, imu_truth_pos = {}, [], []
+    imu_samples, imu_errors, imu_truth_rot, imu_truth_pos = {}, {}, [], []
     for placement in DEFAULT_PLACEMENTS:  # three IMUs
         rot, origin = segments[placement.segment]
         disturbance = [MagneticDisturbance(p.start_s, p.end_s, HELD_OBJECT_FIELD_UT) for p in holding] if placement.segment == "hand" else None
+        # Drawn first, as simulate_imu would, so that the truth can record them.
+        imu_errors[placement.name] = ImuErrors.sample(rngs["imu"], config.imu_noise)
         imu_samples[placement.segment] = placement.simulate(
-            t_imu, rot, origin, rngs["imu"], mounting=mountings[placement.name], noise=config.imu_noise, disturbance=disturbance
-        )
+            t_imu, rot, origin, rngs["imu"], mounting=mountings[placement.name], noise=config.imu_noise,
+            disturbance=disturbance, errors=imu_errors[placement.name],
+        )  # fmt: skip
         imu_truth_rot.append(quaternion_from_matrix(rot @ mountings[placement.name]))
         imu_truth_pos.append(placement.sensor_positions(rot, origin))
     imu_truth_rot = np.stack(imu_truth_rot, axis=1)
@@ -209,7 +213,7 @@ def simulate_session(config: SessionConfig, path, progress: bool = False) -> Pat
         from tqdm import tqdm
 
         blocks = tqdm(blocks, desc=f"simulating {path.name}", unit="s", leave=False)
-    with RecordingWriter(path, metadata(config, user, wear, mountings), stream_specs(config)) as writer:
+    with RecordingWriter(path, metadata(config, user, wear, mountings, imu_errors), stream_specs(config)) as writer:
         for b in blocks:  # second by second, in time order
             lo, hi = b * WRITE_BLOCK_S, (b + 1) * WRITE_BLOCK_S
             g = (t_glove >= lo) & (t_glove < hi)

@@ -64,3 +64,8 @@ class User:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "User":
+        """The inverse of :meth:`to_dict` (JSON lists become tuples again)."""
+        return cls(**{**data, "digit_scale": tuple(data["digit_scale"]), "shoulder_mm": tuple(data["shoulder_mm"])})

@@ -1,0 +1,1 @@
+"""Estimators for the wearable's sensors: the stretch-sensing glove (:mod:`.glove`) and others."""

@@ -1,0 +1,20 @@
+"""IMU half of the tracker: per-IMU orientation (imufusion AHRS), the arm chain, and its
+self-calibration from confident depth frames.  Frames and units: :mod:`.frames`.
+
+    tracks = track_recording(recording)                       # {segment: OrientationTrack}
+    calib = calibrate_arm(tracks, labels, nominal_mountings(recording.metadata))
+    arm = estimate_arm(tracks, calib, timestamps)            # camera frame, with confidences
+"""
+
+from .ahrs import AhrsConfig, HardIronFit, OrientationTrack, estimate_orientations, fit_hard_iron, track_orientations, track_recording
+from .arm import ArmEstimate, estimate_arm
+from .calibration import (
+    SEGMENTS, ArmCalibration, ArmPrior, CalibrationError, DepthLabels, calibrate_arm, calibrate_hand, nominal_mountings,
+)  # fmt: skip
+from .frames import NWU_TO_CAMERA, earth_to_camera
+
+__all__ = [
+    "AhrsConfig", "ArmCalibration", "ArmEstimate", "ArmPrior", "CalibrationError", "DepthLabels", "HardIronFit",
+    "NWU_TO_CAMERA", "OrientationTrack", "SEGMENTS", "calibrate_arm", "calibrate_hand", "earth_to_camera",
+    "estimate_arm", "estimate_orientations", "fit_hard_iron", "nominal_mountings", "track_orientations", "track_recording",
+]  # fmt: skip

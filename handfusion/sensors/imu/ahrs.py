@@ -1,0 +1,414 @@
+"""Orientation of one IMU from its gyroscope, accelerometer and magnetometer: imufusion's AHRS.
+
+Per IMU, in this order:
+
+1. **Hard iron** (:func:`fit_hard_iron`): the magnetometer reads the Earth's field plus a constant
+   offset in the sensor frame (the glove's electronics: 15 uT per axis in the simulator, as large
+   as the horizontal field itself, so skipping it costs tens of degrees of heading).  A field fixed
+   in the world obeys ``m_{k+L} - h = R_rel (m_k - h)`` with ``R_rel`` the gyro-integrated
+   rotation over the lag, which is linear in ``h``: least squares over the session, Huber
+   weights against disturbances, shrunk towards zero in directions the motion hardly turned
+   about, left at zero for an IMU that never turned (soft iron is not modelled).
+2. **Gyro offset**: imufusion's ``Bias`` (the former ``Offset``) learns the gyro's zero-rate offset
+   whenever the IMU is still for ``stationary_period_s``, so a static IMU does not drift.  It
+   learns slowly and never while moving, so by default the session is filtered a second time
+   from the start with the offset learnt, or, for an IMU that never kept still, with the gyro's
+   mean excess over the first pass's own rates.
+3. **AHRS**: imufusion's ``Ahrs`` (NWU, :mod:`.frames`) with its acceleration and magnetic
+   rejection: a magnetometer that disagrees by more than ``magnetic_rejection_deg`` (a phone, a
+   metal table) is ignored, up to ``rejection_timeout_s``, and the gyro holds the heading.
+
+Invalid samples (NaN / inf gyro or accelerometer) are skipped and get confidence 0; a missing
+magnetometer sample falls back to gyro + accelerometer; a gap longer than ``max_gap_s``
+restarts the filter, whose start-up (3 s of high gain) also has confidence 0.  Each of these is
+named in :attr:`OrientationTrack.issues`.  The filter is sequential, so the update is a Python loop
+over samples (about 3 us per sample and pass); everything around it is vectorised.
+
+Accuracy in the simulator: the accelerometer's offsets (20 mg) and the gyro's tilt each filter by
+a degree or two, which the 60 deg inclination turns into 1-7 deg of constant heading error; the
+part that varies with time is under 1 deg.  Calibration absorbs the constant part.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import imufusion
+import numpy as np
+
+from ...hand.rotations import rotvec_from_matrix
+from . import frames
+from ._geometry import describe_runs, prefix_products, relative_step_rotations, runs, slerp_at
+
+_CONVENTIONS = {"NWU": imufusion.CONVENTION_NWU, "ENU": imufusion.CONVENTION_ENU, "NED": imufusion.CONVENTION_NED}
+
+
+@dataclass(frozen=True)
+class AhrsConfig:
+    """Settings of one IMU's orientation filter (SI units; degrees where imufusion thinks in them).
+
+    ``gain``: imufusion's complementary-filter gain (0.5: its recommended default).
+    ``*_rejection_deg``: how far the accelerometer's / magnetometer's vector may disagree with the
+    filter before it is ignored; ``rejection_timeout_s``: how long before it is trusted again.
+    ``gyro_offset``: learn the zero-rate offset while still (``stationary_*``); with
+    ``refine_gyro_offset`` filter twice (module docstring), which keeps the heading while the
+    magnetometer is rejected.
+    ``fit_hard_iron``: estimate the magnetometer's hard iron from the samples themselves.
+    ``max_gap_s``: a longer gap between valid samples restarts the filter.
+    """
+
+    gain: float = 0.5
+    acceleration_rejection_deg: float = 10.0
+    magnetic_rejection_deg: float = 10.0
+    rejection_timeout_s: float = 10.0
+    gyro_range_rad_s: float = math.radians(2000.0)
+    use_magnetometer: bool = True
+    gyro_offset: bool = True
+    refine_gyro_offset: bool = True
+    stationary_threshold_rad_s: float = math.radians(3.0)
+    stationary_period_s: float = 3.0
+    fit_hard_iron: bool = True
+    hard_iron_lag_s: float = 0.5
+    max_gap_s: float = 0.25
+
+    def __post_init__(self):
+        for name in ("gain", "rejection_timeout_s", "stationary_period_s", "hard_iron_lag_s", "max_gap_s",
+                     "stationary_threshold_rad_s", "gyro_range_rad_s"):  # fmt: skip
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"AhrsConfig.{name} must be a positive number, got {value!r}")
+        for name in ("acceleration_rejection_deg", "magnetic_rejection_deg"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0 <= value <= 180):
+                raise ValueError(f"AhrsConfig.{name} must be in [0, 180] degrees (0 disables), got {value!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class HardIronFit:
+    """The magnetometer's hard iron: ``offset (3,)`` uT in the sensor frame, from ``n_pairs`` lagged
+    pairs with ``rms_ut`` residual; ``observable`` is False where the motion was too small to tell."""
+
+    offset: np.ndarray
+    rms_ut: float
+    n_pairs: int
+    observable: bool
+
+
+def fit_hard_iron(gyro, mag, timestamps, lag_s: float = 0.5, min_rotation_deg: float = 0.5, valid=None) -> HardIronFit:
+    """Estimate the magnetometer's hard iron from the motion (see the module docstring).
+
+    Args:
+        gyro: ``(n, 3)`` rad/s.  mag: ``(n, 3)`` uT.  timestamps: ``(n,)`` s, increasing.
+        lag_s: seconds between the samples compared (long enough to rotate, short enough that
+            the gyro's offset does not matter: 0.5 deg/s for 0.5 s is 0.25 deg).
+        min_rotation_deg: directions the pairs rotated about by less than this on average are
+            shrunk towards zero (ridge ``n_pairs * min_rotation^2``): there the gyro's own offset
+            (0.5 deg/s is 0.25 deg per lag) would pass for rotation and the fit would be noise.
+        valid: ``(n,)`` bool, samples to use (default: all finite ones).
+
+    With less than 3 deg of rotation on average about two axes the offset is left at zero
+    (``observable`` False): a still IMU's hard iron cannot be told from the Earth's field.
+    """
+    gyro, mag, t = np.asarray(gyro, float), np.asarray(mag, float), np.asarray(timestamps, float)
+    ok = np.isfinite(gyro).all(1) & np.isfinite(mag).all(1) & np.isfinite(t)
+    if valid is not None:
+        ok &= np.asarray(valid, bool)
+    n = len(t)
+    if ok.sum() < 3:
+        return HardIronFit(np.zeros(3), math.nan, 0, False)
+    dt_all = np.diff(t[ok])
+    lag = max(1, int(round(lag_s / float(np.median(dt_all)))) if len(dt_all) else 1)
+    if n <= lag:
+        return HardIronFit(np.zeros(3), math.nan, 0, False)
+    dt = np.diff(t, append=t[-1])
+    bad_step = ~ok | ~np.isfinite(dt) | (dt <= 0)
+    bad_step[-1] = True
+    steps = relative_step_rotations(np.where(bad_step[:, None], 0.0, gyro), np.where(bad_step, 0.0, dt))
+    p = prefix_products(steps)  # p[k] = R_0^T R_k (sensor at 0 <- sensor at k)
+    bad_before = np.concatenate([[0], np.cumsum(bad_step)])  # bad steps among 0..k-1
+    k = np.arange(0, n - lag, max(1, lag // 10))  # pairs 0.05 s apart: they overlap, more add little
+    use = ok[k] & ok[k + lag] & (bad_before[k + lag] - bad_before[k] == 0)
+    k = k[use]
+    if len(k) < 10:  # fewer than 10 usable pairs
+        return HardIronFit(np.zeros(3), math.nan, int(len(k)), False)
+    rel = np.swapaxes(p[k + lag], -1, -2) @ p[k]  # R_{k+L}^T R_k: world-fixed vectors from frame k to k+L
+    a = np.eye(3) - rel  # (m, 3, 3)
+    y = mag[k + lag] - np.einsum("mij,mj->mi", rel, mag[k])
+    excitation = np.linalg.eigvalsh(np.einsum("mji,mjk->ik", a, a)) / len(k)  # mean squared rotation per axis
+    if excitation[1] < math.radians(3.0) ** 2:  # fewer than two axes turned about: unobservable
+        return HardIronFit(np.zeros(3), math.nan, int(len(k)), False)
+    ridge = np.eye(3) * math.radians(min_rotation_deg) ** 2
+    weights = np.ones(len(k))
+    for _ in range(4):  # Huber IRLS: disturbance ramps and fast moves get down-weighted
+        wa = a * weights[:, None, None]
+        normal = np.einsum("mji,mjk->ik", wa, a) + ridge * weights.sum()
+        h = np.linalg.solve(normal, np.einsum("mji,mj->i", wa, y))
+        r = np.linalg.norm(y - np.einsum("mij,j->mi", a, h), axis=1)
+        scale = max(1.4826 * float(np.median(r)), 1e-6)
+        weights = np.minimum(1.0, 2.0 * scale / np.maximum(r, 1e-12))
+    return HardIronFit(h, float(np.sqrt(np.mean(r**2))), int(len(k)), True)
+
+
+def _as_arrays(samples) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``gyro``, ``accel``, ``mag`` as float64 ``(n, 3)`` from attributes or keys."""
+    out = []
+    for name in ("gyro", "accel", "mag"):
+        try:
+            value = getattr(samples, name) if hasattr(samples, name) else samples[name]
+        except (KeyError, TypeError, IndexError):
+            raise ValueError(f"IMU samples need 'gyro', 'accel' and 'mag' (n, 3) arrays; {name!r} is missing") from None
+        value = np.asarray(value, float)
+        if value.ndim != 2 or value.shape[1] != 3:
+            raise ValueError(f"IMU samples' {name} must be (n, 3), got shape {value.shape}")
+        out.append(value)
+    if not out[0].shape == out[1].shape == out[2].shape:
+        raise ValueError(f"IMU gyro, accel and mag must have the same length, got {[len(v) for v in out]}")
+    return out[0], out[1], out[2]
+
+
+@dataclass(frozen=True, eq=False)
+class OrientationTrack:
+    """One IMU's orientation over time.
+
+    Attributes:
+        name: which IMU (e.g. ``"forearm"``), used in messages.
+        timestamps: ``(n,)`` s.
+        rotations: ``(n, 3, 3)`` sensor-to-earth (NWU, :mod:`.frames`); held values where confidence is 0.
+        confidence: ``(n,)`` in [0, 1]: 0 for invalid samples and filter start-up, 0.5 where the
+            magnetometer sample was missing (heading from the gyro), 1 otherwise.
+        magnetometer_ignored: ``(n,)`` bool, the filter rejected the magnetometer (disturbance).
+        gyro_offset: ``(3,)`` rad/s, the offset learnt by the end.
+        hard_iron: :class:`HardIronFit` (zero offset when not fitted).
+        max_gap_s: interpolation does not bridge longer gaps.
+        issues: human-readable problems, each naming the IMU.
+    """
+
+    name: str
+    timestamps: np.ndarray
+    rotations: np.ndarray
+    confidence: np.ndarray
+    magnetometer_ignored: np.ndarray
+    gyro_offset: np.ndarray
+    hard_iron: HardIronFit
+    max_gap_s: float = 0.25
+    issues: tuple[str, ...] = field(default=())
+
+    @classmethod
+    def missing(cls, name: str, reason: str) -> "OrientationTrack":
+        """A track for an IMU that delivered nothing: every query gets confidence 0."""
+        return cls(name, np.zeros(0), np.zeros((0, 3, 3)), np.zeros(0), np.zeros(0, bool), np.zeros(3),
+                   HardIronFit(np.zeros(3), math.nan, 0, False), issues=(f"{name} IMU: {reason}",))  # fmt: skip
+
+    def __len__(self) -> int:
+        return len(self.timestamps)
+
+    def at(self, timestamps) -> tuple[np.ndarray, np.ndarray]:
+        """Interpolated ``(m, 3, 3)`` sensor-to-earth rotations and ``(m,)`` confidence at ``timestamps (m,)`` s.
+
+        Confidence is 0 beyond the stream's ends (by more than half a sample), across gaps longer
+        than ``max_gap_s`` and next to samples of confidence 0; rotations there are the nearest held
+        value (identity for a track without samples), so they are always finite.
+        """
+        q = np.atleast_1d(np.asarray(timestamps, float))
+        if len(self) == 0:
+            return np.broadcast_to(np.eye(3), (len(q), 3, 3)).copy(), np.zeros(len(q))
+        rot, i, j = slerp_at(self.timestamps, self.rotations, q)
+        t = self.timestamps
+        half = 0.5 * (float(np.median(np.diff(t))) if len(t) > 1 else 0.0)
+        conf = np.minimum(self.confidence[i], self.confidence[j])
+        inside = (q >= t[0] - half) & (q <= t[-1] + half) & (t[j] - t[i] <= self.max_gap_s) & np.isfinite(q)
+        return rot, np.where(inside, conf, 0.0)
+
+
+def _ahrs(config: AhrsConfig, rate_hz: float) -> imufusion.Ahrs:
+    ahrs = imufusion.Ahrs()
+    ahrs.set_settings(
+        imufusion.AhrsSettings(
+            sample_rate=rate_hz,
+            convention=_CONVENTIONS[frames.AHRS_CONVENTION],
+            gain=config.gain,
+            gyroscope_range=math.degrees(config.gyro_range_rad_s),
+            acceleration_rejection=config.acceleration_rejection_deg,
+            magnetic_rejection=config.magnetic_rejection_deg,
+            rejection_timeout=round(config.rejection_timeout_s * rate_hz),  # imufusion counts samples
+        )
+    )
+    return ahrs
+
+
+def _bias(config: AhrsConfig, rate_hz: float) -> imufusion.Bias:
+    bias = imufusion.Bias()
+    bias.set_settings(
+        imufusion.BiasSettings(
+            sample_rate=rate_hz,
+            stationary_threshold=math.degrees(config.stationary_threshold_rad_s),
+            stationary_period=config.stationary_period_s,
+        )
+    )
+    return bias
+
+
+def _drop_short_runs(mask: np.ndarray, min_length: int) -> np.ndarray:
+    out = np.zeros_like(mask)
+    for a, b in runs(mask):
+        if b - a >= min_length:
+            out[a:b] = True
+    return out
+
+
+def _offset_from_rates(quats, t, gyro_deg, usable, min_samples: int = 500) -> np.ndarray:
+    """``(3,)`` deg/s: the gyro's mean excess over the filter's own body rates on ``usable`` samples.
+
+    The filter stays within a few degrees of the truth, so over a session its rates average to the
+    true ones and the excess is the offset (its error is the change in the filter's error over the
+    session divided by its length: about 0.05 deg/s).  Zero with fewer than ``min_samples``.
+    """
+    pair = usable[:-1] & usable[1:]
+    if pair.sum() < min_samples:
+        return np.zeros(3)
+    r = frames.quaternion_wxyz_to_matrix(quats)
+    rates = np.degrees(rotvec_from_matrix(np.swapaxes(r[:-1], -1, -2) @ r[1:])) / np.diff(t)[:, None]
+    return (gyro_deg[1:] - rates)[pair].mean(axis=0)
+
+
+def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_mag, gyro_deg, accel_g, mag_c,
+                initial_offset_deg=None):  # fmt: skip
+    """One pass of imufusion over the samples: quaternions ``(n, 4)`` wxyz, start-up and
+    magnetometer-ignored flags ``(n,)``, the restarts ``[(after_s, gap_s)]`` and the gyro offset (deg/s).
+
+    Everything that can be is decided before the loop (gaps, period changes); inside it, one
+    imufusion update, its quaternion, and its flags while it is starting up.
+    """
+    n = len(t)
+    ahrs = _ahrs(config, rate)
+    bias = _bias(config, rate) if config.gyro_offset else None
+    if bias is not None and initial_offset_deg is not None:
+        bias.set_offset(np.asarray(initial_offset_deg, float))
+    idx = np.flatnonzero(valid)
+    dt = np.diff(t[idx], prepend=t[idx[0]] - period)
+    restart = dt > config.max_gap_s
+    dt = np.where(restart, period, dt)
+    restarts = [(float(t[idx[i - 1]]), float(t[idx[i]] - t[idx[i - 1]])) for i in np.flatnonzero(restart)]
+    # imufusion keeps the last period set: only the samples where it changes need a call.
+    changed = np.abs(np.diff(dt, prepend=period)) > 1e-3 * period
+    special = (restart | changed).tolist()
+
+    update, update_no_mag, get_q = ahrs.update, ahrs.update_no_magnetometer, ahrs.get_quaternion
+    get_flags, get_states = ahrs.get_flags, ahrs.get_internal_states
+    correct = bias.update if bias is not None else (lambda g: g)
+    quats = np.empty((len(idx), 4))
+    startup = np.zeros(len(idx), bool)
+    ignored = np.zeros(len(idx), bool)
+    starting = True
+    for i, (k, with_mag) in enumerate(zip(idx.tolist(), use_mag[idx].tolist())):  # one update per sample
+        if special[i]:
+            if restart[i]:
+                ahrs.restart()
+                starting = True
+            ahrs.set_sample_period(float(dt[i]))
+        if with_mag:
+            update(correct(gyro_deg[k]), accel_g[k], mag_c[k])
+            ignored[i] = get_states().magnetometer_ignored
+        else:
+            update_no_mag(correct(gyro_deg[k]), accel_g[k])
+        quats[i] = get_q()
+        if starting:
+            starting = startup[i] = get_flags().startup
+    # Invalid samples hold the last valid orientation (identity before the first one).
+    held = np.maximum.accumulate(np.where(valid, np.cumsum(valid) - 1, -1))
+    full_q = np.where(held[:, None] >= 0, quats[np.maximum(held, 0)], [1.0, 0.0, 0.0, 0.0])
+    full_startup = np.ones(n, bool)
+    full_startup[idx] = startup
+    full_ignored = np.zeros(n, bool)
+    full_ignored[idx] = ignored
+    offset = np.asarray(bias.get_offset(), float) if bias is not None else np.zeros(3)
+    return full_q, full_startup, full_ignored, restarts, offset
+
+def track_orientations(samples, timestamps, config: AhrsConfig = AhrsConfig(), name: str = "imu") -> OrientationTrack:
+    """Run one IMU's AHRS over a session.
+
+    Args:
+        samples: ``gyro`` (rad/s), ``accel`` (m/s^2) and ``mag`` (uT), each ``(n, 3)`` in the
+            sensor frame, as attributes (``ImuSamples``) or keys (a recording's ``Stream``).
+        timestamps: ``(n,)`` s, strictly increasing where finite.
+        config: :class:`AhrsConfig`.
+        name: the IMU's name for :attr:`OrientationTrack.issues`.
+
+    Returns:
+        :class:`OrientationTrack` with sensor-to-earth (NWU) rotations.
+    """
+    gyro, accel, mag = _as_arrays(samples)
+    t = np.asarray(timestamps, float)
+    n = len(gyro)
+    if t.shape != (n,):
+        raise ValueError(f"{name} IMU: timestamps must be ({n},) like the samples, got shape {t.shape}")
+    if n == 0:
+        return OrientationTrack.missing(name, "no samples")
+    finite_t = np.isfinite(t)
+    if np.any(np.diff(t[finite_t]) <= 0):
+        raise ValueError(f"{name} IMU: timestamps must increase strictly")
+    valid = finite_t & np.isfinite(gyro).all(1) & np.isfinite(accel).all(1)
+    mag_ok = np.isfinite(mag).all(1) & valid
+    issues = []
+    if not valid.any():
+        return OrientationTrack.missing(name, f"all {n} samples are invalid (NaN or inf)")
+    if not valid.all():
+        issues.append(f"{name} IMU: {int((~valid).sum())} invalid samples (NaN or inf gyro/accelerometer) at "
+                      f"{describe_runs(np.where(finite_t, t, np.nan), ~valid)}; confidence 0 there")  # fmt: skip
+    if config.use_magnetometer and not mag_ok[valid].all():
+        issues.append(f"{name} IMU: magnetometer missing on {int((valid & ~mag_ok).sum())} samples "
+                      f"({describe_runs(t, valid & ~mag_ok)}); heading from the gyro there")  # fmt: skip
+
+    tv = t[valid]
+    period = float(np.median(np.diff(tv))) if len(tv) > 1 else 0.01
+    rate = 1.0 / period
+    hard = HardIronFit(np.zeros(3), math.nan, 0, False)
+    if config.use_magnetometer and config.fit_hard_iron:
+        hard = fit_hard_iron(gyro, mag, t, config.hard_iron_lag_s, valid=mag_ok)
+        if not hard.observable:
+            issues.append(f"{name} IMU: too little rotation to estimate the magnetometer's hard iron; "
+                          "heading may be off by a constant (calibration absorbs it)")  # fmt: skip
+    gyro_deg, accel_g = frames.to_imufusion_units(np.where(valid[:, None], gyro, 0.0), np.where(valid[:, None], accel, 0.0))
+    mag_c = np.ascontiguousarray(np.where(mag_ok[:, None], mag - hard.offset, 0.0))
+
+    inputs = (t, valid, mag_ok if config.use_magnetometer else np.zeros(n, bool), gyro_deg, accel_g, mag_c)
+    quats, startup, ignored, restarts, offset_deg = _run_filter(config, rate, period, *inputs)
+    if config.gyro_offset and config.refine_gyro_offset:
+        seed = offset_deg if np.linalg.norm(offset_deg) > 0 else _offset_from_rates(quats, t, gyro_deg, valid & ~startup & ~ignored)
+        if np.linalg.norm(seed) > 0.05:  # deg/s; rerun from the start with it
+            quats, startup, ignored, restarts, offset_deg = _run_filter(config, rate, period, *inputs, initial_offset_deg=seed)
+    for at, gap in restarts:
+        issues.append(f"{name} IMU: gap of {gap:.2f} s after {at:.2f} s; filter restarted (confidence 0 during its start-up)")
+    long_rejections = _drop_short_runs(ignored, max(1, round(0.2 * rate)))
+    if long_rejections.any():
+        issues.append(f"{name} IMU: magnetometer rejected (disturbed field) at {describe_runs(t, long_rejections)}; "
+                      "heading from the gyro there")  # fmt: skip
+
+    confidence = np.where(valid & ~startup, np.where(mag_ok | ~config.use_magnetometer, 1.0, 0.5), 0.0)
+    offset = np.radians(offset_deg)
+    rotations = frames.quaternion_wxyz_to_matrix(quats)
+    return OrientationTrack(name, t, rotations, confidence, ignored, offset, hard, config.max_gap_s, tuple(issues))
+
+
+def estimate_orientations(samples, timestamps, config: AhrsConfig = AhrsConfig()) -> np.ndarray:
+    """``(n, 3, 3)`` sensor-to-earth (NWU) rotations of one IMU (:func:`track_orientations` without the extras).
+
+    Convert to the camera frame with :func:`.frames.earth_to_camera` (nominal) or a calibration.
+    """
+    return track_orientations(samples, timestamps, config).rotations
+
+
+def track_recording(recording, config: AhrsConfig = AhrsConfig(), segments=("hand", "forearm", "upper_arm")) -> dict:
+    """``{segment: OrientationTrack}`` for the streams ``imu/<segment>`` of a loaded recording.
+
+    A missing or empty stream gives :meth:`OrientationTrack.missing` (named in its issues).
+    """
+    tracks = {}
+    for segment in segments:
+        stream = recording.streams.get(f"imu/{segment}")
+        if stream is None or len(stream) == 0:
+            tracks[segment] = OrientationTrack.missing(segment, "no stream in the recording" if stream is None else "empty stream")
+            continue
+        tracks[segment] = track_orientations(stream, stream.timestamps, config, name=segment)
+    return tracks
