@@ -1,0 +1,117 @@
+"""``handfusion train-depth | estimate-depth | eval-depth``: register with :func:`add_commands`.
+
+Errors in what the user gave (files, values) end in a one-line message naming the file and exit
+code 2.  Torch is imported only when a command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+EXIT_INPUT_ERROR = 2
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
+    if not 0 < value < 1e9:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def _intrinsics(text: str) -> tuple[float, float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4 or not (values[0] > 0 and values[1] > 0):
+        raise argparse.ArgumentTypeError(f"expected fx,fy,cx,cy in pixels such as 476.0,476.0,313.7,242.8, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def _cmd_train(args) -> int:
+    from .training import TrainConfig, train
+
+    config = TrainConfig(steps=args.steps, budget_minutes=args.minutes, batch=args.batch, lr=args.lr, seed=args.seed)
+    out = Path(args.output) if args.output else Path(__file__).with_name("default_depth_model.pt")
+    workdir = Path(args.workdir)
+
+    def log(text):
+        print(text, flush=True)
+        with open(workdir / "train.log", "a") as f:
+            f.write(text + "\n")
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    try:
+        train(config, workdir, out, resume=args.resume, progress=not args.quiet, calibrate_frames=args.calibrate_frames, log=log)
+    except FileNotFoundError as exc:
+        print(f"handfusion train-depth: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+    return 0
+
+
+def _cmd_estimate(args) -> int:
+    from .estimator import run_estimate_command
+
+    return run_estimate_command(args)
+
+
+def _cmd_eval(args) -> int:
+    from .evaluate import run_eval_command
+
+    return run_eval_command(args)
+
+
+def add_commands(subparsers) -> None:
+    """Register ``train-depth``, ``estimate-depth`` and ``eval-depth`` on an argparse ``subparsers``."""
+    p = subparsers.add_parser("train-depth", help="train the depth hand-pose network on simulated frames")
+    p.add_argument("-o", "--output", help="weights file to write (default: the package's shipped model)")
+    p.add_argument("--workdir", default="depth_training", help="folder for checkpoints and the log (default ./depth_training)")
+    p.add_argument("--resume", action="store_true", help="continue from WORKDIR/checkpoint.pt")
+    p.add_argument("--minutes", type=_positive_float, default=120.0, help="wall-clock training budget (default 120)")
+    p.add_argument("--steps", type=_positive_int, default=200000, help="at most this many steps (default 200000)")
+    p.add_argument("--batch", type=_positive_int, default=32)
+    p.add_argument("--lr", type=_positive_float, default=2e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--calibrate-frames", type=int, default=400, help="frames to calibrate the confidence on (default 400)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_cmd_train)
+
+    p = subparsers.add_parser("estimate-depth", help="hand pose (21 joints, mm) and confidence from depth frames")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="a recording (.mcap) or 16-bit depth PNGs")
+    p.add_argument("-o", "--output", required=True, help="output .npz: joints, confidence, hand_found, frames")
+    p.add_argument("--intrinsics", type=_intrinsics, help="fx,fy,cx,cy of the PNGs (default: SR305, 476.007 px)")
+    p.add_argument("--depth-unit", type=_positive_float, help="mm per depth count of the PNGs (default 0.125)")
+    p.add_argument("--overlay", help="folder for one PNG per frame with the skeleton drawn on the depth")
+    p.add_argument("--weights", help="weights file (default: the shipped model)")
+    p.add_argument("--no-tracking", action="store_true", help="localise every frame afresh (no previous-pose prior)")
+    p.set_defaults(run=_cmd_estimate)
+
+    p = subparsers.add_parser("eval-depth", help="accuracy and confidence on held-out simulated users")
+    p.add_argument("--frames", type=_positive_int, default=500, help="test frames (default 500)")
+    p.add_argument("--seed", type=int, default=12345)
+    p.add_argument("--weights", help="weights file (default: the shipped model)")
+    p.set_defaults(run=_cmd_eval)
+
+
+def main(argv=None) -> int:
+    """Run one of these commands standalone (``python -m handfusion.sensors.depth.cli``)."""
+    parser = argparse.ArgumentParser(prog="handfusion")
+    add_commands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return args.run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

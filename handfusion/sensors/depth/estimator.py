@@ -1,0 +1,547 @@
+"""``DepthPoseEstimator``: 21 H_D joints (mm, camera frame) and a confidence per joint from one depth frame.
+
+Pipeline: localise (the previous pose's palm centre while tracking, else the closest hand blob,
+:func:`~.crop.locate_hand`), crop the 250 mm cube (:func:`~.crop.crop_hand`), run the network,
+vote and mean-shift (:mod:`.voting`); without a prior a second pass re-crops about the palm
+centre of the first pass's joints.  The confidence is a logistic function of vote statistics
+(weight at the mode, share of the weight within the bandwidth, spread, heat-map peaks) and of
+the agreement of each joint with the observed depth at its pixel, calibrated on simulated frames
+of users seen neither in training nor in the test (``P(error < 20 mm)``).
+
+Never raises on bad frames: empty, all-zero, saturated, NaN, wrong shape or dtype frames give
+``hand_found=False`` with zero confidence (the tracker keeps running).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from ... import conventions as cv
+from ...sim.depth import CameraIntrinsics
+from .crop import CropConfig, LocaliserConfig, crop_hand, locate_hand, palm_centre_from_joints
+from .voting import mean_shift, pixel_votes
+
+#: The weights that ship with the package.
+DEFAULT_WEIGHTS = Path(__file__).with_name("default_depth_model.pt")
+#: Joint error (mm) below which the confidence is calibrated to say "right".
+CORRECT_MM = 20.0
+N_FEATURES = 13 + cv.N_HD_JOINTS
+
+
+@dataclass(frozen=True)
+class DepthPose:
+    """One frame's estimate.
+
+    Attributes:
+        joints: ``(21, 3)`` mm, H_D joints in the camera frame (NaN when no hand was found).
+        confidence: ``(21,)`` in [0, 1]; 0 when no hand was found.
+        hand_found: whether a hand was localised and estimated.
+        timings: milliseconds per stage (``localise``, ``crop``, ``network``, ``voting``, ``total``).
+        centre: ``(3,)`` mm, the crop centre used (NaN if none).
+        reason: why no hand was found ('' when one was).
+    """
+
+    joints: np.ndarray
+    confidence: np.ndarray
+    hand_found: bool
+    timings: dict = field(default_factory=dict)
+    centre: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    reason: str = ""
+
+    @classmethod
+    def not_found(cls, reason: str, timings: dict | None = None) -> "DepthPose":
+        return cls(np.full((cv.N_HD_JOINTS, 3), np.nan), np.zeros(cv.N_HD_JOINTS), False, dict(timings or {}), reason=reason)
+
+
+@dataclass(frozen=True)
+class DepthPoseSequence:
+    """Estimates of ``N`` frames: ``joints (N, 21, 3)`` mm, ``confidence (N, 21)``, ``hand_found (N,)``,
+    ``timings_ms (N,)`` total per frame."""
+
+    joints: np.ndarray
+    confidence: np.ndarray
+    hand_found: np.ndarray
+    timings_ms: np.ndarray
+
+    @classmethod
+    def from_poses(cls, poses) -> "DepthPoseSequence":
+        poses = list(poses)
+        return cls(
+            np.array([p.joints for p in poses]).reshape(-1, cv.N_HD_JOINTS, 3),
+            np.array([p.confidence for p in poses]).reshape(-1, cv.N_HD_JOINTS),
+            np.array([p.hand_found for p in poses], bool),
+            np.array([p.timings.get("total", np.nan) for p in poses], float),
+        )
+
+
+def _sigmoid(x):
+    return 1.0 / (1.0 + np.exp(-np.clip(x, -40.0, 40.0)))
+
+
+def _observed_depth(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, joints: np.ndarray, radius: int = 2):
+    """``(21,)`` median valid depth (mm) in a ``(2 r + 1)^2`` window at each joint's pixel, NaN if none;
+    and ``(21,)`` whether the joint projects inside the image."""
+    uv = intrinsics.project(joints)
+    with np.errstate(invalid="ignore"):
+        u = np.floor(uv[:, 0] + 0.5)
+        v = np.floor(uv[:, 1] + 0.5)
+        inside = (u >= 0) & (u < intrinsics.width) & (v >= 0) & (v < intrinsics.height)
+    obs = np.full(len(joints), np.nan)
+    for i in np.flatnonzero(inside):
+        ui, vi = int(u[i]), int(v[i])
+        win = depth_mm[max(0, vi - radius) : vi + radius + 1, max(0, ui - radius) : ui + radius + 1]
+        good = win[win > 0]
+        if good.size:
+            obs[i] = float(np.median(good))
+    return obs, inside
+
+
+def confidence_features(vote, hm2, hm3, joints, crop_half_mm: float, centre, depth_mm, intrinsics) -> np.ndarray:
+    """``(21, N_FEATURES)`` per-joint features of the votes and of the depth agreement."""
+    j = cv.N_HD_JOINTS
+    obs, inside = _observed_depth(depth_mm, intrinsics, joints)
+    delta = joints[:, 2] - obs  # > 0: behind the seen surface (hidden or inside the finger)
+    has_obs = np.isfinite(delta)
+    delta = np.where(has_obs, delta, 0.0)
+    in_cube = np.all(np.abs(joints - centre) <= crop_half_mm, axis=1)
+    support = np.nan_to_num(vote.support)
+    log_density = np.log1p(np.nan_to_num(vote.density))
+    f = np.stack([
+        support,
+        log_density,
+        np.log1p(np.nan_to_num(vote.total)),
+        np.nan_to_num(vote.spread, nan=40.0) / 40.0,
+        np.clip(hm2.reshape(j, -1).max(1), 0.0, 1.5),
+        np.clip(hm3.reshape(j, -1).max(1), 0.0, 1.5),
+        np.clip(delta, -60.0, 60.0) / 30.0,
+        np.minimum(np.abs(delta), 60.0) / 30.0,
+        np.clip(-delta - 10.0, 0.0, 60.0) / 30.0,  # floating in front of the surface
+        has_obs.astype(float),
+        (inside & in_cube).astype(float),
+        np.full(j, support.mean()),
+        np.full(j, log_density.mean()),
+    ], axis=1)  # fmt: skip
+    return np.concatenate([f, np.eye(j)], axis=1)
+
+
+class DepthPoseEstimator:
+    """Dense 3D regression hand pose with a per-joint confidence (see the module docstring)."""
+
+    def __init__(self, payload: dict, source: str = ""):
+        import torch
+
+        from .network import DenseRegressionNet, NetConfig
+        from .training import WEIGHTS_FORMAT
+
+        if payload.get("format") != WEIGHTS_FORMAT:
+            raise ValueError(f"{source or 'weights'}: not a handfusion depth model (format {payload.get('format')!r})")
+        self.net_config = NetConfig.from_dict(payload["net"])
+        self.crop_config = CropConfig(**payload["crop"])
+        self.offset_radius_mm = float(payload["offset_radius_mm"])
+        self.model = DenseRegressionNet(self.net_config)
+        self.model.load_state_dict(payload["state_dict"])
+        self.model.eval()
+        self.calibration = payload.get("calibration")
+        self.training = payload.get("training") or {}
+        self.localiser = LocaliserConfig()
+        self.bandwidth_mm = 40.0
+        self.n_start = 5
+        #: Blobs tried after the closest when it holds no confident hand (a wrong blob was closest).
+        self.extra_blobs = 1
+        self.iterations = 10
+        cal = self.calibration or {}
+        self.found_threshold = float(cal.get("found_threshold", 0.0))
+        # While tracking, a frame whose mean confidence falls below this is localised afresh too.
+        self.retrack_threshold = max(self.found_threshold, 0.5 * float(cal.get("median_confidence", 0.0)))
+        self.source = source
+        self._torch = torch
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def load(cls, path) -> "DepthPoseEstimator":
+        """Load a weights file written by ``handfusion train-depth``."""
+        import torch
+
+        path = Path(path)
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"{path}: no such weights file") from None
+        except Exception as exc:  # a damaged or foreign file
+            raise ValueError(f"{path}: not a readable weights file ({type(exc).__name__})") from None
+        return cls(payload, str(path))
+
+    @classmethod
+    def default(cls) -> "DepthPoseEstimator":
+        """The shipped model (loaded once per process)."""
+        return _default_estimator()
+
+    # ------------------------------------------------------------------ one pass
+
+    def _network(self, image: np.ndarray):
+        torch = self._torch
+        with torch.inference_mode():
+            out = self.model(torch.from_numpy(image)[None, None])[-1][0].numpy()
+        j = cv.N_HD_JOINTS
+        s = out.shape[-1]
+        return out[:j], out[j : 2 * j], out[2 * j :].reshape(j, 3, s, s)
+
+    def _pass(self, depth_mm, intrinsics, centre, timings):
+        t0 = time.perf_counter()
+        crop = crop_hand(depth_mm, intrinsics, centre, self.crop_config)
+        t1 = time.perf_counter()
+        hm2, hm3, vec = self._network(crop.image)
+        t2 = time.perf_counter()
+        votes, weights = pixel_votes(hm2, hm3, vec, crop.points, crop.valid, self.offset_radius_mm)
+        vote = mean_shift(votes, weights, self.n_start, self.iterations, self.bandwidth_mm)
+        joints = vote.joints + crop.centre
+        t3 = time.perf_counter()
+        for k, dt in (("crop", t1 - t0), ("network", t2 - t1), ("voting", t3 - t2)):
+            timings[k] = timings.get(k, 0.0) + 1e3 * dt
+        return crop, joints, vote, hm2, hm3, int(crop.valid.sum())
+
+    def confidence_from_features(self, features: np.ndarray) -> np.ndarray:
+        """``(21,)`` in [0, 1] from :func:`confidence_features`; the uncalibrated fallback uses the
+        vote support alone."""
+        cal = self.calibration
+        if not cal:
+            return np.clip(features[:, 0], 0.0, 1.0)
+        x = (features - np.asarray(cal["mean"])) / np.asarray(cal["std"])
+        return _sigmoid(x @ np.asarray(cal["coef"]) + float(cal["bias"]))
+
+    # ------------------------------------------------------------------ the API
+
+    def estimate(self, depth, intrinsics: CameraIntrinsics, depth_unit_mm: float | None = None,
+                 previous: DepthPose | None = None, *, refine: bool = True, _features: bool = False):  # fmt: skip
+        """Estimate the hand in ``depth (H, W)``: uint16 counts (or floats) of ``depth_unit_mm`` mm
+        (default ``intrinsics.depth_unit_mm``; pass 1.0 for a float frame in mm), 0 = no data.
+
+        ``previous``: the last frame's :class:`DepthPose`; when it found the hand its palm centre
+        is the crop centre (tracking), and a poor result falls back to localising afresh.  Without
+        a confident hand in the closest blob, the next closest blob is tried (``extra_blobs``).
+        ``refine``: without a prior, re-crop about the first pass's palm centre (two passes).
+        Returns a :class:`DepthPose`; never raises for a bad frame.
+        """
+        t_start = time.perf_counter()
+        timings: dict = {}
+        try:
+            depth_mm, why = self._prepare(depth, intrinsics, depth_unit_mm)
+        except Exception as exc:  # noqa: BLE001 - the tracker must keep running
+            depth_mm, why = None, f"unusable frame ({type(exc).__name__}: {exc})"
+        if depth_mm is None:
+            timings["total"] = 1e3 * (time.perf_counter() - t_start)
+            return (DepthPose.not_found(why, timings), None) if _features else DepthPose.not_found(why, timings)
+        try:
+            result = self._estimate_mm(depth_mm, intrinsics, previous, refine, timings)
+        except Exception as exc:  # noqa: BLE001 - a bug must not stop the tracker; the reason says what
+            result = None
+            why = f"estimation failed ({type(exc).__name__}: {exc})"
+        else:
+            why = "no hand-sized blob in the working range"
+        timings["total"] = 1e3 * (time.perf_counter() - t_start)
+        if result is None:
+            pose = DepthPose.not_found(why, timings)
+            return (pose, None) if _features else pose
+        pose, features = result
+        pose = DepthPose(pose.joints, pose.confidence, pose.hand_found, timings, pose.centre, pose.reason)
+        return (pose, features) if _features else pose
+
+    def _estimate_mm(self, depth_mm, intrinsics, previous, refine, timings):
+        result = None
+        if previous is not None and getattr(previous, "hand_found", False) and np.all(np.isfinite(previous.joints)):
+            centre = palm_centre_from_joints(previous.joints)
+            if centre[2] > 50.0:
+                result = self._from_centre(depth_mm, intrinsics, centre, timings, passes=1)
+        tried: list = []
+        while (result is None or not result[0].hand_found or float(np.mean(result[0].confidence)) < self.retrack_threshold) \
+                and len(tried) <= self.extra_blobs:  # fmt: skip
+            t0 = time.perf_counter()
+            blob = locate_hand(depth_mm, intrinsics, self.localiser, exclude=tuple(tried))
+            timings["localise"] = timings.get("localise", 0.0) + 1e3 * (time.perf_counter() - t0)
+            if blob is None:
+                break
+            tried.append(blob)
+            fresh = self._from_centre(depth_mm, intrinsics, blob.candidates or [blob.centre], timings,
+                                      passes=2 if refine else 1)  # fmt: skip
+            if fresh is not None and (result is None or np.mean(fresh[0].confidence) > np.mean(result[0].confidence)):
+                result = fresh
+        return result
+
+    def _one(self, depth_mm, intrinsics, centre, timings):
+        """One pass about ``centre``: ``(joints, confidence, features, crop centre)`` or None."""
+        if not (np.all(np.isfinite(centre)) and centre[2] > 50.0):
+            return None
+        try:
+            crop, joints, vote, hm2, hm3, n_valid = self._pass(depth_mm, intrinsics, centre, timings)
+        except ValueError:
+            return None
+        if n_valid < 10 or not np.all(np.isfinite(joints)):
+            return None
+        t0 = time.perf_counter()
+        features = confidence_features(vote, hm2, hm3, joints, self.crop_config.half_mm, crop.centre, depth_mm, intrinsics)
+        conf = self.confidence_from_features(features)
+        timings["confidence"] = timings.get("confidence", 0.0) + 1e3 * (time.perf_counter() - t0)
+        return joints, conf, features, crop.centre
+
+    def _from_centre(self, depth_mm, intrinsics, centres, timings, passes: int):
+        """A first pass about each of ``centres`` (the one with the most vote weight at its modes
+        kept), then ``passes - 1``
+        passes re-cropped about the palm centre of the last joints; ``(DepthPose, features)`` or None."""
+        centres = [np.asarray(centres, float)] if np.ndim(centres) == 1 else [np.asarray(c, float) for c in centres]
+        best = None
+        for c in centres:  # keep the crop with the most vote weight at the joints' modes
+            r = self._one(depth_mm, intrinsics, c, timings)
+            if r is not None and (best is None or r[2][:, 1].mean() > best[2][:, 1].mean()):
+                best = r
+        if best is None:
+            return None
+        for _ in range(passes - 1):
+            r = self._one(depth_mm, intrinsics, palm_centre_from_joints(best[0]), timings)
+            if r is None:
+                break
+            best = r
+        joints, conf, features, centre = best
+        if float(conf.mean()) < self.found_threshold:
+            return DepthPose(np.full((cv.N_HD_JOINTS, 3), np.nan), np.zeros(cv.N_HD_JOINTS), False, {}, centre,
+                             "no confident hand"), features  # fmt: skip
+        return DepthPose(np.asarray(joints, float), conf, True, {}, centre), features
+
+    @staticmethod
+    def _prepare(depth, intrinsics, depth_unit_mm):
+        """``(depth_mm float32 (H, W), '')`` or ``(None, why)``."""
+        if not isinstance(intrinsics, CameraIntrinsics):
+            return None, f"intrinsics must be CameraIntrinsics, got {type(intrinsics).__name__}"
+        a = np.asarray(depth)
+        if a.dtype.kind not in "uif" or a.dtype == np.bool_:
+            return None, f"depth must be a numeric image, got dtype {a.dtype}"
+        if a.shape != intrinsics.shape:
+            return None, f"depth must have shape {intrinsics.shape}, got {a.shape}"
+        unit = intrinsics.depth_unit_mm if depth_unit_mm is None else float(depth_unit_mm)
+        if not (np.isfinite(unit) and unit > 0):
+            return None, f"depth_unit_mm must be positive, got {depth_unit_mm}"
+        mm = a.astype(np.float32) * np.float32(unit)
+        mm[~np.isfinite(mm)] = 0.0
+        if a.dtype.kind == "u":
+            mm[a == np.iinfo(a.dtype).max] = 0.0  # saturated counts carry no depth
+        mm[(mm < 1.0) | (mm > 1e5)] = 0.0
+        if not (mm > 0).any():
+            return None, "no valid depth in the frame"
+        return mm, ""
+
+    def estimate_batch(self, frames, intrinsics: CameraIntrinsics, depth_unit_mm: float | None = None,
+                       tracking: bool = True, progress: bool = False) -> DepthPoseSequence:  # fmt: skip
+        """Estimate ``frames (N, H, W)`` in order; with ``tracking`` each frame's prior is the last
+        frame's pose.  Returns a :class:`DepthPoseSequence`."""
+        poses, previous = [], None
+        items = range(len(frames))
+        if progress:
+            from tqdm import tqdm
+
+            items = tqdm(items, desc="estimate-depth", unit="frame", leave=False)
+        for i in items:
+            pose = self.estimate(frames[i], intrinsics, depth_unit_mm, previous if tracking else None)
+            poses.append(pose)
+            previous = pose
+        return DepthPoseSequence.from_poses(poses)
+
+    def estimate_recording(self, recording, tracking: bool = True, progress: bool = False) -> DepthPoseSequence:
+        """Estimate every frame of a recording's ``depth`` stream (a path or a loaded Recording)."""
+        from ...io.recording import Recording, read_recording
+
+        rec = recording if isinstance(recording, Recording) else read_recording(recording)
+        intr = intrinsics_from_metadata(rec.metadata)
+        return self.estimate_batch(rec["depth"]["depth"], intr, intr.depth_unit_mm, tracking, progress)
+
+
+def intrinsics_from_metadata(metadata: dict) -> CameraIntrinsics:
+    """The depth camera of a recording's session metadata."""
+    cam = dict(metadata.get("camera") or {})
+    names = ("width", "height", "fx", "fy", "cx", "cy", "depth_unit_mm", "min_depth_mm", "max_depth_mm")
+    missing = [n for n in names[:6] if n not in cam]
+    if missing:
+        raise ValueError(f"the recording's metadata has no camera {', '.join(missing)}")
+    return CameraIntrinsics(**{n: cam[n] for n in names if n in cam})
+
+
+@lru_cache(maxsize=1)
+def _default_estimator() -> DepthPoseEstimator:
+    if not DEFAULT_WEIGHTS.exists():
+        raise FileNotFoundError(f"{DEFAULT_WEIGHTS}: the shipped depth model is missing (run handfusion train-depth)")
+    return DepthPoseEstimator.load(DEFAULT_WEIGHTS)
+
+
+# --------------------------------------------------------------------------- confidence calibration
+
+
+def _fit_logistic(x: np.ndarray, y: np.ndarray, l2: float = 1.0, iterations: int = 50):
+    """L2-regularised logistic regression by Newton's method: ``(coef (D,), bias)``."""
+    n, d = x.shape
+    a = np.concatenate([x, np.ones((n, 1))], axis=1)
+    beta = np.zeros(d + 1)
+    reg = np.full(d + 1, l2)
+    reg[-1] = 0.0
+    for _ in range(iterations):
+        p = _sigmoid(a @ beta)
+        g = a.T @ (p - y) + reg * beta
+        h = (a * (p * (1 - p))[:, None]).T @ a + np.diag(reg) + 1e-9 * np.eye(d + 1)
+        step = np.linalg.solve(h, g)
+        beta -= step
+        if np.abs(step).max() < 1e-7:
+            break
+    return beta[:-1], float(beta[-1])
+
+
+def _negative_frame(rng: np.random.Generator):
+    """A frame with clutter but no hand (spheres, boxes, capsules, maybe a wall)."""
+    from ...sim.depth import Occluder, capture, render
+    from .synth import _MODELS, _noise
+
+    intr = CameraIntrinsics.sr300_like()
+    occ = []
+    for _ in range(int(rng.integers(1, 4))):
+        z = rng.uniform(300, 800)
+        c = np.array([rng.uniform(-0.4, 0.4) * z, rng.uniform(-0.3, 0.3) * z, z])
+        kind = rng.integers(3)
+        if kind == 0:
+            occ.append(Occluder.sphere(c, rng.uniform(20, 80)))
+        elif kind == 1:
+            occ.append(Occluder.box(c, rng.uniform(20, 120, 3)))
+        else:
+            d = rng.normal(0, 1, 3) * [1, 1, 0.3]
+            occ.append(Occluder.capsule(c, c + 150 * d / np.linalg.norm(d), rng.uniform(10, 40)))
+    if rng.random() < 0.5:
+        occ.append(Occluder.plane([0, 0, rng.uniform(700, 1000)], [0, 0, -1.0]))
+    model = _MODELS.get(0)
+    far = np.zeros((len(model.centre_names), 3))
+    far[:, 2] = -500.0  # the hand behind the camera: not seen
+    result = render(far, model, intr, occ)
+    return capture(result.depth_mm, intr, rng, _noise(rng)), intr
+
+
+def calibrate_confidence(estimator: DepthPoseEstimator, n_frames: int = 400, seed: int = 777, progress: bool = False,
+                         negative_share: float = 0.15):  # fmt: skip
+    """Fit the confidence on simulated frames of calibration users (training-like scenes, plus
+    hand-free clutter frames whose joints all count as wrong).  Returns ``(calibration dict, report)``."""
+    from .synth import SceneConfig, frame_rng, synth_frame
+
+    saved = estimator.calibration, estimator.found_threshold
+    estimator.calibration, estimator.found_threshold = None, 0.0
+    feats, labels, frame_ids = [], [], []
+    items = range(n_frames)
+    if progress:
+        from tqdm import tqdm
+
+        items = tqdm(items, desc="calibrating confidence", unit="frame", leave=False)
+    try:
+        for i in items:
+            rng = frame_rng(seed, i)
+            if rng.random() < negative_share:
+                depth, intr = _negative_frame(rng)
+                truth = None
+            else:
+                fr = synth_frame(rng, SceneConfig.calibration())
+                depth, intr, truth = fr.depth, fr.intrinsics, fr.joints
+            pose, f = estimator.estimate(depth, intr, _features=True)
+            if f is None:
+                continue
+            err = np.full(cv.N_HD_JOINTS, np.inf) if truth is None else np.linalg.norm(pose.joints - truth, axis=1)
+            feats.append(f)
+            labels.append(err < CORRECT_MM)
+            frame_ids.append(np.full(cv.N_HD_JOINTS, truth is None))
+    finally:
+        estimator.calibration, estimator.found_threshold = saved
+    x = np.concatenate(feats)
+    y = np.concatenate(labels).astype(float)
+    neg = np.concatenate(frame_ids)
+    mean, std = x.mean(0), x.std(0)
+    std[std < 1e-6] = 1.0
+    mean[-cv.N_HD_JOINTS :], std[-cv.N_HD_JOINTS :] = 0.0, 1.0  # joint indicators as they are
+    coef, bias = _fit_logistic((x - mean) / std, y)
+    conf = _sigmoid(((x - mean) / std) @ coef + bias)
+    # hand_found: the mean confidence a frame needs.  Good frames: hands with at least half the
+    # joints right; bad frames: hand-free clutter and hands with under a tenth right (a wrong blob).
+    # The threshold rejects the most bad frames while rejecting at most 5 % of the good ones.
+    per_frame = conf.reshape(-1, cv.N_HD_JOINTS).mean(1)
+    is_neg = neg.reshape(-1, cv.N_HD_JOINTS)[:, 0]
+    right = y.reshape(-1, cv.N_HD_JOINTS).mean(1)
+    good = ~is_neg & (right >= 0.5)
+    bad = is_neg | (right < 0.1)
+    threshold = 0.0
+    if good.any() and bad.any():
+        g = np.sort(per_frame[good])
+        cands = g[: int(0.05 * len(g)) + 1]
+        gain = [(per_frame[bad] < t).mean() - (g < t).mean() for t in cands]
+        threshold = float(cands[int(np.argmax(gain))])
+    neg_rejected = float((per_frame[is_neg] < threshold).mean()) if is_neg.any() else float("nan")
+    bad_rejected = float((per_frame[bad] < threshold).mean()) if bad.any() else float("nan")
+    good_rejected = float((per_frame[good] < threshold).mean()) if good.any() else float("nan")
+    calibration = {"mean": mean.tolist(), "std": std.tolist(), "coef": coef.tolist(), "bias": bias,
+                   "found_threshold": threshold, "median_confidence": float(np.median(per_frame[~is_neg])) if (~is_neg).any() else 0.0,
+                   "frames": int(len(per_frame)), "correct_mm": CORRECT_MM}  # fmt: skip
+    report = (f"{len(per_frame)} frames ({int(is_neg.sum())} without a hand), {y[~neg].mean():.2f} of hand joints "
+              f"within {CORRECT_MM:g} mm; hand_found threshold {threshold:.3f} rejects {neg_rejected:.2f} of hand-free frames, "
+              f"{bad_rejected:.2f} of all bad frames and {good_rejected:.2f} of good ones")  # fmt: skip
+    return calibration, report
+
+
+# --------------------------------------------------------------------------- the estimate-depth command
+
+
+def run_estimate_command(args) -> int:
+    """``handfusion estimate-depth``: see :func:`~.cli.add_commands`."""
+    import sys
+
+    import torch
+
+    from .files import DepthFileError, load_inputs, overlay_image
+
+    torch.set_num_threads(1)
+    try:
+        inputs = load_inputs(args.inputs, args.intrinsics, args.depth_unit)
+    except DepthFileError as exc:
+        print(f"handfusion estimate-depth: error: {exc}", file=sys.stderr)
+        return 2
+    if inputs.note:
+        print(f"note: {inputs.note}", file=sys.stderr)
+    try:
+        est = DepthPoseEstimator.load(args.weights) if args.weights else DepthPoseEstimator.default()
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"handfusion estimate-depth: error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.output)
+    overlay = Path(args.overlay) if args.overlay else None
+    try:
+        if overlay is not None:
+            overlay.mkdir(parents=True, exist_ok=True)
+        seq = est.estimate_batch(inputs.frames, inputs.intrinsics, inputs.depth_unit_mm,
+                                 tracking=not args.no_tracking, progress=sys.stderr.isatty())  # fmt: skip
+        with open(out, "wb") as f:  # exactly this path (np.savez would append .npz to a bare name)
+            np.savez(f, joints=seq.joints, confidence=seq.confidence, hand_found=seq.hand_found,
+                     frames=np.array(inputs.names), timings_ms=seq.timings_ms)  # fmt: skip
+        if overlay is not None:
+            for i, name in enumerate(inputs.names):
+                depth_mm = inputs.frames[i].astype(np.float32) * np.float32(inputs.depth_unit_mm)
+                im = overlay_image(depth_mm, inputs.intrinsics, seq.joints[i], seq.confidence[i], bool(seq.hand_found[i]))
+                im.save(overlay / _overlay_name(name))
+    except OSError as exc:
+        print(f"handfusion estimate-depth: error: {exc.filename or out}: cannot write ({exc.strerror})", file=sys.stderr)
+        return 2
+    n = len(inputs.names)
+    print(f"{n} frames -> {out} (hand found in {int(seq.hand_found.sum())}; "
+          f"mean {np.nanmean(seq.timings_ms):.1f} ms per frame)")  # fmt: skip
+    return 0
+
+
+def _overlay_name(frame_name: str) -> str:
+    """``seq/30.png`` -> ``seq_30.png``; ``rec.mcap#00012`` -> ``rec_00012.png``."""
+    if "#" in frame_name:
+        rec, index = frame_name.rsplit("#", 1)
+        return f"{Path(rec).stem}_{index}.png"
+    p = Path(frame_name)
+    return f"{p.parent.name}_{p.stem}.png" if p.parent.name else f"{p.stem}.png"

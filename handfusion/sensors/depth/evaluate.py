@@ -1,0 +1,139 @@
+"""``eval-depth``: accuracy and confidence quality on a held-out synthetic test set.
+
+Test frames: users 0–19 (never used in training), the whole hand inside a 320x240 SR300-like
+image at 300–700 mm, no objects in front of it (walls, bodies and tables may stand behind or
+beside it; fingers may hide each other), sensor noise.  Each frame is estimated from scratch (no
+previous pose).  Frames where no hand is reported count as errors of infinity in the PCK figures
+and are left out of MPJPE (their number is printed).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ... import conventions as cv
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Per-frame results: ``errors (N, 21)`` mm (inf where no hand was found), ``confidence (N, 21)``,
+    ``visibility (N, 21)``, ``found (N,)``, ``ms (N,)`` total time per frame."""
+
+    errors: np.ndarray
+    confidence: np.ndarray
+    visibility: np.ndarray
+    found: np.ndarray
+    ms: np.ndarray
+
+
+def auroc(scores, positives) -> float:
+    """Area under the ROC curve of ``scores`` for telling ``positives`` (bool) from the rest (ties averaged)."""
+    from scipy.stats import rankdata
+
+    s = np.asarray(scores, float)
+    p = np.asarray(positives, bool)
+    n_pos, n_neg = int(p.sum()), int((~p).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    r = rankdata(s)
+    return float((r[p].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def pck(errors, threshold_mm: float) -> float:
+    return float(np.mean(np.asarray(errors) <= threshold_mm))
+
+
+def pck_auc(errors, max_mm: float = 50.0, steps: int = 51) -> float:
+    """Normalised area under the PCK curve over thresholds 0..``max_mm``."""
+    t = np.linspace(0.0, max_mm, steps)
+    curve = np.array([pck(errors, x) for x in t])
+    return float(np.trapezoid(curve, t) / max_mm)
+
+
+def run_eval(estimator, n_frames: int = 500, seed: int = 12345, progress: bool = False) -> EvalResult:
+    """Estimate ``n_frames`` test frames (see the module docstring)."""
+    from .synth import SceneConfig, frame_rng, synth_frame
+
+    scene = SceneConfig.test()
+    errors = np.full((n_frames, cv.N_HD_JOINTS), np.inf)
+    conf = np.zeros((n_frames, cv.N_HD_JOINTS))
+    vis = np.zeros((n_frames, cv.N_HD_JOINTS), bool)
+    found = np.zeros(n_frames, bool)
+    ms = np.zeros(n_frames)
+    items = range(n_frames)
+    if progress:
+        from tqdm import tqdm
+
+        items = tqdm(items, desc="eval-depth", unit="frame", leave=False, file=sys.stderr)
+    for i in items:
+        fr = synth_frame(frame_rng(seed, i), scene)
+        pose = estimator.estimate(fr.depth, fr.intrinsics)
+        vis[i] = fr.visibility
+        ms[i] = pose.timings.get("total", np.nan)
+        if pose.hand_found:
+            found[i] = True
+            errors[i] = np.linalg.norm(pose.joints - fr.joints, axis=1)
+            conf[i] = pose.confidence
+    return EvalResult(errors, conf, vis, found, ms)
+
+
+def format_report(r: EvalResult, correct_mm: float = 20.0) -> str:
+    """The eval-depth table."""
+    from scipy.stats import spearmanr
+
+    n = len(r.found)
+    f = r.found
+    e_found = r.errors[f]
+    from .synth import N_TEST_USERS
+
+    lines = [f"held-out test: {n} frames, users 0-{N_TEST_USERS - 1} (never trained on), 320x240, 300-700 mm; "
+             f"hand found in {int(f.sum())} ({f.mean():.1%})"]  # fmt: skip
+    if not f.any():
+        return "\n".join(lines + ["no hand found in any frame"])
+    vis = r.visibility[f]
+    lines += [
+        f"MPJPE            {e_found.mean():7.2f} mm   (median {np.median(e_found):.2f} mm; visible joints {e_found[vis].mean():.2f}, "
+        f"hidden {e_found[~vis].mean() if (~vis).any() else float('nan'):.2f})",
+        f"PCK@20mm         {pck(r.errors, 20.0):7.3f}      (all frames, not-found = miss)",
+        f"PCK AUC 0-50mm   {pck_auc(r.errors):7.3f}",
+        f"mean frame time  {np.nanmean(r.ms):7.1f} ms",
+    ]
+    c, e = r.confidence[f].ravel(), e_found.ravel()
+    rho = float(spearmanr(c, e).statistic) if len(c) > 2 else float("nan")
+    roc = auroc(1.0 - c, e > correct_mm)
+    lines += [
+        f"confidence: Spearman rho(confidence, error) = {rho:.3f}   (target <= -0.5)",
+        f"confidence: AUROC flagging errors > {correct_mm:g} mm = {roc:.3f}   (target >= 0.85; {np.mean(e > correct_mm):.1%} of joints are such errors)",
+        "",
+        f"{'joint':<12} {'mean mm':>8} {'median':>8} {'PCK@20':>7} {'conf':>6} {'visible':>8}",
+    ]
+    for k, name in enumerate(cv.HD_JOINTS):
+        ek = e_found[:, k]
+        lines.append(f"{name:<12} {ek.mean():8.2f} {np.median(ek):8.2f} {pck(r.errors[:, k], 20.0):7.3f} "
+                     f"{r.confidence[f, k].mean():6.3f} {vis[:, k].mean():8.2f}")  # fmt: skip
+    return "\n".join(lines)
+
+
+def run_eval_command(args) -> int:
+    import torch
+
+    from .estimator import DepthPoseEstimator
+
+    torch.set_num_threads(1)
+    try:
+        est = DepthPoseEstimator.load(args.weights) if args.weights else DepthPoseEstimator.default()
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"handfusion eval-depth: error: {exc}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    result = run_eval(est, args.frames, args.seed, progress=sys.stderr.isatty())
+    print(format_report(result))
+    tr = est.training
+    if tr:
+        print(f"\nmodel: {tr.get('steps')} steps, {tr.get('frames')} frames, {tr.get('minutes', 0):.1f} min of training")
+    print(f"({time.perf_counter() - start:.1f} s; seed {args.seed}; single-threaded)")
+    return 0

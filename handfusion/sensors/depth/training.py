@@ -1,0 +1,228 @@
+"""Training the dense-regression network on simulated frames, with checkpoints and resume.
+
+Frames are generated on the fly (:func:`~.synth.synth_frame`; frame ``i`` of a run is seeded by
+``(seed, i)`` so a resumed run continues the same stream), cropped about the true palm centre
+plus a random offset (the localiser's error), and turned into dense targets (Wan et al.):
+a 2D heat map with linear fall-off over ``radius_px`` output pixels, a 3D heat map
+``max(0, 1 - d / r)`` of each pixel's distance ``d`` to the joint (r = 80 mm) and the unit vector
+to the joint (supervised where ``d < r``).  L2 loss on all maps of every stack.
+
+The learning rate follows a cosine from ``lr`` to 0 over ``max(step / steps, elapsed / budget)``,
+so a wall-clock budget ends the run on a decayed rate.  At the end the vote-based confidence is
+calibrated (:func:`~.estimator.calibrate_confidence`) and the weights file is written.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .crop import Crop, CropConfig, crop_hand
+from .network import N_JOINTS, DenseRegressionNet, NetConfig, count_parameters, split_maps
+from .synth import SceneConfig, frame_rng, synth_frame
+
+WEIGHTS_FORMAT = "handfusion-depth-dense-v1"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training settings (mm, minutes)."""
+
+    steps: int = 200000
+    budget_minutes: float = 120.0
+    batch: int = 32
+    lr: float = 2e-3
+    warmup_steps: int = 150
+    weight_decay: float = 1e-4
+    seed: int = 0
+    offset_radius_mm: float = 80.0
+    heatmap_radius_px: float = 4.0
+    jitter_mm: tuple[float, float] = (8.0, 22.0)  # crop-centre offset sd: small / large (40 % of frames)
+    checkpoint_minutes: float = 3.0
+    net: NetConfig = field(default_factory=lambda: NetConfig(stem=16, width=48, levels=(64, 96, 96)))
+    crop: CropConfig = field(default_factory=CropConfig)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["net"] = self.net.to_dict()
+        d["jitter_mm"] = list(self.jitter_mm)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        d = dict(d)
+        d["net"] = NetConfig.from_dict(d["net"])
+        d["crop"] = CropConfig(**d["crop"])
+        d["jitter_mm"] = tuple(d["jitter_mm"])
+        return cls(**d)
+
+
+def training_sample(rng: np.random.Generator, scene: SceneConfig, crop: CropConfig, jitter_mm=(8.0, 22.0)):
+    """``(Crop, joints (21, 3) mm rel. crop centre, grid (21, 2) output-grid (col, row))`` of one frame."""
+    sd = jitter_mm[1] if rng.random() < 0.4 else jitter_mm[0]
+    offset = np.clip(rng.normal(0.0, sd, 3), -3.0 * sd, 3.0 * sd)
+    frame = synth_frame(rng, scene, window_offset=offset, window_half_mm=crop.half_mm)
+    centre = frame.palm + offset
+    depth = frame.depth.astype(np.float32) * np.float32(frame.intrinsics.depth_unit_mm)
+    c = crop_hand(depth, frame.intrinsics, centre, crop)
+    grid = c.grid_from_pixels(frame.intrinsics.project(frame.joints), crop.out_size)
+    return c, (frame.joints - c.centre).astype(np.float32), grid.astype(np.float32), frame
+
+
+def collate(samples) -> dict[str, torch.Tensor]:
+    """Stack ``training_sample`` outputs into tensors."""
+    crops: list[Crop] = [s[0] for s in samples]
+    return {
+        "image": torch.from_numpy(np.stack([c.image for c in crops])[:, None]),
+        "points": torch.from_numpy(np.stack([c.points for c in crops])),
+        "valid": torch.from_numpy(np.stack([c.valid for c in crops])),
+        "joints": torch.from_numpy(np.stack([s[1] for s in samples])),
+        "grid": torch.from_numpy(np.stack([s[2] for s in samples])),
+    }
+
+
+def dense_targets(points, valid, joints, grid, r_mm: float = 80.0, radius_px: float = 4.0):
+    """Targets of a batch: hm2d ``(B, 21, s, s)``, hm3d ``(B, 21, s, s)``, vectors ``(B, 21, 3, s, s)``
+    and the vector mask ``(B, 21, s, s)``, from ``points (B, s, s, 3)`` mm, ``valid (B, s, s)``,
+    ``joints (B, 21, 3)`` mm and ``grid (B, 21, 2)`` output-grid coordinates."""
+    b, s = points.shape[:2]
+    diff = joints[:, :, None, None, :] - points[:, None]  # (B, 21, s, s, 3)
+    dist = diff.norm(dim=-1)
+    v = valid[:, None].float()
+    hm3 = (1.0 - dist / r_mm).clamp_min(0.0) * v
+    vec = (diff / dist.clamp_min(1e-3)[..., None]).permute(0, 1, 4, 2, 3)
+    mask = (dist < r_mm).float() * v
+    ax = torch.arange(s, dtype=points.dtype)
+    dx = ax[None, None, None, :] - grid[..., 0, None, None]
+    dy = ax[None, None, :, None] - grid[..., 1, None, None]
+    hm2 = (1.0 - torch.sqrt(dx * dx + dy * dy) / radius_px).clamp_min(0.0)
+    return hm2, hm3, vec, mask
+
+
+def dense_loss(outputs: list[torch.Tensor], batch: dict, r_mm: float, radius_px: float) -> torch.Tensor:
+    """L2 over all maps of every stack, summed over pixels, averaged over frames and joints."""
+    hm2_t, hm3_t, vec_t, mask = dense_targets(batch["points"], batch["valid"], batch["joints"], batch["grid"], r_mm, radius_px)
+    norm = hm2_t.shape[0] * N_JOINTS
+    total = 0.0
+    for out in outputs:
+        hm2, hm3, vec = split_maps(out)
+        total = total + (((hm2 - hm2_t) ** 2).sum() + ((hm3 - hm3_t) ** 2).sum()
+                         + (((vec - vec_t) ** 2).sum(2) * mask).sum()) / norm  # fmt: skip
+    return total
+
+
+def _lr_factor(progress: float, step: int, warmup: int) -> float:
+    warm = min(1.0, (step + 1) / max(1, warmup))
+    return warm * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def _save_atomic(obj, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def weights_payload(model: DenseRegressionNet, config: TrainConfig, training: dict, calibration: dict | None) -> dict:
+    """What a weights file holds (plain types and tensors: loads with ``weights_only=True``)."""
+    return {
+        "format": WEIGHTS_FORMAT,
+        "net": config.net.to_dict(),
+        "crop": asdict(config.crop),
+        "offset_radius_mm": config.offset_radius_mm,
+        "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
+        "calibration": calibration,
+        "training": training,
+    }
+
+
+def train(config: TrainConfig, workdir, weights_path, resume: bool = False, progress: bool = True,
+          calibrate_frames: int = 400, log=print) -> Path:  # fmt: skip
+    """Train (or resume) in ``workdir`` (checkpoints, log) and write the weights to ``weights_path``.
+
+    Resuming keeps the checkpoint's settings except ``steps`` and ``budget_minutes`` (taken from
+    ``config``, so a run can be extended); a finished run resumed only recalibrates and rewrites.
+    """
+    torch.set_num_threads(1)
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = workdir / "checkpoint.pt"
+    model = DenseRegressionNet(config.net)
+    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    step, elapsed, history = 0, 0.0, []
+    if resume:
+        if not ckpt_path.exists():
+            raise FileNotFoundError(f"{ckpt_path}: no checkpoint to resume from")
+        ckpt = torch.load(ckpt_path, weights_only=True)
+        saved = TrainConfig.from_dict(json.loads(ckpt["config"]))
+        # The run keeps its network, data and schedule; only its length may be extended.
+        config = TrainConfig.from_dict({**saved.to_dict(), "steps": config.steps, "budget_minutes": config.budget_minutes})
+        model = DenseRegressionNet(config.net)
+        model.load_state_dict(ckpt["model"])
+        opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        opt.load_state_dict(ckpt["optimizer"])
+        step, elapsed, history = int(ckpt["step"]), float(ckpt["elapsed_s"]), json.loads(ckpt["history"])
+        log(f"resumed at step {step} ({elapsed / 60:.1f} min trained)")
+    log(f"network: {count_parameters(model)} parameters, {config.net}")
+    scene = SceneConfig()
+    budget_s = config.budget_minutes * 60.0
+
+    def save():
+        _save_atomic({"config": json.dumps(config.to_dict()), "model": model.state_dict(), "optimizer": opt.state_dict(),
+                      "step": step, "elapsed_s": elapsed, "history": json.dumps(history)}, ckpt_path)  # fmt: skip
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.steps, initial=step, desc="train-depth", unit="step", mininterval=5.0)
+    model.train()
+    last_ckpt = time.perf_counter()
+    t_start = time.perf_counter() - elapsed
+    losses = []
+    while step < config.steps and elapsed < budget_s:
+        progress_frac = max(step / config.steps, elapsed / budget_s)
+        for g in opt.param_groups:
+            g["lr"] = config.lr * _lr_factor(progress_frac, step, config.warmup_steps)
+        base = step * config.batch
+        samples = [training_sample(frame_rng(config.seed, base + k), scene, config.crop, config.jitter_mm)
+                   for k in range(config.batch)]  # fmt: skip
+        batch = collate(samples)
+        loss = dense_loss(model(batch["image"]), batch, config.offset_radius_mm, config.heatmap_radius_px)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        elapsed = time.perf_counter() - t_start
+        losses.append(float(loss.detach()))
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{np.mean(losses[-50:]):.3f}", min=f"{elapsed / 60:.1f}")
+        if step % 100 == 0:
+            history.append({"step": step, "minutes": elapsed / 60.0, "loss": float(np.mean(losses[-100:]))})
+            log(f"step {step}  {elapsed / 60:.1f} min  loss {history[-1]['loss']:.4f}  lr {opt.param_groups[0]['lr']:.2e}")
+        if time.perf_counter() - last_ckpt > config.checkpoint_minutes * 60.0:
+            save()
+            last_ckpt = time.perf_counter()
+    if bar is not None:
+        bar.close()
+    save()
+    training = {"steps": step, "frames": step * config.batch, "minutes": elapsed / 60.0,
+                "final_loss": history[-1]["loss"] if history else None, "config": json.dumps(config.to_dict())}  # fmt: skip
+    weights_path = Path(weights_path)
+    _save_atomic(weights_payload(model, config, training, None), weights_path)
+    log(f"trained {step} steps ({step * config.batch} frames) in {elapsed / 60:.1f} min -> {weights_path}")
+    if calibrate_frames > 0:
+        from .estimator import DepthPoseEstimator, calibrate_confidence
+
+        est = DepthPoseEstimator.load(weights_path)
+        calibration, report = calibrate_confidence(est, calibrate_frames, progress=progress)
+        _save_atomic(weights_payload(model, config, training, calibration), weights_path)
+        log(f"confidence calibrated on {calibrate_frames} frames: {report}")
+    return weights_path

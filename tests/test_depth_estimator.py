@@ -1,0 +1,258 @@
+"""The depth hand-pose estimator: localisation, voting, the shipped model, bad frames, the CLI, real frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from handfusion import conventions as cv  # noqa: E402
+from handfusion.sensors.depth.crop import CropConfig, crop_hand, locate_hand, palm_centre_from_joints  # noqa: E402
+from handfusion.sensors.depth.estimator import DEFAULT_WEIGHTS, DepthPoseEstimator  # noqa: E402
+from handfusion.sensors.depth.synth import N_TEST_USERS, SceneConfig, frame_rng, synth_frame  # noqa: E402
+from handfusion.sensors.depth.voting import mean_shift, mean_shift_loops, pixel_votes  # noqa: E402
+from handfusion.sim.depth import CameraIntrinsics, Occluder, capture, render  # noqa: E402
+
+from conftest import shared_data  # noqa: E402
+
+#: The shipped model's MPJPE on 500 held-out test frames (eval-depth) is 17.1 mm (median 13.3 mm)
+#: over the frames it finds a hand in; the bound on a handful of frames leaves room for their spread.
+MPJPE_BOUND_MM = 30.0
+
+
+@pytest.fixture(scope="module")
+def estimator():
+    torch.set_num_threads(1)
+    if not DEFAULT_WEIGHTS.exists():
+        pytest.fail(f"the shipped weights {DEFAULT_WEIGHTS} are missing")
+    return DepthPoseEstimator.default()
+
+
+@pytest.fixture(scope="module")
+def test_frames():
+    return [synth_frame(frame_rng(2024, i), SceneConfig.test()) for i in range(8)]
+
+
+def test_palm_centre_from_joints_matches_eq4():
+    from handfusion.hand.kinematics import forward_kinematics
+    from handfusion.hand.mapping import palm_centre
+    from handfusion.sim.motion import random_motion
+    from handfusion.sim.users import User
+
+    model = User.from_index(3).hand_model()
+    kin = forward_kinematics(random_motion(20, np.random.default_rng(1)), model)
+    eq4 = palm_centre(kin.centres, kin.rotations[:, cv.HAND], kin.translations[:, cv.HAND], model)
+    assert np.linalg.norm(palm_centre_from_joints(kin.joints) - eq4, axis=-1).max() < 6.0
+
+
+def test_localisation_and_crop_find_the_hand(test_frames):
+    for fr in test_frames[:4]:
+        assert fr.user < N_TEST_USERS
+        depth_mm = fr.depth.astype(np.float32) * np.float32(fr.intrinsics.depth_unit_mm)
+        blob = locate_hand(depth_mm, fr.intrinsics)
+        assert blob is not None
+        assert np.linalg.norm(blob.centre - fr.palm) < 80.0
+        crop = crop_hand(depth_mm, fr.intrinsics, blob.centre)
+        assert crop.image.shape == (128, 128) and crop.points.shape == (32, 32, 3)
+        assert crop.image.min() >= -1.0 and crop.image.max() <= 1.0
+        assert crop.valid.sum() > 30
+        # The hand's pixels lie within the cube about the centre.
+        assert np.abs(crop.points[crop.valid]).max() <= 2.0 * CropConfig().half_mm
+        # The joints project into the crop near where the grid says.
+        grid = crop.grid_from_pixels(fr.intrinsics.project(fr.palm), 32)
+        assert np.all(np.abs(grid - 15.5) < 16.0)
+
+
+def test_localisation_finds_nothing_in_empty_or_wall_frames():
+    intr = CameraIntrinsics.sr300_like()
+    assert locate_hand(np.zeros(intr.shape, np.float32), intr) is None
+    from handfusion.sim.users import User
+
+    model = User.from_index(1).hand_model()
+    behind = np.zeros((len(model.centre_names), 3))
+    behind[:, 2] = -500.0
+    wall = render(behind, model, intr, [Occluder.plane([0, 0, 600.0], [0.1, 0.0, -1.0])]).depth_mm
+    assert locate_hand(wall, intr) is None
+
+
+def test_mean_shift_recovers_a_known_point_exactly():
+    rng = np.random.default_rng(0)
+    target = np.array([12.5, -40.0, 510.0])
+    offsets = rng.normal(0.0, 6.0, (50, 3))
+    cluster = np.concatenate([target + offsets, target - offsets])  # symmetric about the target
+    outliers = rng.uniform(-1.0, 1.0, (40, 3)) * 100.0 + target + [300.0, 0.0, 0.0]  # > bandwidth away
+    votes = np.concatenate([cluster, outliers])[None].repeat(2, axis=0).astype(np.float32)
+    # The heaviest votes start the search (as near a joint, where the 3D heat map peaks).
+    w = np.concatenate([np.full(100, 1.0), rng.uniform(0.0, 0.9, 40)])[None].repeat(2, axis=0).astype(np.float32)
+    w[1, 100:] = 0.0
+    res = mean_shift(votes, w, max_votes=None)
+    np.testing.assert_allclose(res.joints, [target, target], atol=1e-3)
+    np.testing.assert_allclose(mean_shift_loops(votes, w), res.joints, atol=1e-3)
+    assert res.support[1] == pytest.approx(1.0)
+
+
+def test_voting_with_ideal_maps_recovers_the_joints(test_frames):
+    from handfusion.sensors.depth.training import collate, dense_targets, training_sample
+
+    sample = training_sample(frame_rng(5, 0), SceneConfig.test(), CropConfig())
+    batch = collate([sample])
+    hm2, hm3, vec, _ = dense_targets(batch["points"], batch["valid"], batch["joints"], batch["grid"])
+    votes, w = pixel_votes(hm2[0].numpy(), hm3[0].numpy(), vec[0].numpy(), sample[0].points, sample[0].valid)
+    res = mean_shift(votes, w)
+    reachable = w.max(1) > 0
+    assert reachable.sum() >= 15
+    np.testing.assert_allclose(res.joints[reachable], sample[1][reachable], atol=1e-2)
+
+
+def test_shipped_model_accuracy_on_unseen_users(estimator, test_frames):
+    errors, found = [], 0
+    for fr in test_frames:
+        pose = estimator.estimate(fr.depth, fr.intrinsics)
+        assert pose.joints.shape == (21, 3) and pose.confidence.shape == (21,)
+        assert np.all((pose.confidence >= 0) & (pose.confidence <= 1))
+        assert set(pose.timings) >= {"crop", "network", "voting", "total"}
+        if pose.hand_found:
+            found += 1
+            errors.append(np.linalg.norm(pose.joints - fr.joints, axis=1))
+    assert found >= len(test_frames) - 1
+    assert np.mean(errors) < MPJPE_BOUND_MM
+    # Tracking: the previous pose as prior keeps the hand.
+    fr = test_frames[0]
+    first = estimator.estimate(fr.depth, fr.intrinsics)
+    again = estimator.estimate(fr.depth, fr.intrinsics, previous=first)
+    assert again.hand_found
+    assert np.linalg.norm(again.joints - fr.joints, axis=1).mean() < MPJPE_BOUND_MM
+
+
+def _bad_frames(intr):
+    h, w = intr.shape
+    nan = np.full((h, w), np.nan)
+    partial_nan = np.full((h, w), np.nan)
+    partial_nan[:5] = 4000.0
+    return {
+        "zeros": np.zeros((h, w), np.uint16),
+        "nan": nan,
+        "inf": np.full((h, w), np.inf),
+        "saturated": np.full((h, w), 65535, np.uint16),
+        "partial nan": partial_nan,
+        "wrong shape": np.zeros((h + 1, w), np.uint16),
+        "3d": np.zeros((2, h, w), np.uint16),
+        "empty": np.zeros((0, 0), np.uint16),
+        "bool": np.ones((h, w), bool),
+        "complex": np.ones((h, w), complex),
+        "object": np.full((h, w), None, dtype=object),
+        "string": "not a frame",
+        "none": None,
+        "negative": np.full((h, w), -500.0),
+    }
+
+
+def test_bad_frames_give_no_hand_and_no_exception(estimator):
+    intr = CameraIntrinsics.sr300_like()
+    for name, frame in _bad_frames(intr).items():
+        pose = estimator.estimate(frame, intr)
+        assert not pose.hand_found, name
+        assert np.all(pose.confidence == 0), name
+        assert pose.joints.shape == (21, 3), name
+    assert not estimator.estimate(np.zeros(intr.shape), "not intrinsics").hand_found
+    assert not estimator.estimate(np.zeros(intr.shape), intr, depth_unit_mm=-1.0).hand_found
+    # Clutter without a hand in view, and a batch with a bad frame inside.
+    rng = np.random.default_rng(3)
+    from handfusion.sim.users import User
+
+    model = User.from_index(1).hand_model()
+    behind = np.zeros((len(model.centre_names), 3))
+    behind[:, 2] = -500.0
+    wall = capture(render(behind, model, intr, [Occluder.plane([0, 0, 700.0], [0.0, 0.2, -1.0])]).depth_mm, intr, rng)
+    assert not estimator.estimate(wall, intr).hand_found
+    seq = estimator.estimate_batch(np.stack([wall, np.zeros(intr.shape, np.uint16)]), intr)
+    assert seq.joints.shape == (2, 21, 3) and not seq.hand_found.any()
+
+
+def _write_png(path, counts):
+    from PIL import Image
+
+    Image.fromarray(np.asarray(counts, np.uint16)).save(path)
+
+
+def test_cli_estimate_depth_writes_npz(tmp_path, test_frames, capsys):
+    from handfusion.sensors.depth.cli import main
+
+    intr = test_frames[0].intrinsics
+    paths = []
+    for i, fr in enumerate(test_frames[:2]):
+        paths.append(tmp_path / f"f{i}.png")
+        _write_png(paths[-1], fr.depth)
+    out = tmp_path / "out.npz"
+    icli = f"{intr.fx},{intr.fy},{intr.cx},{intr.cy}"
+    rc = main(["estimate-depth", *map(str, paths), "-o", str(out), "--intrinsics", icli,
+               "--depth-unit", str(intr.depth_unit_mm), "--overlay", str(tmp_path / "ov")])  # fmt: skip
+    assert rc == 0
+    data = np.load(out)
+    assert set(data.files) >= {"joints", "confidence", "hand_found", "frames"}
+    assert data["joints"].shape == (2, 21, 3) and data["confidence"].shape == (2, 21) and data["hand_found"].shape == (2,)
+    assert list(data["frames"]) == [str(p) for p in paths]
+    assert data["hand_found"].all()
+    assert np.linalg.norm(data["joints"][0] - test_frames[0].joints, axis=1).mean() < MPJPE_BOUND_MM
+    assert len(list((tmp_path / "ov").glob("*.png"))) == 2
+
+    bad = tmp_path / "broken.png"
+    bad.write_text("not a png")
+    capsys.readouterr()
+    assert main(["estimate-depth", str(paths[0]), str(bad), "-o", str(tmp_path / "x.npz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "broken.png" in err[0]
+    assert not (tmp_path / "x.npz").exists()
+    from PIL import Image
+
+    Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / "rgb.png")
+    assert main(["estimate-depth", str(tmp_path / "rgb.png"), "-o", str(tmp_path / "y.npz")]) == 2
+    assert "rgb.png" in capsys.readouterr().err
+    assert main(["estimate-depth", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "z.npz")]) == 2
+    assert "missing.mcap" in capsys.readouterr().err
+
+
+def test_cli_estimate_depth_on_a_recording(tmp_path):
+    from handfusion.sensors.depth.cli import main
+    from handfusion.sim.scenarios import Scenario
+    from handfusion.sim.session import SessionConfig, simulate_session
+
+    path = tmp_path / "s.mcap"
+    simulate_session(SessionConfig(duration_s=0.4, scenario=Scenario.from_name("visible", 0.4), seed=2, user=4), path)
+    out = tmp_path / "s.npz"
+    assert main(["estimate-depth", str(path), "-o", str(out)]) == 0
+    data = np.load(out)
+    n = len(data["frames"])
+    assert n == 12 and data["joints"].shape == (n, 21, 3) and data["confidence"].shape == (n, 21)
+    from handfusion.io.recording import read_recording
+
+    truth = read_recording(path)["truth/depth"]["joints"]
+    found = data["hand_found"]
+    assert found.mean() >= 0.75
+    assert np.linalg.norm(data["joints"][found] - truth[found], axis=-1).mean() < MPJPE_BOUND_MM
+
+
+def test_real_sr305_frames(estimator):
+    from handfusion.sensors.depth.files import SR305_INTRINSICS, read_depth_png
+
+    root = shared_data("sr305_depth")
+    pngs = sorted(root.glob("*/*.png"))
+    if not pngs:
+        pytest.skip(f"no PNGs under {root}")
+    gaps, found = [], 0
+    for path in pngs:  # every reference sequence shows one hand
+        counts = read_depth_png(path)
+        pose = estimator.estimate(counts, SR305_INTRINSICS, depth_unit_mm=0.125)
+        if not pose.hand_found:
+            continue
+        found += 1
+        uv = SR305_INTRINSICS.project(pose.joints)
+        assert np.all((uv >= 0) & (uv < [640, 480])), path
+        depth = counts.astype(float) * 0.125
+        u, v = np.rint(uv).astype(int).T
+        seen = depth[v, u]
+        ok = seen > 0
+        gaps.append(np.abs(pose.joints[ok, 2] - seen[ok]))
+    assert found >= 0.9 * len(pngs)
+    assert np.median(np.concatenate(gaps)) < 30.0
