@@ -195,9 +195,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_cmd_info)
 
     from .sensors.depth.cli import add_commands as add_depth_commands
+    from .sensors.glove.cli import add_commands as add_glove_commands
     from .sensors.imu.cli import add_commands as add_imu_commands
 
     add_depth_commands(sub)
+    add_glove_commands(sub)
     add_imu_commands(sub)
 
     for name, run, text in (

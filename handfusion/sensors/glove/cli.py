@@ -1,0 +1,118 @@
+"""Command-line subcommands of the glove estimator: ``train-glove`` and ``glove-calibration-eval``.
+
+``handfusion.cli`` registers them with :func:`add_commands`.  Errors in what the user gave end in
+a one-line message and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+EXIT_INPUT_ERROR = 2
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not 0 < value < 1e6:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def ridge_path_for(path) -> Path:
+    """Where ``train-glove -o PATH`` writes the ridge baseline: ``<stem>_ridge.npz`` beside ``PATH``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}_ridge.npz")
+
+
+def _cmd_train_glove(args) -> int:
+    from dataclasses import replace
+
+    from .data import TRAIN_USERS
+    from .model import DEFAULT_MODEL_PATH, DEFAULT_RIDGE_PATH
+    from .train import LayoutConfig, train_default_models
+
+    first = TRAIN_USERS.start
+    users = range(first, first + args.users)
+    config = replace(LayoutConfig(), epochs=args.epochs)
+    out = Path(args.output) if args.output else DEFAULT_MODEL_PATH
+    ridge_out = ridge_path_for(out) if args.output else DEFAULT_RIDGE_PATH
+    print(f"training glove models on users {users.start}-{users.stop - 1}, {args.wears} wearings each, "
+          f"{args.minutes:g} min per wearing (seed {args.seed})")  # fmt: skip
+    try:
+        run = train_default_models(users, args.wears, args.minutes, args.seed, progress=not args.quiet, config=config)
+    except RuntimeError as exc:
+        print(f"handfusion train-glove: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+    run.layout.save(out)
+    run.ridge.save(ridge_out)
+    for model, path in ((run.layout, out), (run.ridge, ridge_out)):
+        print(f"  {model.kind:<7} model: {model.n_parameters:,} parameters, {path.stat().st_size / 1024:.0f} KiB -> {path}")
+    print(f"{run.n_frames:,} frames from {run.n_wears} wearings; trained in {run.seconds / 60:.1f} min")
+    return 0
+
+
+def _cmd_glove_eval(args) -> int:
+    from .data import TRAIN_USERS
+    from .evaluation import EvaluationConfig, evaluate_calibration
+    from .model import GloveModel, GloveModelError, RidgeGloveModel, load_glove_model
+
+    if args.users > TRAIN_USERS.start:
+        print(f"handfusion glove-calibration-eval: error: at most {TRAIN_USERS.start} users: users "
+              f"{TRAIN_USERS.start}-{TRAIN_USERS.stop - 1} trained the shipped models", file=sys.stderr)  # fmt: skip
+        return EXIT_INPUT_ERROR
+
+    try:
+        layout = load_glove_model(args.model, 44) if args.model else GloveModel.default()
+        ridge = load_glove_model(args.ridge, 44) if args.ridge else RidgeGloveModel.default()
+    except GloveModelError as exc:
+        print(f"handfusion glove-calibration-eval: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+    config = EvaluationConfig(users=tuple(range(args.users)), wears_per_user=args.wears, seed=args.seed)
+    result = evaluate_calibration({"ridge": ridge, "layout": layout}, config, progress=not args.quiet)
+    print(result.format())
+    return 0
+
+
+def add_commands(subparsers) -> None:
+    """Register ``train-glove`` and ``glove-calibration-eval`` on an argparse ``subparsers``."""
+    p = subparsers.add_parser("train-glove", help="train the glove models on simulated users (needs torch)")
+    p.add_argument("-o", "--output", help="layout model to write (.npz; default: the model shipped in the package); "
+                                          "the ridge baseline goes beside it as <name>_ridge.npz")  # fmt: skip
+    p.add_argument("--users", type=_positive_int, default=100, help="training users, from user 100 on (default 100)")
+    p.add_argument("--wears", type=_positive_int, default=4, help="fresh wearings per user (default 4)")
+    p.add_argument("--minutes", type=_positive_float, default=3.0, help="minutes per wearing (default 3)")
+    p.add_argument("--epochs", type=_positive_int, default=10, help="training epochs of the layout network (default 10)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(run=_cmd_train_glove)
+
+    p = subparsers.add_parser("glove-calibration-eval",
+                              help="glove-only error after self-calibration on unseen simulated users")  # fmt: skip
+    p.add_argument("--users", type=_positive_int, default=6, help="unseen users 0..N-1 (default 6)")
+    p.add_argument("--wears", type=_positive_int, default=1, help="fresh wearings per user (default 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--model", help="layout model file (default: the shipped one)")
+    p.add_argument("--ridge", help="ridge model file (default: the shipped one)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_cmd_glove_eval)
+
+
+def main(argv=None) -> int:
+    """Run the glove subcommands on their own (``python -m handfusion.sensors.glove.cli``)."""
+    parser = argparse.ArgumentParser(prog="handfusion-glove", description="The glove estimator's commands.")
+    add_commands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return args.run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,52 @@
+import json
+
+import numpy as np
+import pytest
+
+from handfusion.cli import main
+from handfusion.eval.glove_benchmark import channel_scores, evaluate_hand
+from handfusion.io.smarttextile import load_dataset
+
+from conftest import shared_data
+
+
+def test_channel_scores_against_hand_computed_values():
+    truth = np.array([[0.0, 1.0], [1.0, 3.0], [2.0, 5.0]])
+    pred = truth + [[0.1, 0.0], [-0.1, 0.0], [0.1, 0.0]]
+    s = channel_scores(pred, truth)
+    assert s["rmse_per_channel"] == pytest.approx([0.1, 0.0])
+    assert s["r2_per_channel"] == pytest.approx([1 - 0.03 / 2.0, 1.0])
+    assert s["rmse"] == pytest.approx(np.sqrt(0.03 / 6))
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return load_dataset(shared_data("smarttextileglove"))
+
+
+@pytest.mark.parametrize("subject,hand", [("subject1", "right"), ("subject2", "left")])
+def test_calibration_beats_the_cross_subject_model_on_real_gloves(dataset, subject, hand):
+    result = evaluate_hand(dataset, subject, hand, calibration_s=20.0)
+    s = result.scores
+    assert 300 < result.calibration_frames < 450  # ~18 Hz for 20 s
+    assert s["calibrated"]["rmse"] < 0.8 * s["uncalibrated"]["rmse"]
+    assert s["calibrated"]["r2"] > s["uncalibrated"]["r2"]
+    assert s["oracle"]["rmse"] <= s["calibrated"]["rmse"]  # the within-subject model bounds it
+
+
+def test_cli_rejects_a_missing_folder(tmp_path, capsys):
+    assert main(["glove-benchmark", str(tmp_path / "none")]) == 2
+    assert "no such directory" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_writes_the_json_layout(tmp_path, capsys):
+    out = tmp_path / "glove.json"
+    assert main(["glove-benchmark", str(shared_data("smarttextileglove")), "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    for subject in ("subject1", "subject2", "subject3"):
+        for hand in ("right", "left"):
+            entry = data["subjects"][subject][hand]
+            for method in ("uncalibrated", "calibrated", "oracle"):
+                assert set(entry[method]) >= {"rmse", "r2"}
+            assert entry["calibrated"]["rmse"] < entry["uncalibrated"]["rmse"]
