@@ -10,40 +10,14 @@ import sys
 import time
 from pathlib import Path
 
+from .arguments import (
+    EXIT_INPUT_ERROR,
+    non_negative_int,
+    positive_float,
+    positive_int,
+    resolution,
+)
 from .io.joint_files import InputError
-
-EXIT_INPUT_ERROR = 2
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text}")
-    return value
-
-
-def _resolution(text: str) -> tuple[int, int]:
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 640x480, got {text!r}") from None
-    if not (16 <= width <= 4096 and 16 <= height <= 4096):
-        raise argparse.ArgumentTypeError(f"resolution {text} is out of range")
-    return width, height
-
-
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not 0 < value < 1e6:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
 
 
 def _cmd_angles(args) -> int:
@@ -81,10 +55,9 @@ def _cmd_table1(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
+    from .sim.depth import CameraIntrinsics
     from .sim.scenarios import DEFAULT_SCENARIO, Scenario
     from .sim.session import SessionConfig, simulate_session
-
-    from .sim.depth import CameraIntrinsics
 
     scenario = Scenario.from_argument(args.scenario or DEFAULT_SCENARIO, args.duration)
     width, height = args.resolution
@@ -249,18 +222,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="simulate a session of glove, IMUs and depth camera with ground truth")
     p.add_argument("-o", "--output", required=True, help="recording to write (.mcap)")
-    p.add_argument("--duration", type=_positive_float, default=60.0, help="seconds (default 60; a scenario file sets its own)")
+    p.add_argument("--duration", type=positive_float, default=60.0, help="seconds (default 60; a scenario file sets its own)")
     p.add_argument("--scenario", help="visible, partly_occluded, fully_occluded, out_of_view, holding_object, mixed (default) or a JSON file")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--user", type=_non_negative_int, default=0, help="simulated user (hand and arm shape), default 0")
+    p.add_argument("--user", type=non_negative_int, default=0, help="simulated user (hand and arm shape), default 0")
     p.add_argument("--side", choices=("right", "left"), default="right")
-    p.add_argument("--resolution", type=_resolution, default=(320, 240), help="depth image WxH (default 320x240; same field of view)")
+    p.add_argument("--resolution", type=resolution, default=(320, 240), help="depth image WxH (default 320x240; same field of view)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_simulate)
 
     p = sub.add_parser("glove-benchmark", help="self-calibration on real smart-textile glove recordings")
     p.add_argument("data_dir", help="folder of subjectK/randomN_{l,r}.csv recordings")
-    p.add_argument("--calibration-seconds", type=_positive_float, default=20.0)
+    p.add_argument("--calibration-seconds", type=positive_float, default=20.0)
     p.add_argument("--json", help="write the results as JSON here")
     p.set_defaults(run=_cmd_glove_benchmark)
 
@@ -281,11 +254,11 @@ def build_parser() -> argparse.ArgumentParser:
         ("demo", _cmd_demo, "run the main demonstration on the embedded default"),
     ):
         p = sub.add_parser(name, help=text)
-        p.add_argument("--sequences", type=_positive_int, default=8, help="number of seeded sequences (default 8)")
-        p.add_argument("--frames", type=_positive_int, default=900, help="frames per sequence at 30 Hz (default 900)")
+        p.add_argument("--sequences", type=positive_int, default=8, help="number of seeded sequences (default 8)")
+        p.add_argument("--frames", type=positive_int, default=900, help="frames per sequence at 30 Hz (default 900)")
         p.add_argument("--seed", type=int, default=0)
         if name == "demo":
-            p.add_argument("--duration", type=_positive_float, default=60.0, help="simulated session, s (default 60)")
+            p.add_argument("--duration", type=positive_float, default=60.0, help="simulated session, s (default 60)")
             p.add_argument("-o", "--output", default="out", help="folder for the demo's files (default ./out)")
         p.set_defaults(run=run)
     return parser

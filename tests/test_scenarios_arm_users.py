@@ -5,7 +5,7 @@ import pytest
 
 from handfusion import conventions as cv
 from handfusion.hand.kinematics import forward_kinematics
-from handfusion.sim.arm import ArmChain, hand_dofs
+from handfusion.sim.arm import hand_dofs
 from handfusion.sim.scenarios import PERIOD_KINDS, Scenario, ScenarioError
 from handfusion.sim.users import User
 

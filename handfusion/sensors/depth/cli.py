@@ -10,24 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-EXIT_INPUT_ERROR = 2
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
-    if not 0 < value < 1e9:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
+from ...arguments import EXIT_INPUT_ERROR, positive_float, positive_int
 
 
 def _intrinsics(text: str) -> tuple[float, float, float, float]:
@@ -79,10 +62,10 @@ def add_commands(subparsers) -> None:
     p.add_argument("-o", "--output", help="weights file to write (default: the package's shipped model)")
     p.add_argument("--workdir", default="depth_training", help="folder for checkpoints and the log (default ./depth_training)")
     p.add_argument("--resume", action="store_true", help="continue from WORKDIR/checkpoint.pt")
-    p.add_argument("--minutes", type=_positive_float, default=120.0, help="wall-clock training budget (default 120)")
-    p.add_argument("--steps", type=_positive_int, default=200000, help="at most this many steps (default 200000)")
-    p.add_argument("--batch", type=_positive_int, default=32)
-    p.add_argument("--lr", type=_positive_float, default=2e-3)
+    p.add_argument("--minutes", type=positive_float, default=120.0, help="wall-clock training budget (default 120)")
+    p.add_argument("--steps", type=positive_int, default=200000, help="at most this many steps (default 200000)")
+    p.add_argument("--batch", type=positive_int, default=32)
+    p.add_argument("--lr", type=positive_float, default=2e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--calibrate-frames", type=int, default=400, help="frames to calibrate the confidence on (default 400)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -92,14 +75,14 @@ def add_commands(subparsers) -> None:
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="a recording (.mcap) or 16-bit depth PNGs")
     p.add_argument("-o", "--output", required=True, help="output .npz: joints, confidence, hand_found, frames")
     p.add_argument("--intrinsics", type=_intrinsics, help="fx,fy,cx,cy of the PNGs (default: SR305, 476.007 px)")
-    p.add_argument("--depth-unit", type=_positive_float, help="mm per depth count of the PNGs (default 0.125)")
+    p.add_argument("--depth-unit", type=positive_float, help="mm per depth count of the PNGs (default 0.125)")
     p.add_argument("--overlay", help="folder for one PNG per frame with the skeleton drawn on the depth")
     p.add_argument("--weights", help="weights file (default: the shipped model)")
     p.add_argument("--no-tracking", action="store_true", help="localise every frame afresh (no previous-pose prior)")
     p.set_defaults(run=_cmd_estimate)
 
     p = subparsers.add_parser("eval-depth", help="accuracy and confidence on held-out simulated users")
-    p.add_argument("--frames", type=_positive_int, default=500, help="test frames (default 500)")
+    p.add_argument("--frames", type=positive_int, default=500, help="test frames (default 500)")
     p.add_argument("--seed", type=int, default=12345)
     p.add_argument("--weights", help="weights file (default: the shipped model)")
     p.set_defaults(run=_cmd_eval)

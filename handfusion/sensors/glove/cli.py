@@ -10,21 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-EXIT_INPUT_ERROR = 2
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not 0 < value < 1e6:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
+from ...arguments import EXIT_INPUT_ERROR, positive_float, positive_int
 
 
 def ridge_path_for(path) -> Path:
@@ -87,18 +73,18 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser("train-glove", help="train the glove models on simulated users (needs torch)")
     p.add_argument("-o", "--output", help="layout model to write (.npz; default: the model shipped in the package); "
                                           "the ridge baseline goes beside it as <name>_ridge.npz")  # fmt: skip
-    p.add_argument("--users", type=_positive_int, default=100, help="training users, from user 100 on (default 100)")
-    p.add_argument("--wears", type=_positive_int, default=4, help="fresh wearings per user (default 4)")
-    p.add_argument("--minutes", type=_positive_float, default=3.0, help="minutes per wearing (default 3)")
-    p.add_argument("--epochs", type=_positive_int, default=10, help="training epochs of the layout network (default 10)")
+    p.add_argument("--users", type=positive_int, default=100, help="training users, from user 100 on (default 100)")
+    p.add_argument("--wears", type=positive_int, default=4, help="fresh wearings per user (default 4)")
+    p.add_argument("--minutes", type=positive_float, default=3.0, help="minutes per wearing (default 3)")
+    p.add_argument("--epochs", type=positive_int, default=10, help="training epochs of the layout network (default 10)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(run=_cmd_train_glove)
 
     p = subparsers.add_parser("glove-calibration-eval",
                               help="glove-only error after self-calibration on unseen simulated users")  # fmt: skip
-    p.add_argument("--users", type=_positive_int, default=6, help="unseen users 0..N-1 (default 6)")
-    p.add_argument("--wears", type=_positive_int, default=1, help="fresh wearings per user (default 1)")
+    p.add_argument("--users", type=positive_int, default=6, help="unseen users 0..N-1 (default 6)")
+    p.add_argument("--wears", type=positive_int, default=1, help="fresh wearings per user (default 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--model", help="layout model file (default: the shipped one)")
     p.add_argument("--ridge", help="ridge model file (default: the shipped one)")

@@ -9,7 +9,7 @@ import json
 import sys
 from pathlib import Path
 
-EXIT_INPUT_ERROR = 2  # as handfusion.cli: a one-line message for wrong input
+from ...arguments import EXIT_INPUT_ERROR
 
 
 def _cmd_imu_eval(args) -> int:
