@@ -51,8 +51,8 @@ def _palm_axes(wrist, radial, middle, ulnar) -> tuple:
 _PALM_POINTS = [cv.WRIST, cv.HD_INDEX["index_mcp"], cv.HD_INDEX["middle_mcp"], cv.HD_INDEX["pinky_mcp"]]
 
 
-def _hand_frame_soa(components: np.ndarray, model: HandModel) -> tuple[np.ndarray, np.ndarray]:
-    """Hand frame from component-major joints ``(3, 21, n)``: rotation ``(3, 3, n)``, origin ``(3, n)``."""
+def hand_frame_from_components(components: np.ndarray, model: HandModel) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`hand_frame_from_joints` on component-major joints ``(3, 21, n)``: rotation ``(3, 3, n)``, origin ``(3, n)`` mm."""
     rest_rot, rest_pos = model.rest_frames
     rest = model.rest_joints
     rest_axes = np.array(_palm_axes(*(rest[i] for i in _PALM_POINTS))).T  # columns X, Y, Z
@@ -75,7 +75,7 @@ def hand_frame_from_joints(joints, model: HandModel | None = None) -> tuple[np.n
     """
     model = default_hand() if model is None else model
     joints = np.asarray(joints, float)
-    rot, origin = _hand_frame_soa(np.moveaxis(joints, (-1, -2), (0, 1)), model)
+    rot, origin = hand_frame_from_components(np.moveaxis(joints, (-1, -2), (0, 1)), model)
     return np.moveaxis(rot, (0, 1), (-2, -1)), np.moveaxis(origin, 0, -1)
 
 
@@ -177,7 +177,7 @@ def _digit_angles(local: np.ndarray, model: HandModel, method: str) -> tuple[np.
 def _angles_block(joints: np.ndarray, method: str, model: HandModel, out: np.ndarray) -> None:
     """Fill ``out (n, N_DOF)`` with the DOFs of ``joints (n, 21, 3)``."""
     components = np.ascontiguousarray(joints.transpose(2, 1, 0))
-    hand_rot, hand_pos = _hand_frame_soa(components, model)
+    hand_rot, hand_pos = hand_frame_from_components(components, model)
     flexion, abduction = _digit_angles(_rest_frame_bones(components, hand_rot, model), model, method)
     out[:, cv.GLOBAL_TRANSLATION] = hand_pos.T
     root = np.einsum("ijn,kj->nik", hand_rot, model.rest_rotations[cv.HAND])  # hand frame @ rest^T

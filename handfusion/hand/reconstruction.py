@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import conventions as cv
-from .angles import BLOCK_FRAMES, _hand_frame_soa, angles_from_joints
+from .angles import BLOCK_FRAMES, hand_frame_from_components, angles_from_joints
 from .kinematics import check_dofs
 from .model import HandModel, default_hand
 
@@ -104,7 +104,7 @@ def _reconstruct_block(palm, raw, lengths, perpendicular, model: HandModel) -> n
     """``(n, 21, 3)`` joints from ``palm (n, 6, 3)``, raw angles ``(n, N_DOF)``, ``lengths (n, 5, 3)``."""
     n = palm.shape[0]
     lengths = lengths.transpose(1, 2, 0)
-    hand_rot, _ = _hand_frame_soa(_palm_components(palm), model)
+    hand_rot, _ = hand_frame_from_components(_palm_components(palm), model)
     flexion = raw[:, cv.FLEXION].transpose(1, 2, 0)  # (5, 3, n)
     bone, normal = _digit_planes(hand_rot, flexion[:, 0], raw[:, cv.ABDUCTION].T, model)
     perp = (0.0, 0.0, 0.0) if perpendicular is None else tuple(perpendicular[..., i].T for i in range(3))
@@ -139,7 +139,7 @@ def perpendicular_components(joints, model: HandModel | None = None) -> np.ndarr
     lead = joints.shape[:-2]
     flat = joints.reshape(-1, cv.N_HD_JOINTS, 3)
     raw = angles_from_joints(flat, "fixed", model) * model.dof_signs[: cv.N_DOF]
-    hand_rot, _ = _hand_frame_soa(np.ascontiguousarray(flat.transpose(2, 1, 0)), model)
+    hand_rot, _ = hand_frame_from_components(np.ascontiguousarray(flat.transpose(2, 1, 0)), model)
     _, normal = _digit_planes(hand_rot, raw[:, cv.FLEXION[:, 0]].T, raw[:, cv.ABDUCTION].T, model)
     normal = np.stack(normal, axis=-1).transpose(1, 0, 2)  # (n, 5, 3)
     bones = np.diff(flat[:, cv.FINGER_CHAINS], axis=-2)  # (n, 5, 3, 3)
