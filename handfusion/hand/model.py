@@ -14,13 +14,8 @@ from functools import cached_property
 import numpy as np
 
 from .. import conventions as cv
+from ..values import frozen_array
 from .rotations import rotation_y, rotation_z
-
-
-def _readonly(a, dtype=float) -> np.ndarray:
-    a = np.array(a, dtype=dtype)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,7 +60,7 @@ class HandModel:
             if np.shape(value) != shape:
                 raise ValueError(f"HandModel.{name} must have shape {shape}, got {np.shape(value)}")
             dtype = int if name == "centre_phalange" else float
-            object.__setattr__(self, name, _readonly(value, dtype))
+            object.__setattr__(self, name, frozen_array(value, dtype))
         object.__setattr__(self, "blocks", tuple(tuple(int(i) for i in b) for b in self.blocks))
         for b in self.blocks:
             if len(b) not in (2, 3) or not all(0 <= i < n for i in b):
@@ -94,24 +89,24 @@ class HandModel:
         """``(n, 3)`` mm: each centre in the local frame of the phalange it moves with."""
         rot, pos = self.rest_frames
         ph = self.centre_phalange
-        return _readonly(np.einsum("nji,nj->ni", rot[ph], self.rest_centres - pos[ph]))
+        return frozen_array(np.einsum("nji,nj->ni", rot[ph], self.rest_centres - pos[ph]))
 
     @cached_property
     def hd_centre_index(self) -> np.ndarray:
         """``(21,)`` index of the centre each H_D joint maps to (supplement §3)."""
         index = {name: i for i, name in enumerate(self.centre_names)}
-        return _readonly([index[cv.HD_TO_HG[j]] for j in cv.HD_JOINTS], int)
+        return frozen_array([index[cv.HD_TO_HG[j]] for j in cv.HD_JOINTS], int)
 
     @cached_property
     def rest_joints(self) -> np.ndarray:
         """``(21, 3)`` mm: H_D joints at the rest pose, hand frame."""
-        return _readonly(self.rest_centres[self.hd_centre_index])
+        return frozen_array(self.rest_centres[self.hd_centre_index])
 
     @cached_property
     def phalange_lengths(self) -> np.ndarray:
         """``(5, 3)`` mm: each digit's phalange lengths, base joint to tip."""
         j = self.rest_joints[cv.FINGER_CHAINS]
-        return _readonly(np.linalg.norm(np.diff(j, axis=1), axis=-1))
+        return frozen_array(np.linalg.norm(np.diff(j, axis=1), axis=-1))
 
     @cached_property
     def chain_directions(self) -> np.ndarray:
@@ -123,7 +118,7 @@ class HandModel:
         j = self.rest_joints[cv.FINGER_CHAINS]
         bone = np.diff(j, axis=1)
         local = np.einsum("fkji,fkj->fki", rot[cv.FINGER_PHALANGES], bone)
-        return _readonly(local / np.linalg.norm(local, axis=-1, keepdims=True))
+        return frozen_array(local / np.linalg.norm(local, axis=-1, keepdims=True))
 
 
     def with_shape(self, phalange_lengths, base_joints=None) -> "HandModel":

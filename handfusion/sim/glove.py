@@ -49,6 +49,7 @@ from scipy.signal import lfilter, lfilter_zi
 from .. import conventions as cv
 from ..hand.kinematics import check_dofs
 from ..hand.model import HandModel, default_hand
+from ..values import frozen_array
 
 #: Sensors of the reference glove.
 N_SENSORS = 44
@@ -78,12 +79,6 @@ def _joint_centre(dof_name: str) -> str:
 
 
 _JOINT_CENTRES: tuple[str, ...] = tuple(_joint_centre(n) for n in cv.ARTICULATION_NAMES)
-
-
-def _readonly(a, dtype=float) -> np.ndarray:
-    a = np.array(a, dtype=dtype)
-    a.setflags(write=False)
-    return a
 
 
 def _softplus(x, sharpness):
@@ -222,20 +217,20 @@ class SensorLayout:
     @cached_property
     def weights(self) -> np.ndarray:
         """``(S, 20)`` weights over the articulation DOFs."""
-        return _readonly([s.weight_vector for s in self.sensors])
+        return frozen_array([s.weight_vector for s in self.sensors])
 
     @cached_property
     def positions(self) -> np.ndarray:
         """``(S, 2)`` mm, sensor centres on the reference right hand."""
-        return _readonly([s.position_mm for s in self.sensors])
+        return frozen_array([s.position_mm for s in self.sensors])
 
     @cached_property
     def lengths(self) -> np.ndarray:
-        return _readonly([s.length_mm for s in self.sensors])
+        return frozen_array([s.length_mm for s in self.sensors])
 
     @cached_property
     def widths(self) -> np.ndarray:
-        return _readonly([s.width_mm for s in self.sensors])
+        return frozen_array([s.width_mm for s in self.sensors])
 
     @cached_property
     def level_offsets(self) -> np.ndarray:
@@ -245,7 +240,7 @@ class SensorLayout:
         """
         a = np.abs(self.weights)
         mean = (a * DOF_LEVEL).sum(1, keepdims=True) / a.sum(1, keepdims=True)
-        return _readonly(np.where(a > 0, DOF_LEVEL - mean, 0.0))
+        return frozen_array(np.where(a > 0, DOF_LEVEL - mean, 0.0))
 
     def to_dict(self) -> dict:
         """JSON-able description for recording metadata."""
@@ -484,7 +479,7 @@ class GloveWear:
             v = np.asarray(getattr(self, name), float)
             if v.ndim != 1 or v.shape != n or not np.all(np.isfinite(v)):
                 raise ValueError(f"GloveWear.{name} must be a finite (S,) array like gain {n}, got shape {v.shape}")
-            object.__setattr__(self, name, _readonly(v))
+            object.__setattr__(self, name, frozen_array(v))
         if not np.all(self.gain > 0):
             raise ValueError("GloveWear.gain must be positive")
         if not self.warmup_tau_s > 0:
@@ -594,7 +589,7 @@ class GloveSimulator:
     def rest_capacitance_pf(self) -> np.ndarray:
         """``(S,)`` pF: ``C0`` of each unstretched sensor."""
         area = self.layout.lengths * self.layout.widths
-        return _readonly(EPSILON_0_PF_PER_MM * self.response.permittivity * area / self.response.dielectric_mm)
+        return frozen_array(EPSILON_0_PF_PER_MM * self.response.permittivity * area / self.response.dielectric_mm)
 
     @cached_property
     def cross_talk_matrix(self) -> np.ndarray:
@@ -603,7 +598,7 @@ class GloveSimulator:
         d = np.linalg.norm(p[:, None] - p[None], axis=-1)
         near = (d <= self.cross_talk_radius_mm) & ~np.eye(len(p), dtype=bool)
         m = np.where(near, self.cross_talk * np.exp(-d / self.cross_talk_decay_mm), 0.0)
-        return _readonly(np.eye(len(p)) + m)
+        return frozen_array(np.eye(len(p)) + m)
 
     def user_fit(self, model: HandModel) -> tuple[float, float]:
         """``(coupling, prestrain)`` of the glove on ``model``'s hand."""

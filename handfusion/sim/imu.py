@@ -40,6 +40,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..hand.rotations import matrix_from_rotvec, rotvec_from_matrix
+from ..values import frozen_array
 from .motion import minimum_jerk
 
 #: Standard gravity, m/s^2.
@@ -54,12 +55,6 @@ EARTH_FIELD_CAMERA.setflags(write=False)
 SEGMENTS: tuple[str, ...] = ("hand", "forearm", "upper_arm")
 
 _DEG = math.pi / 180.0
-
-
-def _readonly(a) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.setflags(write=False)
-    return a
 
 
 def _apply(matrix, vectors) -> np.ndarray:
@@ -142,7 +137,7 @@ class ImuErrors:
             shape = (3, 3) if name.endswith(("matrix", "soft_iron")) else (3,)
             if v.shape != shape or not np.all(np.isfinite(v)):
                 raise ValueError(f"ImuErrors.{name} must be a finite {shape} array, got shape {v.shape}")
-            object.__setattr__(self, name, _readonly(v))
+            object.__setattr__(self, name, frozen_array(v))
 
     @classmethod
     def none(cls) -> "ImuErrors":

@@ -37,6 +37,7 @@ from typing import ClassVar, Mapping
 import numpy as np
 
 from ... import conventions as cv
+from ...values import frozen_array
 
 #: The predicted error (rad) at which confidence is ``exp(-1/2)`` (about 0.61).
 CONFIDENCE_SCALE_RAD = float(np.radians(6.0))
@@ -61,12 +62,6 @@ def confidence_from_sigma(sigma) -> np.ndarray:
     """Confidence in [0, 1] from the predicted error ``sigma`` (rad, 1 sd)."""
     s = np.asarray(sigma, float) / CONFIDENCE_SCALE_RAD
     return np.exp(-0.5 * s * s)
-
-
-def _readonly(a, dtype=float) -> np.ndarray:
-    a = np.array(a, dtype=dtype)
-    a.setflags(write=False)
-    return a
 
 
 # --------------------------------------------------------------------------- values
@@ -190,7 +185,7 @@ class GloveModel:
             value = getattr(self, f.name)
             if isinstance(value, np.ndarray) or isinstance(value, (list, tuple)):
                 dtype = np.float32 if f.name in self._float32 else (int if f.name in self._int_arrays() else float)
-                object.__setattr__(self, f.name, _readonly(value, dtype))
+                object.__setattr__(self, f.name, frozen_array(value, dtype))
         f_dim = self.head_weight.shape[0] if self.head_weight.ndim == 2 else -1
         for name, shape in (
             ("input_mean", (s,)), ("input_scale", (s,)), ("reading_limits", (s, 2)), ("head_weight", (f_dim, d)),
