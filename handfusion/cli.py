@@ -135,6 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("session")
     p.set_defaults(run=_cmd_info)
 
+    from .eval.cli import add_commands as add_eval_commands
     from .sensors.depth.cli import add_commands as add_depth_commands
     from .sensors.glove.cli import add_commands as add_glove_commands
     from .sensors.imu.cli import add_commands as add_imu_commands
@@ -142,6 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_depth_commands(sub)
     add_glove_commands(sub)
     add_imu_commands(sub)
+    add_eval_commands(sub)
 
     for name, run, text in (
         ("table1", _cmd_table1, "reproduce the supplement's Table 1 on seeded simulated sequences"),
@@ -152,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--frames", type=positive_int, default=900, help="frames per sequence at 30 Hz (default 900)")
         p.add_argument("--seed", type=int, default=0)
         if name == "demo":
-            p.add_argument("--duration", type=positive_float, default=60.0, help="simulated session, s (default 60)")
+            p.add_argument("--duration", type=positive_float, default=90.0, help="simulated session, s (default 90)")
             p.add_argument("-o", "--output", default="out", help="folder for the demo's files (default ./out)")
         p.set_defaults(run=run)
     return parser

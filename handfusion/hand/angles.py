@@ -75,8 +75,10 @@ def hand_frame_from_joints(joints, model: HandModel | None = None) -> tuple[np.n
     """
     model = default_hand() if model is None else model
     joints = np.asarray(joints, float)
-    rot, origin = hand_frame_from_components(np.moveaxis(joints, (-1, -2), (0, 1)), model)
-    return np.moveaxis(rot, (0, 1), (-2, -1)), np.moveaxis(origin, 0, -1)
+    lead = joints.shape[:-2]
+    flat = joints.reshape((-1,) + joints.shape[-2:])
+    rot, origin = hand_frame_from_components(np.moveaxis(flat, (-1, -2), (0, 1)), model)
+    return np.moveaxis(rot, (0, 1), (-2, -1)).reshape(lead + (3, 3)), np.moveaxis(origin, 0, -1).reshape(lead + (3,))
 
 
 def _rest_frame_bones(components: np.ndarray, hand_rot: np.ndarray, model: HandModel) -> np.ndarray:

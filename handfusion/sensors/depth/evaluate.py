@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ... import conventions as cv
+from ...eval.metrics import auroc, pck, pck_auc
 
 
 @dataclass(frozen=True)
@@ -28,30 +29,6 @@ class EvalResult:
     visibility: np.ndarray
     found: np.ndarray
     ms: np.ndarray
-
-
-def auroc(scores, positives) -> float:
-    """Area under the ROC curve of ``scores`` for telling ``positives`` (bool) from the rest (ties averaged)."""
-    from scipy.stats import rankdata
-
-    s = np.asarray(scores, float)
-    p = np.asarray(positives, bool)
-    n_pos, n_neg = int(p.sum()), int((~p).sum())
-    if n_pos == 0 or n_neg == 0:
-        return float("nan")
-    r = rankdata(s)
-    return float((r[p].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
-
-
-def pck(errors, threshold_mm: float) -> float:
-    return float(np.mean(np.asarray(errors) <= threshold_mm))
-
-
-def pck_auc(errors, max_mm: float = 50.0, steps: int = 51) -> float:
-    """Normalised area under the PCK curve over thresholds 0..``max_mm``."""
-    t = np.linspace(0.0, max_mm, steps)
-    curve = np.array([pck(errors, x) for x in t])
-    return float(np.trapezoid(curve, t) / max_mm)
 
 
 def run_eval(estimator, n_frames: int = 500, seed: int = 12345, progress: bool = False) -> EvalResult:

@@ -272,13 +272,54 @@ def _offset_from_rates(quats, t, gyro_deg, usable, min_samples: int = 500) -> np
     return (gyro_deg[1:] - rates)[pair].mean(axis=0)
 
 
+@dataclass(eq=False)
+class _PassState:
+    """imufusion's filter at the end of a pass and what its next update needs, to continue the pass
+    sample by sample (:mod:`.streaming`) exactly as :func:`_run_filter` would have gone on."""
+
+    ahrs: imufusion.Ahrs
+    bias: imufusion.Bias | None
+    last_time: float  # s, the last valid sample's
+    last_dt: float  # s, the last sample's period as the loop saw it (``period`` after a restart)
+    starting: bool  # imufusion still in its start-up
+
+
+def _filter_loop(ahrs, bias, rows, with_mag, special, restart, dt, gyro_deg, accel_g, mag_c, starting=True):
+    """imufusion's updates on the samples ``rows`` (a list of indices into ``gyro_deg``, ``accel_g``,
+    ``mag_c``): ``(len(rows), 4)`` quaternions wxyz, start-up and magnetometer-ignored flags, and whether
+    it is still starting up.  ``with_mag``, ``special``, ``restart``, ``dt``: per row (see :func:`_run_filter`).
+    """
+    update, update_no_mag, get_q = ahrs.update, ahrs.update_no_magnetometer, ahrs.get_quaternion
+    get_flags, get_states = ahrs.get_flags, ahrs.get_internal_states
+    correct = bias.update if bias is not None else (lambda g: g)
+    quats = np.empty((len(rows), 4))
+    startup = np.zeros(len(rows), bool)
+    ignored = np.zeros(len(rows), bool)
+    for i, (k, use_mag) in enumerate(zip(rows, with_mag)):  # one update per sample
+        if special[i]:
+            if restart[i]:
+                ahrs.restart()
+                starting = True
+            ahrs.set_sample_period(float(dt[i]))
+        if use_mag:
+            update(correct(gyro_deg[k]), accel_g[k], mag_c[k])
+            ignored[i] = get_states().magnetometer_ignored
+        else:
+            update_no_mag(correct(gyro_deg[k]), accel_g[k])
+        quats[i] = get_q()
+        if starting:
+            starting = startup[i] = get_flags().startup
+    return quats, startup, ignored, starting
+
+
 def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_mag, gyro_deg, accel_g, mag_c,
                 initial_offset_deg=None):  # fmt: skip
     """One pass of imufusion over the samples: quaternions ``(n, 4)`` wxyz, start-up and
-    magnetometer-ignored flags ``(n,)``, the restarts ``[(after_s, gap_s)]`` and the gyro offset (deg/s).
+    magnetometer-ignored flags ``(n,)``, the restarts ``[(after_s, gap_s)]``, the gyro offset (deg/s)
+    and the filter's :class:`_PassState` at the end.
 
-    Everything that can be is decided before the loop (gaps, period changes); inside it, one
-    imufusion update, its quaternion, and its flags while it is starting up.
+    Everything that can be is decided before the loop (gaps, period changes); inside it
+    (:func:`_filter_loop`), one imufusion update, its quaternion, and its flags while it is starting up.
     """
     n = len(t)
     ahrs = _ahrs(config, rate)
@@ -293,28 +334,8 @@ def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_ma
     # imufusion keeps the last period set: only the samples where it changes need a call.
     changed = np.abs(np.diff(dt, prepend=period)) > 1e-3 * period
     special = (restart | changed).tolist()
-
-    update, update_no_mag, get_q = ahrs.update, ahrs.update_no_magnetometer, ahrs.get_quaternion
-    get_flags, get_states = ahrs.get_flags, ahrs.get_internal_states
-    correct = bias.update if bias is not None else (lambda g: g)
-    quats = np.empty((len(idx), 4))
-    startup = np.zeros(len(idx), bool)
-    ignored = np.zeros(len(idx), bool)
-    starting = True
-    for i, (k, with_mag) in enumerate(zip(idx.tolist(), use_mag[idx].tolist())):  # one update per sample
-        if special[i]:
-            if restart[i]:
-                ahrs.restart()
-                starting = True
-            ahrs.set_sample_period(float(dt[i]))
-        if with_mag:
-            update(correct(gyro_deg[k]), accel_g[k], mag_c[k])
-            ignored[i] = get_states().magnetometer_ignored
-        else:
-            update_no_mag(correct(gyro_deg[k]), accel_g[k])
-        quats[i] = get_q()
-        if starting:
-            starting = startup[i] = get_flags().startup
+    quats, startup, ignored, starting = _filter_loop(ahrs, bias, idx.tolist(), use_mag[idx].tolist(), special, restart, dt,
+                                                     gyro_deg, accel_g, mag_c)  # fmt: skip
     # Invalid samples hold the last valid orientation (identity before the first one).
     held = np.maximum.accumulate(np.where(valid, np.cumsum(valid) - 1, -1))
     full_q = np.where(held[:, None] >= 0, quats[np.maximum(held, 0)], [1.0, 0.0, 0.0, 0.0])
@@ -323,7 +344,95 @@ def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_ma
     full_ignored = np.zeros(n, bool)
     full_ignored[idx] = ignored
     offset = np.asarray(bias.get_offset(), float) if bias is not None else np.zeros(3)
-    return full_q, full_startup, full_ignored, restarts, offset
+    state = _PassState(ahrs, bias, float(t[idx[-1]]), float(dt[-1]), bool(starting))
+    return full_q, full_startup, full_ignored, restarts, offset, state
+
+
+def _issue_messages(name: str, config: AhrsConfig, n_invalid: int, invalid_at: str, n_mag_missing: int, mag_missing_at: str,
+                    hard: HardIronFit, restarts, rejected_at: str) -> list[str]:  # fmt: skip
+    """The problems :attr:`OrientationTrack.issues` names, from counts and :func:`describe_runs` texts
+    (``rejected_at`` empty when the magnetometer was never rejected for long)."""
+    issues = []
+    if n_invalid:
+        issues.append(f"{name} IMU: {n_invalid} invalid samples (NaN or inf gyro/accelerometer) at {invalid_at}; "
+                      "confidence 0 there")  # fmt: skip
+    if config.use_magnetometer and n_mag_missing:
+        issues.append(f"{name} IMU: magnetometer missing on {n_mag_missing} samples ({mag_missing_at}); heading from "
+                      "the gyro there")  # fmt: skip
+    if config.use_magnetometer and config.fit_hard_iron and not hard.observable:
+        issues.append(f"{name} IMU: too little rotation to estimate the magnetometer's hard iron; "
+                      "heading may be off by a constant (calibration absorbs it)")  # fmt: skip
+    for at, gap in restarts:
+        issues.append(f"{name} IMU: gap of {gap:.2f} s after {at:.2f} s; filter restarted (confidence 0 during its start-up)")
+    if rejected_at:
+        issues.append(f"{name} IMU: magnetometer rejected (disturbed field) at {rejected_at}; heading from the gyro there")
+    return issues
+
+
+def _min_rejection_run(rate: float) -> int:
+    """Samples the magnetometer must stay rejected before it is an issue (0.2 s)."""
+    return max(1, round(0.2 * rate))
+
+
+def _issues(name: str, config: AhrsConfig, t, valid, mag_ok, hard: HardIronFit, restarts, ignored, rate: float) -> list[str]:
+    """:func:`_issue_messages` from the per-sample flags ``(n,)`` at ``t`` (NaN where not finite)."""
+    long_rejections = _drop_short_runs(ignored, _min_rejection_run(rate))
+    missing = valid & ~mag_ok
+    return _issue_messages(name, config, int((~valid).sum()), describe_runs(t, ~valid), int(missing.sum()),
+                           describe_runs(t, missing), hard, restarts,
+                           describe_runs(t, long_rejections) if long_rejections.any() else "")  # fmt: skip
+
+
+def _confidence(valid, startup, mag_ok, config: AhrsConfig) -> np.ndarray:
+    """``(n,)`` :attr:`OrientationTrack.confidence` from the per-sample flags."""
+    return np.where(valid & ~startup, np.where(mag_ok | ~config.use_magnetometer, 1.0, 0.5), 0.0)
+
+
+@dataclass(eq=False)
+class _Offline:
+    """What :func:`track_orientations` computes, with what :mod:`.streaming` continues from: the last
+    pass's quaternions ``(n, 4)``, the rate it ran at, the offset it started from (deg/s; None for the
+    first pass) and its :class:`_PassState`."""
+
+    track: OrientationTrack
+    quats: np.ndarray
+    valid: np.ndarray
+    mag_ok: np.ndarray
+    rate: float
+    period: float
+    restarts: list
+    seed_deg: np.ndarray | None
+    state: _PassState
+
+
+def _track(gyro, accel, mag, t, finite_t, valid, mag_ok, config: AhrsConfig, name: str) -> _Offline:
+    """:func:`track_orientations` on checked arrays with at least one valid sample."""
+    n = len(t)
+    tv = t[valid]
+    period = float(np.median(np.diff(tv))) if len(tv) > 1 else 0.01
+    rate = 1.0 / period
+    hard = HardIronFit(np.zeros(3), math.nan, 0, False)
+    if config.use_magnetometer and config.fit_hard_iron:
+        hard = fit_hard_iron(gyro, mag, t, config.hard_iron_lag_s, valid=mag_ok)
+    gyro_deg, accel_g = frames.to_imufusion_units(np.where(valid[:, None], gyro, 0.0), np.where(valid[:, None], accel, 0.0))
+    mag_c = np.ascontiguousarray(np.where(mag_ok[:, None], mag - hard.offset, 0.0))
+
+    inputs = (t, valid, mag_ok if config.use_magnetometer else np.zeros(n, bool), gyro_deg, accel_g, mag_c)
+    quats, startup, ignored, restarts, offset_deg, state = _run_filter(config, rate, period, *inputs)
+    seed_used = None
+    if config.gyro_offset and config.refine_gyro_offset:
+        seed = offset_deg if np.linalg.norm(offset_deg) > 0 else _offset_from_rates(quats, t, gyro_deg, valid & ~startup & ~ignored)
+        if np.linalg.norm(seed) > 0.05:  # deg/s; rerun from the start with it
+            quats, startup, ignored, restarts, offset_deg, state = _run_filter(config, rate, period, *inputs, initial_offset_deg=seed)
+            seed_used = seed
+    issues = _issues(name, config, np.where(finite_t, t, np.nan), valid, mag_ok, hard, restarts, ignored, rate)
+
+    confidence = _confidence(valid, startup, mag_ok, config)
+    offset = np.radians(offset_deg)
+    rotations = frames.quaternion_wxyz_to_matrix(quats)
+    track = OrientationTrack(name, t, rotations, confidence, ignored, offset, hard, config.max_gap_s, tuple(issues))
+    return _Offline(track, quats, valid, mag_ok, rate, period, restarts, seed_used, state)
+
 
 def track_orientations(samples, timestamps, config: AhrsConfig = AhrsConfig(), name: str = "imu") -> OrientationTrack:
     """Run one IMU's AHRS over a session.
@@ -350,45 +459,9 @@ def track_orientations(samples, timestamps, config: AhrsConfig = AhrsConfig(), n
         raise ValueError(f"{name} IMU: timestamps must increase strictly")
     valid = finite_t & np.isfinite(gyro).all(1) & np.isfinite(accel).all(1)
     mag_ok = np.isfinite(mag).all(1) & valid
-    issues = []
     if not valid.any():
         return OrientationTrack.missing(name, f"all {n} samples are invalid (NaN or inf)")
-    if not valid.all():
-        issues.append(f"{name} IMU: {int((~valid).sum())} invalid samples (NaN or inf gyro/accelerometer) at "
-                      f"{describe_runs(np.where(finite_t, t, np.nan), ~valid)}; confidence 0 there")  # fmt: skip
-    if config.use_magnetometer and not mag_ok[valid].all():
-        issues.append(f"{name} IMU: magnetometer missing on {int((valid & ~mag_ok).sum())} samples "
-                      f"({describe_runs(t, valid & ~mag_ok)}); heading from the gyro there")  # fmt: skip
-
-    tv = t[valid]
-    period = float(np.median(np.diff(tv))) if len(tv) > 1 else 0.01
-    rate = 1.0 / period
-    hard = HardIronFit(np.zeros(3), math.nan, 0, False)
-    if config.use_magnetometer and config.fit_hard_iron:
-        hard = fit_hard_iron(gyro, mag, t, config.hard_iron_lag_s, valid=mag_ok)
-        if not hard.observable:
-            issues.append(f"{name} IMU: too little rotation to estimate the magnetometer's hard iron; "
-                          "heading may be off by a constant (calibration absorbs it)")  # fmt: skip
-    gyro_deg, accel_g = frames.to_imufusion_units(np.where(valid[:, None], gyro, 0.0), np.where(valid[:, None], accel, 0.0))
-    mag_c = np.ascontiguousarray(np.where(mag_ok[:, None], mag - hard.offset, 0.0))
-
-    inputs = (t, valid, mag_ok if config.use_magnetometer else np.zeros(n, bool), gyro_deg, accel_g, mag_c)
-    quats, startup, ignored, restarts, offset_deg = _run_filter(config, rate, period, *inputs)
-    if config.gyro_offset and config.refine_gyro_offset:
-        seed = offset_deg if np.linalg.norm(offset_deg) > 0 else _offset_from_rates(quats, t, gyro_deg, valid & ~startup & ~ignored)
-        if np.linalg.norm(seed) > 0.05:  # deg/s; rerun from the start with it
-            quats, startup, ignored, restarts, offset_deg = _run_filter(config, rate, period, *inputs, initial_offset_deg=seed)
-    for at, gap in restarts:
-        issues.append(f"{name} IMU: gap of {gap:.2f} s after {at:.2f} s; filter restarted (confidence 0 during its start-up)")
-    long_rejections = _drop_short_runs(ignored, max(1, round(0.2 * rate)))
-    if long_rejections.any():
-        issues.append(f"{name} IMU: magnetometer rejected (disturbed field) at {describe_runs(t, long_rejections)}; "
-                      "heading from the gyro there")  # fmt: skip
-
-    confidence = np.where(valid & ~startup, np.where(mag_ok | ~config.use_magnetometer, 1.0, 0.5), 0.0)
-    offset = np.radians(offset_deg)
-    rotations = frames.quaternion_wxyz_to_matrix(quats)
-    return OrientationTrack(name, t, rotations, confidence, ignored, offset, hard, config.max_gap_s, tuple(issues))
+    return _track(gyro, accel, mag, t, finite_t, valid, mag_ok, config, name).track
 
 
 def estimate_orientations(samples, timestamps, config: AhrsConfig = AhrsConfig()) -> np.ndarray:

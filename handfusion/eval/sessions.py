@@ -1,0 +1,187 @@
+"""``handfusion evaluate``: every modality and the fused pose against a simulated session's truth.
+
+Methods (:data:`~handfusion.fusion.tracker.METHODS`): ``depth`` (the depth estimator alone),
+``glove`` (the shipped glove model, uncalibrated), ``glove_calibrated`` (calibrated online from the
+camera), ``glove_imu`` (calibrated glove angles on the anchored IMU arm chain) and ``fused``.
+Each is scored per scenario (the period kinds of :data:`~handfusion.sim.scenarios.PERIOD_KINDS`)
+on the output ticks where it gave an output: MPJPE absolute, root-relative and Procrustes-aligned,
+the PCK curve's AUC over 0–50 mm, and per-joint angle errors in the supplement's Table 1–2 layout.
+A glove alone has no position in space: its position metrics are ``null``, so are all of a
+method's metrics in a scenario where it gave no output (the depth camera under full occlusion).
+
+The default benchmark (:func:`default_benchmark`) is a fixed, seeded set of sessions of users
+that neither the depth network nor the glove model was trained on, each calibrating for 60 s
+before every other kind of period.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import conventions as cv
+from ..fusion.tracker import METHODS, FusedTrack, TrackerSettings, track_recording
+from ..io.recording import read_recording
+from ..sim.scenarios import PERIOD_KINDS, Scenario
+from .angle_table import FLEXION_LABELS
+from .metrics import TABLE2_JOINTS, angle_error_table, joint_errors, mpjpe, pck, pck_auc
+
+#: Methods without a position in space (their position metrics are null).
+ANGLES_ONLY = ("glove", "glove_calibrated")
+#: The default benchmark: (user, seed) per session, and its periods (kind, seconds).
+BENCHMARK_SESSIONS = ((0, 101), (3, 102), (7, 103))
+BENCHMARK_PERIODS = (("visible", 60.0), ("partly_occluded", 15.0), ("fully_occluded", 15.0), ("out_of_view", 12.0),
+                     ("holding_object", 15.0), ("visible", 12.0))  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class SessionResult:
+    """One session tracked and compared with its truth at the output ticks.
+
+    ``period (n,)`` indexes PERIOD_KINDS; ``truth_joints (n, 21, 3)``, ``truth_dofs (n, N_DOF)``;
+    ``track`` the :class:`FusedTrack` (with every method's output).
+    """
+
+    name: str
+    period: np.ndarray
+    truth_joints: np.ndarray
+    truth_dofs: np.ndarray
+    track: FusedTrack
+
+    def outputs(self, method: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(dofs (n, N_DOF), joints (n, 21, 3))`` of a method (NaN where it gave none)."""
+        return self.track.methods[method]
+
+
+def evaluate_recording(path, settings: TrackerSettings = TrackerSettings(), depth_poses=None, progress: bool = False) -> SessionResult:
+    """Track a simulated recording and line its truth up with the output ticks."""
+    rec = read_recording(path)
+    if "truth/glove" not in rec.streams:
+        raise ValueError(f"{path}: no truth/glove stream (only simulated sessions carry the truth to evaluate against)")
+    track = track_recording(rec, depth_poses=depth_poses, settings=settings, progress=progress)
+    truth = rec["truth/glove"]
+    t_truth = np.asarray(truth.timestamps, float)
+    nearest = np.clip(np.searchsorted(t_truth, track.timestamps), 0, len(t_truth) - 1)
+    prev = np.clip(nearest - 1, 0, len(t_truth) - 1)
+    nearest = np.where(np.abs(t_truth[prev] - track.timestamps) < np.abs(t_truth[nearest] - track.timestamps), prev, nearest)
+    scenario = Scenario.from_durations(rec.metadata["scenario"]["name"], [(p["kind"], p["end_s"] - p["start_s"]) for p in rec.metadata["scenario"]["periods"]])
+    return SessionResult(Path(path).stem, scenario.kind_index(track.timestamps), np.asarray(truth["joints"], float)[nearest],
+                         np.asarray(truth["dofs"], float)[nearest], track)  # fmt: skip
+
+
+def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool) -> dict | None:
+    has = np.isfinite(dofs[:, cv.ARTICULATION]).all(axis=1)
+    if positions:
+        has &= np.isfinite(joints).all(axis=(1, 2))
+    if not has.any():
+        return None
+    out = {"frames": int(has.sum())}
+    if positions:
+        p, g = joints[has], truth_joints[has]
+        err = joint_errors(p, g)
+        out.update(mpjpe_mm=mpjpe(p, g), mpjpe_root_mm=mpjpe(p, g, "root_relative"), mpjpe_pa_mm=mpjpe(p, g, "procrustes"),
+                   pck20=pck(err, 20.0), pck_auc=pck_auc(err))  # fmt: skip
+    else:
+        out.update(mpjpe_mm=None, mpjpe_root_mm=None, mpjpe_pa_mm=None, pck20=None, pck_auc=None)
+    a_err = np.abs(dofs[has][:, cv.ARTICULATION] - truth_dofs[has][:, cv.ARTICULATION])
+    table = angle_error_table(dofs[has], truth_dofs[has])
+    out.update(angle_mean_rad=float(a_err.mean()), angle_median_rad=float(np.median(a_err)),
+               angle_worst_median_rad=float(max(table[j]["median_rad"] for j in FLEXION_LABELS)),
+               table2={j: table[j] for j in TABLE2_JOINTS}, joints=table)  # fmt: skip
+    return out
+
+
+def summarise(results) -> dict:
+    """``{"scenarios": {kind: {method: metrics | None}}, "frames": {kind: n}, "sessions": [names]}``, pooled
+    over sessions; kind ``all`` pools every period."""
+    results = list(results)
+    out = {"scenarios": {}, "frames": {}, "sessions": [r.name for r in results]}
+    for k, kind in enumerate(PERIOD_KINDS + ("all",)):
+        sel = [(r, r.period == k if kind != "all" else np.ones(len(r.period), bool)) for r in results]
+        if not any(s.any() for _, s in sel):
+            continue
+        out["frames"][kind] = int(sum(s.sum() for _, s in sel))
+        row = {}
+        for method in METHODS:
+            dofs = np.concatenate([r.outputs(method)[0][s] for r, s in sel])
+            joints = np.concatenate([r.outputs(method)[1][s] for r, s in sel])
+            truth_d = np.concatenate([r.truth_dofs[s] for r, s in sel])
+            truth_j = np.concatenate([r.truth_joints[s] for r, s in sel])
+            row[method] = _method_metrics(dofs, joints, truth_d, truth_j, method not in ANGLES_ONLY)
+        out["scenarios"][kind] = row
+    return out
+
+
+def format_summary(summary: dict) -> str:
+    """The comparison table: MPJPE (absolute / root-relative / aligned, mm) and the angle median (rad)."""
+    lines = [f"{'scenario':<16}{'method':<18}{'frames':>7}{'MPJPE':>8}{'root':>7}{'PA':>7}{'AUC':>6}{'ang med':>9}{'worst':>7}"]
+    fmt = lambda v, w, p: f"{v:>{w}.{p}f}" if isinstance(v, (int, float)) and math.isfinite(v) else f"{'-':>{w}}"  # noqa: E731
+    for kind, row in summary["scenarios"].items():
+        for method in METHODS:
+            m = row.get(method)
+            if m is None:
+                lines.append(f"{kind:<16}{method:<18}{'-':>7}   (no output)")
+                continue
+            lines.append(f"{kind:<16}{method:<18}{m['frames']:>7}{fmt(m['mpjpe_mm'], 8, 1)}{fmt(m['mpjpe_root_mm'], 7, 1)}"
+                         f"{fmt(m['mpjpe_pa_mm'], 7, 1)}{fmt(m['pck_auc'], 6, 2)}{fmt(m['angle_median_rad'], 9, 3)}"
+                         f"{fmt(m['angle_worst_median_rad'], 7, 3)}")  # fmt: skip
+        lines.append("")
+    return "\n".join(lines)
+
+
+def benchmark_scenario() -> Scenario:
+    return Scenario.from_durations("benchmark", BENCHMARK_PERIODS)
+
+
+def default_benchmark(folder, progress: bool = False) -> list[Path]:
+    """Simulate the default benchmark's sessions into ``folder`` (kept: an existing file is reused)."""
+    from ..sim.session import SessionConfig, simulate_session
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for user, seed in BENCHMARK_SESSIONS:
+        path = folder / f"benchmark_user{user}_seed{seed}.mcap"
+        if not path.exists():
+            tmp = path.with_suffix(".partial")
+            simulate_session(SessionConfig(scenario=benchmark_scenario(), user=user, seed=seed), tmp, progress=progress)
+            tmp.replace(path)
+        paths.append(path)
+    return paths
+
+
+def session_paths(target) -> list[Path]:
+    """The recordings to evaluate: a ``.mcap`` file or every one in a folder (sorted)."""
+    target = Path(target)
+    if target.is_dir():
+        paths = sorted(target.glob("*.mcap"))
+        if not paths:
+            raise FileNotFoundError(f"{target}: no .mcap recordings in this folder")
+        return paths
+    if not target.exists():
+        raise FileNotFoundError(f"{target}: no such session or folder")
+    return [target]
+
+
+def write_json(summary: dict, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(summary, indent=1, default=float))
+    return path
+
+
+def report_sessions(results) -> list:
+    """:class:`~.report.ReportSession` views of :class:`SessionResult` s for :func:`~.report.write_report`."""
+    from .report import MethodOutput, ReportSession
+
+    sessions = []
+    for r in results:
+        methods = {m: MethodOutput(None if m in ANGLES_ONLY else r.outputs(m)[1], r.outputs(m)[0][:, cv.ARTICULATION]) for m in METHODS}
+        depth_conf = np.where(np.isfinite(r.outputs("depth")[1]).all(axis=-1), 1.0, 0.0)  # joints present
+        sessions.append(ReportSession(r.name, r.track.timestamps, r.period, r.truth_joints, r.truth_dofs[:, cv.ARTICULATION],
+                                      methods, r.track.depth_confidence * depth_conf, r.track.shares[:, 0]))  # fmt: skip
+    return sessions

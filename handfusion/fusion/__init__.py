@@ -1,0 +1,7 @@
+"""Fusion: glove, IMU and depth estimates merged into one hand pose per output tick.
+
+* :mod:`.merge`: the per-frame rules (inverse-variance merges, the rigid palm fit).
+* :mod:`.filters`: the One-Euro filter.
+* :mod:`.tracker`: :class:`~.tracker.Tracker` (streaming) and :func:`~.tracker.track_recording` (batch),
+  with the self-calibration running inside.
+"""

@@ -1,0 +1,114 @@
+"""The per-frame fusion rules, batch-first and stateless.
+
+* Articulation: each DOF is the inverse-variance mean of the depth-derived angle (fixed-plane
+  method) and the glove's, each with its predicted error; a modality without an estimate has
+  infinite variance.  The fused error follows, and with it the fused confidence.
+* Global pose: the hand frame (rotation and wrist) from the depth joints' rigid palm and from the
+  IMU arm chain, merged the same way (rotations on the geodesic between the two).
+* Joint confidences become DOF confidences through the phalange a DOF turns: a flexion is as
+  confident as the less confident of its phalange's two joints.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import conventions as cv
+from ..hand.rotations import matrix_from_rotvec, rotvec_from_matrix
+
+#: Confidence of a modality whose predicted error is this many times its nominal error.
+_EPS = 1e-9
+
+
+def dof_confidence_from_joints(joint_confidence) -> np.ndarray:
+    """``(..., N_DOF)`` in [0, 1] from H_D joint confidences ``(..., 21)``.
+
+    A digit DOF is as confident as the less confident joint of the phalange it turns (abduction:
+    the base phalange); the global DOFs as the least confident palm joint; the wrist angles are 0
+    (joints do not show them).
+    """
+    c = np.asarray(joint_confidence, float)
+    chain = c[..., cv.FINGER_CHAINS]  # (..., 5, 4)
+    phalange = np.minimum(chain[..., :-1], chain[..., 1:])  # (..., 5, 3)
+    out = np.zeros(c.shape[:-1] + (cv.N_DOF,))
+    out[..., cv.FLEXION] = phalange
+    out[..., cv.ABDUCTION] = phalange[..., 0]
+    palm = c[..., cv.PALM_JOINTS].min(axis=-1)
+    out[..., cv.GLOBAL_TRANSLATION] = palm[..., None]
+    out[..., cv.GLOBAL_ROTATION] = palm[..., None]
+    return out
+
+
+def sigma_from_confidence(confidence, nominal_sigma, floor: float = 0.05) -> np.ndarray:
+    """Predicted error ``nominal_sigma / confidence``; infinite at confidence 0 (or below ``floor``)."""
+    c = np.asarray(confidence, float)
+    return np.where(c > floor, np.asarray(nominal_sigma, float) / np.maximum(c, floor), np.inf)
+
+
+def inverse_variance_merge(values, sigmas, axis: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge estimates stacked on ``axis``: ``values``, ``sigmas`` (same shape; inf or NaN = none).
+
+    Returns the merged value, its sigma (inf where no estimate) and each estimate's weight share
+    (stacked like the input; all 0 where nothing was merged).  Where nothing is available the value is NaN.
+    """
+    v = np.asarray(values, float)
+    s = np.asarray(sigmas, float)
+    ok = np.isfinite(v) & np.isfinite(s) & (s > 0)
+    w = np.where(ok, 1.0 / np.where(ok, s, 1.0) ** 2, 0.0)
+    total = w.sum(axis=axis)
+    share = np.divide(w, np.expand_dims(total, axis), out=np.zeros_like(w), where=np.expand_dims(total, axis) > 0)
+    merged = np.sum(share * np.where(ok, v, 0.0), axis=axis)
+    merged = np.where(total > 0, merged, np.nan)
+    sigma = np.where(total > 0, 1.0 / np.sqrt(np.maximum(total, _EPS)), np.inf)
+    return merged, sigma, share
+
+
+def blend_rotations(r_a, r_b, share_b) -> np.ndarray:
+    """``(..., 3, 3)``: ``r_a`` turned towards ``r_b`` by ``share_b`` in [0, 1] along the geodesic."""
+    r_a = np.asarray(r_a, float)
+    delta = rotvec_from_matrix(np.swapaxes(r_a, -1, -2) @ np.asarray(r_b, float))
+    return r_a @ matrix_from_rotvec(delta * np.asarray(share_b, float)[..., None])
+
+
+def palm_joints_in_frame(rotation, wrist_mm, base_joints_mm) -> np.ndarray:
+    """``(..., 6, 3)`` mm: the wrist and the digits' base joints (``PALM_JOINTS`` order) of a hand
+    frame ``rotation (..., 3, 3)``, ``wrist_mm (..., 3)``, with ``base_joints_mm (5, 3)`` in that frame."""
+    rotation = np.asarray(rotation, float)
+    wrist = np.asarray(wrist_mm, float)
+    base = np.einsum("...ij,fj->...fi", rotation, np.asarray(base_joints_mm, float)) + wrist[..., None, :]
+    return np.concatenate([wrist[..., None, :], base], axis=-2)
+
+
+def rigid_palm_fit(palm_joints, base_joints_mm, weights=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hand frame that best carries the shape's palm onto observed palm joints (Kabsch).
+
+    Args:
+        palm_joints: ``(..., 6, 3)`` mm observed wrist and base joints (``PALM_JOINTS`` order).
+        base_joints_mm: ``(5, 3)`` the shape's base joints in the hand frame (the wrist is its origin).
+        weights: ``(..., 6)`` per joint (e.g. confidences); equal if None.
+
+    Returns rotation ``(..., 3, 3)``, wrist ``(..., 3)`` mm and the RMS residual ``(...)`` mm.
+    """
+    obs = np.asarray(palm_joints, float)
+    model = np.concatenate([np.zeros((1, 3)), np.asarray(base_joints_mm, float)], axis=0)  # (6, 3)
+    w = np.ones(obs.shape[:-1]) if weights is None else np.maximum(np.asarray(weights, float), 1e-6)
+    w = w / w.sum(axis=-1, keepdims=True)
+    mu_o = np.sum(w[..., None] * obs, axis=-2)
+    mu_m = np.sum(w[:, None] * model, axis=0) if w.ndim == 1 else np.einsum("...j,jk->...k", w, model)
+    a = obs - mu_o[..., None, :]
+    b = model - mu_m[..., None, :]
+    cov = np.einsum("...j,...ja,...jb->...ab", w, a, b)  # sum w (obs)(model)^T
+    u, _, vt = np.linalg.svd(cov)
+    d = np.sign(np.linalg.det(u @ vt))
+    fix = np.ones(cov.shape[:-1])
+    fix[..., -1] = d
+    rot = (u * fix[..., None, :]) @ vt
+    wrist = mu_o - np.einsum("...ij,...j->...i", rot, mu_m)
+    fitted = np.einsum("...ij,kj->...ki", rot, model) + wrist[..., None, :]
+    rms = np.sqrt(np.sum(w * np.sum((fitted - obs) ** 2, axis=-1), axis=-1))
+    return rot, wrist, rms
+
+
+def global_dofs(rotation, wrist_mm) -> np.ndarray:
+    """``(..., 6)`` the global translation (mm) and rotation vector (rad) of a hand frame."""
+    return np.concatenate([np.asarray(wrist_mm, float), rotvec_from_matrix(rotation)], axis=-1)

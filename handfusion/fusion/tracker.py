@@ -1,0 +1,728 @@
+"""The fusion tracker: glove, IMU and depth streams in, one hand pose per output tick out.
+
+Streams arrive at their own rates, each sample with its timestamp (s).  Output ticks lie on a
+fixed grid (``k / output_hz``, default 60 Hz).  A tick is fused once every stream that is still
+alive has delivered what it will deliver up to that time: a sample at or after the tick, or a
+last sample so recent that the next one (by the stream's own rate) must fall after the tick.  A
+stream silent for ``stale_s`` behind the newest data counts as lost.  The result depends on the
+samples only, not on how they were chunked or interleaved, so the batch API (:func:`track_recording`,
+which pushes a recording in time order) and the streaming API give the same poses.
+
+At each tick (see :mod:`.merge` for the rules):
+
+1. Depth frames up to the tick are consumed: a confident one becomes a label (glove pairs, hand
+   shape, IMU arm calibration) and an anchor for the IMU arm chain.
+2. Every ``calibration_interval_s`` the labels gathered so far calibrate the glove mapping and
+   the hand shape; every ``imu_refit_s`` the IMU arm chain is refitted.  Occluded periods use the
+   result, so calibration runs online, inside the tracker.
+3. Articulation: depth-derived angles (fixed-plane) and calibrated glove angles merged per DOF by
+   their predicted errors.  Global pose: the rigid palm fitted to the depth joints and the
+   anchored IMU chain (whose error grows with the time since the last confident depth frame).
+4. Hand-over: when a modality appears or disappears, the step it would cause is spread out
+   (decaying over ``handover_s``); then a One-Euro filter (at most one frame of delay).
+5. Joints by Eq. (1)–(3) from the fused palm and angles with the personalised phalange lengths,
+   the digits' plane-perpendicular parts merged from the depth joints by Eq. (5)–(6).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import conventions as cv
+from ..calibration.hand_shape import HandShapeEstimator
+from ..hand.angles import angles_from_joints
+from ..hand.kinematics import forward_kinematics
+from ..hand.model import HandModel, default_hand
+from ..hand.reconstruction import merge_perpendicular, perpendicular_components, reconstruct_joints
+from ..hand.rotations import matrix_from_rotvec, quaternion_from_matrix, rotvec_from_matrix
+from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator
+from ..sensors.glove.model import GloveModel, confidence_from_sigma
+from ..sensors.imu.arm import estimate_arm
+from ..sensors.imu.calibration import SEGMENTS, ArmCalibration, ArmPrior, CalibrationError, DepthLabels, calibrate_arm
+from ..sensors.imu.streaming import OrientationFilter
+from .filters import OneEuroFilter, OneEuroSettings
+from .merge import (
+    blend_rotations, dof_confidence_from_joints, global_dofs, inverse_variance_merge, palm_joints_in_frame,
+    rigid_palm_fit, sigma_from_confidence,
+)  # fmt: skip
+
+#: The modalities whose share of each fused pose is reported, in this order.
+MODALITIES: tuple[str, ...] = ("depth", "glove", "imu")
+#: The per-modality outputs kept for evaluation (``keep_modalities``).
+METHODS: tuple[str, ...] = ("depth", "glove", "glove_calibrated", "glove_imu", "fused")
+_WRIST_SCALE_MM = 20.0  # a wrist position error of this size halves the global confidence
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """How the tracker fuses (s, mm, rad).
+
+    Attributes:
+        output_hz: output ticks per second.
+        stale_s: a stream this far behind the newest data is treated as lost.
+        depth_max_age_s, glove_max_age_s: an older sample is not used at a tick.
+        depth_angle_sigma_rad: error of a depth-derived angle at joint confidence 1.
+        depth_rotation_sigma_rad, depth_wrist_sigma_mm: error of the rigid palm fit at confidence 1.
+        imu_rotation_sigma_rad, imu_wrist_sigma_mm: error of the calibrated, freshly anchored IMU
+            chain; ``imu_drift_*_per_s`` is added per second since the last confident depth frame,
+            and ``uncalibrated_imu_factor`` multiplies both before the first arm calibration.
+        anchor_s: seconds of confident depth frames averaged for the IMU anchor.
+        handover_s: time constant over which a hand-over step is spread.
+        filter: the One-Euro filter's settings (``beta`` per rad/s; ``position_beta`` per mm/s).
+        calibration_interval_s: how often the gathered labels update the glove calibrator and the shape.
+        glove_refit_frames: accepted labels between two refits of the glove mapping.
+        imu_refit_s, imu_refit_max_s: the IMU arm chain is refitted after ``imu_refit_s``, then at
+            doubling intervals up to ``imu_refit_max_s``, on at most ``imu_max_labels`` labels spread
+            over the last ``imu_label_window_s``.
+        imu_init_s: seconds of IMU data the causal AHRS gathers before its first output.
+        label_confidence: a depth frame whose palm joints are all at least this confident is a label.
+        perpendicular: use Eq. (5)–(6) (depth joints' off-plane parts) in the reconstruction.
+        keep_modalities: also report each modality's own pose (for evaluation).
+    """
+
+    output_hz: float = 60.0
+    stale_s: float = 0.25
+    depth_max_age_s: float = 0.05
+    glove_max_age_s: float = 0.05
+    depth_angle_sigma_rad: float = math.radians(8.0)
+    depth_rotation_sigma_rad: float = math.radians(5.0)
+    depth_wrist_sigma_mm: float = 8.0
+    imu_rotation_sigma_rad: float = math.radians(2.0)
+    imu_wrist_sigma_mm: float = 6.0
+    imu_drift_rad_per_s: float = math.radians(0.2)
+    imu_drift_mm_per_s: float = 1.0
+    uncalibrated_imu_factor: float = 4.0
+    anchor_s: float = 1.0
+    handover_s: float = 0.3
+    filter: OneEuroSettings = OneEuroSettings()
+    position_beta: float = 0.002
+    calibration_interval_s: float = 1.0
+    imu_refit_s: float = 5.0
+    imu_refit_max_s: float = 30.0
+    imu_max_labels: int = 600
+    glove_refit_frames: int = 300
+    imu_init_s: float = 10.0
+    imu_label_window_s: float = 90.0
+    label_confidence: float = 0.5
+    perpendicular: bool = True
+    keep_modalities: bool = True
+
+    def __post_init__(self):
+        for name in ("output_hz", "stale_s", "depth_max_age_s", "glove_max_age_s", "depth_angle_sigma_rad",
+                     "depth_rotation_sigma_rad", "depth_wrist_sigma_mm", "imu_rotation_sigma_rad", "imu_wrist_sigma_mm",
+                     "anchor_s", "handover_s", "calibration_interval_s", "imu_refit_s", "imu_init_s"):  # fmt: skip
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"TrackerSettings.{name} must be a positive number, got {value!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class FusedPose:
+    """The fused hand at one output tick.
+
+    Attributes:
+        timestamp: s.
+        dofs: ``(N_DOF,)`` mm and rad (the wrist angles are 0: no modality measures them yet).
+        joints: ``(21, 3)`` mm, H_D joints in the camera frame.
+        dof_confidence: ``(N_DOF,)`` in [0, 1].  joint_confidence: ``(21,)`` in [0, 1].
+        shares: ``(3,)`` how much depth, glove and IMU contributed (:data:`MODALITIES`; sum 1, or 0 if nothing).
+        depth_confidence: ``(21,)`` the depth estimator's joint confidences used (0 without depth).
+        methods: with ``keep_modalities``, ``{method: (dofs (N_DOF,), joints (21, 3))}`` for
+            :data:`METHODS` (NaN where the method has no output).
+    """
+
+    timestamp: float
+    dofs: np.ndarray
+    joints: np.ndarray
+    dof_confidence: np.ndarray
+    joint_confidence: np.ndarray
+    shares: np.ndarray
+    depth_confidence: np.ndarray
+    methods: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class FusedTrack:
+    """Fused poses of ``n`` ticks stacked: ``timestamps (n,)``, ``dofs (n, N_DOF)``,
+    ``joints (n, 21, 3)``, ``dof_confidence (n, N_DOF)``, ``joint_confidence (n, 21)``,
+    ``shares (n, 3)``, ``depth_confidence (n, 21)``; ``methods`` ``{method: (dofs (n, N_DOF), joints (n, 21, 3))}``; ``issues``."""
+
+    timestamps: np.ndarray
+    dofs: np.ndarray
+    joints: np.ndarray
+    dof_confidence: np.ndarray
+    joint_confidence: np.ndarray
+    shares: np.ndarray
+    depth_confidence: np.ndarray
+    methods: dict
+    issues: tuple[str, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.timestamps)
+
+    @classmethod
+    def from_poses(cls, poses, issues=()) -> "FusedTrack":
+        poses = list(poses)
+        n = len(poses)
+
+        def stack(get, shape):
+            return np.array([get(p) for p in poses], float).reshape((n,) + shape)
+
+        methods = {}
+        for name in poses[0].methods if poses else ():
+            methods[name] = (stack(lambda p: p.methods[name][0], (cv.N_DOF,)), stack(lambda p: p.methods[name][1], (cv.N_HD_JOINTS, 3)))
+        return cls(
+            stack(lambda p: p.timestamp, ()), stack(lambda p: p.dofs, (cv.N_DOF,)), stack(lambda p: p.joints, (cv.N_HD_JOINTS, 3)),
+            stack(lambda p: p.dof_confidence, (cv.N_DOF,)), stack(lambda p: p.joint_confidence, (cv.N_HD_JOINTS,)),
+            stack(lambda p: p.shares, (len(MODALITIES),)), stack(lambda p: p.depth_confidence, (cv.N_HD_JOINTS,)), methods,
+            tuple(issues),
+        )  # fmt: skip
+
+
+class _Stream:
+    """What the tracker knows about one input stream's timing."""
+
+    def __init__(self, name: str, rate_hz: float):
+        self.name = name
+        self.period = 1.0 / rate_hz
+        self.latest = -math.inf
+        self.count = 0
+
+    def complete_until(self, t: float, newest: float, stale_s: float) -> bool:
+        """Whether nothing at or before ``t`` can still arrive from this stream."""
+        if self.count == 0 or newest - self.latest > stale_s:
+            return True  # never seen (or lost): it does not hold the tick back
+        return self.latest >= t or self.latest + 0.75 * self.period > t
+
+
+class Tracker:
+    """Streaming fusion of one glove, three IMUs and one depth camera; not thread-safe.
+
+    Push samples with :meth:`push_glove`, :meth:`push_imu` and :meth:`push_depth` (each returns the
+    :class:`FusedPose` of every tick it completed) and call :meth:`finish` at the end.
+
+    Args:
+        side: ``"right"`` or ``"left"``: the hand wearing the glove.
+        glove_model: the glove estimator (default: the shipped model).
+        depth_estimator: a :class:`~handfusion.sensors.depth.DepthPoseEstimator` for raw depth frames
+            (loaded on the first frame if None); not needed when depth poses are pushed.
+        intrinsics, depth_unit_mm: the depth camera.
+        nominal_mountings: ``{segment: (3, 3)}`` the IMUs' design mountings (:func:`~handfusion.sensors.imu.nominal_mountings`).
+        rates_hz: nominal rate of each stream (``glove``, ``depth``, ``imu/<segment>``).
+        settings: :class:`TrackerSettings`.
+    """
+
+    def __init__(self, side: str = "right", glove_model: GloveModel | None = None, depth_estimator=None,
+                 intrinsics=None, depth_unit_mm: float | None = None, nominal_mountings=None,
+                 rates_hz=None, settings: TrackerSettings = TrackerSettings(), template: HandModel | None = None):  # fmt: skip
+        self.side = cv.check_side(side)
+        self.settings = settings
+        self.template = default_hand(self.side) if template is None else template
+        self.model = self.template
+        self._base_joints = np.asarray(self.template.rest_joints[cv.PALM_JOINTS[1:]], float)
+        self.glove_model = GloveModel.default() if glove_model is None else glove_model
+        self.calibrator = GloveCalibrator(self.glove_model, CalibrationSettings(refit_every=settings.glove_refit_frames))
+        self.shape = HandShapeEstimator(self.template)
+        self.depth_estimator = depth_estimator
+        self.intrinsics = intrinsics
+        self.depth_unit_mm = depth_unit_mm
+        self.nominal_mountings = dict(nominal_mountings or {})
+        self.prior = ArmPrior.for_side(self.side)
+        self.arm = ArmCalibration.nominal(self.nominal_mountings, self.prior) if len(self.nominal_mountings) == len(SEGMENTS) else None
+        rates = {"glove": 60.0, "depth": 30.0, **{f"imu/{s}": 100.0 for s in SEGMENTS}, **dict(rates_hz or {})}
+        self._streams = {name: _Stream(name, float(r)) for name, r in rates.items()}
+        self.filters = {s: OrientationFilter(s, init_s=settings.imu_init_s) for s in SEGMENTS}
+        self._glove = deque()  # (t, readings) of the last seconds
+        self._depth = deque()  # (t, DepthPose) not yet consumed by a tick
+        self._last_depth_pose = None  # the estimator's prior
+        self._current_depth = None  # (t, pose, derived dict) of the latest consumed frame
+        self._anchors = deque()  # (t, D (3, 3), wrist offset (3,)) of confident labels
+        self._pending = []  # labels waiting for the next calibration
+        self._labels = {"t": [], "rot": [], "wrist": [], "conf": []}
+        self._last_label_t = -math.inf
+        self._next_tick = None
+        self._newest = -math.inf
+        self._last_calibration = -math.inf
+        self._last_imu_fit = -math.inf
+        self._imu_interval = settings.imu_refit_s
+        self._filter = OneEuroFilter(settings.filter, beta=self._betas())
+        self._quat_filter = OneEuroFilter(settings.filter)
+        self._offset = None  # hand-over offset: (articulation+wrist (23,), rotation (3, 3))
+        self._last_raw = None
+        self._last_out = None
+        self._available = None
+        self._q_prev = None
+        self.issues: list[str] = []
+        self.late_samples = 0
+
+    @classmethod
+    def for_recording(cls, recording, **kwargs) -> "Tracker":
+        """A tracker set up from a recording's metadata (hand side, IMU placements, camera, rates)."""
+        from ..sensors.depth.estimator import intrinsics_from_metadata
+        from ..sensors.imu.calibration import nominal_mountings
+
+        meta = recording.metadata
+        side = (meta.get("user") or {}).get("side", meta.get("side", "right"))
+        try:
+            mountings = nominal_mountings(meta)
+        except CalibrationError:
+            mountings = None
+        intr = intrinsics_from_metadata(meta) if "camera" in meta else None
+        rates = {name: s.rate_hz for name, s in recording.streams.items() if len(s) > 1 and np.isfinite(s.rate_hz)}
+        return cls(side=side, intrinsics=intr, depth_unit_mm=intr.depth_unit_mm if intr else None,
+                   nominal_mountings=mountings, rates_hz=rates, **kwargs)  # fmt: skip
+
+    def _betas(self) -> np.ndarray:
+        b = np.full(3 + len(cv.ARTICULATION), self.settings.filter.beta)
+        b[:3] = self.settings.position_beta
+        return b
+
+    # ------------------------------------------------------------------ input
+
+    def _arrive(self, name: str, t: float, count: int = 1) -> bool:
+        """Book ``count`` samples of ``name`` ending at ``t``; False (and an issue) for a sample out of order."""
+        s = self._streams.setdefault(name, _Stream(name, 60.0))
+        if not math.isfinite(t) or t <= s.latest:
+            self.late_samples += 1
+            self._note(f"{name}: samples out of time order or without a finite time are dropped")
+            return False
+        s.latest, s.count = t, s.count + count
+        self._newest = max(self._newest, t)
+        if self._next_tick is None:
+            self._next_tick = math.ceil(t * self.settings.output_hz - 1e-9)
+        return True
+
+    def _note(self, message: str) -> None:
+        if message not in self.issues:
+            self.issues.append(message)
+
+    def push_glove(self, timestamp: float, readings) -> list[FusedPose]:
+        """One glove sample: ``readings (S,)`` pF (NaN for a missing sensor)."""
+        t = float(timestamp)
+        if self._arrive("glove", t):
+            self._glove.append((t, np.asarray(readings, float).reshape(-1)))
+            while self._glove and self._glove[0][0] < t - 2.0:
+                self._glove.popleft()
+        return self._advance()
+
+    def push_imu(self, segment: str, timestamp, gyro, accel, mag) -> list[FusedPose]:
+        """IMU samples of ``segment`` (``hand``, ``forearm``, ``upper_arm``): one or ``(k,)`` timestamps,
+        gyro rad/s, accelerometer m/s², magnetometer uT (``(3,)`` or ``(k, 3)``)."""
+        if segment not in self.filters:
+            raise ValueError(f"unknown IMU segment {segment!r}; expected one of {', '.join(SEGMENTS)}")
+        t = np.atleast_1d(np.asarray(timestamp, float))
+        name = f"imu/{segment}"
+        stream = self._streams.setdefault(name, _Stream(name, 100.0))
+        # Keep the samples that continue the stream in time order (a running maximum of the times).
+        before = np.maximum.accumulate(np.concatenate([[stream.latest], np.where(np.isfinite(t), t, -np.inf)]))[:-1]
+        keep = np.isfinite(t) & (t > before)
+        if not keep.all():
+            self.late_samples += int((~keep).sum())
+            self._note(f"{name}: samples out of time order or without a finite time are dropped")
+        if keep.any():
+            g, a, m = (np.asarray(x, float).reshape(-1, 3)[keep] for x in (gyro, accel, mag))
+            self.filters[segment].push(t[keep], g, a, m)
+            self._arrive(name, float(t[keep][-1]), int(keep.sum()))
+        return self._advance()
+
+    def push_depth(self, timestamp: float, depth=None, pose=None) -> list[FusedPose]:
+        """One depth frame (``depth (H, W)``, estimated here) or an already estimated ``pose``."""
+        t = float(timestamp)
+        if self._arrive("depth", t):
+            if pose is None:
+                pose = self._estimate_depth(depth)
+            self._last_depth_pose = pose
+            self._depth.append((t, pose))
+        return self._advance()
+
+    def finish(self) -> list[FusedPose]:
+        """Fuse every remaining tick up to the newest sample."""
+        out = []
+        if self._next_tick is None:
+            return out
+        while self._next_tick / self.settings.output_hz <= self._newest + 1e-9:
+            out.append(self._tick(self._next_tick / self.settings.output_hz))
+            self._next_tick += 1
+        return out
+
+    def _estimate_depth(self, depth):
+        if self.depth_estimator is None:
+            from ..sensors.depth.estimator import DepthPoseEstimator
+
+            import torch
+
+            # Batch-1 convolutions run best on one thread here; a second one only fights the
+            # glove and IMU work for the other core.
+            torch.set_num_threads(1)
+            self.depth_estimator = DepthPoseEstimator.default()
+        if self.intrinsics is None:
+            raise ValueError("depth frames need the camera's intrinsics (Tracker(intrinsics=...))")
+        return self.depth_estimator.estimate(depth, self.intrinsics, self.depth_unit_mm, self._last_depth_pose)
+
+    def _advance(self) -> list[FusedPose]:
+        out = []
+        if self._next_tick is None:
+            return out
+        cfg = self.settings
+        while True:
+            t = self._next_tick / cfg.output_hz
+            if t > self._newest + 1e-9:
+                break
+            if not all(s.complete_until(t, self._newest, cfg.stale_s) for s in self._streams.values()):
+                break
+            out.append(self._tick(t))
+            self._next_tick += 1
+        return out
+
+    # ------------------------------------------------------------------ one tick
+
+    def _glove_at(self, t: float):
+        """The latest glove readings at or before ``t`` (None if none recent enough)."""
+        for tg, r in reversed(self._glove):
+            if tg <= t + 1e-9:
+                return r if t - tg <= self.settings.glove_max_age_s else None
+        return None
+
+    def _consume_depth(self, t: float) -> None:
+        while self._depth and self._depth[0][0] <= t + 1e-9:
+            td, pose = self._depth.popleft()
+            derived = self._derive_depth(td, pose)
+            if derived is None:
+                continue  # the last found hand stays in use while it is recent enough
+            self._current_depth = (td, pose, derived)
+            if derived["label"]:
+                self._add_label(td, pose, derived)
+
+    def _derive_depth(self, td: float, pose):
+        """Angles, DOF confidences and the rigid-palm hand frame of a depth pose (None without a hand)."""
+        if not pose.hand_found or not np.all(np.isfinite(pose.joints)):
+            return None
+        conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
+        dof_conf = dof_confidence_from_joints(conf)
+        angles = angles_from_joints(pose.joints[None], "fixed", self.model)[0]
+        palm_conf = conf[cv.PALM_JOINTS]
+        rot, wrist, rms = rigid_palm_fit(pose.joints[cv.PALM_JOINTS], self._base_joints, palm_conf)
+        return {"angles": angles, "dof_conf": dof_conf, "rot": rot, "wrist": wrist, "palm_conf": float(palm_conf.min()),
+                "label": bool(palm_conf.min() >= self.settings.label_confidence)}  # fmt: skip
+
+    def _arm_ready(self) -> bool:
+        return self.arm is not None and self.filters["hand"].ready
+
+    def _add_label(self, td: float, pose, derived) -> None:
+        self._pending.append((td, pose, derived, self._glove_at(td)))
+        self._last_label_t = td
+        if self._arm_ready():
+            chain = estimate_arm(self.filters, self.arm, [td])
+            if chain.hand_confidence[0] > 0:
+                d = derived["rot"] @ chain.hand_rotation[0].T
+                off = derived["wrist"] - chain.wrist_mm[0] if chain.wrist_confidence[0] > 0 else None
+                self._anchors.append((td, d, off))
+        while self._anchors and self._anchors[0][0] < td - self.settings.anchor_s:
+            self._anchors.popleft()
+
+    def _recompute_anchors(self) -> None:
+        """After a new arm calibration, the anchors' offsets are measured against the new chain."""
+        if not self._anchors or not self._arm_ready():
+            return
+        times = [a[0] for a in self._anchors]
+        labels = {round(t, 6): (r, w) for t, r, w in zip(self._labels["t"], self._labels["rot"], self._labels["wrist"])}
+        chain = estimate_arm(self.filters, self.arm, times)
+        fresh = deque()
+        for k, t in enumerate(times):
+            rot, wrist = labels.get(round(t, 6), (None, None))
+            if rot is None or chain.hand_confidence[k] <= 0:
+                continue
+            off = wrist - chain.wrist_mm[k] if chain.wrist_confidence[k] > 0 else None
+            fresh.append((t, rot @ chain.hand_rotation[k].T, off))
+        self._anchors = fresh
+
+    def _calibrate(self, t: float) -> None:
+        cfg = self.settings
+        pending, self._pending = self._pending, []
+        with_glove = [p for p in pending if p[3] is not None and len(p[3]) == self.glove_model.n_sensors]
+        if with_glove:
+            joints = np.array([p[1].joints for p in with_glove])
+            labels = angles_from_joints(joints, "fixed", self.model)[:, cv.ARTICULATION]
+            conf = np.array([p[2]["dof_conf"] for p in with_glove])[:, cv.ARTICULATION]
+            report = self.calibrator.update(np.array([p[3] for p in with_glove]), labels, conf)
+            for name in report.bad_sensors:
+                self._note(f"glove sensor {name}: faulty reading seen while calibrating; its DOFs are less confident")
+        if pending:
+            self.shape.update(np.array([p[1].joints for p in pending]), np.array([p[1].confidence for p in pending]))
+            estimate = self.shape.estimate()
+            self.model = estimate.to_model(self.template)
+            if estimate.base_joints is not None:
+                self._base_joints = np.asarray(estimate.base_joints, float)
+            lab = self._labels
+            for td, _, derived, _ in pending:
+                lab["t"].append(td)
+                lab["rot"].append(derived["rot"])
+                lab["wrist"].append(derived["wrist"])
+                lab["conf"].append(derived["palm_conf"])
+            start = np.searchsorted(lab["t"], t - cfg.imu_label_window_s)
+            for key in lab:
+                del lab[key][:start]
+        if self._arm_ready() and t - self._last_imu_fit >= self._imu_interval and len(self._labels["t"]) >= 90:
+            self._last_imu_fit = t
+            self._imu_interval = min(2.0 * self._imu_interval, cfg.imu_refit_max_s)
+            lab = self._labels
+            pick = np.unique(np.linspace(0, len(lab["t"]) - 1, min(len(lab["t"]), cfg.imu_max_labels)).astype(int))
+            labels = DepthLabels(*(np.array(lab[k])[pick] for k in ("t", "rot", "wrist", "conf")))
+            try:
+                self.arm = calibrate_arm(self.filters, labels, self.nominal_mountings, self.prior, self.model)
+                self._recompute_anchors()
+            except CalibrationError as exc:
+                self._note(f"IMU arm calibration postponed: {exc}")
+
+    def _imu_pose(self, t: float):
+        """The anchored IMU hand frame at ``t`` with its predicted errors, or None."""
+        if not self._arm_ready():
+            return None
+        chain = estimate_arm(self.filters, self.arm, [t])
+        c_h, c_w = float(chain.hand_confidence[0]), float(chain.wrist_confidence[0])
+        if c_h <= 0:
+            return None
+        rot, wrist = chain.hand_rotation[0], chain.wrist_mm[0]
+        anchored = bool(self._anchors)
+        if anchored:
+            d = np.mean([a[1] for a in self._anchors], axis=0)
+            u, _, vt = np.linalg.svd(d)
+            rot = (u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt) @ rot
+            offsets = [a[2] for a in self._anchors if a[2] is not None]
+            if offsets:
+                wrist = wrist + np.mean(offsets, axis=0)
+            else:
+                c_w = 0.0
+        cfg = self.settings
+        age = max(0.0, t - self._last_label_t) if anchored else 0.0
+        factor = 1.0 if self.arm.calibrated else cfg.uncalibrated_imu_factor
+        sigma_rot = factor * (cfg.imu_rotation_sigma_rad + cfg.imu_drift_rad_per_s * age) / c_h
+        sigma_wrist = factor * (cfg.imu_wrist_sigma_mm + cfg.imu_drift_mm_per_s * age) / c_w if c_w > 0 and anchored else math.inf
+        return rot, wrist, sigma_rot, sigma_wrist
+
+    def _tick(self, t: float) -> FusedPose:
+        cfg = self.settings
+        self._consume_depth(t)
+        if t - self._last_calibration >= cfg.calibration_interval_s:
+            self._last_calibration = t
+            self._calibrate(t)
+
+        # --- each modality at t
+        depth = None
+        if self._current_depth is not None and t - self._current_depth[0] <= cfg.depth_max_age_s + 1e-9:
+            _, pose, depth = self._current_depth
+        readings = self._glove_at(t)
+        glove = self.calibrator.predict(readings[None]) if readings is not None else None
+        imu = self._imu_pose(t)
+
+        nd = len(cv.ARTICULATION)
+        ang_d = depth["angles"][cv.ARTICULATION] if depth else np.full(nd, np.nan)
+        sig_d = sigma_from_confidence(depth["dof_conf"][cv.ARTICULATION], cfg.depth_angle_sigma_rad) if depth else np.full(nd, np.inf)
+        ang_g = glove.angles[0] if glove is not None else np.full(nd, np.nan)
+        sig_g = np.where(glove.confidence[0] > 0, glove.sigma[0], np.inf) if glove is not None else np.full(nd, np.inf)
+        angles, sig_a, share_a = inverse_variance_merge(np.stack([ang_d, ang_g]), np.stack([sig_d, sig_g]))
+
+        rots, wrists, sig_r, sig_w = [], [], [], []
+        if depth:
+            rots.append(depth["rot"])
+            wrists.append(depth["wrist"])
+            sig_r.append(cfg.depth_rotation_sigma_rad / max(depth["palm_conf"], 0.05))
+            sig_w.append(cfg.depth_wrist_sigma_mm / max(depth["palm_conf"], 0.05))
+        if imu is not None:
+            rots.append(imu[0])
+            wrists.append(imu[1])
+            sig_r.append(imu[2])
+            sig_w.append(imu[3])
+        share_g = np.zeros(2)  # depth, imu shares of the global pose
+        if rots:
+            w_r = 1.0 / np.square(sig_r)
+            share_r = w_r / w_r.sum()
+            rot = rots[0] if len(rots) == 1 else blend_rotations(rots[1], rots[0], share_r[0])
+            sigma_rot = 1.0 / math.sqrt(w_r.sum())
+            wrist, sigma_wrist, share_w = inverse_variance_merge(np.stack(wrists), np.repeat(np.array(sig_w)[:, None], 3, 1))
+            sigma_wrist = float(sigma_wrist[0])
+            if not np.all(np.isfinite(wrist)):  # only a rotation (the IMU before it was anchored)
+                wrist = self._last_out[1] if self._last_out is not None else np.zeros(3)
+                sigma_wrist = math.inf
+                share_w = np.zeros((len(rots), 3))
+            names = (["depth"] if depth else []) + (["imu"] if imu is not None else [])
+            for name, sr, sw in zip(names, share_r, share_w[:, 0]):
+                share_g[0 if name == "depth" else 1] = 0.5 * (sr + sw)
+        else:
+            rot = self._last_out[2] if self._last_out is not None else np.eye(3)
+            wrist = self._last_out[1] if self._last_out is not None else np.zeros(3)
+            sigma_rot = sigma_wrist = math.inf
+
+        # --- hand-over: a change of modalities must not make the pose jump
+        have_angles = np.isfinite(angles)
+        if self._last_out is not None:
+            angles = np.where(have_angles, angles, self._last_out[0])
+        else:
+            angles = np.where(have_angles, angles, 0.0)
+        available = (depth is not None, glove is not None, imu is not None)
+        vec = np.concatenate([wrist, angles])
+        if self._offset is None:
+            self._offset = (np.zeros_like(vec), np.eye(3))
+        decay = math.exp(-1.0 / (cfg.output_hz * cfg.handover_s))
+        off_v, off_r = self._offset
+        off_v = off_v * decay
+        off_r = matrix_from_rotvec(rotvec_from_matrix(off_r) * decay)
+        if self._available is not None and available != self._available and self._last_raw is not None:
+            # The step between the last raw pose and this one is taken for the modalities' disagreement
+            # and spread out; only a pose that existed hands over (from nothing, the new one is taken).
+            had_global, has_global = self._available[0] or self._available[2], available[0] or available[2]
+            had_angles, has_angles = self._available[0] or self._available[1], available[0] or available[1]
+            step = self._last_raw[0] - vec
+            off_v = off_v.copy()
+            if had_global and has_global:
+                off_v[:3] += step[:3]
+                off_r = off_r @ self._last_raw[1] @ rot.T
+            if had_angles and has_angles:
+                off_v[3:] += step[3:]
+        self._offset = (off_v, off_r)
+        self._available = available
+        self._last_raw = (vec.copy(), rot.copy())
+        vec = vec + off_v
+        rot = off_r @ rot
+
+        # --- temporal filter (positions and angles; the rotation as a sign-continuous quaternion)
+        q = quaternion_from_matrix(rot)
+        if self._q_prev is not None and np.dot(q, self._q_prev) < 0:
+            q = -q
+        filtered = self._filter(t, vec)
+        q_f = self._quat_filter(t, q)
+        q_f = q_f / np.linalg.norm(q_f)
+        self._q_prev = q_f
+        rot = _matrix_from_quaternion(q_f)
+        wrist, angles = filtered[:3], filtered[3:]
+        self._last_out = (angles.copy(), wrist.copy(), rot.copy())
+
+        dofs = np.zeros(cv.N_DOF)
+        dofs[:6] = global_dofs(rot, wrist)
+        dofs[cv.ARTICULATION] = angles
+
+        # --- joints: Eq. (1)-(3), perpendicular parts by Eq. (5)-(6) from the depth joints
+        palm = palm_joints_in_frame(rot, wrist, self._base_joints)
+        perpendicular = None
+        if cfg.perpendicular and depth is not None:
+            comps = perpendicular_components(pose.joints[None], self.model)[0]
+            chain = np.clip(pose.confidence, 0, 1)[cv.FINGER_CHAINS]
+            alpha = np.minimum(chain[:, :-1], chain[:, 1:])
+            digit_share = share_a[0].reshape(-1)[_DIGIT_DOFS].mean(axis=1)
+            perpendicular = merge_perpendicular(comps, alpha) * digit_share[:, None]
+        joints = reconstruct_joints(palm, dofs, self.model.phalange_lengths, perpendicular, self.model)
+
+        # --- confidences and shares
+        dof_conf = np.zeros(cv.N_DOF)
+        dof_conf[cv.ARTICULATION] = np.where(np.isfinite(sig_a), confidence_from_sigma(sig_a), 0.0)
+        global_conf = float(confidence_from_sigma(sigma_rot)) * float(np.exp(-0.5 * (sigma_wrist / _WRIST_SCALE_MM) ** 2))
+        dof_conf[:6] = global_conf
+        joint_conf = _joint_confidence(dof_conf, global_conf)
+        n_art = len(cv.ARTICULATION)
+        shares = np.array([share_a[0].sum() + 3 * share_g[0], share_a[1].sum(), 3 * share_g[1]]) / (n_art + 3 * share_g.sum() or 1)
+        shares = shares / shares.sum() if shares.sum() > 0 else shares
+
+        methods = {}
+        if cfg.keep_modalities:
+            methods = self._methods(t, depth, pose if depth else None, readings, glove, imu, dofs, joints)
+        depth_conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0) if depth else np.zeros(cv.N_HD_JOINTS)
+        return FusedPose(t, dofs, joints, dof_conf, joint_conf, shares, depth_conf, methods)
+
+    def _methods(self, t, depth, pose, readings, glove, imu, dofs, joints) -> dict:
+        nan_d, nan_j = np.full(cv.N_DOF, np.nan), np.full((cv.N_HD_JOINTS, 3), np.nan)
+        out = {"fused": (dofs, joints)}
+        if depth is not None:
+            d = np.concatenate([global_dofs(depth["rot"], depth["wrist"]), depth["angles"][6:]])
+            out["depth"] = (d, np.asarray(pose.joints, float))
+        else:
+            out["depth"] = (nan_d, nan_j)
+        for name in ("glove", "glove_calibrated", "glove_imu"):
+            out[name] = (nan_d.copy(), nan_j)
+        if glove is not None:
+            uncal = self.glove_model.predict(readings[None]).angles[0]
+            out["glove"][0][cv.ARTICULATION] = uncal
+            out["glove_calibrated"][0][cv.ARTICULATION] = glove.angles[0]
+            if imu is not None and np.isfinite(imu[3]):
+                d = np.zeros(cv.N_DOF)
+                d[:6] = global_dofs(imu[0], imu[1])
+                d[cv.ARTICULATION] = glove.angles[0]
+                out["glove_imu"] = (d, forward_kinematics(d, self.model).joints)
+        return out
+
+
+_DIGIT_DOFS = np.array([[list(cv.ARTICULATION).index(i) for i in list(cv.FLEXION[f]) + [cv.ABDUCTION[f]]] for f in range(len(cv.FINGERS))])
+
+
+def _joint_confidence(dof_conf: np.ndarray, global_conf: float) -> np.ndarray:
+    """``(21,)``: a joint is as confident as the least confident DOF between it and the wrist."""
+    out = np.full(cv.N_HD_JOINTS, global_conf)
+    flex = dof_conf[cv.FLEXION]  # (5, 3)
+    abd = dof_conf[cv.ABDUCTION]
+    along = np.minimum.accumulate(np.minimum(flex, abd[:, None]), axis=1)  # (5, 3)
+    out[cv.FINGER_CHAINS[:, 1:]] = np.minimum(along, global_conf)
+    return out
+
+
+def _matrix_from_quaternion(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])  # fmt: skip
+
+
+def track_recording(recording, depth_poses=None, settings: TrackerSettings = TrackerSettings(), progress: bool = False,
+                    **kwargs) -> FusedTrack:  # fmt: skip
+    """Track a whole recording (path or loaded): its samples pushed in time order through a :class:`Tracker`.
+
+    ``depth_poses``: a :class:`~handfusion.sensors.depth.estimator.DepthPoseSequence` of the
+    recording's depth frames, estimated beforehand (e.g. reprocessing); else the frames are
+    estimated here.  Extra keyword arguments go to :class:`Tracker`.
+    """
+    from ..io.recording import Recording, read_recording
+
+    rec = recording if isinstance(recording, Recording) else read_recording(recording)
+    tracker = Tracker.for_recording(rec, settings=settings, **kwargs)
+    events = _events(rec)
+    poses = []
+    iterator = events
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(events, desc="track", unit="sample", leave=False, mininterval=0.5)
+    depth = rec.streams.get("depth")
+    for kind, index, t in iterator:
+        if kind == "glove":
+            poses += tracker.push_glove(t, rec["glove"]["readings"][index])
+        elif kind == "depth":
+            if depth_poses is not None:
+                from ..sensors.depth.estimator import DepthPose
+
+                pose = DepthPose(depth_poses.joints[index], depth_poses.confidence[index], bool(depth_poses.hand_found[index]))
+                poses += tracker.push_depth(t, pose=pose)
+            else:
+                poses += tracker.push_depth(t, depth["depth"][index])
+        else:
+            s = rec[kind]
+            poses += tracker.push_imu(kind.split("/", 1)[1], s.timestamps[index], s["gyro"][index], s["accel"][index], s["mag"][index])
+    poses += tracker.finish()
+    issues = list(dict.fromkeys(tracker.issues + [i for f in tracker.filters.values() for i in f.track().issues]))
+    return FusedTrack.from_poses(poses, issues)
+
+
+def _events(rec) -> list:
+    """Every sample of the glove, IMU and depth streams as ``(stream, index, t)`` in time order
+    (ties: glove, depth, then the IMUs)."""
+    names = [n for n in ("glove", "depth", *[f"imu/{s}" for s in SEGMENTS]) if n in rec.streams and len(rec.streams[n])]
+    order = {"glove": 0, "depth": 1, "imu/hand": 2, "imu/forearm": 3, "imu/upper_arm": 4}
+    t_all = np.concatenate([np.asarray(rec.streams[n].timestamps, float) for n in names])
+    kind = np.concatenate([np.full(len(rec.streams[n]), order[n]) for n in names])
+    index = np.concatenate([np.arange(len(rec.streams[n])) for n in names])
+    sort = np.lexsort((kind, t_all))
+    inverse = {v: k for k, v in order.items()}
+    return [(inverse[int(kind[i])], int(index[i]), float(t_all[i])) for i in sort]
