@@ -54,7 +54,8 @@ from .merge import (
 MODALITIES: tuple[str, ...] = ("depth", "glove", "imu")
 #: The per-modality outputs kept for evaluation (``keep_modalities``).
 METHODS: tuple[str, ...] = ("depth", "glove", "glove_calibrated", "glove_imu", "fused")
-_WRIST_SCALE_MM = 20.0  # a wrist position error of this size halves the global confidence
+_WRIST_SCALE_MM = 20.0
+GLOVE_CALIBRATION = ("affine", "full", "off")  # a wrist position error of this size halves the global confidence
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,7 @@ class TrackerSettings:
 
     Attributes:
         output_hz: output ticks per second.
-        stale_s: a stream this far behind the newest data is treated as lost.
+        stale_s: a tick waits at most this long (in the other streams' data) for a silent stream.
         depth_max_age_s, glove_max_age_s: an older sample is not used at a tick.
         depth_angle_sigma_rad: error of a depth-derived angle at joint confidence 1.
         depth_rotation_sigma_rad, depth_wrist_sigma_mm: error of the rigid palm fit at confidence 1.
@@ -75,6 +76,10 @@ class TrackerSettings:
         filter: the One-Euro filter's settings (``beta`` per rad/s; ``position_beta`` per mm/s).
         calibration_interval_s: how often the gathered labels update the glove calibrator and the shape.
         glove_refit_frames: accepted labels between two refits of the glove mapping.
+        glove_calibration: ``"affine"`` (per-sensor gain and offset only, under a strong prior:
+            what a new wearing changes), ``"full"`` (also the model's last layer) or ``"off"``.
+            Depth-derived labels are biased (pose-dependently, by up to 0.2 rad on some DOFs with
+            the shipped network), so the conservative ``affine`` is the default.
         imu_refit_s, imu_refit_max_s: the IMU arm chain is refitted after ``imu_refit_s``, then at
             doubling intervals up to ``imu_refit_max_s``, on at most ``imu_max_labels`` labels spread
             over the last ``imu_label_window_s``.
@@ -85,7 +90,7 @@ class TrackerSettings:
     """
 
     output_hz: float = 60.0
-    stale_s: float = 0.25
+    stale_s: float = 0.1
     depth_max_age_s: float = 0.05
     glove_max_age_s: float = 0.05
     depth_angle_sigma_rad: float = math.radians(8.0)
@@ -105,6 +110,7 @@ class TrackerSettings:
     imu_refit_max_s: float = 30.0
     imu_max_labels: int = 600
     glove_refit_frames: int = 300
+    glove_calibration: str = "affine"
     imu_init_s: float = 10.0
     imu_label_window_s: float = 90.0
     label_confidence: float = 0.5
@@ -112,6 +118,8 @@ class TrackerSettings:
     keep_modalities: bool = True
 
     def __post_init__(self):
+        if self.glove_calibration not in GLOVE_CALIBRATION:
+            raise ValueError(f"TrackerSettings.glove_calibration must be one of {GLOVE_CALIBRATION}, got {self.glove_calibration!r}")
         for name in ("output_hz", "stale_s", "depth_max_age_s", "glove_max_age_s", "depth_angle_sigma_rad",
                      "depth_rotation_sigma_rad", "depth_wrist_sigma_mm", "imu_rotation_sigma_rad", "imu_wrist_sigma_mm",
                      "anchor_s", "handover_s", "calibration_interval_s", "imu_refit_s", "imu_init_s"):  # fmt: skip
@@ -129,7 +137,8 @@ class FusedPose:
         dofs: ``(N_DOF,)`` mm and rad (the wrist angles are 0: no modality measures them yet).
         joints: ``(21, 3)`` mm, H_D joints in the camera frame.
         dof_confidence: ``(N_DOF,)`` in [0, 1].  joint_confidence: ``(21,)`` in [0, 1].
-        shares: ``(3,)`` how much depth, glove and IMU contributed (:data:`MODALITIES`; sum 1, or 0 if nothing).
+        shares: ``(3,)`` how much depth, glove and IMU contributed (:data:`MODALITIES`; sum 1, or 0 if
+            nothing): half for the articulation (depth and glove), half for the global pose (depth and IMU).
         depth_confidence: ``(21,)`` the depth estimator's joint confidences used (0 without depth).
         methods: with ``keep_modalities``, ``{method: (dofs (N_DOF,), joints (21, 3))}`` for
             :data:`METHODS` (NaN where the method has no output).
@@ -193,10 +202,41 @@ class _Stream:
         self.count = 0
 
     def complete_until(self, t: float, newest: float, stale_s: float) -> bool:
-        """Whether nothing at or before ``t`` can still arrive from this stream."""
-        if self.count == 0 or newest - self.latest > stale_s:
-            return True  # never seen (or lost): it does not hold the tick back
-        return self.latest >= t or self.latest + 0.75 * self.period > t
+        """Whether nothing at or before ``t`` is still expected from this stream: it has a sample at
+        or after ``t``, its next one (by its rate) falls after ``t``, or the other streams are
+        ``stale_s`` past ``t`` without it (it is silent, lost or absent)."""
+        return self.latest >= t or self.latest + 0.75 * self.period > t or newest - t > stale_s
+
+
+class _HeldOrientations:
+    """A causal view of an IMU's filter for the arm chain: the orientation of its last sample at or
+    before each query time (no interpolation towards later samples, which may not have arrived)."""
+
+    def __init__(self, orientation_filter: OrientationFilter):
+        self._f = orientation_filter
+        self.name = orientation_filter.name
+        self.max_gap_s = orientation_filter.max_gap_s
+
+    def __len__(self) -> int:
+        return len(self._f)
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        return self._f.timestamps
+
+    @property
+    def issues(self) -> tuple[str, ...]:
+        return self._f.issues
+
+    def at(self, timestamps) -> tuple[np.ndarray, np.ndarray]:
+        q = np.atleast_1d(np.asarray(timestamps, float))
+        stamps = self._f.timestamps
+        if len(stamps) == 0:
+            return np.broadcast_to(np.eye(3), (len(q), 3, 3)).copy(), np.zeros(len(q))
+        k = np.searchsorted(stamps, q + 1e-9, side="right") - 1
+        kc = np.clip(k, 0, len(stamps) - 1)
+        conf = np.where((k >= 0) & (q - stamps[kc] <= self.max_gap_s), self._f.confidence[kc], 0.0)
+        return np.array(self._f.rotations[kc]), conf
 
 
 class Tracker:
@@ -225,7 +265,7 @@ class Tracker:
         self.model = self.template
         self._base_joints = np.asarray(self.template.rest_joints[cv.PALM_JOINTS[1:]], float)
         self.glove_model = GloveModel.default() if glove_model is None else glove_model
-        self.calibrator = GloveCalibrator(self.glove_model, CalibrationSettings(refit_every=settings.glove_refit_frames))
+        self.calibrator = GloveCalibrator(self.glove_model, _glove_calibration_settings(settings))
         self.shape = HandShapeEstimator(self.template)
         self.depth_estimator = depth_estimator
         self.intrinsics = intrinsics
@@ -236,6 +276,7 @@ class Tracker:
         rates = {"glove": 60.0, "depth": 30.0, **{f"imu/{s}": 100.0 for s in SEGMENTS}, **dict(rates_hz or {})}
         self._streams = {name: _Stream(name, float(r)) for name, r in rates.items()}
         self.filters = {s: OrientationFilter(s, init_s=settings.imu_init_s) for s in SEGMENTS}
+        self._held = {s: _HeldOrientations(f) for s, f in self.filters.items()}
         self._glove = deque()  # (t, readings) of the last seconds
         self._depth = deque()  # (t, DepthPose) not yet consumed by a tick
         self._last_depth_pose = None  # the estimator's prior
@@ -272,7 +313,8 @@ class Tracker:
         except CalibrationError:
             mountings = None
         intr = intrinsics_from_metadata(meta) if "camera" in meta else None
-        rates = {name: s.rate_hz for name, s in recording.streams.items() if len(s) > 1 and np.isfinite(s.rate_hz)}
+        inputs = ("glove", "depth", *(f"imu/{s}" for s in SEGMENTS))
+        rates = {n: s.rate_hz for n, s in recording.streams.items() if n in inputs and len(s) > 1 and np.isfinite(s.rate_hz)}
         return cls(side=side, intrinsics=intr, depth_unit_mm=intr.depth_unit_mm if intr else None,
                    nominal_mountings=mountings, rates_hz=rates, **kwargs)  # fmt: skip
 
@@ -416,7 +458,7 @@ class Tracker:
         self._pending.append((td, pose, derived, self._glove_at(td)))
         self._last_label_t = td
         if self._arm_ready():
-            chain = estimate_arm(self.filters, self.arm, [td])
+            chain = estimate_arm(self._held, self.arm, [self._imu_time(td)])
             if chain.hand_confidence[0] > 0:
                 d = derived["rot"] @ chain.hand_rotation[0].T
                 off = derived["wrist"] - chain.wrist_mm[0] if chain.wrist_confidence[0] > 0 else None
@@ -430,7 +472,7 @@ class Tracker:
             return
         times = [a[0] for a in self._anchors]
         labels = {round(t, 6): (r, w) for t, r, w in zip(self._labels["t"], self._labels["rot"], self._labels["wrist"])}
-        chain = estimate_arm(self.filters, self.arm, times)
+        chain = estimate_arm(self._held, self.arm, times)
         fresh = deque()
         for k, t in enumerate(times):
             rot, wrist = labels.get(round(t, 6), (None, None))
@@ -444,6 +486,8 @@ class Tracker:
         cfg = self.settings
         pending, self._pending = self._pending, []
         with_glove = [p for p in pending if p[3] is not None and len(p[3]) == self.glove_model.n_sensors]
+        if cfg.glove_calibration == "off":
+            with_glove = []
         if with_glove:
             joints = np.array([p[1].joints for p in with_glove])
             labels = angles_from_joints(joints, "fixed", self.model)[:, cv.ARTICULATION]
@@ -473,16 +517,27 @@ class Tracker:
             pick = np.unique(np.linspace(0, len(lab["t"]) - 1, min(len(lab["t"]), cfg.imu_max_labels)).astype(int))
             labels = DepthLabels(*(np.array(lab[k])[pick] for k in ("t", "rot", "wrist", "conf")))
             try:
-                self.arm = calibrate_arm(self.filters, labels, self.nominal_mountings, self.prior, self.model)
+                self.arm = calibrate_arm(self._held, labels, self.nominal_mountings, self.prior, self.model)
                 self._recompute_anchors()
             except CalibrationError as exc:
                 self._note(f"IMU arm calibration postponed: {exc}")
+
+    def _imu_time(self, t: float) -> float:
+        """The latest IMU sample time at or before ``t`` (the earliest over the IMUs): what the chain is
+        read at, so a tick never depends on samples after it, however they were chunked."""
+        times = [t]
+        for f in self.filters.values():
+            stamps = f.timestamps
+            k = int(np.searchsorted(stamps, t + 1e-9, side="right"))
+            if k and t - stamps[k - 1] < 0.05:
+                times.append(float(stamps[k - 1]))
+        return min(times)
 
     def _imu_pose(self, t: float):
         """The anchored IMU hand frame at ``t`` with its predicted errors, or None."""
         if not self._arm_ready():
             return None
-        chain = estimate_arm(self.filters, self.arm, [t])
+        chain = estimate_arm(self._held, self.arm, [self._imu_time(t)])
         c_h, c_w = float(chain.hand_confidence[0]), float(chain.wrist_confidence[0])
         if c_h <= 0:
             return None
@@ -622,8 +677,9 @@ class Tracker:
         global_conf = float(confidence_from_sigma(sigma_rot)) * float(np.exp(-0.5 * (sigma_wrist / _WRIST_SCALE_MM) ** 2))
         dof_conf[:6] = global_conf
         joint_conf = _joint_confidence(dof_conf, global_conf)
-        n_art = len(cv.ARTICULATION)
-        shares = np.array([share_a[0].sum() + 3 * share_g[0], share_a[1].sum(), 3 * share_g[1]]) / (n_art + 3 * share_g.sum() or 1)
+        # Half the pose is its articulation (depth or glove), half its place in space (depth or IMU).
+        art = share_a.mean(axis=1) if np.isfinite(sig_a).any() else np.zeros(2)
+        shares = 0.5 * np.array([art[0] + share_g[0], art[1], share_g[1]])
         shares = shares / shares.sum() if shares.sum() > 0 else shares
 
         methods = {}
@@ -688,41 +744,52 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
 
     rec = recording if isinstance(recording, Recording) else read_recording(recording)
     tracker = Tracker.for_recording(rec, settings=settings, **kwargs)
+    depth = rec.streams.get("depth")
+    imu = {s: rec[f"imu/{s}"] for s in SEGMENTS if f"imu/{s}" in rec.streams and len(rec.streams[f"imu/{s}"])}
+    imu_done = dict.fromkeys(imu, 0)
     events = _events(rec)
-    poses = []
-    iterator = events
     if progress:
         from tqdm import tqdm
 
-        iterator = tqdm(events, desc="track", unit="sample", leave=False, mininterval=0.5)
-    depth = rec.streams.get("depth")
-    for kind, index, t in iterator:
+        events = tqdm(events, desc="track", unit="sample", leave=False, mininterval=0.5)
+    poses = []
+    for kind, index, t in events:
+        # The IMUs' samples up to this event go in as chunks (the AHRS runs faster on arrays).
+        for segment, stream in imu.items():
+            stop = int(np.searchsorted(stream.timestamps, t, side="right"))
+            if stop > imu_done[segment]:
+                sl = slice(imu_done[segment], stop)
+                poses += tracker.push_imu(segment, stream.timestamps[sl], stream["gyro"][sl], stream["accel"][sl], stream["mag"][sl])
+                imu_done[segment] = stop
         if kind == "glove":
             poses += tracker.push_glove(t, rec["glove"]["readings"][index])
-        elif kind == "depth":
-            if depth_poses is not None:
-                from ..sensors.depth.estimator import DepthPose
+        elif depth_poses is not None:
+            from ..sensors.depth.estimator import DepthPose
 
-                pose = DepthPose(depth_poses.joints[index], depth_poses.confidence[index], bool(depth_poses.hand_found[index]))
-                poses += tracker.push_depth(t, pose=pose)
-            else:
-                poses += tracker.push_depth(t, depth["depth"][index])
+            pose = DepthPose(depth_poses.joints[index], depth_poses.confidence[index], bool(depth_poses.hand_found[index]))
+            poses += tracker.push_depth(t, pose=pose)
         else:
-            s = rec[kind]
-            poses += tracker.push_imu(kind.split("/", 1)[1], s.timestamps[index], s["gyro"][index], s["accel"][index], s["mag"][index])
+            poses += tracker.push_depth(t, depth["depth"][index])
+    for segment, stream in imu.items():
+        sl = slice(imu_done[segment], None)
+        if len(stream.timestamps[sl]):
+            poses += tracker.push_imu(segment, stream.timestamps[sl], stream["gyro"][sl], stream["accel"][sl], stream["mag"][sl])
     poses += tracker.finish()
     issues = list(dict.fromkeys(tracker.issues + [i for f in tracker.filters.values() for i in f.track().issues]))
     return FusedTrack.from_poses(poses, issues)
 
 
 def _events(rec) -> list:
-    """Every sample of the glove, IMU and depth streams as ``(stream, index, t)`` in time order
-    (ties: glove, depth, then the IMUs)."""
-    names = [n for n in ("glove", "depth", *[f"imu/{s}" for s in SEGMENTS]) if n in rec.streams and len(rec.streams[n])]
-    order = {"glove": 0, "depth": 1, "imu/hand": 2, "imu/forearm": 3, "imu/upper_arm": 4}
-    t_all = np.concatenate([np.asarray(rec.streams[n].timestamps, float) for n in names])
-    kind = np.concatenate([np.full(len(rec.streams[n]), order[n]) for n in names])
-    index = np.concatenate([np.arange(len(rec.streams[n])) for n in names])
+    """The glove and depth samples as ``(stream, index, t)`` in time order (ties: glove first)."""
+    names = [n for n in ("glove", "depth") if n in rec.streams and len(rec.streams[n])]
+    t_all = np.concatenate([np.asarray(rec.streams[n].timestamps, float) for n in names] or [np.zeros(0)])
+    kind = np.concatenate([np.full(len(rec.streams[n]), k) for k, n in enumerate(names)] or [np.zeros(0, int)])
+    index = np.concatenate([np.arange(len(rec.streams[n])) for n in names] or [np.zeros(0, int)])
     sort = np.lexsort((kind, t_all))
-    inverse = {v: k for k, v in order.items()}
-    return [(inverse[int(kind[i])], int(index[i]), float(t_all[i])) for i in sort]
+    return [(names[int(kind[i])], int(index[i]), float(t_all[i])) for i in sort]
+
+
+def _glove_calibration_settings(settings: TrackerSettings) -> CalibrationSettings:
+    if settings.glove_calibration == "full":
+        return CalibrationSettings(refit_every=settings.glove_refit_frames)
+    return CalibrationSettings(refit_every=settings.glove_refit_frames, refit_head=False, affine_prior=100.0)

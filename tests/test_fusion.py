@@ -1,0 +1,233 @@
+"""The fusion rules, the One-Euro filter and the tracker (streaming against batch, hand-over, availability)."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from handfusion import conventions as cv
+from handfusion.fusion.filters import OneEuroFilter, OneEuroSettings
+from handfusion.fusion.merge import (
+    blend_rotations, dof_confidence_from_joints, inverse_variance_merge, palm_joints_in_frame, rigid_palm_fit,
+)  # fmt: skip
+from handfusion.fusion.tracker import METHODS, FusedTrack, Tracker, TrackerSettings, track_recording
+from handfusion.hand.model import default_hand
+from handfusion.hand.rotations import matrix_from_rotvec
+from handfusion.io.recording import read_recording
+from handfusion.sensors.depth.estimator import DepthPose, DepthPoseSequence
+from handfusion.sim.session import SessionConfig, simulate_session
+
+finite = st.floats(-3.0, 3.0, allow_nan=False)
+
+
+# --------------------------------------------------------------------------- merge rules
+
+
+@given(arrays(float, (2, 7), elements=finite), arrays(float, (2, 7), elements=st.floats(0.01, 2.0)))
+def test_inverse_variance_merge_lies_between_and_is_sharper(values, sigmas):
+    merged, sigma, share = inverse_variance_merge(values, sigmas)
+    assert np.all(merged >= values.min(0) - 1e-12) and np.all(merged <= values.max(0) + 1e-12)
+    assert np.all(sigma <= sigmas.min(0) + 1e-12)
+    np.testing.assert_allclose(share.sum(0), 1.0)
+    w = 1 / sigmas**2
+    np.testing.assert_allclose(merged, (w * values).sum(0) / w.sum(0), atol=1e-12)  # the textbook formula
+
+
+def test_inverse_variance_merge_ignores_missing_estimates():
+    merged, sigma, share = inverse_variance_merge([[1.0, np.nan, np.nan], [2.0, 3.0, np.nan]], [[np.inf, 1.0, 1.0], [0.5, 0.5, 1.0]])
+    np.testing.assert_allclose(merged[:2], [2.0, 3.0])
+    assert np.isnan(merged[2]) and sigma[2] == np.inf and np.all(share[:, 2] == 0)
+    np.testing.assert_allclose(share[:, 0], [0.0, 1.0])
+
+
+@settings(max_examples=30, deadline=None)
+@given(arrays(float, (3,), elements=st.floats(-2.0, 2.0)), arrays(float, (3,), elements=st.floats(-300.0, 300.0)),
+       st.floats(0.8, 1.3))  # fmt: skip
+def test_rigid_palm_fit_recovers_a_hand_frame(rotvec, wrist, size):
+    base = default_hand("right", length_mm=190.0 * size).rest_joints[cv.PALM_JOINTS[1:]]
+    rot = matrix_from_rotvec(rotvec)
+    observed = palm_joints_in_frame(rot, wrist, base)
+    fit_rot, fit_wrist, rms = rigid_palm_fit(observed, base)
+    np.testing.assert_allclose(fit_rot, rot, atol=1e-8)
+    np.testing.assert_allclose(fit_wrist, wrist, atol=1e-6)
+    assert rms < 1e-6
+
+
+def test_blend_rotations_goes_along_the_geodesic():
+    a, b = np.eye(3), matrix_from_rotvec([0.0, 0.0, 1.2])
+    np.testing.assert_allclose(blend_rotations(a, b, 0.0), a, atol=1e-12)
+    np.testing.assert_allclose(blend_rotations(a, b, 1.0), b, atol=1e-12)
+    np.testing.assert_allclose(blend_rotations(a, b, 0.25), matrix_from_rotvec([0.0, 0.0, 0.3]), atol=1e-12)
+
+
+def test_a_doubtful_fingertip_lowers_only_its_distal_flexion():
+    conf = np.ones(cv.N_HD_JOINTS)
+    conf[cv.FINGER_CHAINS[1, 3]] = 0.2  # the index tip
+    dof = dof_confidence_from_joints(conf)
+    assert dof[cv.FLEXION[1, 2]] == pytest.approx(0.2)
+    others = np.delete(np.arange(cv.N_DOF), [cv.FLEXION[1, 2], *cv.WRIST_DOFS])
+    assert np.all(dof[others] == 1.0)
+
+
+# --------------------------------------------------------------------------- One-Euro
+
+
+def test_one_euro_keeps_a_constant_and_lags_a_ramp_by_at_most_one_frame():
+    f = OneEuroFilter(OneEuroSettings(min_cutoff_hz=10.0, beta=0.0))
+    t = np.arange(240) / 60.0
+    out = np.array([f(ti, [5.0]) for ti in t])
+    np.testing.assert_allclose(out, 5.0)
+    f.reset()
+    speed = 0.3  # rad/s: a slow finger
+    out = np.array([f(ti, [speed * ti]) for ti in t])[:, 0]
+    lag_s = (speed * t[-1] - out[-1]) / speed
+    assert 0 < lag_s <= 1.0 / 60.0
+    assert lag_s == pytest.approx(OneEuroSettings(min_cutoff_hz=10.0).max_delay_s, rel=0.25)
+
+
+def test_one_euro_smooths_jitter():
+    rng = np.random.default_rng(0)
+    f = OneEuroFilter(OneEuroSettings(min_cutoff_hz=10.0, beta=0.0))
+    noise = rng.normal(0, 1.0, 2000)
+    out = np.array([f(k / 60.0, [x]) for k, x in enumerate(noise)])[:, 0]
+    assert out[100:].std() < 0.75 * noise[100:].std()
+
+
+# --------------------------------------------------------------------------- the tracker
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    path = tmp_path_factory.mktemp("fusion") / "session.mcap"
+    simulate_session(SessionConfig(duration_s=14.0, seed=5, user=2), path)
+    return read_recording(path)
+
+
+def stand_in_depth(rec, seed=0, sd_mm=6.0) -> DepthPoseSequence:
+    """Depth-network-like poses: the truth plus noise, confident where the joints are visible."""
+    truth = rec["truth/depth"]
+    rng = np.random.default_rng(seed)
+    visible = np.asarray(truth["visibility"], bool)
+    joints = np.asarray(truth["joints"], float) + rng.normal(0.0, sd_mm, truth["joints"].shape)
+    found = visible.mean(axis=1) > 0.4
+    joints[~found] = np.nan
+    conf = np.where(found[:, None], np.where(visible, 0.9, 0.15), 0.0)
+    return DepthPoseSequence(joints, conf, found, np.zeros(len(found)))
+
+
+FAST = TrackerSettings(imu_init_s=3.0, imu_refit_s=2.0)
+
+
+@pytest.fixture(scope="module")
+def batch(session):
+    return track_recording(session, depth_poses=stand_in_depth(session), settings=FAST)
+
+
+def _samples(rec, depth):
+    """Every sample as (arrival time, stream, payload): 0-15 ms after its timestamp, each stream in order."""
+    rng = np.random.default_rng(1)
+    out = []
+
+    def arrivals(stamps):
+        return np.maximum.accumulate(np.asarray(stamps) + rng.uniform(0, 0.015, len(stamps)))
+
+    g = rec["glove"]
+    for i, (t, a) in enumerate(zip(g.timestamps, arrivals(g.timestamps))):
+        out.append((a, "glove", (t, g["readings"][i])))
+    stamps = rec["truth/depth"].timestamps
+    for i, (t, a) in enumerate(zip(stamps, arrivals(stamps))):
+        out.append((a, "depth", (t, DepthPose(depth.joints[i], depth.confidence[i], bool(depth.hand_found[i])))))
+    for seg in ("hand", "forearm", "upper_arm"):
+        s = rec[f"imu/{seg}"]
+        # IMUs deliver in packets of 1-6 samples.
+        ends = np.cumsum(rng.integers(1, 7, len(s)))
+        ends = np.append(ends[ends < len(s)], len(s))
+        for start, stop, a in zip(np.concatenate([[0], ends[:-1]]), ends, arrivals(s.timestamps[ends - 1])):
+            sl = slice(int(start), int(stop))
+            out.append((a, seg, (s.timestamps[sl], s["gyro"][sl], s["accel"][sl], s["mag"][sl])))
+    out.sort(key=lambda e: e[0])
+    return out
+
+
+def test_streaming_gives_the_batch_result(session, batch):
+    tracker = Tracker.for_recording(session, settings=FAST)
+    poses = []
+    for _, kind, payload in _samples(session, stand_in_depth(session)):
+        if kind == "glove":
+            poses += tracker.push_glove(*payload)
+        elif kind == "depth":
+            poses += tracker.push_depth(payload[0], pose=payload[1])
+        else:
+            poses += tracker.push_imu(kind, *payload)
+    poses += tracker.finish()
+    assert tracker.late_samples == 0
+    stream = FusedTrack.from_poses(poses)
+    np.testing.assert_array_equal(stream.timestamps, batch.timestamps)
+    np.testing.assert_allclose(stream.joints, batch.joints, atol=1e-9)
+    np.testing.assert_allclose(stream.dofs, batch.dofs, atol=1e-9)
+    np.testing.assert_allclose(stream.shares, batch.shares, atol=1e-12)
+
+
+def test_fused_pose_is_accurate_and_uses_every_modality(session, batch):
+    truth = session["truth/glove"]
+    idx = np.clip(np.searchsorted(truth.timestamps, batch.timestamps), 0, len(truth) - 1)
+    err = np.linalg.norm(batch.joints - truth["joints"][idx], axis=-1).mean(axis=1)
+    depth_err = np.nanmean(np.linalg.norm(stand_in_depth(session).joints - session["truth/depth"]["joints"], axis=-1))
+    visible = batch.shares[:, 0] > 0.2
+    # Glove angles and the rigid palm beat per-joint noise of 6 mm per axis (10 mm in 3D).
+    assert err[visible].mean() < depth_err
+    assert np.all(np.isfinite(batch.joints))
+    assert batch.shares[:, 1].mean() > 0.3 and batch.shares[:, 2].max() > 0.2  # glove and IMU took part
+    np.testing.assert_allclose(batch.shares.sum(axis=1), 1.0)
+    assert set(batch.methods) == set(METHODS)
+    # Angles from the glove are always there; positions from the depth only where a hand was found.
+    assert np.isfinite(batch.methods["glove"][0][:, cv.ARTICULATION]).all()
+
+
+def test_no_jumps_when_the_camera_loses_the_hand(session, batch):
+    # Per-tick motion of the fused wrist stays within what a hand does at 60 Hz (2 m/s: 33 mm).
+    step = np.linalg.norm(np.diff(batch.dofs[:, :3], axis=0), axis=1)
+    assert step.max() < 33.0
+    truth_step = np.linalg.norm(np.diff(session["truth/glove"]["dofs"][:, :3], axis=0), axis=1)
+    assert np.percentile(step, 99) < 3 * np.percentile(truth_step, 99) + 2.0
+
+
+def test_the_glove_unplugged_and_the_imus_lost_keep_the_tracker_going(session):
+    tracker = Tracker.for_recording(session, settings=FAST)
+    depth = stand_in_depth(session)
+    g = session["glove"]
+    poses = []
+    for i, t in enumerate(session["truth/depth"].timestamps):
+        for k in np.flatnonzero((g.timestamps <= t) & (g.timestamps > t - 1 / 30 - 1e-9)):
+            if g.timestamps[k] < 6.0:  # unplugged after 6 s
+                poses += tracker.push_glove(g.timestamps[k], g["readings"][k])
+        poses += tracker.push_depth(t, pose=DepthPose(depth.joints[i], depth.confidence[i], bool(depth.hand_found[i])))
+    poses += tracker.finish()
+    track = FusedTrack.from_poses(poses)
+    assert len(track) > 0.95 * 14 * 60 and np.all(np.isfinite(track.joints))
+    late = track.timestamps > 7.0
+    assert np.all(track.shares[late, 1] == 0)  # no glove any more
+    assert np.all(track.shares[late, 2] == 0)  # no IMU was ever pushed
+    found = late & (track.shares[:, 0] > 0)
+    assert found.any()
+
+
+def test_tracker_settings_are_checked():
+    with pytest.raises(ValueError, match="output_hz"):
+        TrackerSettings(output_hz=0)
+    with pytest.raises(ValueError, match="glove_calibration"):
+        TrackerSettings(glove_calibration="sometimes")
+    with pytest.raises(ValueError, match="segment"):
+        Tracker().push_imu("elbow", 0.0, np.zeros(3), np.zeros(3), np.zeros(3))
+
+
+def test_out_of_order_samples_are_dropped_and_named():
+    tracker = Tracker()
+    tracker.push_glove(1.0, np.full(44, 10.0))
+    tracker.push_glove(0.5, np.full(44, 10.0))
+    assert tracker.late_samples == 1
+    assert any("glove" in i and "order" in i for i in tracker.issues)
+    assert math.isfinite(tracker.finish()[0].dofs[cv.ARTICULATION][0])
