@@ -1,3 +1,5 @@
+import json
+
 from handfusion.cli import main
 
 
@@ -8,5 +10,9 @@ def test_demo_runs_all_three_parts(tmp_path, capsys):
         assert f"handfusion demo, {part}" in out
     assert "fixed plane below dynamic plane on mean" in out
     assert (tmp_path / "demo_session.mcap").stat().st_size > 1_000_000
-    for line in ("visible", "fully_occluded", "glove-only angle error"):
+    for line in ("visible", "fully_occluded", "fused", "glove_calibrated", "report: open"):
         assert line in out
+    summary = json.loads((tmp_path / "demo_evaluation.json").read_text())
+    fused = summary["scenarios"]["all"]["fused"]
+    assert fused["frames"] > 0.9 * 8 * 60 and 0 < fused["mpjpe_mm"] < 100
+    assert (tmp_path / "report" / "index.html").exists()

@@ -79,34 +79,42 @@ def palm_joints_in_frame(rotation, wrist_mm, base_joints_mm) -> np.ndarray:
     return np.concatenate([wrist[..., None, :], base], axis=-2)
 
 
-def rigid_palm_fit(palm_joints, base_joints_mm, weights=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _kabsch(obs, model, w):
+    w = w / w.sum(axis=-1, keepdims=True)
+    mu_o = np.sum(w[..., None] * obs, axis=-2)
+    mu_m = np.einsum("...j,jk->...k", w, model)
+    cov = np.einsum("...j,...ja,...jb->...ab", w, obs - mu_o[..., None, :], model - mu_m[..., None, :])
+    u, _, vt = np.linalg.svd(cov)
+    fix = np.ones(cov.shape[:-1])
+    fix[..., -1] = np.sign(np.linalg.det(u @ vt))
+    rot = (u * fix[..., None, :]) @ vt
+    return rot, mu_o - np.einsum("...ij,...j->...i", rot, mu_m)
+
+
+def rigid_palm_fit(palm_joints, base_joints_mm, weights=None, robust_mm: float | None = 10.0,
+                   iterations: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """The hand frame that best carries the shape's palm onto observed palm joints (Kabsch).
 
     Args:
         palm_joints: ``(..., 6, 3)`` mm observed wrist and base joints (``PALM_JOINTS`` order).
         base_joints_mm: ``(5, 3)`` the shape's base joints in the hand frame (the wrist is its origin).
         weights: ``(..., 6)`` per joint (e.g. confidences); equal if None.
+        robust_mm: Huber scale: joints with a larger residual are down-weighted over ``iterations``
+            refits, so one misplaced joint (a wrist hidden by the sleeve) does not tilt the palm; None = plain.
 
-    Returns rotation ``(..., 3, 3)``, wrist ``(..., 3)`` mm and the RMS residual ``(...)`` mm.
+    Returns rotation ``(..., 3, 3)``, wrist ``(..., 3)`` mm and the weighted RMS residual ``(...)`` mm.
     """
     obs = np.asarray(palm_joints, float)
     model = np.concatenate([np.zeros((1, 3)), np.asarray(base_joints_mm, float)], axis=0)  # (6, 3)
-    w = np.ones(obs.shape[:-1]) if weights is None else np.maximum(np.asarray(weights, float), 1e-6)
-    w = w / w.sum(axis=-1, keepdims=True)
-    mu_o = np.sum(w[..., None] * obs, axis=-2)
-    mu_m = np.sum(w[:, None] * model, axis=0) if w.ndim == 1 else np.einsum("...j,jk->...k", w, model)
-    a = obs - mu_o[..., None, :]
-    b = model - mu_m[..., None, :]
-    cov = np.einsum("...j,...ja,...jb->...ab", w, a, b)  # sum w (obs)(model)^T
-    u, _, vt = np.linalg.svd(cov)
-    d = np.sign(np.linalg.det(u @ vt))
-    fix = np.ones(cov.shape[:-1])
-    fix[..., -1] = d
-    rot = (u * fix[..., None, :]) @ vt
-    wrist = mu_o - np.einsum("...ij,...j->...i", rot, mu_m)
-    fitted = np.einsum("...ij,kj->...ki", rot, model) + wrist[..., None, :]
-    rms = np.sqrt(np.sum(w * np.sum((fitted - obs) ** 2, axis=-1), axis=-1))
-    return rot, wrist, rms
+    w0 = np.ones(obs.shape[:-1]) if weights is None else np.maximum(np.asarray(weights, float), 1e-6)
+    w = w0
+    for _ in range(1 + (iterations if robust_mm else 0)):
+        rot, wrist = _kabsch(obs, model, w)
+        resid = np.linalg.norm(np.einsum("...ij,kj->...ki", rot, model) + wrist[..., None, :] - obs, axis=-1)
+        if robust_mm:
+            w = w0 * np.minimum(1.0, robust_mm / np.maximum(resid, 1e-9))
+    wn = w0 / w0.sum(axis=-1, keepdims=True)
+    return rot, wrist, np.sqrt(np.sum(wn * resid**2, axis=-1))
 
 
 def global_dofs(rotation, wrist_mm) -> np.ndarray:

@@ -85,6 +85,9 @@ class TrackerSettings:
             over the last ``imu_label_window_s``.
         imu_init_s: seconds of IMU data the causal AHRS gathers before its first output.
         label_confidence: a depth frame whose palm joints are all at least this confident is a label.
+        gate_sigmas: a depth hand frame further than this many joint sigmas from the calibrated IMU
+            chain's prediction is not used for the global pose nor as a label, and its angles'
+            errors are multiplied by ``inconsistent_depth_factor``.
         perpendicular: use Eq. (5)–(6) (depth joints' off-plane parts) in the reconstruction.
         keep_modalities: also report each modality's own pose (for evaluation).
     """
@@ -113,7 +116,9 @@ class TrackerSettings:
     glove_calibration: str = "affine"
     imu_init_s: float = 10.0
     imu_label_window_s: float = 90.0
-    label_confidence: float = 0.5
+    label_confidence: float = 0.8
+    gate_sigmas: float = 5.0
+    inconsistent_depth_factor: float = 3.0
     perpendicular: bool = True
     keep_modalities: bool = True
 
@@ -299,6 +304,7 @@ class Tracker:
         self._q_prev = None
         self.issues: list[str] = []
         self.late_samples = 0
+        self.depth_rejected = 0  # depth poses inconsistent with the IMU chain
 
     @classmethod
     def for_recording(cls, recording, **kwargs) -> "Tracker":
@@ -435,8 +441,11 @@ class Tracker:
             derived = self._derive_depth(td, pose)
             if derived is None:
                 continue  # the last found hand stays in use while it is recent enough
+            derived["consistent"] = self._consistent_with_imu(td, derived)
+            if not derived["consistent"]:
+                self.depth_rejected += 1
             self._current_depth = (td, pose, derived)
-            if derived["label"]:
+            if derived["label"] and derived["consistent"]:
                 self._add_label(td, pose, derived)
 
     def _derive_depth(self, td: float, pose):
@@ -450,6 +459,22 @@ class Tracker:
         rot, wrist, rms = rigid_palm_fit(pose.joints[cv.PALM_JOINTS], self._base_joints, palm_conf)
         return {"angles": angles, "dof_conf": dof_conf, "rot": rot, "wrist": wrist, "palm_conf": float(palm_conf.min()),
                 "label": bool(palm_conf.min() >= self.settings.label_confidence)}  # fmt: skip
+
+    def _consistent_with_imu(self, td: float, derived) -> bool:
+        """Whether a depth pose agrees with the calibrated IMU chain's prediction within
+        ``gate_sigmas`` of their joint predicted error (a hand confused with an object fails it)."""
+        if self.arm is None or not self.arm.calibrated:
+            return True
+        imu = self._imu_pose(td)
+        if imu is None:
+            return True
+        cfg = self.settings
+        c = max(derived["palm_conf"], 0.05)
+        angle = float(np.linalg.norm(rotvec_from_matrix(derived["rot"] @ imu[0].T)))
+        if angle > cfg.gate_sigmas * math.hypot(cfg.depth_rotation_sigma_rad / c, imu[2]):
+            return False
+        distance = float(np.linalg.norm(derived["wrist"] - imu[1]))
+        return not (math.isfinite(imu[3]) and distance > cfg.gate_sigmas * math.hypot(cfg.depth_wrist_sigma_mm / c, imu[3]))
 
     def _arm_ready(self) -> bool:
         return self.arm is not None and self.filters["hand"].ready
@@ -581,8 +606,10 @@ class Tracker:
         sig_g = np.where(glove.confidence[0] > 0, glove.sigma[0], np.inf) if glove is not None else np.full(nd, np.inf)
         angles, sig_a, share_a = inverse_variance_merge(np.stack([ang_d, ang_g]), np.stack([sig_d, sig_g]))
 
+        if depth is not None and not depth["consistent"]:
+            sig_d = sig_d * cfg.inconsistent_depth_factor  # its palm is doubtful, so are angles measured from it
         rots, wrists, sig_r, sig_w = [], [], [], []
-        if depth:
+        if depth and depth["consistent"]:
             rots.append(depth["rot"])
             wrists.append(depth["wrist"])
             sig_r.append(cfg.depth_rotation_sigma_rad / max(depth["palm_conf"], 0.05))
