@@ -73,7 +73,7 @@ def tracker_on_session(path, output: Path) -> None:
     for issue in result.track.issues[:8]:
         print(f"  note: {issue}")
     summary = summarise([result])
-    print("\n  MPJPE (mm: absolute, root-relative, Procrustes-aligned), PCK AUC 0-50 mm, angle median and worst joint median (rad):")
+    print("\n  MPJPE (mm: absolute, root-relative, Procrustes-aligned), PCK AUC 0-50 mm, angle median and worst Table 2 joint median (rad):")
     print("  " + format_summary(summary).replace("\n", "\n  "))
     write_json(summary, output / "demo_evaluation.json")
     index = write_report(output / "report", report_sessions([result]), summary)

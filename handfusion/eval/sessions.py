@@ -91,6 +91,7 @@ def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool) -> 
     table = angle_error_table(dofs[has], truth_dofs[has])
     out.update(angle_mean_rad=float(a_err.mean()), angle_median_rad=float(np.median(a_err)),
                angle_worst_median_rad=float(max(table[j]["median_rad"] for j in FLEXION_LABELS)),
+               table2_worst_median_rad=float(max(table[j]["median_rad"] for j in TABLE2_JOINTS)),
                table2={j: table[j] for j in TABLE2_JOINTS}, joints=table)  # fmt: skip
     return out
 
@@ -117,8 +118,9 @@ def summarise(results) -> dict:
 
 
 def format_summary(summary: dict) -> str:
-    """The comparison table: MPJPE (absolute / root-relative / aligned, mm) and the angle median (rad)."""
-    lines = [f"{'scenario':<16}{'method':<18}{'frames':>7}{'MPJPE':>8}{'root':>7}{'PA':>7}{'AUC':>6}{'ang med':>9}{'worst':>7}"]
+    """The comparison table: MPJPE (absolute / root-relative / Procrustes-aligned, mm), PCK AUC (0-50 mm),
+    the median angle error over all digit DOFs and the worst median of the supplement's Table 2 joints (rad)."""
+    lines = [f"{'scenario':<16}{'method':<18}{'frames':>7}{'MPJPE':>8}{'root':>7}{'PA':>7}{'AUC':>6}{'ang med':>9}{'T2 worst':>9}"]
     fmt = lambda v, w, p: f"{v:>{w}.{p}f}" if isinstance(v, (int, float)) and math.isfinite(v) else f"{'-':>{w}}"  # noqa: E731
     for kind, row in summary["scenarios"].items():
         for method in METHODS:
@@ -128,7 +130,7 @@ def format_summary(summary: dict) -> str:
                 continue
             lines.append(f"{kind:<16}{method:<18}{m['frames']:>7}{fmt(m['mpjpe_mm'], 8, 1)}{fmt(m['mpjpe_root_mm'], 7, 1)}"
                          f"{fmt(m['mpjpe_pa_mm'], 7, 1)}{fmt(m['pck_auc'], 6, 2)}{fmt(m['angle_median_rad'], 9, 3)}"
-                         f"{fmt(m['angle_worst_median_rad'], 7, 3)}")  # fmt: skip
+                         f"{fmt(m['table2_worst_median_rad'], 9, 3)}")  # fmt: skip
         lines.append("")
     return "\n".join(lines)
 

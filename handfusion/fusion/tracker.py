@@ -71,7 +71,8 @@ class TrackerSettings:
         imu_rotation_sigma_rad, imu_wrist_sigma_mm: error of the calibrated, freshly anchored IMU
             chain; ``imu_drift_*_per_s`` is added per second since the last confident depth frame,
             and ``uncalibrated_imu_factor`` multiplies both before the first arm calibration.
-        anchor_s: seconds of confident depth frames averaged for the IMU anchor.
+        anchor_s: seconds of confident depth frames averaged for the IMU anchor (the wrist offset
+            always; the rotation offset only before the arm is calibrated, or with ``anchor_rotation``).
         handover_s: time constant over which a hand-over step is spread.
         filter: the One-Euro filter's settings (``beta`` per rad/s; ``position_beta`` per mm/s).
         calibration_interval_s: how often the gathered labels update the glove calibrator and the shape.
@@ -84,7 +85,8 @@ class TrackerSettings:
             doubling intervals up to ``imu_refit_max_s``, on at most ``imu_max_labels`` labels spread
             over the last ``imu_label_window_s``.
         imu_init_s: seconds of IMU data the causal AHRS gathers before its first output.
-        label_confidence: a depth frame whose palm joints are all at least this confident is a label.
+        label_confidence: a depth frame whose palm joints are all at least this confident is a
+            calibration label; ``anchor_confidence``: one at least this confident anchors the IMU wrist.
         gate_sigmas: a depth hand frame further than this many joint sigmas from the calibrated IMU
             chain's prediction is not used for the global pose nor as a label, and its angles'
             errors are multiplied by ``inconsistent_depth_factor``.
@@ -97,14 +99,15 @@ class TrackerSettings:
     depth_max_age_s: float = 0.05
     glove_max_age_s: float = 0.05
     depth_angle_sigma_rad: float = math.radians(8.0)
-    depth_rotation_sigma_rad: float = math.radians(5.0)
+    depth_rotation_sigma_rad: float = math.radians(9.0)
     depth_wrist_sigma_mm: float = 8.0
     imu_rotation_sigma_rad: float = math.radians(2.0)
     imu_wrist_sigma_mm: float = 6.0
     imu_drift_rad_per_s: float = math.radians(0.2)
-    imu_drift_mm_per_s: float = 1.0
+    imu_drift_mm_per_s: float = 1.5
     uncalibrated_imu_factor: float = 4.0
     anchor_s: float = 1.0
+    anchor_rotation: bool = False
     handover_s: float = 0.3
     filter: OneEuroSettings = OneEuroSettings()
     position_beta: float = 0.002
@@ -117,6 +120,7 @@ class TrackerSettings:
     imu_init_s: float = 10.0
     imu_label_window_s: float = 90.0
     label_confidence: float = 0.8
+    anchor_confidence: float = 0.5
     gate_sigmas: float = 5.0
     inconsistent_depth_factor: float = 3.0
     perpendicular: bool = True
@@ -445,8 +449,8 @@ class Tracker:
             if not derived["consistent"]:
                 self.depth_rejected += 1
             self._current_depth = (td, pose, derived)
-            if derived["label"] and derived["consistent"]:
-                self._add_label(td, pose, derived)
+            if derived["consistent"] and derived["palm_conf"] >= self.settings.anchor_confidence:
+                self._add_label(td, pose, derived, calibrate=derived["label"])
 
     def _derive_depth(self, td: float, pose):
         """Angles, DOF confidences and the rigid-palm hand frame of a depth pose (None without a hand)."""
@@ -479,8 +483,10 @@ class Tracker:
     def _arm_ready(self) -> bool:
         return self.arm is not None and self.filters["hand"].ready
 
-    def _add_label(self, td: float, pose, derived) -> None:
-        self._pending.append((td, pose, derived, self._glove_at(td)))
+    def _add_label(self, td: float, pose, derived, calibrate: bool) -> None:
+        """A consistent depth frame: an IMU anchor, and (``calibrate``) a calibration label."""
+        if calibrate:
+            self._pending.append((td, pose, derived, self._glove_at(td)))
         self._last_label_t = td
         if self._arm_ready():
             chain = estimate_arm(self._held, self.arm, [self._imu_time(td)])
@@ -567,11 +573,15 @@ class Tracker:
         if c_h <= 0:
             return None
         rot, wrist = chain.hand_rotation[0], chain.wrist_mm[0]
+        cfg = self.settings
         anchored = bool(self._anchors)
-        if anchored:
+        if anchored and (cfg.anchor_rotation or not self.arm.calibrated):
+            # Once calibrated, the chain's orientation is better than a second of depth frames
+            # (about 4 deg against 9-10 deg): only an uncalibrated chain is anchored in rotation.
             d = np.mean([a[1] for a in self._anchors], axis=0)
             u, _, vt = np.linalg.svd(d)
             rot = (u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt) @ rot
+        if anchored:
             offsets = [a[2] for a in self._anchors if a[2] is not None]
             if offsets:
                 wrist = wrist + np.mean(offsets, axis=0)

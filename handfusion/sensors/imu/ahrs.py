@@ -385,7 +385,7 @@ def _issues(name: str, config: AhrsConfig, t, valid, mag_ok, hard: HardIronFit, 
 
 def _confidence(valid, startup, mag_ok, config: AhrsConfig) -> np.ndarray:
     """``(n,)`` :attr:`OrientationTrack.confidence` from the per-sample flags."""
-    return np.where(valid & ~startup, np.where(mag_ok | ~config.use_magnetometer, 1.0, 0.5), 0.0)
+    return np.where(valid & ~startup, np.where(mag_ok | (not config.use_magnetometer), 1.0, 0.5), 0.0)
 
 
 @dataclass(eq=False)

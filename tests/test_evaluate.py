@@ -1,0 +1,72 @@
+"""Session evaluation: per-scenario metrics of every method, the null rule, JSON and the command."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from handfusion import conventions as cv
+from handfusion.eval.sessions import SessionResult, format_summary, summarise
+from handfusion.fusion.tracker import METHODS, FusedTrack
+from handfusion.hand.kinematics import forward_kinematics
+from handfusion.sim.scenarios import PERIOD_KINDS
+
+
+def _result(n=120, seed=0) -> SessionResult:
+    """Truth from FK; each method = truth + a known offset; depth has no output in the second half."""
+    rng = np.random.default_rng(seed)
+    dofs = np.zeros((n, cv.N_DOF))
+    dofs[:, 2] = 450.0
+    dofs[:, cv.ARTICULATION] = rng.uniform(0.0, 0.6, (n, len(cv.ARTICULATION)))
+    joints = forward_kinematics(dofs).joints
+    period = np.where(np.arange(n) < n // 2, PERIOD_KINDS.index("visible"), PERIOD_KINDS.index("fully_occluded"))
+    methods = {}
+    for k, m in enumerate(METHODS):
+        d, j = dofs.copy(), joints + np.array([k + 1.0, 0.0, 0.0])  # method k is off by k+1 mm in x
+        d[:, cv.ARTICULATION] += 0.01 * (k + 1)
+        methods[m] = (d, j)
+    methods["depth"][0][n // 2 :] = np.nan
+    methods["depth"][1][n // 2 :] = np.nan
+    z = np.zeros((n, cv.N_HD_JOINTS))
+    track = FusedTrack(np.arange(n) / 60.0, dofs, joints, np.zeros_like(dofs), z, np.full((n, 3), 1 / 3), z, methods)
+    return SessionResult("synthetic", period, joints, dofs, track)
+
+
+def test_summary_scores_each_method_and_nulls_what_has_no_output():
+    summary = summarise([_result()])
+    visible, occluded = summary["scenarios"]["visible"], summary["scenarios"]["fully_occluded"]
+    for k, m in enumerate(METHODS):
+        if m in ("glove", "glove_calibrated"):
+            assert visible[m]["mpjpe_mm"] is None  # a glove alone has no place in space
+        else:
+            assert visible[m]["mpjpe_mm"] == pytest.approx(k + 1.0)
+            assert visible[m]["mpjpe_pa_mm"] == pytest.approx(0.0, abs=1e-6)  # a pure shift aligns away
+        assert visible[m]["angle_median_rad"] == pytest.approx(0.01 * (k + 1))
+    assert occluded["depth"] is None and occluded["fused"]["frames"] == 60
+    assert summary["frames"] == {"visible": 60, "fully_occluded": 60, "all": 120}
+    json.dumps(summary)  # JSON-able as it is
+    table = format_summary(summary)
+    assert "(no output)" in table and "fused" in table
+
+
+def test_table2_joints_are_reported_with_mean_median_variance():
+    m = summarise([_result()])["scenarios"]["all"]["fused"]
+    assert set(m["table2"]) == {"Index Top", "Middle Bottom", "Ring Top", "Pinky Bottom", "Thumb Bottom"}
+    assert m["table2"]["Index Top"]["median_rad"] == pytest.approx(0.05)
+    assert m["table2"]["Index Top"]["var_rad2"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_evaluate_command_on_a_short_session(tmp_path):
+    session = tmp_path / "s.mcap"
+    run = lambda *a: subprocess.run([sys.executable, "-m", "handfusion.cli", *a], capture_output=True, text=True)  # noqa: E731
+    assert run("simulate", "-o", str(session), "--duration", "6", "--quiet").returncode == 0
+    out = run("evaluate", str(session), "--json", str(tmp_path / "e.json"), "--report", str(tmp_path / "report"), "--quiet")
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((tmp_path / "e.json").read_text())
+    assert set(summary["scenarios"]["all"]) == set(METHODS)
+    assert summary["scenarios"]["all"]["fused"]["mpjpe_mm"] < 60
+    assert (tmp_path / "report" / "index.html").exists()
+    bad = run("evaluate", str(tmp_path / "missing.mcap"))
+    assert bad.returncode == 2 and "missing.mcap" in bad.stderr and "Traceback" not in bad.stderr
