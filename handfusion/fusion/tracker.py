@@ -298,6 +298,7 @@ class Tracker:
         self._newest = -math.inf
         self._last_calibration = -math.inf
         self._last_imu_fit = -math.inf
+        self._chain_cache = None
         self._imu_interval = settings.imu_refit_s
         self._filter = OneEuroFilter(settings.filter, beta=self._betas())
         self._quat_filter = OneEuroFilter(settings.filter)
@@ -461,7 +462,13 @@ class Tracker:
         angles = angles_from_joints(pose.joints[None], "fixed", self.model)[0]
         palm_conf = conf[cv.PALM_JOINTS]
         rot, wrist, rms = rigid_palm_fit(pose.joints[cv.PALM_JOINTS], self._base_joints, palm_conf)
+        perpendicular = None
+        if self.settings.perpendicular:
+            chain = conf[cv.FINGER_CHAINS]
+            alpha = np.minimum(chain[:, :-1], chain[:, 1:])
+            perpendicular = merge_perpendicular(perpendicular_components(pose.joints[None], self.model)[0], alpha)
         return {"angles": angles, "dof_conf": dof_conf, "rot": rot, "wrist": wrist, "palm_conf": float(palm_conf.min()),
+                "perpendicular": perpendicular,
                 "label": bool(palm_conf.min() >= self.settings.label_confidence)}  # fmt: skip
 
     def _consistent_with_imu(self, td: float, derived) -> bool:
@@ -489,11 +496,9 @@ class Tracker:
             self._pending.append((td, pose, derived, self._glove_at(td)))
         self._last_label_t = td
         if self._arm_ready():
-            chain = estimate_arm(self._held, self.arm, [self._imu_time(td)])
-            if chain.hand_confidence[0] > 0:
-                d = derived["rot"] @ chain.hand_rotation[0].T
-                off = derived["wrist"] - chain.wrist_mm[0] if chain.wrist_confidence[0] > 0 else None
-                self._anchors.append((td, d, off))
+            rot, wrist, c_h, c_w = self._chain_at(td)
+            if c_h > 0:
+                self._anchors.append((td, derived["rot"] @ rot.T, derived["wrist"] - wrist if c_w > 0 else None))
         while self._anchors and self._anchors[0][0] < td - self.settings.anchor_s:
             self._anchors.popleft()
 
@@ -564,15 +569,23 @@ class Tracker:
                 times.append(float(stamps[k - 1]))
         return min(times)
 
+    def _chain_at(self, t: float):
+        """The un-anchored arm chain at ``t``: hand rotation, wrist, their confidences (cached per time
+        and calibration: a depth frame's time is asked for by the gate, the anchor and the tick)."""
+        key = (self._imu_time(t), id(self.arm))
+        if self._chain_cache is None or self._chain_cache[0] != key:
+            chain = estimate_arm(self._held, self.arm, [key[0]])
+            self._chain_cache = (key, (chain.hand_rotation[0], chain.wrist_mm[0], float(chain.hand_confidence[0]),
+                                       float(chain.wrist_confidence[0])))  # fmt: skip
+        return self._chain_cache[1]
+
     def _imu_pose(self, t: float):
         """The anchored IMU hand frame at ``t`` with its predicted errors, or None."""
         if not self._arm_ready():
             return None
-        chain = estimate_arm(self._held, self.arm, [self._imu_time(t)])
-        c_h, c_w = float(chain.hand_confidence[0]), float(chain.wrist_confidence[0])
+        rot, wrist, c_h, c_w = self._chain_at(t)
         if c_h <= 0:
             return None
-        rot, wrist = chain.hand_rotation[0], chain.wrist_mm[0]
         cfg = self.settings
         anchored = bool(self._anchors)
         if anchored and (cfg.anchor_rotation or not self.arm.calibrated):
@@ -658,11 +671,11 @@ class Tracker:
         available = (depth is not None, glove is not None, imu is not None)
         vec = np.concatenate([wrist, angles])
         if self._offset is None:
-            self._offset = (np.zeros_like(vec), np.eye(3))
+            self._offset = (np.zeros_like(vec), np.zeros(3))
         decay = math.exp(-1.0 / (cfg.output_hz * cfg.handover_s))
-        off_v, off_r = self._offset
-        off_v = off_v * decay
-        off_r = matrix_from_rotvec(rotvec_from_matrix(off_r) * decay)
+        off_v, off_r = self._offset[0] * decay, self._offset[1] * decay  # off_r: a rotation vector
+        if float(np.abs(off_r).max()) < 1e-7:  # a spent hand-over costs nothing more
+            off_r = np.zeros(3)
         if self._available is not None and available != self._available and self._last_raw is not None:
             # The step between the last raw pose and this one is taken for the modalities' disagreement
             # and spread out; only a pose that existed hands over (from nothing, the new one is taken).
@@ -672,14 +685,15 @@ class Tracker:
             off_v = off_v.copy()
             if had_global and has_global:
                 off_v[:3] += step[:3]
-                off_r = off_r @ self._last_raw[1] @ rot.T
+                off_r = rotvec_from_matrix(matrix_from_rotvec(off_r) @ self._last_raw[1] @ rot.T)
             if had_angles and has_angles:
                 off_v[3:] += step[3:]
         self._offset = (off_v, off_r)
         self._available = available
         self._last_raw = (vec.copy(), rot.copy())
         vec = vec + off_v
-        rot = off_r @ rot
+        if np.any(off_r != 0.0):
+            rot = matrix_from_rotvec(off_r) @ rot
 
         # --- temporal filter (positions and angles; the rotation as a sign-continuous quaternion)
         q = quaternion_from_matrix(rot)
@@ -700,12 +714,9 @@ class Tracker:
         # --- joints: Eq. (1)-(3), perpendicular parts by Eq. (5)-(6) from the depth joints
         palm = palm_joints_in_frame(rot, wrist, self._base_joints)
         perpendicular = None
-        if cfg.perpendicular and depth is not None:
-            comps = perpendicular_components(pose.joints[None], self.model)[0]
-            chain = np.clip(pose.confidence, 0, 1)[cv.FINGER_CHAINS]
-            alpha = np.minimum(chain[:, :-1], chain[:, 1:])
+        if depth is not None and depth["perpendicular"] is not None:
             digit_share = share_a[0].reshape(-1)[_DIGIT_DOFS].mean(axis=1)
-            perpendicular = merge_perpendicular(comps, alpha) * digit_share[:, None]
+            perpendicular = depth["perpendicular"] * digit_share[:, None]
         joints = reconstruct_joints(palm, dofs, self.model.phalange_lengths, perpendicular, self.model)
 
         # --- confidences and shares
