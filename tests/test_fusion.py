@@ -12,10 +12,11 @@ from handfusion import conventions as cv
 from handfusion.fusion.filters import OneEuroFilter, OneEuroSettings
 from handfusion.fusion.merge import (
     blend_rotations, dof_confidence_from_joints, inverse_variance_merge, palm_joints_in_frame, rigid_palm_fit,
+    wrist_given_rotation,
 )  # fmt: skip
 from handfusion.fusion.tracker import METHODS, FusedTrack, Tracker, TrackerSettings, track_recording
 from handfusion.hand.model import default_hand
-from handfusion.hand.rotations import matrix_from_rotvec
+from handfusion.hand.rotations import matrix_from_rotvec, rotvec_from_matrix
 from handfusion.io.recording import read_recording
 from handfusion.sensors.depth.estimator import DepthPose, DepthPoseSequence
 from handfusion.sim.session import SessionConfig, simulate_session
@@ -54,6 +55,18 @@ def test_rigid_palm_fit_recovers_a_hand_frame(rotvec, wrist, size):
     np.testing.assert_allclose(fit_rot, rot, atol=1e-8)
     np.testing.assert_allclose(fit_wrist, wrist, atol=1e-6)
     assert rms < 1e-6
+
+
+def test_a_misplaced_palm_joint_moves_neither_fit_much():
+    base = default_hand("right").rest_joints[cv.PALM_JOINTS[1:]]
+    rot, wrist = matrix_from_rotvec([0.4, -0.3, 2.0]), np.array([30.0, -20.0, 450.0])
+    observed = palm_joints_in_frame(rot, wrist, base)
+    observed[0] += [0.0, 25.0, 10.0]  # the wrist joint hidden by a sleeve, 27 mm off
+    assert np.linalg.norm(wrist_given_rotation(observed, base, rot) - wrist) < 3.0  # a plain mean: 4.5 mm
+    fit_rot, fit_wrist, _ = rigid_palm_fit(observed, base)
+    plain_rot, _, _ = rigid_palm_fit(observed, base, robust_mm=None)
+    angle = lambda r: np.degrees(np.linalg.norm(rotvec_from_matrix(r.T @ rot)))  # noqa: E731
+    assert angle(fit_rot) < angle(plain_rot)
 
 
 def test_blend_rotations_goes_along_the_geodesic():

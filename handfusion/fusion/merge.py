@@ -117,6 +117,23 @@ def rigid_palm_fit(palm_joints, base_joints_mm, weights=None, robust_mm: float |
     return rot, wrist, np.sqrt(np.sum(wn * resid**2, axis=-1))
 
 
+def wrist_given_rotation(palm_joints, base_joints_mm, rotation, weights=None, robust_mm: float = 10.0,
+                         iterations: int = 3) -> np.ndarray:  # fmt: skip
+    """``(..., 3)`` mm: the wrist that carries the shape's palm onto ``palm_joints (..., 6, 3)`` when the
+    hand frame's ``rotation (..., 3, 3)`` is known (e.g. from the IMUs): a robust weighted mean of
+    each joint's implied wrist, so the palm's poorly seen joints do not tilt anything."""
+    obs = np.asarray(palm_joints, float)
+    model = np.concatenate([np.zeros((1, 3)), np.asarray(base_joints_mm, float)], axis=0)
+    implied = obs - np.einsum("...ij,kj->...ki", np.asarray(rotation, float), model)  # (..., 6, 3)
+    w0 = np.ones(obs.shape[:-1]) if weights is None else np.maximum(np.asarray(weights, float), 1e-6)
+    w = w0
+    for _ in range(iterations + 1):
+        wrist = np.sum(w[..., None] * implied, axis=-2) / w.sum(axis=-1, keepdims=True)
+        resid = np.linalg.norm(implied - wrist[..., None, :], axis=-1)
+        w = w0 * np.minimum(1.0, robust_mm / np.maximum(resid, 1e-9))
+    return wrist
+
+
 def global_dofs(rotation, wrist_mm) -> np.ndarray:
     """``(..., 6)`` the global translation (mm) and rotation vector (rad) of a hand frame."""
     return np.concatenate([np.asarray(wrist_mm, float), rotvec_from_matrix(rotation)], axis=-1)

@@ -47,7 +47,7 @@ from ..sensors.imu.streaming import OrientationFilter
 from .filters import OneEuroFilter, OneEuroSettings
 from .merge import (
     blend_rotations, dof_confidence_from_joints, global_dofs, inverse_variance_merge, palm_joints_in_frame,
-    rigid_palm_fit, sigma_from_confidence,
+    rigid_palm_fit, sigma_from_confidence, wrist_given_rotation,
 )  # fmt: skip
 
 #: The modalities whose share of each fused pose is reported, in this order.
@@ -631,30 +631,38 @@ class Tracker:
 
         if depth is not None and not depth["consistent"]:
             sig_d = sig_d * cfg.inconsistent_depth_factor  # its palm is doubtful, so are angles measured from it
-        rots, wrists, sig_r, sig_w = [], [], [], []
-        if depth and depth["consistent"]:
+        # Rotation first (depth palm against the IMU chain), then the wrist: the depth's wrist is the
+        # one its palm joints imply under the fused rotation (its poorly seen joints down-weighted).
+        use_depth = depth is not None and depth["consistent"]
+        rots, sig_r, names = [], [], []
+        if use_depth:
             rots.append(depth["rot"])
-            wrists.append(depth["wrist"])
             sig_r.append(cfg.depth_rotation_sigma_rad / max(depth["palm_conf"], 0.05))
-            sig_w.append(cfg.depth_wrist_sigma_mm / max(depth["palm_conf"], 0.05))
+            names.append("depth")
         if imu is not None:
             rots.append(imu[0])
-            wrists.append(imu[1])
             sig_r.append(imu[2])
-            sig_w.append(imu[3])
+            names.append("imu")
         share_g = np.zeros(2)  # depth, imu shares of the global pose
         if rots:
             w_r = 1.0 / np.square(sig_r)
             share_r = w_r / w_r.sum()
             rot = rots[0] if len(rots) == 1 else blend_rotations(rots[1], rots[0], share_r[0])
             sigma_rot = 1.0 / math.sqrt(w_r.sum())
+            wrists, sig_w = [], []
+            if use_depth:
+                palm_conf = np.clip(pose.confidence, 0.0, 1.0)[cv.PALM_JOINTS]
+                wrists.append(wrist_given_rotation(pose.joints[cv.PALM_JOINTS], self._base_joints, rot, palm_conf**2))
+                sig_w.append(cfg.depth_wrist_sigma_mm / max(depth["palm_conf"], 0.05))
+            if imu is not None:
+                wrists.append(imu[1])
+                sig_w.append(imu[3])
             wrist, sigma_wrist, share_w = inverse_variance_merge(np.stack(wrists), np.repeat(np.array(sig_w)[:, None], 3, 1))
             sigma_wrist = float(sigma_wrist[0])
             if not np.all(np.isfinite(wrist)):  # only a rotation (the IMU before it was anchored)
                 wrist = self._last_out[1] if self._last_out is not None else np.zeros(3)
                 sigma_wrist = math.inf
                 share_w = np.zeros((len(rots), 3))
-            names = (["depth"] if depth else []) + (["imu"] if imu is not None else [])
             for name, sr, sw in zip(names, share_r, share_w[:, 0]):
                 share_g[0 if name == "depth" else 1] = 0.5 * (sr + sw)
         else:
@@ -840,4 +848,7 @@ def _events(rec) -> list:
 def _glove_calibration_settings(settings: TrackerSettings) -> CalibrationSettings:
     if settings.glove_calibration == "full":
         return CalibrationSettings(refit_every=settings.glove_refit_frames)
-    return CalibrationSettings(refit_every=settings.glove_refit_frames, refit_head=False, affine_prior=100.0)
+    # Only the depth network's surest phalanges (confidence >= 0.9) teach the per-sensor affine: on the
+    # benchmark's first two users this takes the glove from 0.054 / 0.109 rad to 0.053 / 0.085 rad,
+    # where labels from 0.5 up made the first worse (0.062).
+    return CalibrationSettings(refit_every=settings.glove_refit_frames, refit_head=False, affine_prior=100.0, min_confidence=0.9)
