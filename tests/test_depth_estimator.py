@@ -9,6 +9,7 @@ torch = pytest.importorskip("torch")
 
 from handfusion import conventions as cv  # noqa: E402
 from handfusion.sensors.depth.crop import CropConfig, crop_hand, locate_hand, palm_centre_from_joints  # noqa: E402
+from handfusion.io.recording import read_recording  # noqa: E402
 from handfusion.sensors.depth.estimator import DEFAULT_WEIGHTS, DepthPoseEstimator  # noqa: E402
 from handfusion.sensors.depth.synth import N_TEST_USERS, SceneConfig, frame_rng, synth_frame  # noqa: E402
 from handfusion.sensors.depth.voting import mean_shift, mean_shift_loops, pixel_votes  # noqa: E402
@@ -256,3 +257,31 @@ def test_real_sr305_frames(estimator):
         gaps.append(np.abs(pose.joints[ok, 2] - seen[ok]))
     assert found >= 0.9 * len(pngs)
     assert np.median(np.concatenate(gaps)) < 30.0
+
+
+def test_a_left_hand_is_the_mirrored_right_hand():
+    """side='left' estimates in the mirrored image: on a mirrored frame it gives the mirrored joints."""
+    from dataclasses import replace
+
+    from handfusion.sensors.depth.synth import SceneConfig, frame_rng, synth_frame
+
+    est = DepthPoseEstimator.default()
+    frame = synth_frame(frame_rng(4242, 0), SceneConfig.test())
+    right = est.estimate(frame.depth, frame.intrinsics)
+    intr = frame.intrinsics
+    mirrored = replace(intr, cx=intr.width - 1 - intr.cx)
+    left = est.estimate(frame.depth[:, ::-1], mirrored, side="left")
+    assert right.hand_found and left.hand_found
+    np.testing.assert_allclose(left.joints, right.joints * [-1.0, 1.0, 1.0], atol=1e-3)
+    np.testing.assert_allclose(left.confidence, right.confidence, atol=1e-6)
+
+
+def test_left_hand_session_is_tracked(tmp_path):
+    from handfusion.sim.session import SessionConfig, simulate_session
+
+    path = simulate_session(SessionConfig(duration_s=3.0, side="left", scenario=None, seed=3, user=4), tmp_path / "left.mcap")
+    rec = read_recording(path)
+    seq = DepthPoseEstimator.default().estimate_recording(rec)
+    err = np.linalg.norm(seq.joints - rec["truth/depth"]["joints"], axis=-1)
+    visible = rec["truth/depth"]["visibility"].all(axis=1) & seq.hand_found
+    assert seq.hand_found.mean() > 0.8 and np.nanmean(err[visible]) < 25.0

@@ -414,7 +414,7 @@ class Tracker:
             self.depth_estimator = DepthPoseEstimator.default()
         if self.intrinsics is None:
             raise ValueError("depth frames need the camera's intrinsics (Tracker(intrinsics=...))")
-        return self.depth_estimator.estimate(depth, self.intrinsics, self.depth_unit_mm, self._last_depth_pose)
+        return self.depth_estimator.estimate(depth, self.intrinsics, self.depth_unit_mm, self._last_depth_pose, side=self.side)
 
     def _advance(self) -> list[FusedPose]:
         out = []

@@ -79,6 +79,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--overlay", help="folder for one PNG per frame with the skeleton drawn on the depth")
     p.add_argument("--weights", help="weights file (default: the shipped model)")
     p.add_argument("--no-tracking", action="store_true", help="localise every frame afresh (no previous-pose prior)")
+    p.add_argument("--hand", choices=("right", "left"), help="the hand in view (default: a recording's, else right)")
     p.set_defaults(run=_cmd_estimate)
 
     p = subparsers.add_parser("eval-depth", help="accuracy and confidence on held-out simulated users")

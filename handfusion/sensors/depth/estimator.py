@@ -14,8 +14,9 @@ Never raises on bad frames: empty, all-zero, saturated, NaN, wrong shape or dtyp
 
 from __future__ import annotations
 
+
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -218,7 +219,7 @@ class DepthPoseEstimator:
     # ------------------------------------------------------------------ the API
 
     def estimate(self, depth, intrinsics: CameraIntrinsics, depth_unit_mm: float | None = None,
-                 previous: DepthPose | None = None, *, refine: bool = True, _features: bool = False):  # fmt: skip
+                 previous: DepthPose | None = None, *, refine: bool = True, side: str = "right", _features: bool = False):  # fmt: skip
         """Estimate the hand in ``depth (H, W)``: uint16 counts (or floats) of ``depth_unit_mm`` mm
         (default ``intrinsics.depth_unit_mm``; pass 1.0 for a float frame in mm), 0 = no data.
 
@@ -226,8 +227,12 @@ class DepthPoseEstimator:
         is the crop centre (tracking), and a poor result falls back to localising afresh.  Without
         a confident hand in the closest blob, the next closest blob is tried (``extra_blobs``).
         ``refine``: without a prior, re-crop about the first pass's palm centre (two passes).
+        ``side``: the hand in view.  The network knows right hands; a left hand is estimated in the
+        mirrored image (``u -> W - 1 - u``, which is ``x -> -x`` in the camera frame) and mirrored back.
         Returns a :class:`DepthPose`; never raises for a bad frame.
         """
+        if cv.check_side(side) == "left":
+            return self._estimate_left(depth, intrinsics, depth_unit_mm, previous, refine, _features)
         t_start = time.perf_counter()
         timings: dict = {}
         try:
@@ -251,6 +256,20 @@ class DepthPoseEstimator:
         pose, features = result
         pose = DepthPose(pose.joints, pose.confidence, pose.hand_found, timings, pose.centre, pose.reason)
         return (pose, features) if _features else pose
+
+    def _estimate_left(self, depth, intrinsics, depth_unit_mm, previous, refine, features):
+        flip = np.array([-1.0, 1.0, 1.0])
+        mirrored = np.asarray(depth)[..., ::-1] if np.ndim(depth) == 2 else depth
+        intr = intrinsics
+        if isinstance(intrinsics, CameraIntrinsics):
+            intr = replace(intrinsics, cx=intrinsics.width - 1 - intrinsics.cx)
+        prior = None
+        if previous is not None and getattr(previous, "hand_found", False):
+            prior = DepthPose(previous.joints * flip, previous.confidence, True, previous.timings, previous.centre * flip)
+        out = self.estimate(mirrored, intr, depth_unit_mm, prior, refine=refine, _features=features)
+        pose, extra = out if features else (out, None)
+        pose = replace(pose, joints=pose.joints * flip, centre=pose.centre * flip)
+        return (pose, extra) if features else pose
 
     def _estimate_mm(self, depth_mm, intrinsics, previous, refine, timings):
         result = None
@@ -335,7 +354,7 @@ class DepthPoseEstimator:
         return mm, ""
 
     def estimate_batch(self, frames, intrinsics: CameraIntrinsics, depth_unit_mm: float | None = None,
-                       tracking: bool = True, progress: bool = False) -> DepthPoseSequence:  # fmt: skip
+                       tracking: bool = True, progress: bool = False, side: str = "right") -> DepthPoseSequence:  # fmt: skip
         """Estimate ``frames (N, H, W)`` in order; with ``tracking`` each frame's prior is the last
         frame's pose.  Returns a :class:`DepthPoseSequence`."""
         poses, previous = [], None
@@ -345,7 +364,7 @@ class DepthPoseEstimator:
 
             items = tqdm(items, desc="estimate-depth", unit="frame", leave=False)
         for i in items:
-            pose = self.estimate(frames[i], intrinsics, depth_unit_mm, previous if tracking else None)
+            pose = self.estimate(frames[i], intrinsics, depth_unit_mm, previous if tracking else None, side=side)
             poses.append(pose)
             previous = pose
         return DepthPoseSequence.from_poses(poses)
@@ -356,7 +375,8 @@ class DepthPoseEstimator:
 
         rec = recording if isinstance(recording, Recording) else read_recording(recording)
         intr = intrinsics_from_metadata(rec.metadata)
-        return self.estimate_batch(rec["depth"]["depth"], intr, intr.depth_unit_mm, tracking, progress)
+        side = (rec.metadata.get("hand") or {}).get("side", "right")
+        return self.estimate_batch(rec["depth"]["depth"], intr, intr.depth_unit_mm, tracking, progress, side=side)
 
 
 def intrinsics_from_metadata(metadata: dict) -> CameraIntrinsics:
@@ -519,8 +539,8 @@ def run_estimate_command(args) -> int:
     try:
         if overlay is not None:
             overlay.mkdir(parents=True, exist_ok=True)
-        seq = est.estimate_batch(inputs.frames, inputs.intrinsics, inputs.depth_unit_mm,
-                                 tracking=not args.no_tracking, progress=sys.stderr.isatty())  # fmt: skip
+        seq = est.estimate_batch(inputs.frames, inputs.intrinsics, inputs.depth_unit_mm, tracking=not args.no_tracking,
+                                 progress=sys.stderr.isatty(), side=args.hand or inputs.side)  # fmt: skip
         with open(out, "wb") as f:  # exactly this path (np.savez would append .npz to a bare name)
             np.savez(f, joints=seq.joints, confidence=seq.confidence, hand_found=seq.hand_found,
                      frames=np.array(inputs.names), timings_ms=seq.timings_ms)  # fmt: skip

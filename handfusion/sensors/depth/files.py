@@ -51,13 +51,15 @@ def read_depth_png(path) -> np.ndarray:
 
 @dataclass(frozen=True)
 class DepthInput:
-    """Frames to estimate: ``frames (N, H, W)`` counts, their names, the intrinsics and mm per count."""
+    """Frames to estimate: ``frames (N, H, W)`` counts, their names, the intrinsics and mm per count,
+    and the hand in view (a recording's metadata says; PNGs are taken for a right hand)."""
 
     frames: np.ndarray
     names: list[str]
     intrinsics: CameraIntrinsics
     depth_unit_mm: float
     note: str = ""
+    side: str = "right"
 
 
 def load_inputs(paths, intrinsics=None, depth_unit_mm: float | None = None) -> DepthInput:
@@ -84,7 +86,8 @@ def load_inputs(paths, intrinsics=None, depth_unit_mm: float | None = None) -> D
             fx, fy, cx, cy = intrinsics
             intr = CameraIntrinsics(intr.width, intr.height, fx, fy, cx, cy, intr.depth_unit_mm, intr.min_depth_mm, intr.max_depth_mm)
         names = [f"{mcaps[0].name}#{i:05d}" for i in range(len(frames))]
-        return DepthInput(frames, names, intr, unit)
+        side = (rec.metadata.get("hand") or {}).get("side", "right")
+        return DepthInput(frames, names, intr, unit, side=side if side in ("right", "left") else "right")
     images = [read_depth_png(p) for p in paths]
     shapes = {a.shape for a in images}
     if len(shapes) > 1:
