@@ -91,6 +91,8 @@ class TrackerSettings:
             chain's prediction is not used for the global pose nor as a label, and its angles'
             errors are multiplied by ``inconsistent_depth_factor``.
         perpendicular: use Eq. (5)–(6) (depth joints' off-plane parts) in the reconstruction.
+        joint_merge: merge the rebuilt joints with the depth joints, per joint by inverse variance
+            (``depth_joint_sigma_mm / confidence`` against ``fused_joint_sigma_mm``).
         keep_modalities: also report each modality's own pose (for evaluation).
     """
 
@@ -124,6 +126,9 @@ class TrackerSettings:
     gate_sigmas: float = 5.0
     inconsistent_depth_factor: float = 3.0
     perpendicular: bool = True
+    joint_merge: bool = True
+    depth_joint_sigma_mm: float = 12.0
+    fused_joint_sigma_mm: float = 9.0
     keep_modalities: bool = True
 
     def __post_init__(self):
@@ -571,12 +576,17 @@ class Tracker:
 
     def _chain_at(self, t: float):
         """The un-anchored arm chain at ``t``: hand rotation, wrist, their confidences (cached per time
-        and calibration: a depth frame's time is asked for by the gate, the anchor and the tick)."""
+        and calibration: a depth frame's time is asked for by the gate, the anchor and the tick).
+
+        The chain of :func:`~handfusion.sensors.imu.estimate_arm` for one time, without its reports."""
         key = (self._imu_time(t), id(self.arm))
         if self._chain_cache is None or self._chain_cache[0] != key:
-            chain = estimate_arm(self._held, self.arm, [key[0]])
-            self._chain_cache = (key, (chain.hand_rotation[0], chain.wrist_mm[0], float(chain.hand_confidence[0]),
-                                       float(chain.wrist_confidence[0])))  # fmt: skip
+            arm, rot, conf = self.arm, {}, {}
+            for segment, held in self._held.items():
+                r, c = held.at([key[0]])
+                rot[segment], conf[segment] = arm.segment_rotations(segment, r)[0], float(c[0])
+            wrist = arm.shoulder_mm + arm.upper_arm_mm * rot["upper_arm"][:, 1] + arm.forearm_mm * rot["forearm"][:, 1]
+            self._chain_cache = (key, (rot["hand"], wrist, conf["hand"], min(conf["forearm"], conf["upper_arm"])))
         return self._chain_cache[1]
 
     def _imu_pose(self, t: float):
@@ -716,7 +726,8 @@ class Tracker:
         self._last_out = (angles.copy(), wrist.copy(), rot.copy())
 
         dofs = np.zeros(cv.N_DOF)
-        dofs[:6] = global_dofs(rot, wrist)
+        dofs[:3] = wrist
+        dofs[3:6] = _rotvec_from_quaternion(q_f)
         dofs[cv.ARTICULATION] = angles
 
         # --- joints: Eq. (1)-(3), perpendicular parts by Eq. (5)-(6) from the depth joints
@@ -726,6 +737,14 @@ class Tracker:
             digit_share = share_a[0].reshape(-1)[_DIGIT_DOFS].mean(axis=1)
             perpendicular = depth["perpendicular"] * digit_share[:, None]
         joints = reconstruct_joints(palm, dofs, self.model.phalange_lengths, perpendicular, self.model)
+        if cfg.joint_merge and depth is not None and depth["consistent"]:
+            # Where the camera sees a joint well, its position is better than the chain of angles
+            # leading to it: per joint, the inverse-variance mean of the two positions.
+            conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
+            sig_depth = sigma_from_confidence(conf, cfg.depth_joint_sigma_mm)
+            merged, _, _ = inverse_variance_merge(np.stack([pose.joints, joints]),
+                                                  np.stack([np.repeat(sig_depth[:, None], 3, 1), np.full_like(joints, cfg.fused_joint_sigma_mm)]))  # fmt: skip
+            joints = np.where(np.isfinite(merged), merged, joints)
 
         # --- confidences and shares
         dof_conf = np.zeros(cv.N_DOF)
@@ -852,3 +871,12 @@ def _glove_calibration_settings(settings: TrackerSettings) -> CalibrationSetting
     # benchmark's first two users this takes the glove from 0.054 / 0.109 rad to 0.053 / 0.085 rad,
     # where labels from 0.5 up made the first worse (0.062).
     return CalibrationSettings(refit_every=settings.glove_refit_frames, refit_head=False, affine_prior=100.0, min_confidence=0.9)
+
+
+def _rotvec_from_quaternion(q: np.ndarray) -> np.ndarray:
+    """``(3,)`` rad from a unit quaternion ``(4,)`` wxyz."""
+    q = q if q[0] >= 0 else -q
+    s = math.sqrt(float(q[1] ** 2 + q[2] ** 2 + q[3] ** 2))
+    if s < 1e-12:
+        return 2.0 * q[1:]
+    return (2.0 * math.atan2(s, float(q[0])) / s) * q[1:]
