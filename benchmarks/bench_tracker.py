@@ -11,7 +11,8 @@ Three runs over the same simulated session (mixed scenario; glove 60 Hz, IMUs 10
   online calibration.  Latency of a sample = wall time of the push that completed its tick(s),
   i.e. what a live application waits after the last sample of a tick arrives.
 * **batch reprocessing**: the same recording through :func:`~handfusion.fusion.tracker.track_recording`
-  with the depth poses of the live run given (a re-run after a change to fusion or calibration).
+  with the depth poses of the live run given (a re-run after a change to fusion or calibration),
+  fused poses only (``keep_modalities=False``: no per-modality poses for evaluation).
 * **baseline, same run**: the depth network alone over the session's frames (the tracker cannot
   be faster than that); the ratio says what fusion and calibration add.
 
@@ -105,7 +106,7 @@ def main(argv=None) -> int:
 
         live_s, latency, n_poses, depth_poses = live_run(rec, estimator)
         start = time.perf_counter()
-        track_recording(rec, depth_poses=depth_poses, settings=TrackerSettings())
+        track_recording(rec, depth_poses=depth_poses, settings=TrackerSettings(keep_modalities=False))
         batch_s = time.perf_counter() - start
 
     print(f"{'run':<44}{'wall s':>8}{'x real time':>13}")

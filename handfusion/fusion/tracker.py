@@ -471,7 +471,7 @@ class Tracker:
         if self.settings.perpendicular:
             chain = conf[cv.FINGER_CHAINS]
             alpha = np.minimum(chain[:, :-1], chain[:, 1:])
-            perpendicular = merge_perpendicular(perpendicular_components(pose.joints[None], self.model)[0], alpha)
+            perpendicular = merge_perpendicular(perpendicular_components(pose.joints[None], self.model, angles[None])[0], alpha)
         return {"angles": angles, "dof_conf": dof_conf, "rot": rot, "wrist": wrist, "palm_conf": float(palm_conf.min()),
                 "perpendicular": perpendicular,
                 "label": bool(palm_conf.min() >= self.settings.label_confidence)}  # fmt: skip

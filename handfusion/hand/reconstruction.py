@@ -129,16 +129,19 @@ def phalange_lengths_from_joints(joints) -> np.ndarray:
     return np.linalg.norm(np.diff(chain, axis=-2), axis=-1)
 
 
-def perpendicular_components(joints, model: HandModel | None = None) -> np.ndarray:
+def perpendicular_components(joints, model: HandModel | None = None, angles=None) -> np.ndarray:
     """``(..., 5, 3, 3)`` mm: each phalange vector's component along its digit's plane normal.
 
-    The plane is the fixed-plane one of these joints (hand frame and base-joint angles).
+    The plane is the fixed-plane one of these joints (hand frame and base-joint angles);
+    ``angles (..., N_DOF)``: their fixed-plane angles if already computed.
     """
     model = default_hand() if model is None else model
     joints = np.asarray(joints, float)
     lead = joints.shape[:-2]
     flat = joints.reshape(-1, cv.N_HD_JOINTS, 3)
-    raw = angles_from_joints(flat, "fixed", model) * model.dof_signs[: cv.N_DOF]
+    if angles is None:
+        angles = angles_from_joints(flat, "fixed", model)
+    raw = np.asarray(angles, float).reshape(-1, np.shape(angles)[-1])[:, : cv.N_DOF] * model.dof_signs[: cv.N_DOF]
     hand_rot, _ = hand_frame_from_components(np.ascontiguousarray(flat.transpose(2, 1, 0)), model)
     _, normal = _digit_planes(hand_rot, raw[:, cv.FLEXION[:, 0]].T, raw[:, cv.ABDUCTION].T, model)
     normal = np.stack(normal, axis=-1).transpose(1, 0, 2)  # (n, 5, 3)
