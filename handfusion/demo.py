@@ -57,6 +57,7 @@ def tracker_on_session(path, output: Path) -> None:
     from .eval.report import write_report
     from .eval.sessions import (
         evaluate_recording,
+        format_calibration,
         format_summary,
         report_sessions,
         summarise,
@@ -75,6 +76,7 @@ def tracker_on_session(path, output: Path) -> None:
     summary = summarise([result])
     print("\n  MPJPE (mm: absolute, root-relative, Procrustes-aligned), PCK AUC 0-50 mm, angle median and worst Table 2 joint median (rad):")
     print("  " + format_summary(summary).replace("\n", "\n  "))
+    print("  self-calibration against the simulated user: " + format_calibration(summary).split(": ", 1)[-1])
     write_json(summary, output / "demo_evaluation.json")
     index = write_report(output / "report", report_sessions([result]), summary)
     print(f"  wrote {output / 'demo_evaluation.json'}")

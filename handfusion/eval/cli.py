@@ -11,7 +11,9 @@ from ..arguments import EXIT_INPUT_ERROR
 
 def _cmd_evaluate(args) -> int:
     from ..io.recording import RecordingError
-    from .sessions import default_benchmark, evaluate_recording, format_summary, session_paths, summarise, write_json
+    from .sessions import (
+        default_benchmark, evaluate_recording, format_calibration, format_summary, session_paths, summarise, write_json,
+    )  # fmt: skip
 
     try:
         if args.target is None:
@@ -33,6 +35,8 @@ def _cmd_evaluate(args) -> int:
     summary = summarise(results)
     print()
     print(format_summary(summary))
+    print("self-calibration against the simulated users:")
+    print(format_calibration(summary))
     if args.json:
         print(f"wrote {write_json(summary, args.json)}")
     if args.report:

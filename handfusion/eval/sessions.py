@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +43,8 @@ class SessionResult:
     """One session tracked and compared with its truth at the output ticks.
 
     ``period (n,)`` indexes PERIOD_KINDS; ``truth_joints (n, 21, 3)``, ``truth_dofs (n, N_DOF)``;
-    ``track`` the :class:`FusedTrack` (with every method's output).
+    ``track`` the :class:`FusedTrack` (with every method's output); ``calibration`` the
+    self-calibration's errors against the simulated user.
     """
 
     name: str
@@ -51,6 +52,7 @@ class SessionResult:
     truth_joints: np.ndarray
     truth_dofs: np.ndarray
     track: FusedTrack
+    calibration: dict = field(default_factory=dict)
 
     def outputs(self, method: str) -> tuple[np.ndarray, np.ndarray]:
         """``(dofs (n, N_DOF), joints (n, 21, 3))`` of a method (NaN where it gave none)."""
@@ -68,9 +70,27 @@ def evaluate_recording(path, settings: TrackerSettings = TrackerSettings(), dept
     nearest = np.clip(np.searchsorted(t_truth, track.timestamps), 0, len(t_truth) - 1)
     prev = np.clip(nearest - 1, 0, len(t_truth) - 1)
     nearest = np.where(np.abs(t_truth[prev] - track.timestamps) < np.abs(t_truth[nearest] - track.timestamps), prev, nearest)
+    calibration = _calibration_errors(track.calibration, rec.metadata)
     scenario = Scenario.from_durations(rec.metadata["scenario"]["name"], [(p["kind"], p["end_s"] - p["start_s"]) for p in rec.metadata["scenario"]["periods"]])
     return SessionResult(Path(path).stem, scenario.kind_index(track.timestamps), np.asarray(truth["joints"], float)[nearest],
-                         np.asarray(truth["dofs"], float)[nearest], track)  # fmt: skip
+                         np.asarray(truth["dofs"], float)[nearest], track, calibration)  # fmt: skip
+
+
+def _calibration_errors(state: dict, metadata: dict) -> dict:
+    """The tracker's self-calibration against the simulated user: bone lengths (mm), arm lengths
+    and shoulder (mm), glove refits adopted."""
+    from ..sim.users import User
+
+    user = User.from_dict(metadata["user"])
+    out = {"glove_refits_adopted": int(state.get("glove_refits_adopted", 0))}
+    if "phalange_lengths_mm" in state:
+        err = np.abs(np.asarray(state["phalange_lengths_mm"]) - user.hand_model().phalange_lengths)
+        out.update(bone_length_mae_mm=float(err.mean()), bone_length_max_mm=float(err.max()))
+    arm = state.get("arm")
+    if arm and arm.get("calibrated"):
+        out.update(upper_arm_error_mm=float(arm["upper_arm_mm"] - user.upper_arm_mm), forearm_error_mm=float(arm["forearm_mm"] - user.forearm_mm),
+                   shoulder_error_mm=float(np.linalg.norm(np.asarray(arm["shoulder_mm"]) - user.shoulder_mm)))  # fmt: skip
+    return out
 
 
 def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool) -> dict | None:
@@ -97,10 +117,11 @@ def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool) -> 
 
 
 def summarise(results) -> dict:
-    """``{"scenarios": {kind: {method: metrics | None}}, "frames": {kind: n}, "sessions": [names]}``, pooled
-    over sessions; kind ``all`` pools every period."""
+    """``{"scenarios": {kind: {method: metrics | None}}, "frames": {kind: n}, "sessions": [names],
+    "calibration": {name: errors}}``, pooled over sessions; kind ``all`` pools every period."""
     results = list(results)
-    out = {"scenarios": {}, "frames": {}, "sessions": [r.name for r in results]}
+    out = {"scenarios": {}, "frames": {}, "sessions": [r.name for r in results],
+           "calibration": {r.name: r.calibration for r in results}}
     for k, kind in enumerate(PERIOD_KINDS + ("all",)):
         sel = [(r, r.period == k if kind != "all" else np.ones(len(r.period), bool)) for r in results]
         if not any(s.any() for _, s in sel):
@@ -187,3 +208,20 @@ def report_sessions(results) -> list:
         sessions.append(ReportSession(r.name, r.track.timestamps, r.period, r.truth_joints, r.truth_dofs[:, cv.ARTICULATION],
                                       methods, r.track.depth_confidence * depth_conf, r.track.shares[:, 0]))  # fmt: skip
     return sessions
+
+
+def format_calibration(summary: dict) -> str:
+    """One line per session: what self-calibration learnt, against the simulated user."""
+    lines = []
+    for name, c in summary.get("calibration", {}).items():
+        parts = []
+        if "bone_length_mae_mm" in c:
+            parts.append(f"bone lengths off by {c['bone_length_mae_mm']:.1f} mm on average (max {c['bone_length_max_mm']:.1f})")
+        if "shoulder_error_mm" in c:
+            parts.append(f"upper arm {c['upper_arm_error_mm']:+.0f} mm, forearm {c['forearm_error_mm']:+.0f} mm, "
+                         f"shoulder {c['shoulder_error_mm']:.0f} mm off")  # fmt: skip
+        else:
+            parts.append("arm not calibrated")
+        parts.append(f"{c.get('glove_refits_adopted', 0)} glove refits adopted")
+        lines.append(f"{name}: " + "; ".join(parts))
+    return "\n".join(lines)

@@ -172,7 +172,8 @@ class FusedPose:
 class FusedTrack:
     """Fused poses of ``n`` ticks stacked: ``timestamps (n,)``, ``dofs (n, N_DOF)``,
     ``joints (n, 21, 3)``, ``dof_confidence (n, N_DOF)``, ``joint_confidence (n, 21)``,
-    ``shares (n, 3)``, ``depth_confidence (n, 21)``; ``methods`` ``{method: (dofs (n, N_DOF), joints (n, 21, 3))}``; ``issues``."""
+    ``shares (n, 3)``, ``depth_confidence (n, 21)``; ``methods`` ``{method: (dofs (n, N_DOF), joints (n, 21, 3))}``; ``issues``; ``calibration``
+    (:meth:`Tracker.calibration_state` at the end)."""
 
     timestamps: np.ndarray
     dofs: np.ndarray
@@ -183,12 +184,13 @@ class FusedTrack:
     depth_confidence: np.ndarray
     methods: dict
     issues: tuple[str, ...] = ()
+    calibration: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.timestamps)
 
     @classmethod
-    def from_poses(cls, poses, issues=()) -> "FusedTrack":
+    def from_poses(cls, poses, issues=(), calibration=None) -> "FusedTrack":
         poses = list(poses)
         n = len(poses)
 
@@ -202,7 +204,7 @@ class FusedTrack:
             stack(lambda p: p.timestamp, ()), stack(lambda p: p.dofs, (cv.N_DOF,)), stack(lambda p: p.joints, (cv.N_HD_JOINTS, 3)),
             stack(lambda p: p.dof_confidence, (cv.N_DOF,)), stack(lambda p: p.joint_confidence, (cv.N_HD_JOINTS,)),
             stack(lambda p: p.shares, (len(MODALITIES),)), stack(lambda p: p.depth_confidence, (cv.N_HD_JOINTS,)), methods,
-            tuple(issues),
+            tuple(issues), dict(calibration or {}),
         )  # fmt: skip
 
 
@@ -475,6 +477,12 @@ class Tracker:
         return {"angles": angles, "dof_conf": dof_conf, "rot": rot, "wrist": wrist, "palm_conf": float(palm_conf.min()),
                 "perpendicular": perpendicular,
                 "label": bool(palm_conf.min() >= self.settings.label_confidence)}  # fmt: skip
+
+    def calibration_state(self) -> dict:
+        """What self-calibration has learnt so far: ``phalange_lengths_mm`` (5, 3), ``glove_refits_adopted``,
+        ``glove_coverage`` (20,), ``arm`` (:meth:`~handfusion.sensors.imu.ArmCalibration.to_dict`, or None)."""
+        return {"phalange_lengths_mm": np.array(self.model.phalange_lengths), "glove_refits_adopted": self.calibrator.adopted,
+                "glove_coverage": self.calibrator.coverage(), "arm": self.arm.to_dict() if self.arm is not None else None}  # fmt: skip
 
     def _consistent_with_imu(self, td: float, derived) -> bool:
         """Whether a depth pose agrees with the calibrated IMU chain's prediction within
@@ -851,7 +859,7 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
             poses += tracker.push_imu(segment, stream.timestamps[sl], stream["gyro"][sl], stream["accel"][sl], stream["mag"][sl])
     poses += tracker.finish()
     issues = list(dict.fromkeys(tracker.issues + [i for f in tracker.filters.values() for i in f.track().issues]))
-    return FusedTrack.from_poses(poses, issues)
+    return FusedTrack.from_poses(poses, issues, tracker.calibration_state())
 
 
 def _events(rec) -> list:
