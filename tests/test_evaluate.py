@@ -9,7 +9,7 @@ import pytest
 
 from handfusion import conventions as cv
 from handfusion.eval.sessions import SessionResult, format_summary, summarise
-from handfusion.fusion.tracker import METHODS, FusedTrack
+from handfusion.fusion.poses import METHODS, FusedTrack
 from handfusion.hand.kinematics import forward_kinematics
 from handfusion.sim.scenarios import PERIOD_KINDS
 

@@ -14,7 +14,8 @@ from handfusion.fusion.merge import (
     blend_rotations, dof_confidence_from_joints, inverse_variance_merge, palm_joints_in_frame, rigid_palm_fit,
     wrist_given_rotation,
 )  # fmt: skip
-from handfusion.fusion.tracker import METHODS, FusedTrack, Tracker, TrackerSettings, track_recording
+from handfusion.fusion.poses import METHODS, FusedTrack
+from handfusion.fusion.tracker import Tracker, TrackerSettings, track_recording
 from handfusion.hand.model import default_hand
 from handfusion.hand.rotations import matrix_from_rotvec, rotvec_from_matrix
 from handfusion.io.recording import read_recording

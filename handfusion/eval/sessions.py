@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import conventions as cv
-from ..fusion.tracker import METHODS, FusedTrack, TrackerSettings, track_recording
+from ..fusion.poses import METHODS, FusedTrack
+from ..fusion.tracker import TrackerSettings, track_recording
 from ..io.recording import read_recording
 from ..sim.scenarios import PERIOD_KINDS, Scenario
 from .angle_table import FLEXION_LABELS

@@ -2,6 +2,7 @@
 
 * :mod:`.merge`: the per-frame rules (inverse-variance merges, the rigid palm fit).
 * :mod:`.filters`: the One-Euro filter.
+* :mod:`.poses`: :class:`~.poses.FusedPose` and :class:`~.poses.FusedTrack`, what the tracker emits.
 * :mod:`.tracker`: :class:`~.tracker.Tracker` (streaming) and :func:`~.tracker.track_recording` (batch),
   with the self-calibration running inside.
 """

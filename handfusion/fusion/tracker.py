@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -45,15 +45,12 @@ from ..sensors.imu.arm import estimate_arm
 from ..sensors.imu.calibration import SEGMENTS, ArmCalibration, ArmPrior, CalibrationError, DepthLabels, calibrate_arm
 from ..sensors.imu.streaming import OrientationFilter
 from .filters import OneEuroFilter, OneEuroSettings
+from .poses import FusedPose, FusedTrack
 from .merge import (
     blend_rotations, dof_confidence_from_joints, global_dofs, inverse_variance_merge, palm_joints_in_frame,
     rigid_palm_fit, sigma_from_confidence, wrist_given_rotation,
 )  # fmt: skip
 
-#: The modalities whose share of each fused pose is reported, in this order.
-MODALITIES: tuple[str, ...] = ("depth", "glove", "imu")
-#: The per-modality outputs kept for evaluation (``keep_modalities``).
-METHODS: tuple[str, ...] = ("depth", "glove", "glove_calibrated", "glove_imu", "fused")
 _WRIST_SCALE_MM = 20.0
 GLOVE_CALIBRATION = ("affine", "full", "off")  # a wrist position error of this size halves the global confidence
 
@@ -140,72 +137,6 @@ class TrackerSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"TrackerSettings.{name} must be a positive number, got {value!r}")
-
-
-@dataclass(frozen=True, eq=False)
-class FusedPose:
-    """The fused hand at one output tick.
-
-    Attributes:
-        timestamp: s.
-        dofs: ``(N_DOF,)`` mm and rad (the wrist angles are 0: no modality measures them yet).
-        joints: ``(21, 3)`` mm, H_D joints in the camera frame.
-        dof_confidence: ``(N_DOF,)`` in [0, 1].  joint_confidence: ``(21,)`` in [0, 1].
-        shares: ``(3,)`` how much depth, glove and IMU contributed (:data:`MODALITIES`; sum 1, or 0 if
-            nothing): half for the articulation (depth and glove), half for the global pose (depth and IMU).
-        depth_confidence: ``(21,)`` the depth estimator's joint confidences used (0 without depth).
-        methods: with ``keep_modalities``, ``{method: (dofs (N_DOF,), joints (21, 3))}`` for
-            :data:`METHODS` (NaN where the method has no output).
-    """
-
-    timestamp: float
-    dofs: np.ndarray
-    joints: np.ndarray
-    dof_confidence: np.ndarray
-    joint_confidence: np.ndarray
-    shares: np.ndarray
-    depth_confidence: np.ndarray
-    methods: dict = field(default_factory=dict)
-
-
-@dataclass(frozen=True, eq=False)
-class FusedTrack:
-    """Fused poses of ``n`` ticks stacked: ``timestamps (n,)``, ``dofs (n, N_DOF)``,
-    ``joints (n, 21, 3)``, ``dof_confidence (n, N_DOF)``, ``joint_confidence (n, 21)``,
-    ``shares (n, 3)``, ``depth_confidence (n, 21)``; ``methods`` ``{method: (dofs (n, N_DOF), joints (n, 21, 3))}``; ``issues``; ``calibration``
-    (:meth:`Tracker.calibration_state` at the end)."""
-
-    timestamps: np.ndarray
-    dofs: np.ndarray
-    joints: np.ndarray
-    dof_confidence: np.ndarray
-    joint_confidence: np.ndarray
-    shares: np.ndarray
-    depth_confidence: np.ndarray
-    methods: dict
-    issues: tuple[str, ...] = ()
-    calibration: dict = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return len(self.timestamps)
-
-    @classmethod
-    def from_poses(cls, poses, issues=(), calibration=None) -> "FusedTrack":
-        poses = list(poses)
-        n = len(poses)
-
-        def stack(get, shape):
-            return np.array([get(p) for p in poses], float).reshape((n,) + shape)
-
-        methods = {}
-        for name in poses[0].methods if poses else ():
-            methods[name] = (stack(lambda p: p.methods[name][0], (cv.N_DOF,)), stack(lambda p: p.methods[name][1], (cv.N_HD_JOINTS, 3)))
-        return cls(
-            stack(lambda p: p.timestamp, ()), stack(lambda p: p.dofs, (cv.N_DOF,)), stack(lambda p: p.joints, (cv.N_HD_JOINTS, 3)),
-            stack(lambda p: p.dof_confidence, (cv.N_DOF,)), stack(lambda p: p.joint_confidence, (cv.N_HD_JOINTS,)),
-            stack(lambda p: p.shares, (len(MODALITIES),)), stack(lambda p: p.depth_confidence, (cv.N_HD_JOINTS,)), methods,
-            tuple(issues), dict(calibration or {}),
-        )  # fmt: skip
 
 
 class _Stream:
