@@ -245,3 +245,23 @@ def test_out_of_order_samples_are_dropped_and_named():
     assert tracker.late_samples == 1
     assert any("glove" in i and "order" in i for i in tracker.issues)
     assert math.isfinite(tracker.finish()[0].dofs[cv.ARTICULATION][0])
+
+
+def test_imus_lost_mid_session_hand_over_to_the_camera(session):
+    tracker = Tracker.for_recording(session, settings=FAST)
+    poses = []
+    for _, kind, payload in _samples(session, stand_in_depth(session)):
+        if kind == "glove":
+            poses += tracker.push_glove(*payload)
+        elif kind == "depth":
+            poses += tracker.push_depth(payload[0], pose=payload[1])
+        elif payload[0][0] < 9.0:  # the IMUs' cable comes out at 9 s
+            poses += tracker.push_imu(kind, *payload)
+    poses += tracker.finish()
+    track = FusedTrack.from_poses(poses)
+    assert len(track) >= 14 * 60 - 2 and np.all(np.isfinite(track.joints))
+    # A gap up to the AHRS's max_gap_s (0.25 s) is bridged by the last orientation; then the IMUs are gone.
+    before, after = (track.timestamps > 6) & (track.timestamps < 9), track.timestamps > 9.3
+    assert track.shares[before, 2].max() > 0.2 and np.all(track.shares[after, 2] == 0)
+    step = np.linalg.norm(np.diff(track.dofs[:, :3], axis=0), axis=1)
+    assert step[(track.timestamps[1:] > 8.9) & (track.timestamps[1:] < 9.5)].max() < 20.0  # no jump at the hand-over
