@@ -124,8 +124,8 @@ class TrackerSettings:
     inconsistent_depth_factor: float = 3.0
     perpendicular: bool = True
     joint_merge: bool = True
-    depth_joint_sigma_mm: float = 12.0
-    fused_joint_sigma_mm: float = 9.0
+    depth_joint_sigma_mm: float = 9.0
+    fused_joint_sigma_mm: float = 10.0
     keep_modalities: bool = True
 
     def __post_init__(self):
