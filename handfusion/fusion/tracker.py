@@ -107,7 +107,7 @@ class TrackerSettings:
     uncalibrated_imu_factor: float = 4.0
     anchor_s: float = 1.0
     anchor_rotation: bool = False
-    handover_s: float = 0.3
+    handover_s: float = 0.1
     filter: OneEuroSettings = OneEuroSettings()
     position_beta: float = 0.002
     calibration_interval_s: float = 1.0
