@@ -41,7 +41,6 @@ from ..hand.reconstruction import merge_perpendicular, perpendicular_components,
 from ..hand.rotations import matrix_from_rotvec, quaternion_from_matrix, rotvec_from_matrix
 from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator
 from ..sensors.glove.model import GloveModel, confidence_from_sigma
-from ..sensors.imu.arm import estimate_arm
 from ..sensors.imu.calibration import SEGMENTS, ArmCalibration, ArmPrior, CalibrationError, DepthLabels, calibrate_arm
 from ..sensors.imu.streaming import OrientationFilter
 from .filters import OneEuroFilter, OneEuroSettings
@@ -228,7 +227,7 @@ class Tracker:
         self._depth = deque()  # (t, DepthPose) not yet consumed by a tick
         self._last_depth_pose = None  # the estimator's prior
         self._current_depth = None  # (t, pose, derived dict) of the latest consumed frame
-        self._anchors = deque()  # (t, D (3, 3), wrist offset (3,)) of confident labels
+        self._anchors = deque()  # (t, D (3, 3), wrist offset (3,) or None, label rotation, label wrist)
         self._pending = []  # labels waiting for the next calibration
         self._labels = {"t": [], "rot": [], "wrist": [], "conf": []}
         self._last_label_t = -math.inf
@@ -442,24 +441,18 @@ class Tracker:
         if self._arm_ready():
             rot, wrist, c_h, c_w = self._chain_at(td)
             if c_h > 0:
-                self._anchors.append((td, derived["rot"] @ rot.T, derived["wrist"] - wrist if c_w > 0 else None))
+                self._anchors.append((td, derived["rot"] @ rot.T, derived["wrist"] - wrist if c_w > 0 else None,
+                                      derived["rot"], derived["wrist"]))  # fmt: skip
         while self._anchors and self._anchors[0][0] < td - self.settings.anchor_s:
             self._anchors.popleft()
 
     def _recompute_anchors(self) -> None:
         """After a new arm calibration, the anchors' offsets are measured against the new chain."""
-        if not self._anchors or not self._arm_ready():
-            return
-        times = [a[0] for a in self._anchors]
-        labels = {round(t, 6): (r, w) for t, r, w in zip(self._labels["t"], self._labels["rot"], self._labels["wrist"])}
-        chain = estimate_arm(self._held, self.arm, times)
         fresh = deque()
-        for k, t in enumerate(times):
-            rot, wrist = labels.get(round(t, 6), (None, None))
-            if rot is None or chain.hand_confidence[k] <= 0:
-                continue
-            off = wrist - chain.wrist_mm[k] if chain.wrist_confidence[k] > 0 else None
-            fresh.append((t, rot @ chain.hand_rotation[k].T, off))
+        for t, _, _, rot, wrist in self._anchors:
+            chain_rot, chain_wrist, c_h, c_w = self._chain_at(t)
+            if c_h > 0:
+                fresh.append((t, rot @ chain_rot.T, wrist - chain_wrist if c_w > 0 else None, rot, wrist))
         self._anchors = fresh
 
     def _calibrate(self, t: float) -> None:
@@ -543,17 +536,16 @@ class Tracker:
             d = np.mean([a[1] for a in self._anchors], axis=0)
             u, _, vt = np.linalg.svd(d)
             rot = (u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt) @ rot
-        if anchored:
-            offsets = [a[2] for a in self._anchors if a[2] is not None]
-            if offsets:
-                wrist = wrist + np.mean(offsets, axis=0)
-            else:
-                c_w = 0.0
-        cfg = self.settings
+        offsets = [a[2] for a in self._anchors if a[2] is not None]
+        if offsets:
+            wrist = wrist + np.mean(offsets, axis=0)
         age = max(0.0, t - self._last_label_t) if anchored else 0.0
         factor = 1.0 if self.arm.calibrated else cfg.uncalibrated_imu_factor
         sigma_rot = factor * (cfg.imu_rotation_sigma_rad + cfg.imu_drift_rad_per_s * age) / c_h
-        sigma_wrist = factor * (cfg.imu_wrist_sigma_mm + cfg.imu_drift_mm_per_s * age) / c_w if c_w > 0 and anchored else math.inf
+        if c_w <= 0 or not (offsets or self.arm.calibrated):
+            sigma_wrist = math.inf  # the nominal arm places the wrist only to a few decimetres
+        else:  # an un-anchored calibrated chain: its shoulder and arm lengths are off by a centimetre or two
+            sigma_wrist = factor * (cfg.imu_wrist_sigma_mm * (1 if offsets else 3) + cfg.imu_drift_mm_per_s * age) / c_w
         return rot, wrist, sigma_rot, sigma_wrist
 
     def _tick(self, t: float) -> FusedPose:
