@@ -39,6 +39,7 @@ from ..hand.kinematics import forward_kinematics
 from ..hand.model import HandModel, default_hand
 from ..hand.reconstruction import merge_perpendicular, perpendicular_components, reconstruct_joints
 from ..hand.rotations import matrix_from_rotvec, quaternion_from_matrix, rotvec_from_matrix
+from ..sensors.depth.estimator import DepthPose
 from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator
 from ..sensors.glove.model import GloveModel, confidence_from_sigma
 from ..sensors.imu.calibration import SEGMENTS, ArmCalibration, ArmPrior, CalibrationError, DepthLabels, calibrate_arm
@@ -90,6 +91,8 @@ class TrackerSettings:
         joint_merge: merge the rebuilt joints with the depth joints, per joint by inverse variance
             (``depth_joint_sigma_mm / confidence`` against ``fused_joint_sigma_mm``).
         keep_modalities: also report each modality's own pose (for evaluation).
+        search_every: while the camera has lost the hand, only every this many depth frames is
+            searched (10 Hz at 30 Hz; a search from scratch costs two or three network passes).
     """
 
     output_hz: float = 60.0
@@ -126,6 +129,7 @@ class TrackerSettings:
     depth_joint_sigma_mm: float = 9.0
     fused_joint_sigma_mm: float = 10.0
     keep_modalities: bool = True
+    search_every: int = 3
 
     def __post_init__(self):
         if self.glove_calibration not in GLOVE_CALIBRATION:
@@ -226,6 +230,7 @@ class Tracker:
         self._glove = deque()  # (t, readings) of the last seconds
         self._depth = deque()  # (t, DepthPose) not yet consumed by a tick
         self._last_depth_pose = None  # the estimator's prior
+        self._lost_frames = 0
         self._current_depth = None  # (t, pose, derived dict) of the latest consumed frame
         self._anchors = deque()  # (t, D (3, 3), wrist offset (3,) or None, label rotation, label wrist)
         self._pending = []  # labels waiting for the next calibration
@@ -351,7 +356,19 @@ class Tracker:
             self.depth_estimator = DepthPoseEstimator.default()
         if self.intrinsics is None:
             raise ValueError("depth frames need the camera's intrinsics (Tracker(intrinsics=...))")
-        return self.depth_estimator.estimate(depth, self.intrinsics, self.depth_unit_mm, self._last_depth_pose, side=self.side)
+        last = self._last_depth_pose
+        if last is not None and not last.hand_found:
+            # A lost hand is searched for in every ``search_every``-th frame: a search from scratch
+            # costs two or three network passes, and the glove and IMUs carry the pose meanwhile.
+            self._lost_frames += 1
+            if self._lost_frames % self.settings.search_every:
+                return DepthPose.not_found(f"hand lost: searched every {self.settings.search_every} frames")
+        else:
+            self._lost_frames = 0
+        # A found hand is re-cropped about its own palm in the next frame anyway, so a search makes
+        # one pass, not the estimator's default two (it keeps the latency of a search near a frame's).
+        return self.depth_estimator.estimate(depth, self.intrinsics, self.depth_unit_mm, last, side=self.side,
+                                             refine=bool(last is not None and last.hand_found))  # fmt: skip
 
     def _advance(self) -> list[FusedPose]:
         out = []
@@ -770,8 +787,6 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
         if kind == "glove":
             poses += tracker.push_glove(t, rec["glove"]["readings"][index])
         elif depth_poses is not None:
-            from ..sensors.depth.estimator import DepthPose
-
             pose = DepthPose(depth_poses.joints[index], depth_poses.confidence[index], bool(depth_poses.hand_found[index]))
             poses += tracker.push_depth(t, pose=pose)
         else:
