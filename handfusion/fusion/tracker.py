@@ -3,25 +3,27 @@
 Streams arrive at their own rates, each sample with its timestamp (s).  Output ticks lie on a
 fixed grid (``k / output_hz``, default 60 Hz).  A tick is fused once every stream that is still
 alive has delivered what it will deliver up to that time: a sample at or after the tick, or a
-last sample so recent that the next one (by the stream's own rate) must fall after the tick.  A
-stream silent for ``stale_s`` behind the newest data counts as lost.  The result depends on the
+last sample so recent that the next one (by the stream's own rate) must fall after the tick; a
+stream silent for ``stale_s`` past the tick (in the other streams' data) holds it back no longer.  The result depends on the
 samples only, not on how they were chunked or interleaved, so the batch API (:func:`track_recording`,
 which pushes a recording in time order) and the streaming API give the same poses.
 
-At each tick (see :mod:`.merge` for the rules):
+At each tick (see :mod:`.merge` for the rules, ``docs/fusion.md`` for the measured reasons):
 
-1. Depth frames up to the tick are consumed: a confident one becomes a label (glove pairs, hand
-   shape, IMU arm calibration) and an anchor for the IMU arm chain.
-2. Every ``calibration_interval_s`` the labels gathered so far calibrate the glove mapping and
-   the hand shape; every ``imu_refit_s`` the IMU arm chain is refitted.  Occluded periods use the
-   result, so calibration runs online, inside the tracker.
+1. Depth frames up to the tick are consumed: one consistent with the IMU chain anchors the chain's
+   wrist; a confident one is also a label (glove pairs, hand shape, IMU arm calibration).
+2. Every ``calibration_interval_s`` the labels gathered so far calibrate the glove and the hand
+   shape; the IMU arm chain is refitted at growing intervals.  Occluded periods use the result,
+   so calibration runs online, inside the tracker.
 3. Articulation: depth-derived angles (fixed-plane) and calibrated glove angles merged per DOF by
-   their predicted errors.  Global pose: the rigid palm fitted to the depth joints and the
-   anchored IMU chain (whose error grows with the time since the last confident depth frame).
+   their predicted errors.  Global pose: the rotation of the rigid palm fitted to the depth joints
+   merged with the calibrated IMU chain's, then the wrist the depth palm implies under it merged
+   with the anchored chain's (whose error grows with the time since the last depth anchor).
 4. Hand-over: when a modality appears or disappears, the step it would cause is spread out
    (decaying over ``handover_s``); then a One-Euro filter (at most one frame of delay).
 5. Joints by Eq. (1)–(3) from the fused palm and angles with the personalised phalange lengths,
-   the digits' plane-perpendicular parts merged from the depth joints by Eq. (5)–(6).
+   the digits' plane-perpendicular parts merged from the depth joints by Eq. (5)–(6), and each
+   joint merged with the depth joint where the camera sees it well.
 """
 
 from __future__ import annotations
@@ -43,13 +45,20 @@ from ..sensors.depth.estimator import DepthPose
 from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator
 from ..sensors.glove.model import GloveModel, confidence_from_sigma
 from ..sensors.imu.calibration import SEGMENTS, ArmCalibration, ArmPrior, CalibrationError, DepthLabels, calibrate_arm
+from ..sensors.imu.frames import quaternion_wxyz_to_matrix
 from ..sensors.imu.streaming import OrientationFilter
 from .filters import OneEuroFilter, OneEuroSettings
-from .poses import FusedPose, FusedTrack
 from .merge import (
-    blend_rotations, dof_confidence_from_joints, global_dofs, inverse_variance_merge, palm_joints_in_frame,
-    rigid_palm_fit, sigma_from_confidence, wrist_given_rotation,
+    blend_rotations,
+    dof_confidence_from_joints,
+    global_dofs,
+    inverse_variance_merge,
+    palm_joints_in_frame,
+    rigid_palm_fit,
+    sigma_from_confidence,
+    wrist_given_rotation,
 )  # fmt: skip
+from .poses import FusedPose, FusedTrack
 
 _WRIST_SCALE_MM = 20.0
 GLOVE_CALIBRATION = ("affine", "full", "off")  # a wrist position error of this size halves the global confidence
@@ -204,6 +213,7 @@ class Tracker:
         nominal_mountings: ``{segment: (3, 3)}`` the IMUs' design mountings (:func:`~handfusion.sensors.imu.nominal_mountings`).
         rates_hz: nominal rate of each stream (``glove``, ``depth``, ``imu/<segment>``).
         settings: :class:`TrackerSettings`.
+        template: the hand model the shape estimate starts from (default: ``default_hand(side)``).
     """
 
     def __init__(self, side: str = "right", glove_model: GloveModel | None = None, depth_estimator=None,
@@ -244,7 +254,7 @@ class Tracker:
         self._imu_interval = settings.imu_refit_s
         self._filter = OneEuroFilter(settings.filter, beta=self._betas())
         self._quat_filter = OneEuroFilter(settings.filter)
-        self._offset = None  # hand-over offset: (articulation+wrist (23,), rotation (3, 3))
+        self._offset = None  # hand-over offset: (wrist + articulation (23,), rotation vector (3,))
         self._last_raw = None
         self._last_out = None
         self._available = None
@@ -346,9 +356,9 @@ class Tracker:
 
     def _estimate_depth(self, depth):
         if self.depth_estimator is None:
-            from ..sensors.depth.estimator import DepthPoseEstimator
-
             import torch
+
+            from ..sensors.depth.estimator import DepthPoseEstimator
 
             # Batch-1 convolutions run best on one thread here; a second one only fights the
             # glove and IMU work for the other core.
@@ -669,7 +679,7 @@ class Tracker:
         q_f = self._quat_filter(t, q)
         q_f = q_f / np.linalg.norm(q_f)
         self._q_prev = q_f
-        rot = _matrix_from_quaternion(q_f)
+        rot = quaternion_wxyz_to_matrix(q_f)
         wrist, angles = filtered[:3], filtered[3:]
         self._last_out = (angles.copy(), wrist.copy(), rot.copy())
 
@@ -744,15 +754,6 @@ def _joint_confidence(dof_conf: np.ndarray, global_conf: float) -> np.ndarray:
     along = np.minimum.accumulate(np.minimum(flex, abd[:, None]), axis=1)  # (5, 3)
     out[cv.FINGER_CHAINS[:, 1:]] = np.minimum(along, global_conf)
     return out
-
-
-def _matrix_from_quaternion(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])  # fmt: skip
 
 
 def track_recording(recording, depth_poses=None, settings: TrackerSettings = TrackerSettings(), progress: bool = False,
