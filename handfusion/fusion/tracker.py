@@ -60,8 +60,9 @@ from .merge import (
 )  # fmt: skip
 from .poses import FusedPose, FusedTrack
 
-_WRIST_SCALE_MM = 20.0
-GLOVE_CALIBRATION = ("affine", "full", "off")  # a wrist position error of this size halves the global confidence
+_WRIST_SCALE_MM = 20.0  # a wrist position error of this size lowers the global confidence to 0.6
+#: How the tracker may calibrate the glove (:attr:`TrackerSettings.glove_calibration`).
+GLOVE_CALIBRATION = ("affine", "full", "off")
 
 
 @dataclass(frozen=True)
