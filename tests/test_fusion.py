@@ -265,3 +265,44 @@ def test_imus_lost_mid_session_hand_over_to_the_camera(session):
     assert track.shares[before, 2].max() > 0.2 and np.all(track.shares[after, 2] == 0)
     step = np.linalg.norm(np.diff(track.dofs[:, :3], axis=0), axis=1)
     assert step[(track.timestamps[1:] > 8.9) & (track.timestamps[1:] < 9.5)].max() < 20.0  # no jump at the hand-over
+
+
+@pytest.fixture(scope="module")
+def visible_session(tmp_path_factory):
+    from handfusion.sim.scenarios import Scenario
+
+    path = tmp_path_factory.mktemp("fusion") / "visible.mcap"
+    simulate_session(SessionConfig(scenario=Scenario.from_name("visible", 14.0), seed=6, user=3), path)
+    return read_recording(path)
+
+
+def _track(rec, depth_pose=lambda t, pose: pose) -> tuple[Tracker, FusedTrack]:
+    tracker = Tracker.for_recording(rec, settings=FAST)
+    poses = []
+    for _, kind, payload in _samples(rec, stand_in_depth(rec)):
+        if kind == "glove":
+            poses += tracker.push_glove(*payload)
+        elif kind == "depth":
+            poses += tracker.push_depth(payload[0], pose=depth_pose(*payload))
+        else:
+            poses += tracker.push_imu(kind, *payload)
+    return tracker, FusedTrack.from_poses(poses + tracker.finish())
+
+
+def test_a_depth_hand_far_from_the_calibrated_imu_chain_is_not_trusted(visible_session):
+    """A depth hand turned 90 degrees from what the calibrated IMUs say is gated out of the global pose."""
+    turn = matrix_from_rotvec([0.0, 0.0, np.pi / 2])
+
+    def confused(t, pose):  # after 10 s the network takes the hand for something turned
+        if t <= 10.0 or not pose.hand_found:
+            return pose
+        centre = pose.joints[0]
+        return DepthPose((pose.joints - centre) @ turn.T + centre, pose.confidence, True)
+
+    _, reference = _track(visible_session)
+    tracker, track = _track(visible_session, confused)
+    assert tracker.arm.calibrated and tracker.depth_rejected > 0
+    late = track.timestamps > 10.5
+    angle = np.linalg.norm(rotvec_from_matrix(np.swapaxes(matrix_from_rotvec(track.dofs[late, 3:6]), -1, -2)
+                                              @ matrix_from_rotvec(reference.dofs[late, 3:6])), axis=-1)  # fmt: skip
+    assert np.degrees(np.median(angle)) < 20.0  # the fused hand follows the IMUs, not the turned depth

@@ -513,13 +513,13 @@ class Tracker:
                 del lab[key][:start]
         if self._arm_ready() and t - self._last_imu_fit >= self._imu_interval and len(self._labels["t"]) >= 90:
             self._last_imu_fit = t
-            self._imu_interval = min(2.0 * self._imu_interval, cfg.imu_refit_max_s)
             lab = self._labels
             pick = np.unique(np.linspace(0, len(lab["t"]) - 1, min(len(lab["t"]), cfg.imu_max_labels)).astype(int))
             labels = DepthLabels(*(np.array(lab[k])[pick] for k in ("t", "rot", "wrist", "conf")))
             try:
                 self.arm = calibrate_arm(self._held, labels, self.nominal_mountings, self.prior, self.model)
                 self._recompute_anchors()
+                self._imu_interval = min(2.0 * self._imu_interval, cfg.imu_refit_max_s)  # only a fit that worked waits longer
             except CalibrationError as exc:
                 self._note(f"IMU arm calibration postponed: {exc}")
 
@@ -596,10 +596,10 @@ class Tracker:
         sig_d = sigma_from_confidence(depth["dof_conf"][cv.ARTICULATION], cfg.depth_angle_sigma_rad) if depth else np.full(nd, np.inf)
         ang_g = glove.angles[0] if glove is not None else np.full(nd, np.nan)
         sig_g = np.where(glove.confidence[0] > 0, glove.sigma[0], np.inf) if glove is not None else np.full(nd, np.inf)
-        angles, sig_a, share_a = inverse_variance_merge(np.stack([ang_d, ang_g]), np.stack([sig_d, sig_g]))
-
         if depth is not None and not depth["consistent"]:
             sig_d = sig_d * cfg.inconsistent_depth_factor  # its palm is doubtful, so are angles measured from it
+        angles, sig_a, share_a = inverse_variance_merge(np.stack([ang_d, ang_g]), np.stack([sig_d, sig_g]))
+
         # Rotation first (depth palm against the IMU chain), then the wrist: the depth's wrist is the
         # one its palm joints imply under the fused rotation (its poorly seen joints down-weighted).
         use_depth = depth is not None and depth["consistent"]
