@@ -16,7 +16,7 @@ import numpy as np
 from .. import conventions as cv
 from ..hand.rotations import matrix_from_rotvec, rotvec_from_matrix
 
-#: Confidence of a modality whose predicted error is this many times its nominal error.
+#: Guards the merged sigma against a zero total weight.
 _EPS = 1e-9
 
 
