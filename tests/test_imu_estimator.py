@@ -14,7 +14,8 @@ from handfusion.sensors.imu import (
     NWU_TO_CAMERA, AhrsConfig, ArmCalibration, CalibrationError, DepthLabels, calibrate_arm, estimate_arm,
     estimate_orientations, fit_hard_iron, nominal_mountings, track_orientations, track_recording,
 )  # fmt: skip
-from handfusion.sensors.imu._geometry import nearest_rotation, rotation_angle, transpose
+from handfusion.hand.rotations import nearest_rotation
+from handfusion.sensors.imu._geometry import rotation_angle, transpose
 from handfusion.sensors.imu.evaluation import (
     TARGET_ORIENTATION_DEG, TARGET_WRIST_MM, depth_labels_from_truth, evaluate_recording, recording_user,
     simulate_occlusion_session, truth_at_depth,

@@ -23,7 +23,8 @@ from handfusion.sensors.imu import (
     track_recording,
 )
 from handfusion.sensors.imu import ahrs as ahrs_module
-from handfusion.sensors.imu._geometry import nearest_rotation, rotation_angle, transpose
+from handfusion.hand.rotations import nearest_rotation
+from handfusion.sensors.imu._geometry import rotation_angle, transpose
 from handfusion.sensors.imu.evaluation import (
     depth_labels_from_truth,
     recording_user,

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import conventions as cv
-from ..hand.rotations import matrix_from_rotvec, rotvec_from_matrix
+from ..hand.rotations import matrix_from_rotvec, nearest_rotation, rotvec_from_matrix
 
 #: Guards the merged sigma against a zero total weight.
 _EPS = 1e-9
@@ -84,10 +84,7 @@ def _kabsch(obs, model, w):
     mu_o = np.sum(w[..., None] * obs, axis=-2)
     mu_m = np.einsum("...j,jk->...k", w, model)
     cov = np.einsum("...j,...ja,...jb->...ab", w, obs - mu_o[..., None, :], model - mu_m[..., None, :])
-    u, _, vt = np.linalg.svd(cov)
-    fix = np.ones(cov.shape[:-1])
-    fix[..., -1] = np.sign(np.linalg.det(u @ vt))
-    rot = (u * fix[..., None, :]) @ vt
+    rot = nearest_rotation(cov)
     return rot, mu_o - np.einsum("...ij,...j->...i", rot, mu_m)
 
 

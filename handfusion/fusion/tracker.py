@@ -40,7 +40,7 @@ from ..hand.angles import angles_from_joints
 from ..hand.kinematics import forward_kinematics
 from ..hand.model import HandModel, default_hand
 from ..hand.reconstruction import merge_perpendicular, perpendicular_components, reconstruct_joints
-from ..hand.rotations import matrix_from_rotvec, quaternion_from_matrix, rotvec_from_matrix
+from ..hand.rotations import matrix_from_rotvec, nearest_rotation, quaternion_from_matrix, rotvec_from_matrix
 from ..sensors.depth.estimator import DepthPose
 from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator
 from ..sensors.glove.model import GloveModel, confidence_from_sigma
@@ -497,8 +497,7 @@ class Tracker:
             for name in report.bad_sensors:
                 self._note(f"glove sensor {name}: faulty reading seen while calibrating; its DOFs are less confident")
         if pending:
-            self.shape.update(np.array([p[1].joints for p in pending]), np.array([p[1].confidence for p in pending]))
-            estimate = self.shape.estimate()
+            estimate = self.shape.update(np.array([p[1].joints for p in pending]), np.array([p[1].confidence for p in pending]))
             self.model = estimate.to_model(self.template)
             if estimate.base_joints is not None:
                 self._base_joints = np.asarray(estimate.base_joints, float)
@@ -561,9 +560,7 @@ class Tracker:
         if anchored and (cfg.anchor_rotation or not self.arm.calibrated):
             # Once calibrated, the chain's orientation is better than a second of depth frames
             # (about 4 deg against 9-10 deg): only an uncalibrated chain is anchored in rotation.
-            d = np.mean([a[1] for a in self._anchors], axis=0)
-            u, _, vt = np.linalg.svd(d)
-            rot = (u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt) @ rot
+            rot = nearest_rotation(np.mean([a[1] for a in self._anchors], axis=0)) @ rot
         offsets = [a[2] for a in self._anchors if a[2] is not None]
         if offsets:
             wrist = wrist + np.mean(offsets, axis=0)

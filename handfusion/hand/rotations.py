@@ -115,6 +115,19 @@ def rotvec_from_matrix(matrix) -> np.ndarray:
     return q[..., 1:] * scale[..., None]
 
 
+def nearest_rotation(m) -> np.ndarray:
+    """``(..., 3, 3)`` the rotation nearest to each ``(..., 3, 3)`` matrix (Frobenius; Kabsch / Wahba).
+
+    Maximising ``tr(R^T M)`` over rotations: ``R = U diag(1, 1, det(U V^T)) V^T`` from ``M = U S V^T``.
+    """
+    u, _, vt = np.linalg.svd(np.asarray(m, float))
+    d = np.sign(np.linalg.det(u @ vt))
+    d = np.where(d == 0, 1.0, d)
+    u = u.copy()
+    u[..., :, 2] *= d[..., None]
+    return u @ vt
+
+
 def rodrigues(vectors, axis, angle) -> np.ndarray:
     """Rotate ``vectors (..., 3)`` about unit ``axis (..., 3)`` by ``angle`` (rad), supplement Eq. (1).
 

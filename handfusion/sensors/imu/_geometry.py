@@ -12,19 +12,6 @@ def transpose(r) -> np.ndarray:
     return np.swapaxes(r, -1, -2)
 
 
-def nearest_rotation(m) -> np.ndarray:
-    """``(..., 3, 3)`` the rotation nearest to each ``(..., 3, 3)`` matrix (Frobenius; Kabsch / Wahba).
-
-    Maximising ``tr(R^T M)`` over rotations: ``R = U diag(1, 1, det(U V^T)) V^T`` from ``M = U S V^T``.
-    """
-    u, _, vt = np.linalg.svd(np.asarray(m, float))
-    d = np.sign(np.linalg.det(u @ vt))
-    d = np.where(d == 0, 1.0, d)
-    u = u.copy()
-    u[..., :, 2] *= d[..., None]
-    return u @ vt
-
-
 def rotation_angle(a, b=None) -> np.ndarray:
     """``(...,)`` rad: the angle of ``a`` (or of ``a^T b`` when ``b`` is given)."""
     rel = np.asarray(a, float) if b is None else transpose(a) @ np.asarray(b, float)

@@ -18,7 +18,8 @@ from typing import Mapping
 
 import numpy as np
 
-from ._geometry import describe_runs, nearest_rotation, transpose
+from ...hand.rotations import nearest_rotation
+from ._geometry import describe_runs, transpose
 from .ahrs import OrientationTrack
 from .calibration import ArmCalibration, DepthLabels
 
