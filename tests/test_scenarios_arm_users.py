@@ -97,3 +97,10 @@ def test_hand_hangs_off_the_forearm_through_the_wrist(side):
     before = kin.joints[:, cv.HD_INDEX["middle_tip"]]
     after = forward_kinematics(hand_dofs(pose, np.zeros((50, 20)), flexed, model), model).joints[:, cv.HD_INDEX["middle_tip"]]
     assert np.all(np.sum((after - before) * pose.forearm_rotation[:, :, 2], axis=-1) > 0)
+
+
+def test_scenario_survives_its_metadata_round_trip():
+    from handfusion.sim.scenarios import Scenario
+
+    scenario = Scenario.from_name("mixed", 90.0)
+    assert Scenario.from_dict(scenario.to_dict()) == scenario

@@ -72,7 +72,7 @@ def evaluate_recording(path, settings: TrackerSettings = TrackerSettings(), dept
     prev = np.clip(nearest - 1, 0, len(t_truth) - 1)
     nearest = np.where(np.abs(t_truth[prev] - track.timestamps) < np.abs(t_truth[nearest] - track.timestamps), prev, nearest)
     calibration = _calibration_errors(track.calibration, rec.metadata)
-    scenario = Scenario.from_durations(rec.metadata["scenario"]["name"], [(p["kind"], p["end_s"] - p["start_s"]) for p in rec.metadata["scenario"]["periods"]])
+    scenario = Scenario.from_dict(rec.metadata["scenario"])
     return SessionResult(Path(path).stem, scenario.kind_index(track.timestamps), np.asarray(truth["joints"], float)[nearest],
                          np.asarray(truth["dofs"], float)[nearest], track, calibration)  # fmt: skip
 

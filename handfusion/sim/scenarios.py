@@ -133,3 +133,8 @@ class Scenario:
 
     def to_dict(self) -> dict:
         return {"name": self.name, "periods": [{"kind": p.kind, "start_s": p.start_s, "end_s": p.end_s} for p in self.periods]}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Scenario":
+        """The inverse of :meth:`to_dict` (a recording's ``scenario`` metadata)."""
+        return cls(str(d["name"]), tuple(Period(str(p["kind"]), float(p["start_s"]), float(p["end_s"])) for p in d["periods"]))
