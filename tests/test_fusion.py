@@ -166,19 +166,24 @@ def _samples(rec, depth):
     return out
 
 
-def test_streaming_gives_the_batch_result(session, batch):
-    tracker = Tracker.for_recording(session, settings=FAST)
+def _track(rec, depth_pose=lambda t, pose: pose, imu_until_s=np.inf) -> tuple[Tracker, FusedTrack]:
+    """Stream a session through a tracker as the devices deliver it (:func:`_samples`); ``depth_pose``
+    may alter each depth pose, IMU packets starting at or after ``imu_until_s`` never arrive."""
+    tracker = Tracker.for_recording(rec, settings=FAST)
     poses = []
-    for _, kind, payload in _samples(session, stand_in_depth(session)):
+    for _, kind, payload in _samples(rec, stand_in_depth(rec)):
         if kind == "glove":
             poses += tracker.push_glove(*payload)
         elif kind == "depth":
-            poses += tracker.push_depth(payload[0], pose=payload[1])
-        else:
+            poses += tracker.push_depth(payload[0], pose=depth_pose(*payload))
+        elif payload[0][0] < imu_until_s:
             poses += tracker.push_imu(kind, *payload)
-    poses += tracker.finish()
+    return tracker, FusedTrack.from_poses(poses + tracker.finish())
+
+
+def test_streaming_gives_the_batch_result(session, batch):
+    tracker, stream = _track(session)
     assert tracker.late_samples == 0
-    stream = FusedTrack.from_poses(poses)
     np.testing.assert_array_equal(stream.timestamps, batch.timestamps)
     np.testing.assert_allclose(stream.joints, batch.joints, atol=1e-9)
     np.testing.assert_allclose(stream.dofs, batch.dofs, atol=1e-9)
@@ -248,17 +253,7 @@ def test_out_of_order_samples_are_dropped_and_named():
 
 
 def test_imus_lost_mid_session_hand_over_to_the_camera(session):
-    tracker = Tracker.for_recording(session, settings=FAST)
-    poses = []
-    for _, kind, payload in _samples(session, stand_in_depth(session)):
-        if kind == "glove":
-            poses += tracker.push_glove(*payload)
-        elif kind == "depth":
-            poses += tracker.push_depth(payload[0], pose=payload[1])
-        elif payload[0][0] < 9.0:  # the IMUs' cable comes out at 9 s
-            poses += tracker.push_imu(kind, *payload)
-    poses += tracker.finish()
-    track = FusedTrack.from_poses(poses)
+    _, track = _track(session, imu_until_s=9.0)  # the IMUs' cable comes out at 9 s
     assert len(track) >= 14 * 60 - 2 and np.all(np.isfinite(track.joints))
     # A gap up to the AHRS's max_gap_s (0.25 s) is bridged by the last orientation; then the IMUs are gone.
     before, after = (track.timestamps > 6) & (track.timestamps < 9), track.timestamps > 9.3
@@ -274,19 +269,6 @@ def visible_session(tmp_path_factory):
     path = tmp_path_factory.mktemp("fusion") / "visible.mcap"
     simulate_session(SessionConfig(scenario=Scenario.from_name("visible", 14.0), seed=6, user=3), path)
     return read_recording(path)
-
-
-def _track(rec, depth_pose=lambda t, pose: pose) -> tuple[Tracker, FusedTrack]:
-    tracker = Tracker.for_recording(rec, settings=FAST)
-    poses = []
-    for _, kind, payload in _samples(rec, stand_in_depth(rec)):
-        if kind == "glove":
-            poses += tracker.push_glove(*payload)
-        elif kind == "depth":
-            poses += tracker.push_depth(payload[0], pose=depth_pose(*payload))
-        else:
-            poses += tracker.push_imu(kind, *payload)
-    return tracker, FusedTrack.from_poses(poses + tracker.finish())
 
 
 def test_a_depth_hand_far_from_the_calibrated_imu_chain_is_not_trusted(visible_session):
