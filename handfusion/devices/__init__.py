@@ -1,0 +1,1 @@
+"""Live sources: devices and their emulators, each handing on timestamped samples (:mod:`.samples`)."""
