@@ -267,20 +267,25 @@ class Tracker:
     @classmethod
     def for_recording(cls, recording, **kwargs) -> "Tracker":
         """A tracker set up from a recording's metadata (hand side, IMU placements, camera, rates)."""
+        inputs = ("glove", "depth", *(f"imu/{s}" for s in SEGMENTS))
+        rates = {n: s.rate_hz for n, s in recording.streams.items() if n in inputs and len(s) > 1 and np.isfinite(s.rate_hz)}
+        return cls.from_metadata(recording.metadata, rates_hz=rates, **kwargs)
+
+    @classmethod
+    def from_metadata(cls, metadata: dict, rates_hz=None, **kwargs) -> "Tracker":
+        """A tracker set up from session metadata (a recording's, or a live session's sources')."""
         from ..sensors.depth.estimator import intrinsics_from_metadata
         from ..sensors.imu.calibration import nominal_mountings
 
-        meta = recording.metadata
+        meta = metadata
         side = (meta.get("user") or {}).get("side", meta.get("side", "right"))
         try:
             mountings = nominal_mountings(meta)
         except CalibrationError:
             mountings = None
         intr = intrinsics_from_metadata(meta) if "camera" in meta else None
-        inputs = ("glove", "depth", *(f"imu/{s}" for s in SEGMENTS))
-        rates = {n: s.rate_hz for n, s in recording.streams.items() if n in inputs and len(s) > 1 and np.isfinite(s.rate_hz)}
         return cls(side=side, intrinsics=intr, depth_unit_mm=intr.depth_unit_mm if intr else None,
-                   nominal_mountings=mountings, rates_hz=rates, **kwargs)  # fmt: skip
+                   nominal_mountings=mountings, rates_hz=rates_hz, **kwargs)  # fmt: skip
 
     def _betas(self) -> np.ndarray:
         b = np.full(3 + len(cv.ARTICULATION), self.settings.filter.beta)
