@@ -51,3 +51,15 @@ def resolution(text: str) -> tuple[int, int]:
     if not (16 <= width <= 4096 and 16 <= height <= 4096):
         raise argparse.ArgumentTypeError(f"resolution {text} is out of range")
     return width, height
+
+
+def host_port(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` or ``PORT`` (then host 127.0.0.1: outputs stay on this machine unless told)."""
+    host, _, port = text.rpartition(":")
+    try:
+        number = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT or PORT, got {text!r}") from None
+    if not 0 < number < 65536:
+        raise argparse.ArgumentTypeError(f"port {number} is out of range 1-65535")
+    return (host.strip("[]") or "127.0.0.1"), number

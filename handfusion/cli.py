@@ -136,6 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_cmd_info)
 
     from .eval.cli import add_commands as add_eval_commands
+    from .live.cli import add_commands as add_live_commands
     from .sensors.depth.cli import add_commands as add_depth_commands
     from .sensors.glove.cli import add_commands as add_glove_commands
     from .sensors.imu.cli import add_commands as add_imu_commands
@@ -144,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_glove_commands(sub)
     add_imu_commands(sub)
     add_eval_commands(sub)
+    add_live_commands(sub)
 
     for name, run, text in (
         ("table1", _cmd_table1, "reproduce the supplement's Table 1 on seeded simulated sequences"),

@@ -1,0 +1,104 @@
+"""The live pipeline: sources into a recording, the tracker and the sinks (record / track / replay)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handfusion.devices.samples import SessionClock
+from handfusion.fusion.tracker import Tracker, track_recording
+from handfusion.io.recording import read_recording
+from handfusion.live.pipeline import Pipeline
+from handfusion.live.replay import INPUT_STREAMS, RecordingSource
+from handfusion.sim.session import SessionConfig, simulate_session
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    path = tmp_path_factory.mktemp("live") / "session.mcap"
+    simulate_session(SessionConfig(duration_s=4.0, seed=3, user=1), path)
+    return read_recording(path)
+
+
+@pytest.fixture(scope="module")
+def batch(session):
+    return track_recording(session)
+
+
+def make_tracker(metadata, rates):
+    return Tracker.from_metadata(metadata, rates_hz=rates)
+
+
+class Collect:
+    def __init__(self):
+        self.poses, self.closed = [], False
+
+    def send(self, pose):
+        self.poses.append(pose)
+
+    def close(self):
+        self.closed = True
+
+
+class Broken(Collect):
+    def send(self, pose):
+        if len(self.poses) == 10:
+            raise OSError("the receiver went away")
+        super().send(pose)
+
+
+def test_replay_through_the_pipeline_equals_the_batch_tracker_and_records_every_sample(session, batch, tmp_path):
+    out, broken = Collect(), Broken()
+    path = tmp_path / "again.mcap"
+    summary = Pipeline([RecordingSource(session)], make_tracker=make_tracker, sinks=[broken, out], record_path=path).run()
+    assert summary.ticks == len(batch) == len(out.poses)
+    np.testing.assert_array_equal(np.array([p.joints for p in out.poses]), batch.joints)
+    np.testing.assert_array_equal(np.array([p.dof_confidence for p in out.poses]), batch.dof_confidence)
+    # The failing sink was dropped after its error, the other kept every pose, both were closed.
+    assert len(broken.poses) == 10 and broken.closed and out.closed
+    assert any("the receiver went away" in i for i in summary.issues)
+    again = read_recording(path)
+    assert again.complete and again.metadata["user"]["side"] == session.metadata["user"]["side"]
+    assert "truth" not in again.metadata
+    for name in INPUT_STREAMS:
+        np.testing.assert_array_equal(again[name].timestamps, session[name].timestamps)
+        for f in session[name].spec.fields:
+            np.testing.assert_array_equal(again[name][f], session[name][f])
+    assert summary.samples == {n: len(session[n]) for n in INPUT_STREAMS}
+
+
+def test_realtime_replay_hands_on_no_sample_before_it_is_due(session):
+    source = RecordingSource(session, realtime=True, speed=2.0)
+    clock = SessionClock()
+    source.start(clock)
+    t0 = source._t[0]
+    seen = 0
+    while seen < 300:
+        samples = source.poll(0.01)
+        now = clock.now()
+        for s in samples:
+            assert s.timestamp - t0 <= now * 2.0 + 1e-9
+        seen += len(samples)
+    times = [s.timestamp for s in source.poll(0.0)]
+    assert times == sorted(times)
+
+
+def test_a_source_that_cannot_be_recorded_loses_only_its_bad_samples(session, tmp_path):
+    """A sample that does not fit its stream (a swapped device) is left out; the rest is kept."""
+    from handfusion.devices.samples import Sample
+
+    class Swapped(RecordingSource):
+        def poll(self, timeout_s=0.0):
+            out = super().poll(timeout_s)
+            return [Sample(s.stream, s.timestamp, {"readings": s.fields["readings"][:30]}) if s.stream == "glove" and s.timestamp > 2.0
+                    else s for s in out]  # fmt: skip
+
+    path = tmp_path / "swapped.mcap"
+    summary = Pipeline([Swapped(session)], make_tracker=make_tracker, record_path=path).run()
+    again = read_recording(path)
+    assert again.complete
+    glove_t = session["glove"].timestamps
+    np.testing.assert_array_equal(again["glove"].timestamps, glove_t[glove_t <= 2.0])
+    np.testing.assert_array_equal(again["depth"].timestamps, session["depth"].timestamps)
+    assert any("glove" in i and "readings (30,)" in i and "not recorded" in i for i in summary.issues)
+    assert summary.ticks > 0.9 * 4.0 * 60
