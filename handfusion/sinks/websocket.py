@@ -1,0 +1,170 @@
+"""Fused poses over WebSocket: a server (``websockets``) on its own thread broadcasting each pose's
+JSON message (:mod:`.schema`) to every connected client.
+
+The tracker's thread only encodes the pose and hands the text to the server's event loop, so
+:meth:`WebSocketPoseServer.send` never waits on the network.  Each client has a short queue; a
+client that reads slower than the tracker writes loses its oldest queued poses (counted in
+:attr:`WebSocketPoseServer.dropped`) and always gets the newest, while the others get every pose.
+Bound to 127.0.0.1 unless told otherwise.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.exceptions import ConnectionClosed
+from websockets.frames import CloseCode
+
+from .. import conventions as cv
+from ..fusion.poses import FusedPose
+from .base import DEFAULT_HOST, ClosingSink
+from .schema import pose_json
+
+
+class WebSocketPoseServer(ClosingSink):
+    """Serves fused poses as JSON text messages on ``ws://host:port`` (any path).
+
+    Args:
+        host, port: where to listen (127.0.0.1 unless told otherwise; port 0 picks a free one,
+            see :attr:`address`).
+        side: the hand, stated in every message.
+        max_queue: poses queued per client before its oldest is dropped (8: 0.13 s at 60 Hz).
+        max_pending: poses handed to the event loop but not yet queued before new ones are dropped
+            (the server thread starved of CPU must not hoard memory).
+        close_timeout_s: how long :meth:`close` waits for each client's closing handshake.
+
+    Raises ``OSError`` if the address cannot be bound (the port is in use, not this machine's address).
+    """
+
+    def __init__(self, host: str = DEFAULT_HOST, port: int = 8765, side: str = "right", max_queue: int = 8,
+                 max_pending: int = 256, close_timeout_s: float = 1.0, start_timeout_s: float = 10.0):  # fmt: skip
+        if max_queue < 1 or max_pending < 1:
+            raise ValueError(f"max_queue and max_pending must be at least 1, got {max_queue}, {max_pending}")
+        self.side = cv.check_side(side)
+        self.max_queue = max_queue
+        self.max_pending = max_pending
+        self._close_timeout_s = close_timeout_s
+        self._connections: dict[asyncio.Queue, ServerConnection] = {}
+        self._handed = 0  # poses handed to the loop (written by the sending thread only)
+        self._taken = 0  # poses the loop has queued (written by the loop only)
+        self._sequence = 0
+        self.dropped = 0  # poses a client lost because it read too slowly, summed over clients
+        self.skipped = 0  # poses never handed to the loop because it lagged max_pending behind
+        self.connections = 0  # clients ever connected
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._loop = asyncio.new_event_loop()
+        self._stopping = None
+        self._thread = threading.Thread(target=self._run, args=(host, port), name=f"websocket-poses-{port}", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(start_timeout_s):
+            raise OSError(f"WebSocket server on {host}:{port} did not start within {start_timeout_s} s")
+        if self._error is not None:
+            self._thread.join()
+            raise OSError(f"cannot serve WebSocket poses on {host}:{port}: {self._error}") from self._error
+        self.name = f"ws://{self.address[0]}:{self.address[1]}"
+
+    # ------------------------------------------------------------------ the server's thread
+
+    def _run(self, host: str, port: int) -> None:
+        asyncio.set_event_loop(self._loop)
+        try:
+            self._loop.run_until_complete(self._serve(host, port))
+        finally:
+            # Whatever a dropped client left running ends here, not as a warning at exit.
+            left = asyncio.all_tasks(self._loop)
+            for task in left:
+                task.cancel()
+            if left:
+                self._loop.run_until_complete(asyncio.wait(left, timeout=1.0))
+            self._loop.close()
+
+    async def _serve(self, host: str, port: int) -> None:
+        self._stopping = asyncio.Event()
+        try:
+            # No compression: pose messages are small and the tracker shares the CPU.
+            server = await serve(self._client, host, port, compression=None, close_timeout=self._close_timeout_s,
+                                 ping_interval=5.0, ping_timeout=5.0)  # fmt: skip
+        except OSError as exc:
+            self._error = exc
+            self._ready.set()
+            return
+        self.address = server.sockets[0].getsockname()[:2]
+        self._ready.set()
+        await self._stopping.wait()
+        for queue in self._connections:  # wake every client waiting for a pose: it is over
+            while not queue.empty():
+                queue.get_nowait()
+            queue.put_nowait(None)
+        server.close()
+        try:
+            await asyncio.wait_for(server.wait_closed(), self._close_timeout_s)
+        except TimeoutError:
+            # A client that stopped reading cannot take the closing handshake: drop it.
+            for connection in self._connections.values():
+                connection.transport.abort()
+            try:
+                await asyncio.wait_for(server.wait_closed(), 1.0)
+            except TimeoutError:
+                pass
+
+    async def _client(self, connection: ServerConnection) -> None:
+        queue: asyncio.Queue = asyncio.Queue(self.max_queue)
+        self._connections[queue] = connection
+        self.connections += 1
+        try:
+            while (text := await queue.get()) is not None:
+                await connection.send(text)
+            await connection.close(CloseCode.GOING_AWAY, "handfusion stopped serving poses")
+        except ConnectionClosed:
+            pass
+        finally:
+            self._connections.pop(queue, None)
+
+    def _broadcast(self, text: str) -> None:
+        self._taken += 1
+        for queue in self._connections:
+            if queue.full():  # this client is behind: it loses its oldest pose, not the newest
+                queue.get_nowait()
+                self.dropped += 1
+            queue.put_nowait(text)
+
+    # ------------------------------------------------------------------ the tracker's thread
+
+    @property
+    def host(self) -> str:
+        """The address the server is bound to."""
+        return self.address[0]
+
+    @property
+    def port(self) -> int:
+        """The port the server listens on (the one picked when asked for port 0)."""
+        return self.address[1]
+
+    @property
+    def clients(self) -> int:
+        """Clients connected now."""
+        return len(self._connections)
+
+    def send(self, pose: FusedPose) -> None:
+        """Broadcast one pose; returns at once (the network is the server thread's business)."""
+        if self._stopping is None or self._loop.is_closed():
+            raise RuntimeError(f"{self.name}: the server is closed")
+        text = pose_json(pose, self.side, self._sequence)
+        self._sequence += 1
+        if self._handed - self._taken >= self.max_pending:
+            self.skipped += 1
+            return
+        self._handed += 1
+        self._loop.call_soon_threadsafe(self._broadcast, text)
+
+    def close(self) -> None:
+        """Stop serving: close every connection (waiting at most ``close_timeout_s`` on each) and the thread."""
+        if self._thread.is_alive() and not self._loop.is_closed():
+            try:
+                self._loop.call_soon_threadsafe(self._stopping.set)
+            except RuntimeError:  # the loop closed meanwhile
+                pass
+        self._thread.join(timeout=self._close_timeout_s + 5.0)
