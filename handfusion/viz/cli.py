@@ -43,8 +43,12 @@ def _cmd_view(args) -> int:
         print(f"handfusion view: error: cannot open {where}: {exc}", file=sys.stderr)
         return EXIT_INPUT_ERROR
     model = track_model(track, _side(rec)) if track is not None else None
-    frames = log_recording(stream, rec, track, every=args.every, model=model)
-    close_stream(stream)
+    try:
+        frames = log_recording(stream, rec, track, every=args.every, model=model)
+        close_stream(stream)
+    except (OSError, RuntimeError) as exc:  # rerun reports an unreachable viewer or an unwritable file so
+        print(f"handfusion view: error: {args.rrd or args.connect or 'the viewer'}: {exc}", file=sys.stderr)
+        return EXIT_INPUT_ERROR
     target = f"wrote {args.rrd} (open it with: rerun {args.rrd})" if args.rrd else f"sent to {args.connect or 'the viewer'}"
     print(f"{frames} depth frames{'' if track is None else f', {len(track)} fused ticks'}: {target}")
     return 0
