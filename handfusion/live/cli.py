@@ -86,11 +86,11 @@ def _run(sources, args, make_tracker, record_path=None) -> int:
     for kind, path in at_end:
         if kind == "bvh" and poses:
             from ..fusion.poses import FusedTrack
-            from ..hand.model import default_hand
-            from ..sinks.files import write_bvh
+            from ..sinks.files import track_model, write_bvh
 
-            write_bvh(FusedTrack.from_poses(poses), path, default_hand(args.hand))
-            print(f"wrote {path}")
+            track = FusedTrack.from_poses(poses, calibration=summary.calibration)
+            write_bvh(track, path, track_model(track, args.hand))
+            print(f"wrote {path} (the hand as calibrated)")
     print(summary.format())
     return 0
 

@@ -70,7 +70,8 @@ class RunSummary:
     """What one run did: ``wall_s``; ``samples`` per stream; ``ticks`` fused; ``tick_ms`` the
     tracker's processing time per completed tick (mean, p99); ``lag_ms`` how far behind the
     session clock each pose was emitted (mean, p99; only meaningful live or paced);
-    ``sources`` their final :class:`SourceStatus`; ``issues`` of tracker and sinks."""
+    ``sources`` their final :class:`SourceStatus`; ``issues`` of tracker and sinks; the tracker's
+    ``calibration`` at the end (:meth:`~handfusion.fusion.tracker.Tracker.calibration_state`)."""
 
     wall_s: float
     samples: dict
@@ -81,6 +82,7 @@ class RunSummary:
     issues: tuple[str, ...] = ()
     recording: str | None = None
     paced: bool = True
+    calibration: dict = field(default_factory=dict)
 
     def format(self) -> str:
         lines = [f"{self.ticks} poses in {self.wall_s:.1f} s; samples: " + ", ".join(f"{k} {v}" for k, v in self.samples.items())]
@@ -186,12 +188,14 @@ class Pipeline:
                 _close(sink, issues)
             if writer is not None:
                 writer.close()
+        calibration = {}
         if tracker is not None:
             issues = list(tracker.issues) + issues
+            calibration = tracker.calibration_state()
         return RunSummary(
             time.perf_counter() - start, counts, len(lags), _mean_p99(np.array(tick_s) * 1e3), _mean_p99(np.array(lags) * 1e3),
             statuses, tuple(dict.fromkeys(issues)), str(self.record_path) if self.record_path else None,
-            all(getattr(s, "realtime", True) for s in self.sources),
+            all(getattr(s, "realtime", True) for s in self.sources), calibration,
         )  # fmt: skip
 
 
