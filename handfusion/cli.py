@@ -137,6 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from .eval.cli import add_commands as add_eval_commands
     from .live.cli import add_commands as add_live_commands
+    from .viz.cli import add_commands as add_viz_commands
     from .sensors.depth.cli import add_commands as add_depth_commands
     from .sensors.glove.cli import add_commands as add_glove_commands
     from .sensors.imu.cli import add_commands as add_imu_commands
@@ -146,6 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_imu_commands(sub)
     add_eval_commands(sub)
     add_live_commands(sub)
+    add_viz_commands(sub)
 
     for name, run, text in (
         ("table1", _cmd_table1, "reproduce the supplement's Table 1 on seeded simulated sequences"),

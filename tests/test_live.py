@@ -54,7 +54,7 @@ def test_replay_through_the_pipeline_equals_the_batch_tracker_and_records_every_
     assert summary.ticks == len(batch) == len(out.poses)
     np.testing.assert_array_equal(np.array([p.joints for p in out.poses]), batch.joints)
     np.testing.assert_array_equal(np.array([p.dof_confidence for p in out.poses]), batch.dof_confidence)
-    # The failing sink was dropped after its error, the other kept every pose, both were closed.
+    # The failing sink was paused after its errors, the other kept every pose, both were closed.
     assert len(broken.poses) == 10 and broken.closed and out.closed
     assert any("the receiver went away" in i for i in summary.issues)
     again = read_recording(path)

@@ -4,7 +4,7 @@ One :class:`Pipeline` polls every source in turn, writes each sample to the reco
 arrives (crash-safe: a killed process loses at most the writer's flush interval), feeds the
 tracker and hands every fused pose to the sinks.  A source in trouble only lowers what it
 contributes (the tracker holds a silent stream back for ``stale_s`` at most); a sink that fails
-is dropped with an issue; neither stops the loop.
+is paused and retried later (:class:`~handfusion.sinks.base.Fanout`); neither stops the loop.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import numpy as np
 
 from ..devices.samples import Sample, SessionClock, SourceStatus
 from ..io.recording import RecordingWriter
+from ..sinks.base import Fanout
 from ..sensors.imu.calibration import SEGMENTS
 
 _IMU = {f"imu/{s}": s for s in SEGMENTS}
@@ -122,7 +123,7 @@ class Pipeline:
         started = []
         writer = tracker = None
         counts, tick_s, lags, issues = {}, [], [], []
-        sinks = list(self.sinks)
+        sinks = Fanout(self.sinks)
         start = time.perf_counter()
         try:
             for source in self.sources:
@@ -162,7 +163,7 @@ class Pipeline:
                         now = clock.now()
                         for pose in poses:
                             lags.append(now - pose.timestamp)
-                            sinks = _send(sinks, pose, issues)
+                            sinks.send(pose)
                             if on_pose is not None:
                                 on_pose(pose)
                 done = all(getattr(s, "finished", False) for s in self.sources)
@@ -174,7 +175,7 @@ class Pipeline:
                     time.sleep(self.poll_s / 5)
             if tracker is not None:
                 for pose in tracker.finish():
-                    sinks = _send(sinks, pose, issues)
+                    sinks.send(pose)
                     if on_pose is not None:
                         on_pose(pose)
         except KeyboardInterrupt:
@@ -184,10 +185,10 @@ class Pipeline:
             for source in started:
                 statuses[source.name] = _status(source)
                 source.close()
-            for sink in sinks:
-                _close(sink, issues)
+            sinks.close()
             if writer is not None:
                 writer.close()
+        issues += sinks.issues
         calibration = {}
         if tracker is not None:
             issues = list(tracker.issues) + issues
@@ -233,26 +234,6 @@ def _write(writer: RecordingWriter, samples: list[Sample], issues: list) -> None
         except (ValueError, KeyError) as exc:
             issues.append(f"{run[0].stream}: {len(run)} samples not recorded ({exc})")
         i = j
-
-
-def _send(sinks: list, pose, issues: list) -> list:
-    """``pose`` to every sink; a sink that raises is closed and dropped, with an issue."""
-    kept = []
-    for sink in sinks:
-        try:
-            sink.send(pose)
-            kept.append(sink)
-        except Exception as exc:  # noqa: BLE001 - an output's trouble must not stop the tracker
-            issues.append(f"{type(sink).__name__}: stopped after an error ({exc})")
-            _close(sink, issues)
-    return kept
-
-
-def _close(sink, issues: list) -> None:
-    try:
-        sink.close()
-    except Exception as exc:  # noqa: BLE001 - a sink's failure must not lose the recording
-        issues.append(f"{type(sink).__name__}: close failed ({exc})")
 
 
 def _status(source) -> SourceStatus:
