@@ -45,7 +45,7 @@ from ..sensors.depth.estimator import DepthPose
 from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator
 from ..sensors.glove.model import GloveModel, confidence_from_sigma
 from ..sensors.imu.calibration import SEGMENTS, ArmCalibration, ArmPrior, CalibrationError, DepthLabels, calibrate_arm
-from ..sensors.imu.frames import quaternion_wxyz_to_matrix
+from ..sensors.imu.frames import STANDARD_GRAVITY, quaternion_wxyz_to_matrix
 from ..sensors.imu.streaming import OrientationFilter
 from .filters import OneEuroFilter, OneEuroSettings
 from .merge import (
@@ -61,6 +61,7 @@ from .merge import (
 from .poses import FusedPose, FusedTrack
 
 _WRIST_SCALE_MM = 20.0  # a wrist position error of this size lowers the global confidence to 0.6
+_HISTORY_MARGIN_S = 10.0  # IMU history kept beyond the label window (s)
 #: How the tracker may calibrate the glove (:attr:`TrackerSettings.glove_calibration`).
 GLOVE_CALIBRATION = ("affine", "full", "off")
 
@@ -103,6 +104,17 @@ class TrackerSettings:
         keep_modalities: also report each modality's own pose (for evaluation).
         search_every: while the camera has lost the hand, only every this many depth frames is
             searched (10 Hz at 30 Hz; a search from scratch costs two or three network passes).
+        max_lead_s, resync_s: sensor clocks (``docs/fusion.md``, "Sensor trouble"): a stream whose
+            timestamps leap more than ``max_lead_s`` ahead of every other stream, or fall back behind
+            its own, is out of line; once its out-of-line samples span ``resync_s`` of its own clock
+            while the other streams go on, its clock is re-synchronised to theirs.
+        frozen_samples: this many bit-identical samples in a row are a frozen sensor (treated as missing).
+        imu_gyro_range_rad_s, imu_accel_range_m_s2, imu_mag_range_ut: the IMUs' full scale; a reading at
+            or beyond it (saturated, or garbage) makes the sample invalid (the magnetometer: unused).
+        imu_max_angular_accel_rad_s2: a gyro step between two samples beyond this (per their interval)
+            makes the sample invalid; so does being within ``imu_trouble_s`` after an invalid one.
+        depth_max_distance_mm, depth_max_palm_rms_mm: a depth hand with a joint further than this from
+            the camera, or whose palm joints fit no rigid palm within this RMS, is not a hand.
     """
 
     output_hz: float = 60.0
@@ -140,16 +152,30 @@ class TrackerSettings:
     fused_joint_sigma_mm: float = 10.0
     keep_modalities: bool = True
     search_every: int = 3
+    max_lead_s: float = 0.15
+    resync_s: float = 0.5
+    frozen_samples: int = 3
+    imu_gyro_range_rad_s: float = math.radians(2000.0)
+    imu_accel_range_m_s2: float = 16.0 * STANDARD_GRAVITY
+    imu_mag_range_ut: float = 4900.0
+    imu_max_angular_accel_rad_s2: float = 1000.0
+    imu_trouble_s: float = 0.2
+    depth_max_distance_mm: float = 3000.0
+    depth_max_palm_rms_mm: float = 25.0
 
     def __post_init__(self):
         if self.glove_calibration not in GLOVE_CALIBRATION:
             raise ValueError(f"TrackerSettings.glove_calibration must be one of {GLOVE_CALIBRATION}, got {self.glove_calibration!r}")
         for name in ("output_hz", "stale_s", "depth_max_age_s", "glove_max_age_s", "depth_angle_sigma_rad",
                      "depth_rotation_sigma_rad", "depth_wrist_sigma_mm", "imu_rotation_sigma_rad", "imu_wrist_sigma_mm",
-                     "anchor_s", "handover_s", "calibration_interval_s", "imu_refit_s", "imu_init_s"):  # fmt: skip
+                     "anchor_s", "handover_s", "calibration_interval_s", "imu_refit_s", "imu_init_s", "max_lead_s",
+                     "resync_s", "imu_gyro_range_rad_s", "imu_accel_range_m_s2", "imu_mag_range_ut",
+                     "imu_max_angular_accel_rad_s2", "imu_trouble_s", "depth_max_distance_mm", "depth_max_palm_rms_mm"):  # fmt: skip
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"TrackerSettings.{name} must be a positive number, got {value!r}")
+        if not (isinstance(self.frozen_samples, int) and self.frozen_samples >= 2):
+            raise ValueError(f"TrackerSettings.frozen_samples must be an integer >= 2, got {self.frozen_samples!r}")
 
 
 class _Stream:
@@ -158,8 +184,13 @@ class _Stream:
     def __init__(self, name: str, rate_hz: float):
         self.name = name
         self.period = 1.0 / rate_hz
-        self.latest = -math.inf
+        self.latest = -math.inf  # s on the tracker's clock, the last sample taken
         self.count = 0
+        self.offset = 0.0  # s added to the stream's own timestamps (its clock re-synchronised)
+        self.run = None  # [kind, first, last, tracker clock at first]: consecutive out-of-line samples
+        self.same = 0  # bit-identical samples in a row up to the last one
+        self.last_values = None
+        self.last_gyro, self.last_t, self.trouble_t = np.full(3, np.nan), -math.inf, -math.inf  # IMU plausibility
 
     def complete_until(self, t: float, newest: float, stale_s: float) -> bool:
         """Whether nothing at or before ``t`` is still expected from this stream: it has a sample at
@@ -261,8 +292,11 @@ class Tracker:
         self._available = None
         self._q_prev = None
         self.issues: list[str] = []
-        self.late_samples = 0
+        self._issue_keys: dict[str, int] = {}  # issue key -> index in issues
+        self.late_samples = 0  # samples dropped: out of time order, repeated, or while a clock re-synchronised
+        self.clock_resyncs = 0  # times a stream's clock was re-synchronised to the others'
         self.depth_rejected = 0  # depth poses inconsistent with the IMU chain
+        self.depth_implausible = 0  # depth poses that are no hand (palm fits no rigid palm)
 
     @classmethod
     def for_recording(cls, recording, **kwargs) -> "Tracker":
@@ -294,60 +328,198 @@ class Tracker:
 
     # ------------------------------------------------------------------ input
 
-    def _arrive(self, name: str, t: float, count: int = 1) -> bool:
-        """Book ``count`` samples of ``name`` ending at ``t``; False (and an issue) for a sample out of order."""
-        s = self._streams.setdefault(name, _Stream(name, 60.0))
-        if not math.isfinite(t) or t <= s.latest:
-            self.late_samples += 1
-            self._note(f"{name}: samples out of time order or without a finite time are dropped")
-            return False
-        s.latest, s.count = t, s.count + count
-        self._newest = max(self._newest, t)
-        if self._next_tick is None:
-            self._next_tick = math.ceil(t * self.settings.output_hz - 1e-9)
-        return True
+    def _admit(self, name: str, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which of the samples ``t (k,)`` s of stream ``name`` continue it, and their times on the
+        tracker's clock (the stream's own plus its offset); the others are dropped and counted.
 
-    def _note(self, message: str) -> None:
-        if message not in self.issues:
+        A sample is out of line when its time is not finite, not after the stream's last sample (late,
+        repeated, or a clock that went back), or more than ``max_lead_s`` past both that sample and every
+        other stream (a clock that leapt).  Out-of-line samples in their own order spanning ``resync_s`` of
+        the stream's clock are a clock that jumped: if the other streams went on meanwhile, the stream is
+        re-synchronised to them (its later times shifted); if none did, they are the ones that stopped,
+        and its times are taken as they are (``docs/fusion.md``, "Sensor trouble")."""
+        s = self._streams.get(name) or self._streams.setdefault(name, _Stream(name, 60.0))
+        cfg = self.settings
+        u = t + s.offset
+        prev = np.concatenate([[s.latest], u[:-1]])
+        with np.errstate(invalid="ignore"):
+            in_order = bool(np.all(u > prev))  # False for any NaN
+        if in_order and s.run is None and not (u[-1] > self._newest + cfg.max_lead_s and self._others(name)
+                                               and np.any((u - prev > cfg.max_lead_s) & (u > self._newest + cfg.max_lead_s))):  # fmt: skip
+            s.latest, s.count = float(u[-1]), s.count + len(u)
+            self._newest = max(self._newest, s.latest)
+            keep = np.ones(len(u), bool)
+        else:
+            keep = np.zeros(len(u), bool)
+            u = np.array(u)
+            for i in range(len(u)):
+                ui = self._admit_one(s, float(t[i]), float(t[-1] - t[i]))
+                if ui is not None:
+                    keep[i], u[i] = True, ui
+        if self._next_tick is None and keep.any():
+            self._next_tick = math.ceil(float(u[keep][-1]) * cfg.output_hz - 1e-9)
+        return keep, u
+
+    def _admit_one(self, s: _Stream, t: float, before_last_s: float = 0.0):
+        """:meth:`_admit` for one sample of an unusual push (``before_last_s`` before the push's last one,
+        which arrived with it): its time on the tracker's clock, or None."""
+        cfg = self.settings
+        u = t + s.offset
+        behind = not math.isfinite(u) or u <= s.latest
+        ahead = not behind and u - s.latest > cfg.max_lead_s and u > self._newest + cfg.max_lead_s and self._others(s.name)
+        if not (behind or ahead):
+            s.run = None
+        else:
+            self.late_samples += 1
+            if not math.isfinite(u):
+                self._note(f"{s.name}: samples without a finite time are dropped", f"{s.name} time")
+                return None
+            kind, run = ("behind" if behind else "ahead"), s.run
+            if run is None or run[0] != kind:
+                s.run = [kind, u, u, self._newest]
+                self._note(f"{s.name}: samples out of time order are dropped (late, repeated or a clock that jumped)", f"{s.name} order")  # fmt: skip
+                return None
+            if u <= run[2]:
+                return None  # a late sample among them
+            run[2] = u
+            span = u - run[1]
+            live = self._newest - run[3] >= 0.25 * span  # the other streams went on meanwhile
+            if span < cfg.resync_s or (not live and span < 4 * cfg.resync_s):
+                return None
+            if live:  # it arrives now, with the other streams' newest samples
+                target = max(self._newest - before_last_s, s.latest + s.period)
+            else:  # nothing else goes on: a leap is taken as it is, a clock that went back continues
+                target = u if ahead else s.latest + s.period
+            self.late_samples -= 1
+            s.run, shift = None, target - u
+            if shift:
+                s.offset += shift
+                self.clock_resyncs += 1
+                self._note(f"{s.name}: clock jumped by {-shift:+.3f} s at {target:.2f} s; its timestamps are shifted by "
+                           f"{s.offset:+.3f} s since", f"{s.name} clock")  # fmt: skip
+            u = target
+        s.latest, s.count = u, s.count + 1
+        self._newest = max(self._newest, u)
+        return u
+
+    def _others(self, name: str) -> bool:
+        """Whether any stream other than ``name`` has delivered a sample."""
+        return any(o.latest > -math.inf for n, o in self._streams.items() if n != name)
+
+    def _frozen(self, name: str, values: np.ndarray) -> np.ndarray:
+        """``(k,)`` bool: which of a stream's samples ``values (k, m)`` repeat the ``frozen_samples - 1``
+        before them bit for bit (a frozen sensor: real readings always carry noise)."""
+        s = self._streams[name]
+        prev = s.last_values if s.last_values is not None and s.last_values.shape == values.shape[1:] else None
+        before = np.concatenate([values[:1] if prev is None else prev[None], values[:-1]])
+        same = np.all(_same(values, before), axis=1) & ~np.all(_same(values, np.nan), axis=1)
+        if prev is None:
+            same[0] = False
+        index = np.arange(len(values))
+        last_new = np.maximum.accumulate(np.where(same, -1, index))
+        run = np.where(last_new >= 0, index - last_new + 1, s.same + index + 1)
+        s.same, s.last_values = int(run[-1]), values[-1].copy()
+        frozen = run >= self.settings.frozen_samples
+        if frozen.any():
+            self._note(f"{name}: values frozen ({self.settings.frozen_samples} or more bit-identical samples in a row); "
+                       "treated as missing", f"{name} frozen")  # fmt: skip
+        return frozen
+
+    def _note(self, message: str, key: str | None = None) -> None:
+        """Add an issue; one with the ``key`` of an earlier one replaces it (so the list stays bounded)."""
+        key = message if key is None else key
+        if key in self._issue_keys:
+            self.issues[self._issue_keys[key]] = message
+        else:
+            self._issue_keys[key] = len(self.issues)
             self.issues.append(message)
 
     def push_glove(self, timestamp: float, readings) -> list[FusedPose]:
-        """One glove sample: ``readings (S,)`` pF (NaN for a missing sensor)."""
-        t = float(timestamp)
-        if self._arrive("glove", t):
-            self._glove.append((t, np.asarray(readings, float).reshape(-1)))
-            while self._glove and self._glove[0][0] < t - 2.0:
+        """One glove sample: ``readings (S,)`` pF (NaN for a missing sensor).  A wrong shape is a
+        ``ValueError``; missing, dead, saturated or frozen readings only lower the glove's confidence."""
+        t = _times(timestamp, "glove", single=True)
+        r = _numbers(readings, "glove readings")
+        if r.shape != (self.glove_model.n_sensors,):
+            raise ValueError(f"glove readings must be ({self.glove_model.n_sensors},) pF for this glove model, got shape {r.shape}")
+        keep, u = self._admit("glove", t)
+        if keep[0] and not self._frozen("glove", r[None])[0]:
+            self._glove.append((float(u[0]), r))
+            while self._glove and self._glove[0][0] < u[0] - 2.0:
                 self._glove.popleft()
         return self._advance()
 
     def push_imu(self, segment: str, timestamp, gyro, accel, mag) -> list[FusedPose]:
         """IMU samples of ``segment`` (``hand``, ``forearm``, ``upper_arm``): one or ``(k,)`` timestamps,
-        gyro rad/s, accelerometer m/s², magnetometer uT (``(3,)`` or ``(k, 3)``)."""
+        gyro rad/s, accelerometer m/s², magnetometer uT (``(3,)`` or ``(k, 3)``).  An unknown segment or a
+        wrong shape is a ``ValueError``; NaN, saturated, out-of-range or frozen samples are invalid
+        (confidence 0 there)."""
         if segment not in self.filters:
             raise ValueError(f"unknown IMU segment {segment!r}; expected one of {', '.join(SEGMENTS)}")
-        t = np.atleast_1d(np.asarray(timestamp, float))
         name = f"imu/{segment}"
-        stream = self._streams.setdefault(name, _Stream(name, 100.0))
-        # Keep the samples that continue the stream in time order (a running maximum of the times).
-        before = np.maximum.accumulate(np.concatenate([[stream.latest], np.where(np.isfinite(t), t, -np.inf)]))[:-1]
-        keep = np.isfinite(t) & (t > before)
-        if not keep.all():
-            self.late_samples += int((~keep).sum())
-            self._note(f"{name}: samples out of time order or without a finite time are dropped")
+        t = _times(timestamp, name)
+        k = len(t)
+        imu = np.empty((k, 3, 3))
+        for i, (label, value) in enumerate((("gyro", gyro), ("accel", accel), ("mag", mag))):
+            v = _numbers(value, f"{name} {label}")
+            if v.shape != (k, 3) and not (k == 1 and v.shape == (3,)):
+                raise ValueError(f"{name} {label} must be ({k}, 3) like the timestamps{' or (3,)' if k == 1 else ''}, got shape {v.shape}")
+            imu[:, i] = v.reshape(k, 3)
+        self._streams.setdefault(name, _Stream(name, 100.0))
+        keep, u = self._admit(name, t)
         if keep.any():
-            g, a, m = (np.asarray(x, float).reshape(-1, 3)[keep] for x in (gyro, accel, mag))
-            self.filters[segment].push(t[keep], g, a, m)
-            self._arrive(name, float(t[keep][-1]), int(keep.sum()))
+            imu, u = imu[keep], u[keep]
+            invalid, no_mag = self._implausible_imu(name, u, imu)
+            if invalid.any() or no_mag.any():
+                imu[invalid, :2] = np.nan  # the AHRS skips such a sample (confidence 0 there)
+                imu[no_mag, 2] = np.nan
+            self.filters[segment].push(u, imu[:, 0], imu[:, 1], imu[:, 2])
         return self._advance()
 
+    def _implausible_imu(self, name: str, t: np.ndarray, imu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(k,)`` bool each: the samples ``imu (k, 3, 3)`` at ``t (k,)`` not to use (saturated, out of
+        range, a gyro step no hand makes, frozen, or within ``imu_trouble_s`` after such a one: garbage
+        that happens to look plausible comes among implausible samples), and those whose magnetometer is out of range."""
+        cfg, s = self.settings, self._streams[name]
+        with np.errstate(invalid="ignore"):
+            over = np.any(np.abs(imu) >= np.array([cfg.imu_gyro_range_rad_s, cfg.imu_accel_range_m_s2, cfg.imu_mag_range_ut])[:, None], axis=2)  # fmt: skip
+            gyro_before = np.concatenate([[s.last_gyro], imu[:-1, 0]])
+            dt = np.maximum(np.diff(t, prepend=s.last_t), s.period)
+            jump = np.linalg.norm(imu[:, 0] - gyro_before, axis=1) > cfg.imu_max_angular_accel_rad_s2 * dt
+        flagged = over[:, 0] | over[:, 1] | jump | self._frozen(name, imu.reshape(len(t), 9))
+        s.last_gyro, s.last_t = imu[-1, 0].copy(), float(t[-1])
+        if not flagged.any() and t[0] - s.trouble_t >= cfg.imu_trouble_s:
+            return flagged, over[:, 2]
+        since = np.maximum.accumulate(np.where(flagged, t, s.trouble_t))
+        s.trouble_t = float(since[-1])
+        if flagged.any():
+            self._note(f"{name}: implausible readings (beyond full scale, a gyro step beyond "
+                       f"{cfg.imu_max_angular_accel_rad_s2:g} rad/s^2, or frozen); not used, nor {cfg.imu_trouble_s:g} s after",
+                       f"{name} implausible")  # fmt: skip
+        return t - since < cfg.imu_trouble_s, over[:, 2]
+
     def push_depth(self, timestamp: float, depth=None, pose=None) -> list[FusedPose]:
-        """One depth frame (``depth (H, W)``, estimated here) or an already estimated ``pose``."""
-        t = float(timestamp)
-        if self._arrive("depth", t):
-            if pose is None:
+        """One depth frame (``depth (H, W)``, estimated here) or an already estimated ``pose`` (a
+        :class:`~handfusion.sensors.depth.estimator.DepthPose`).  Neither or both, or a wrong shape, is a
+        ``ValueError``; a pose with non-finite or far-off joints is no hand, a non-finite confidence 0."""
+        t = _times(timestamp, "depth", single=True)
+        if (depth is None) == (pose is None):
+            raise ValueError("push_depth needs one depth frame (depth=) or one estimated pose (pose=)")
+        if pose is not None:
+            pose = _checked_pose(pose, self.settings.depth_max_distance_mm)
+            values = np.concatenate([pose.joints.reshape(-1), pose.confidence]) if pose.hand_found else None
+        else:
+            depth = _numbers(depth, "depth frame", dtype=None)
+            if depth.ndim != 2 or min(depth.shape) < 1:
+                raise ValueError(f"depth frame must be (H, W), got shape {depth.shape}")
+            values = depth.reshape(-1) if depth.any() else None
+        keep, u = self._admit("depth", t)
+        if keep[0]:
+            if values is not None and self._frozen("depth", values[None])[0]:
+                pose = DepthPose.not_found("frozen: the same frame again")
+            elif pose is None:
                 pose = self._estimate_depth(depth)
             self._last_depth_pose = pose
-            self._depth.append((t, pose))
+            self._depth.append((float(u[0]), pose))
         return self._advance()
 
     def finish(self) -> list[FusedPose]:
@@ -428,10 +600,15 @@ class Tracker:
         if not pose.hand_found or not np.all(np.isfinite(pose.joints)):
             return None
         conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
-        dof_conf = dof_confidence_from_joints(conf)
-        angles = angles_from_joints(pose.joints[None], "fixed", self.model)[0]
         palm_conf = conf[cv.PALM_JOINTS]
         rot, wrist, rms = rigid_palm_fit(pose.joints[cv.PALM_JOINTS], self._base_joints, palm_conf)
+        if not rms <= self.settings.depth_max_palm_rms_mm:  # no rigid palm fits: not a hand (garbage)
+            self.depth_implausible += 1
+            self._note(f"depth: {self.depth_implausible} hand poses whose palm joints fit no rigid palm "
+                       f"(RMS > {self.settings.depth_max_palm_rms_mm:g} mm) ignored", "depth implausible")  # fmt: skip
+            return None
+        dof_conf = dof_confidence_from_joints(conf)
+        angles = angles_from_joints(pose.joints[None], "fixed", self.model)[0]
         perpendicular = None
         if self.settings.perpendicular:
             chain = conf[cv.FINGER_CHAINS]
@@ -525,7 +702,7 @@ class Tracker:
                 self._recompute_anchors()
                 self._imu_interval = min(2.0 * self._imu_interval, cfg.imu_refit_max_s)  # only a fit that worked waits longer
             except CalibrationError as exc:
-                self._note(f"IMU arm calibration postponed: {exc}")
+                self._note(f"IMU arm calibration postponed: {exc}", "imu calibration")
 
     def _imu_time(self, t: float) -> float:
         """The latest IMU sample time at or before ``t`` (the earliest over the IMUs): what the chain is
@@ -584,6 +761,8 @@ class Tracker:
         if t - self._last_calibration >= cfg.calibration_interval_s:
             self._last_calibration = t
             self._calibrate(t)
+            for f in self.filters.values():  # the arm fit reads the labels' window, the chain the last samples
+                f.forget_before(t - cfg.imu_label_window_s - cfg.anchor_s - _HISTORY_MARGIN_S)
 
         # --- each modality at t
         depth = None
@@ -591,6 +770,8 @@ class Tracker:
             _, pose, depth = self._current_depth
         readings = self._glove_at(t)
         glove = self.calibrator.predict(readings[None]) if readings is not None else None
+        if glove is not None and not glove.sensor_ok.any():
+            glove = None  # every sensor missing, dead or saturated: the model's prior is no measurement
         imu = self._imu_pose(t)
 
         nd = len(cv.ARTICULATION)
@@ -800,7 +981,7 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
         if len(stream.timestamps[sl]):
             poses += tracker.push_imu(segment, stream.timestamps[sl], stream["gyro"][sl], stream["accel"][sl], stream["mag"][sl])
     poses += tracker.finish()
-    issues = list(dict.fromkeys(tracker.issues + [i for f in tracker.filters.values() for i in f.track().issues]))
+    issues = list(dict.fromkeys(tracker.issues + [i for f in tracker.filters.values() for i in f.issues]))
     return FusedTrack.from_poses(poses, issues, tracker.calibration_state())
 
 
@@ -812,6 +993,62 @@ def _events(rec) -> list:
     index = np.concatenate([np.arange(len(rec.streams[n])) for n in names] or [np.zeros(0, int)])
     sort = np.lexsort((kind, t_all))
     return [(names[int(kind[i])], int(index[i]), float(t_all[i])) for i in sort]
+
+
+def _same(a: np.ndarray, b) -> np.ndarray:
+    """Elementwise bit-for-bit equality, NaN equal to NaN."""
+    if a.dtype.kind != "f":
+        return a == b
+    return (a == b) | (np.isnan(a) & np.isnan(b))
+
+
+def _times(value, what: str, single: bool = False) -> np.ndarray:
+    """``(k,)`` float timestamps (s) from a time or ``(k,)`` times; ``ValueError`` naming ``what`` otherwise."""
+    t = _numbers(value, f"{what} timestamp")
+    if t.ndim > 1 or t.size == 0 or (single and t.size != 1):
+        raise ValueError(f"{what} timestamp must be {'one time' if single else 'one time or (k,) times'} in s, got shape {t.shape}")
+    return t.reshape(-1)
+
+
+def _numbers(value, what: str, dtype=float) -> np.ndarray:
+    """``value`` as a numeric array (``dtype``, or its own numeric dtype when None); ``ValueError`` naming ``what``."""
+    try:
+        with np.errstate(invalid="ignore"):  # a signalling NaN (garbage) widened to float64
+            a = np.asarray(value, dtype)
+    except (TypeError, ValueError, OverflowError):
+        a = None
+    if a is None or a.dtype.kind not in "biuf":
+        raise ValueError(f"{what} must be numbers, got {type(value).__name__} {_short(value)}")
+    return a
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _checked_pose(pose, max_distance_mm: float) -> DepthPose:
+    """A depth pose with the tracker's shapes (``ValueError`` otherwise); non-finite confidences are 0, and
+    non-finite joints or joints further than ``max_distance_mm`` from the camera are no hand."""
+    try:
+        joints, confidence, found = pose.joints, pose.confidence, np.asarray(pose.hand_found)
+    except AttributeError:
+        raise ValueError(f"push_depth pose must be a DepthPose (joints, confidence, hand_found), got {type(pose).__name__}") from None
+    if found.size != 1:
+        raise ValueError(f"depth pose hand_found must be one bool, got shape {found.shape}")
+    joints = _numbers(joints, "depth pose joints")
+    confidence = _numbers(confidence, "depth pose confidence")
+    if joints.shape != (cv.N_HD_JOINTS, 3) or confidence.shape != (cv.N_HD_JOINTS,):
+        raise ValueError(f"depth pose must have joints ({cv.N_HD_JOINTS}, 3) mm and confidence ({cv.N_HD_JOINTS},), "
+                         f"got {joints.shape} and {confidence.shape}")  # fmt: skip
+    sure = np.isfinite(confidence)
+    with np.errstate(invalid="ignore"):
+        plausible = bool(found) and bool(np.all(np.abs(joints) <= max_distance_mm))  # False for NaN
+    if plausible and sure.all() and isinstance(pose, DepthPose):
+        return pose
+    if not plausible:
+        return DepthPose.not_found(getattr(pose, "reason", "") or "no hand: joints missing or out of the camera's range")
+    return DepthPose(joints, np.where(sure, confidence, 0.0), True, dict(getattr(pose, "timings", {}) or {}))
 
 
 def _glove_calibration_settings(settings: TrackerSettings) -> CalibrationSettings:

@@ -65,15 +65,17 @@ _DEFAULT_CONFIG = AhrsConfig()
 
 
 class _Runs:
-    """The runs ``[start, stop)`` of a boolean per-sample flag, extended as samples arrive."""
+    """The runs ``[start, stop)`` of a boolean per-sample flag, extended as samples arrive; each run
+    also keeps the times of its first and last sample (``[start, stop, t_first, t_last]``), so it can
+    be described after its samples are forgotten."""
 
     def __init__(self):
-        self.spans: list[list[int]] = []
+        self.spans: list[list] = []
         self.count = 0
         self.upto = 0
 
-    def extend(self, mask: np.ndarray) -> bool:
-        """Add the flags of samples ``upto..upto + len(mask)``; whether any run changed."""
+    def extend(self, mask: np.ndarray, t: np.ndarray) -> bool:
+        """Add the flags of samples ``upto..upto + len(mask)`` at times ``t``; whether any run changed."""
         offset, self.upto = self.upto, self.upto + len(mask)
         new = runs(mask)
         if not new:
@@ -81,15 +83,15 @@ class _Runs:
         for a, b in new:
             self.count += b - a
             if a == 0 and self.spans and self.spans[-1][1] == offset:
-                self.spans[-1][1] = offset + b
+                self.spans[-1][1], self.spans[-1][3] = offset + b, float(t[b - 1])
             else:
-                self.spans.append([offset + a, offset + b])
+                self.spans.append([offset + a, offset + b, float(t[a]), float(t[b - 1])])
         return True
 
 
-def _describe(t: np.ndarray, spans, limit: int = 3) -> str:
-    """:func:`._geometry.describe_runs` of the runs ``spans`` at ``t``."""
-    text = ", ".join(f"{t[a]:.2f}-{t[b - 1]:.2f} s" for a, b in spans[:limit])
+def _describe(spans, limit: int = 3) -> str:
+    """:func:`._geometry.describe_runs` of the runs ``spans``."""
+    text = ", ".join(f"{s[2]:.2f}-{s[3]:.2f} s" for s in spans[:limit])
     return text + (f" and {len(spans) - limit} more" if len(spans) > limit else "")
 
 
@@ -157,7 +159,8 @@ class OrientationFilter:
         )
         # Runs of invalid samples, of a missing magnetometer and of a rejected one.
         self._runs = (_Runs(), _Runs(), _Runs())
-        self._issues_at = -1  # n when the issues were last brought up to date
+        self._forgotten = 0  # processed samples dropped by forget_before
+        self._issues_at = -1  # samples processed (ever) when the issues were last brought up to date
         self._restarts_described = -1
         self._issues: tuple[str, ...] = ()
 
@@ -516,16 +519,16 @@ class OrientationFilter:
                     f"fit); confidence 0 until {until:.2f} s"
                 ),
             )
-        n = self._n
-        if self._issues_at == n:
+        n, done = self._n, self._n + self._forgotten  # samples processed, ever
+        if self._issues_at == done:
             return self._issues
         invalid, missing, rejected = self._runs
-        a = invalid.upto
-        changed = invalid.extend(~self._valid[a:n])
-        changed |= missing.extend(self._valid[a:n] & ~self._mag_ok[a:n])
-        changed |= rejected.extend(self._ignored[a:n])
+        a = invalid.upto - self._forgotten
+        t = self._t[a:n]
+        changed = invalid.extend(~self._valid[a:n], t)
+        changed |= missing.extend(self._valid[a:n] & ~self._mag_ok[a:n], t)
+        changed |= rejected.extend(self._ignored[a:n], t)
         if changed or len(self._restarts) != self._restarts_described:
-            t = self._t[:n]
             long = [
                 s
                 for s in rejected.spans
@@ -536,17 +539,40 @@ class OrientationFilter:
                     self.name,
                     self.config,
                     invalid.count,
-                    _describe(t, invalid.spans),
+                    _describe(invalid.spans),
                     missing.count,
-                    _describe(t, missing.spans),
+                    _describe(missing.spans),
                     self._hard,
                     self._restarts,
-                    _describe(t, long) if long else "",
+                    _describe(long) if long else "",
                 )
             )
             self._restarts_described = len(self._restarts)
-        self._issues_at = n
+        self._issues_at = done
         return self._issues
+
+    def forget_before(self, t: float) -> int:
+        """Let the processed samples before ``t`` s go (what a long session no longer needs), so the
+        history stays bounded: they are dropped once they are at least half of it (so the copying
+        costs O(1) per sample), into fresh arrays (views taken earlier stay valid).  Queries at or after
+        ``t`` are unchanged, and :attr:`issues` still names problems among them.  Returns how many
+        samples were dropped now."""
+        if self._state is None or not self._n:
+            return 0
+        m = min(int(np.searchsorted(self._t[: self._n], t, side="left")), self._n - 1)
+        keep = self._n - m
+        if m < max(keep, 1024):
+            return 0
+        self.issues  # bring the runs' descriptions up to date before their samples go
+        self._convert()
+        capacity = max(2 * keep, 1024)
+        for name in ("_t", "_q", "_rot", "_conf", "_ignored", "_valid", "_mag_ok"):
+            old = getattr(self, name)
+            new = np.empty((capacity,) + old.shape[1:], old.dtype)
+            new[:keep] = old[m : self._n]
+            setattr(self, name, new)
+        self._n, self._rot_n, self._forgotten = keep, keep, self._forgotten + m
+        return m
 
     def track(self) -> OrientationTrack:
         """An :class:`~.ahrs.OrientationTrack` snapshot of the processed samples (copies)."""
@@ -566,7 +592,7 @@ class OrientationFilter:
         t, valid, mag_ok, ignored = (
             a[:n].copy() for a in (self._t, self._valid, self._mag_ok, self._ignored)
         )
-        issues = tuple(
+        issues = self.issues if self._forgotten else tuple(
             _issues(
                 self.name,
                 self.config,
