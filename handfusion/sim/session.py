@@ -165,8 +165,12 @@ def metadata(config: SessionConfig, user: User, wear: GloveWear, mountings: dict
     }
 
 
-def simulate_session(config: SessionConfig, path, progress: bool = False) -> Path:
-    """Simulate ``config`` and write it to the recording ``path``; returns the path."""
+def simulate_session(config: SessionConfig, path, progress: bool = False, flush_interval_s: float = 0.5) -> Path:
+    """Simulate ``config`` and write it to the recording ``path``; returns the path.
+
+    ``flush_interval_s`` goes to the :class:`RecordingWriter`; its wall-clock flushes make the
+    chunking (not the content) depend on speed, so a very long interval gives identical bytes.
+    """
     path = Path(path)
     rngs = _rngs(config.seed)
     user = User.from_index(config.user, config.side)
@@ -213,7 +217,8 @@ def simulate_session(config: SessionConfig, path, progress: bool = False) -> Pat
         from tqdm import tqdm
 
         blocks = tqdm(blocks, desc=f"simulating {path.name}", unit="s", leave=False)
-    with RecordingWriter(path, metadata(config, user, wear, mountings, imu_errors), stream_specs(config)) as writer:
+    meta = metadata(config, user, wear, mountings, imu_errors)
+    with RecordingWriter(path, meta, stream_specs(config), flush_interval_s) as writer:
         for b in blocks:  # second by second, in time order
             lo, hi = b * WRITE_BLOCK_S, (b + 1) * WRITE_BLOCK_S
             g = (t_glove >= lo) & (t_glove < hi)
