@@ -7,13 +7,31 @@ import time
 from pathlib import Path
 
 from ..arguments import EXIT_INPUT_ERROR
+from ..scale.cli import add_cluster_arguments
+
+
+def evaluate_piece(path: str, progress: bool = False) -> tuple:
+    """One recording evaluated (a worker's task): ``(SessionResult, seconds)``."""
+    import torch
+
+    from .sessions import evaluate_recording
+
+    torch.set_num_threads(1)  # the tracker's own setting, here before anything runs
+    start = time.perf_counter()
+    result = evaluate_recording(path, progress=progress)
+    return result, time.perf_counter() - start
+
+
+#: What a failed recording is when it is the input's fault (exit code 2, as for one recording).
+_INPUT_ERRORS = (FileNotFoundError, ValueError, KeyError)
 
 
 def _cmd_evaluate(args) -> int:
+    from functools import partial
+
     from ..io.recording import RecordingError
-    from .sessions import (
-        default_benchmark, evaluate_recording, format_calibration, format_summary, session_paths, summarise, write_json,
-    )  # fmt: skip
+    from ..scale.runner import PiecesFailed, run_pieces
+    from .sessions import default_benchmark, format_calibration, format_summary, session_paths, summarise, write_json
 
     try:
         if args.target is None:
@@ -21,18 +39,35 @@ def _cmd_evaluate(args) -> int:
             paths = default_benchmark(args.benchmark_dir, progress=not args.quiet)
         else:
             paths = session_paths(args.target)
-        results = []
-        for path in paths:
-            start = time.perf_counter()
-            result = evaluate_recording(path, progress=not args.quiet)
-            duration = float(result.track.timestamps[-1] - result.track.timestamps[0]) if len(result.track) else 0.0
-            print(f"{path.name}: {len(result.track)} ticks ({duration:.0f} s) tracked in {time.perf_counter() - start:.1f} s",
-                  flush=True)  # fmt: skip
-            results.append(result)
     except (FileNotFoundError, RecordingError, ValueError, KeyError) as exc:
         print(f"handfusion evaluate: error: {exc}", file=sys.stderr)
         return EXIT_INPUT_ERROR
+    workers = 1 if args.serial else args.workers
+    serial = args.scheduler is None and (workers == 1 or len(paths) == 1)
+
+    def report(name, value):
+        result, seconds = value
+        duration = float(result.track.timestamps[-1] - result.track.timestamps[0]) if len(result.track) else 0.0
+        _write(f"{name}: {len(result.track)} ticks ({duration:.0f} s) tracked in {seconds:.1f} s")
+
+    pieces = {path.name: str(path) for path in paths}
+    failed = {}
+    try:
+        run = run_pieces(pieces, partial(evaluate_piece, progress=serial and not args.quiet), scheduler=args.scheduler, workers=workers,
+                         retries=args.retries, progress=not args.quiet and not serial, on_result=report, desc="recordings")  # fmt: skip
+    except PiecesFailed as exc:
+        run, failed = exc.run, exc.run.errors
+        print(f"handfusion evaluate: error: {exc}", file=sys.stderr)
+    # Bad recordings end as one bad recording does; anything else is a failure of the run.
+    code = (EXIT_INPUT_ERROR if all(isinstance(e, _INPUT_ERRORS) for e in failed.values()) else 1) if failed else 0
+    results = [result for result, _ in run.results.values()]
+    if not results:
+        return code
+    if len(paths) > 1:
+        print(f"{len(results)} recordings tracked in {run.seconds:.1f} s ({run.where})")
     summary = summarise(results)
+    if failed:
+        summary["failed"] = run.failed
     print()
     print(format_summary(summary))
     print("self-calibration against the simulated users:")
@@ -45,7 +80,18 @@ def _cmd_evaluate(args) -> int:
 
         index = write_report(args.report, report_sessions(results), summary)
         print(f"report: open {Path(index).resolve()} in a browser")
-    return 0
+    if failed:
+        print(f"{len(failed)} of {len(paths)} recordings failed (named above); the summary is of the other {len(results)}",
+              file=sys.stderr)  # fmt: skip
+    return code
+
+
+def _write(text: str) -> None:
+    """A line that does not break a progress bar."""
+    from tqdm import tqdm
+
+    tqdm.write(text)
+    sys.stdout.flush()
 
 
 def add_commands(subparsers) -> None:
@@ -56,4 +102,5 @@ def add_commands(subparsers) -> None:
     p.add_argument("--report", help="folder for figures and an HTML summary")
     p.add_argument("--benchmark-dir", default="benchmark_sessions", help="where the default benchmark's sessions are kept")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_cluster_arguments(p)
     p.set_defaults(run=_cmd_evaluate)
