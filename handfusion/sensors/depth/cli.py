@@ -24,9 +24,22 @@ def _intrinsics(text: str) -> tuple[float, float, float, float]:
 
 
 def _cmd_train(args) -> int:
+    from dataclasses import replace
+
+    from ...io.joint_files import InputError
     from .training import TrainConfig, train
 
     config = TrainConfig(steps=args.steps, budget_minutes=args.minutes, batch=args.batch, lr=args.lr, seed=args.seed)
+    frames = None
+    if args.data:
+        from ...scale.frames import FrameShards
+
+        try:
+            frames = FrameShards(args.data)
+        except InputError as exc:
+            print(f"handfusion train-depth: error: {exc}", file=sys.stderr)
+            return EXIT_INPUT_ERROR
+        config = replace(config, seed=frames.seed, jitter_mm=frames.jitter_mm)  # what the frames were made with
     out = Path(args.output) if args.output else Path(__file__).with_name("default_depth_model.pt")
     workdir = Path(args.workdir)
 
@@ -37,8 +50,9 @@ def _cmd_train(args) -> int:
 
     workdir.mkdir(parents=True, exist_ok=True)
     try:
-        train(config, workdir, out, resume=args.resume, progress=not args.quiet, calibrate_frames=args.calibrate_frames, log=log)
-    except FileNotFoundError as exc:
+        train(config, workdir, out, resume=args.resume, progress=not args.quiet, calibrate_frames=args.calibrate_frames, log=log,
+              frames=frames)  # fmt: skip
+    except (FileNotFoundError, InputError) as exc:
         print(f"handfusion train-depth: error: {exc}", file=sys.stderr)
         return EXIT_INPUT_ERROR
     return 0
@@ -67,6 +81,8 @@ def add_commands(subparsers) -> None:
     p.add_argument("--batch", type=positive_int, default=32)
     p.add_argument("--lr", type=positive_float, default=2e-3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--data", metavar="DIR", help="train on the frames prepared by depth-dataset in DIR (their seed) "
+                                                 "instead of generating them")  # fmt: skip
     p.add_argument("--calibrate-frames", type=int, default=400, help="frames to calibrate the confidence on (default 400)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_train)

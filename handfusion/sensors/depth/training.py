@@ -143,11 +143,14 @@ def weights_payload(model: DenseRegressionNet, config: TrainConfig, training: di
 
 
 def train(config: TrainConfig, workdir, weights_path, resume: bool = False, progress: bool = True,
-          calibrate_frames: int = 400, log=print) -> Path:  # fmt: skip
+          calibrate_frames: int = 400, log=print, frames=None) -> Path:  # fmt: skip
     """Train (or resume) in ``workdir`` (checkpoints, log) and write the weights to ``weights_path``.
 
     Resuming keeps the checkpoint's settings except ``steps`` and ``budget_minutes`` (taken from
     ``config``, so a run can be extended); a finished run resumed only recalibrates and rewrites.
+    ``frames``: prepared frames (:class:`handfusion.scale.frames.FrameShards`) instead of frames
+    generated here; step ``s`` takes frames ``s * batch ... (s + 1) * batch - 1`` of the set (round
+    it again past its end), the frames the same seed generates here.
     """
     torch.set_num_threads(1)
     workdir = Path(workdir)
@@ -170,6 +173,9 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
         step, elapsed, history = int(ckpt["step"]), float(ckpt["elapsed_s"]), json.loads(ckpt["history"])
         log(f"resumed at step {step} ({elapsed / 60:.1f} min trained)")
     log(f"network: {count_parameters(model)} parameters, {config.net}")
+    if frames is not None:
+        frames.check(config)
+        log(f"training on {len(frames)} prepared frames from {frames.folder} (seed {frames.seed})")
     scene = SceneConfig()
     budget_s = config.budget_minutes * 60.0
 
@@ -191,9 +197,11 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
         for g in opt.param_groups:
             g["lr"] = config.lr * _lr_factor(progress_frac, step, config.warmup_steps)
         base = step * config.batch
-        samples = [training_sample(frame_rng(config.seed, base + k), scene, config.crop, config.jitter_mm)
-                   for k in range(config.batch)]  # fmt: skip
-        batch = collate(samples)
+        if frames is not None:
+            batch = frames.batch(np.arange(base, base + config.batch))
+        else:
+            batch = collate([training_sample(frame_rng(config.seed, base + k), scene, config.crop, config.jitter_mm)
+                             for k in range(config.batch)])  # fmt: skip
         loss = dense_loss(model(batch["image"]), batch, config.offset_radius_mm, config.heatmap_radius_px)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -214,7 +222,8 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
         bar.close()
     save()
     training = {"steps": step, "frames": step * config.batch, "minutes": elapsed / 60.0,
-                "final_loss": history[-1]["loss"] if history else None, "config": json.dumps(config.to_dict())}  # fmt: skip
+                "final_loss": history[-1]["loss"] if history else None, "config": json.dumps(config.to_dict()),
+                "data": str(frames.folder) if frames is not None else "generated"}  # fmt: skip
     weights_path = Path(weights_path)
     _save_atomic(weights_payload(model, config, training, None), weights_path)
     log(f"trained {step} steps ({step * config.batch} frames) in {elapsed / 60:.1f} min -> {weights_path}")
