@@ -22,6 +22,7 @@ def ridge_path_for(path) -> Path:
 def _cmd_train_glove(args) -> int:
     from dataclasses import replace
 
+    from ...io.joint_files import InputError
     from .data import TRAIN_USERS
     from .model import DEFAULT_MODEL_PATH, DEFAULT_RIDGE_PATH
     from .train import LayoutConfig, train_default_models
@@ -31,11 +32,14 @@ def _cmd_train_glove(args) -> int:
     config = replace(LayoutConfig(), epochs=args.epochs)
     out = Path(args.output) if args.output else DEFAULT_MODEL_PATH
     ridge_out = ridge_path_for(out) if args.output else DEFAULT_RIDGE_PATH
-    print(f"training glove models on users {users.start}-{users.stop - 1}, {args.wears} wearings each, "
-          f"{args.minutes:g} min per wearing (seed {args.seed})")  # fmt: skip
     try:
-        run = train_default_models(users, args.wears, args.minutes, args.seed, progress=not args.quiet, config=config)
-    except RuntimeError as exc:
+        if args.data:
+            run = _train_on_data(args.data, args.seed, config, progress=not args.quiet)
+        else:
+            print(f"training glove models on users {users.start}-{users.stop - 1}, {args.wears} wearings each, "
+                  f"{args.minutes:g} min per wearing (seed {args.seed})")  # fmt: skip
+            run = train_default_models(users, args.wears, args.minutes, args.seed, progress=not args.quiet, config=config)
+    except (RuntimeError, InputError) as exc:
         print(f"handfusion train-glove: error: {exc}", file=sys.stderr)
         return EXIT_INPUT_ERROR
     run.layout.save(out)
@@ -44,6 +48,18 @@ def _cmd_train_glove(args) -> int:
         print(f"  {model.kind:<7} model: {model.n_parameters:,} parameters, {path.stat().st_size / 1024:.0f} KiB -> {path}")
     print(f"{run.n_frames:,} frames from {run.n_wears} wearings; trained in {run.seconds / 60:.1f} min")
     return 0
+
+
+def _train_on_data(folder, seed: int, config, progress: bool):
+    from ...scale.wearings import load_wearings
+    from ...sim.glove import GloveSimulator
+    from .train import fit_default_models
+
+    readings, angles, groups, info = load_wearings(folder)
+    print(f"training glove models on {folder}: users {info['users'][0]}-{info['users'][1]}, {int(groups.max()) + 1} wearings, "
+          f"{len(groups):,} frames (training seed {seed})")  # fmt: skip
+    layout = GloveSimulator().layout
+    return fit_default_models(readings, angles, groups, info, layout, seed=seed, progress=progress, config=config)
 
 
 def _cmd_glove_eval(args) -> int:
@@ -78,6 +94,8 @@ def add_commands(subparsers) -> None:
     p.add_argument("--minutes", type=positive_float, default=3.0, help="minutes per wearing (default 3)")
     p.add_argument("--epochs", type=positive_int, default=10, help="training epochs of the layout network (default 10)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--data", metavar="DIR", help="train on the wearings prepared by glove-dataset in DIR "
+                                                 "(--users, --wears and --minutes are then the data's)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(run=_cmd_train_glove)
 

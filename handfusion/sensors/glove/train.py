@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -379,7 +379,6 @@ def train_default_models(
     """Simulate the multi-user dataset and train the layout network and the ridge baseline on it."""
     start = time.perf_counter()
     glove = GloveSimulator() if glove is None else glove
-    layout: SensorLayout = glove.layout
     users = list(users)
     rng = np.random.default_rng([seed, 0x610FE])
     bar = None
@@ -395,6 +394,18 @@ def train_default_models(
         "users": [int(min(users)), int(max(users))] if users else [], "n_users": len(users),
         "wears_per_user": wears_per_user, "minutes_per_wear": minutes_per_wear, "frames": int(len(x)), "seed": seed,
     }  # fmt: skip
+    run = fit_default_models(x, y, groups, info, glove.layout, seed=seed, progress=progress, config=config)
+    return replace(run, seconds=time.perf_counter() - start)
+
+
+def fit_default_models(
+    readings, angles, groups, info: dict, layout: SensorLayout, seed: int = 0, progress: bool = True,
+    config: LayoutConfig = LayoutConfig(),
+) -> TrainingRun:  # fmt: skip
+    """The layout network and the ridge baseline on ``readings (N, S)`` pF, ``angles (N, 20)`` rad
+    of the wearings ``groups (N,)`` (0 .. G-1); ``info`` describes the data in the models."""
+    start = time.perf_counter()
+    x, y = readings, angles
     names = (layout.names, cv.ARTICULATION_NAMES)
     if progress:
         print("fitting the ridge baseline and each wearing's input affine ...", flush=True)
@@ -404,4 +415,4 @@ def train_default_models(
                             seed=seed)  # fmt: skip
     net = fit_layout_model(x, y, layout.positions, *names, groups=groups, affines=(gain, offset), config=config,
                            seed=seed, progress=progress, info={**info, "model": "layout", **vars(config)})  # fmt: skip
-    return TrainingRun(net, ridge, len(x), len(users) * wears_per_user, time.perf_counter() - start)
+    return TrainingRun(net, ridge, len(x), int(np.max(groups)) + 1, time.perf_counter() - start)
