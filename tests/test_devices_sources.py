@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import argparse
 import re
+import socket
 import sys
 import time
 import weakref
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pythonosc.osc_message_builder import build_msg
 
 from handfusion.devices.emulators import FakeRealSense, OscGloveSender, SerialDeviceEmulator, free_udp_port
@@ -286,6 +289,29 @@ def test_osc_glove_silence_garbage_and_another_count():
     assert any("7 values, the glove had 4" in i for i in status.issues)
     rows = _check_against_sent(out, times, readings, clock)
     assert rows.max() == n - 1
+
+
+@settings(max_examples=5, deadline=None)
+@given(
+    datagrams=st.lists(st.binary(max_size=200), min_size=40, max_size=40),
+    cuts=st.lists(st.integers(0, 400), min_size=40, max_size=40),
+)
+def test_fuzz_osc_datagrams_never_stop_the_source(datagrams, cuts):
+    """Arbitrary datagrams, and valid ones cut short, are dropped or ignored; the glove's next messages come through."""
+    valid = build_msg("/glove/readings", [1.5, 2.5, 3.5]).dgram
+    port = free_udp_port()
+    glove = OscGloveSource(port, "127.0.0.1", channels=3, rate_hz=100.0, stale_after_s=5.0)
+    with glove as source, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        source.start(SessionClock())
+        for data, cut in zip(datagrams, cuts):
+            s.sendto(data, ("127.0.0.1", port))
+            s.sendto(valid[: cut % len(valid)] + data[:8], ("127.0.0.1", port))
+        for _ in range(5):
+            s.sendto(valid, ("127.0.0.1", port))
+        out = _collect(source, 0.3)
+        status = source.status()
+    assert status.connected and status.reconnects == 0
+    assert len(out) >= 5 and all(np.array_equal(o.fields["readings"], [1.5, 2.5, 3.5]) for o in out[-5:])
 
 
 def test_osc_without_messages_is_a_source_error():

@@ -90,17 +90,17 @@ class OscGloveSource(ReaderSource):
         self.device_clock.reset()
         if first:
             try:
-                self._await_first(server)
+                self._configure(server)
             except BaseException:
                 server.server_close()
                 raise
         self._last_message = time.monotonic()
         return server
 
-    def _await_first(self, server) -> None:
-        """Learn the channel count (and rate) from the first messages, unless given."""
+    def _configure(self, server) -> None:
+        """The stream from ``channels`` and ``rate_hz``, or what the first messages show."""
         start = time.monotonic()
-        while time.monotonic() - start < self.first_message_timeout_s:
+        while (self.channels is None or self.rate_hz is None) and time.monotonic() - start < self.first_message_timeout_s:
             server.handle_request()
             if self._inbox and (self.rate_hz is not None or len(self._inbox) >= 5 or time.monotonic() - start > 0.5):
                 break

@@ -157,29 +157,27 @@ def _emulated(spec: SourceSpec, recording) -> list:
         "depth": "depth" in streams and len(streams["depth"]) > 0,
     }
     kinds = [k for k in KINDS if has[k]] if spec.kind == "all" else [spec.kind]
-    name = Path(recording.path).name
     if not kinds or not all(has[k] for k in kinds):
         missing = spec.kind if spec.kind != "all" else "glove, imu or depth"
-        raise SpecError(f"source spec {spec.text!r}: {name} has no {missing} samples to emulate")
+        raise SpecError(f"source spec {spec.text!r}: {Path(recording.path).name} has no {missing} samples to emulate")
     out = []
     for kind in kinds:
         label = spec.text if spec.kind != "all" else f"{kind}={spec.text}"
         if kind == "depth":
-            camera = FakeRealSense.from_recording(recording)
-            h, w = camera.frames.shape[1:]
+            device = FakeRealSense.from_recording(recording)
+            h, w = device.frames.shape[1:]
             recorded = recording.metadata.get("camera") or {}
-            source = RealSenseSource(None, w, h, round(camera.fps), backend=camera, name=label,
+            source = RealSenseSource(None, w, h, round(device.fps), backend=device, name=label,
                                      min_depth_mm=recorded.get("min_depth_mm"), max_depth_mm=recorded.get("max_depth_mm"))  # fmt: skip
         else:
-            emulator = SerialDeviceEmulator.from_recording(recording, kind)
+            device = SerialDeviceEmulator.from_recording(recording, kind)
             if kind == "glove":
-                source = SerialGloveSource(emulator.path, name=label)
+                source = SerialGloveSource(device.path, name=label)
             else:
                 placements = (recording.metadata.get("imus") or {}).get("placements")
                 options = {"placements": [ImuPlacement.from_dict(p) for p in placements]} if placements else {}
-                source = SerialImuSource(emulator.path, name=label, **options)
-            camera = emulator
-        out.append(EmulatedSource(source, camera, name))
+                source = SerialImuSource(device.path, name=label, **options)
+        out.append(EmulatedSource(source, device))
     return out
 
 
@@ -187,10 +185,9 @@ class EmulatedSource:
     """A source reading a device emulator it starts and stops with itself.  ``finished`` once the
     emulator has played everything and the last samples have been handed on."""
 
-    def __init__(self, source, emulator, recording_name: str = ""):
+    def __init__(self, source, emulator):
         self.source, self.emulator = source, emulator
         self.name = source.name
-        self.recording_name = recording_name
         self._done_at: float | None = None
 
     @property
