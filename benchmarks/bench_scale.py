@@ -9,8 +9,9 @@ before the clock starts, as on a cluster that has already run a piece (the in-pr
 warmed the same way).  "cold": what one command pays, its own cluster started and warmed inside
 the time.  In-process and warm runs alternate ``--rounds`` times and the best of each is taken
 (a shared machine's load comes and goes); "CPU s" is the CPU time all processes of a path spent
-per session, which a busy machine changes far less than the wall clock.  Results are checked to
-be identical on every path.
+per session, which a busy machine changes far less than the wall clock, and "cores used" that CPU
+time over the wall time (near 1 in-process and 2 on two workers when the cores are free: less
+means other work had them).  Results are checked to be identical on every path.
 """
 
 from __future__ import annotations
@@ -116,7 +117,8 @@ def main() -> None:
                 for _ in range(args.rounds):  # alternating, so both see the same load
                     for label, (where, c) in paths.items():
                         timed[label].append(_measure(lambda: work(where), c))
-                timed["2 workers, cold"] = [_measure(lambda: work(dict(workers=2)))]
+                wall, _, out = _measure(lambda: work(dict(workers=2)))  # its own cluster: its workers' CPU is not counted
+                timed["2 workers, cold"] = [(wall, None, out)]
                 outputs = [m[2] for ms in timed.values() for m in ms]
                 best = {label: min(ms, key=lambda m: m[0]) for label, ms in timed.items()}
                 all_walls = {label: [m[0] for m in ms] for label, ms in timed.items()}
@@ -127,17 +129,18 @@ def main() -> None:
             dask_s = _measure(lambda: run_pieces(pieces, _noop, scheduler=client, progress=False))[0]
 
     print()
-    print(
-        f"{'command':<18}{'sessions':<11}{'path':<17}{'best s':>7}{'sessions/s':>11}{'CPU s/session':>14}{'speed-up':>10}  runs (s)"
-    )
+    print(f"{'command':<18}{'sessions':<11}{'path':<17}{'best s':>7}{'sessions/s':>11}{'CPU s/session':>14}{'cores used':>11}"
+          f"{'speed-up':>10}  runs (s)")  # fmt: skip
     for command, size, n, best, walls, same in rows:
         base = best["in-process"][0]
         for label, (wall, cpu, _) in best.items():
             ratio = base / wall
             verdict = "" if label == "in-process" else f"{ratio:.2f}x" + (" (>= 1.7x)" if ratio >= 1.7 else " (< 1.7x)")
-            cpu_text = f"{cpu / n:.2f}" if label != "2 workers, cold" else "-"
+            cpu_text, cores = (f"{cpu / n:.2f}", f"{cpu / wall:.2f}") if cpu is not None else ("-", "-")
             runs = ", ".join(f"{w:.1f}" for w in walls[label])
-            print(f"{command:<18}{size:<11}{label:<17}{wall:>7.2f}{n / wall:>11.2f}{cpu_text:>14}  {verdict:<17} {runs}")
+            print(
+                f"{command:<18}{size:<11}{label:<17}{wall:>7.2f}{n / wall:>11.2f}{cpu_text:>14}{cores:>11}  {verdict:<17} {runs}"
+            )
         print(f"{'':<18}outputs identical on every path: {'yes' if same else 'NO'}")
     print()
     print(f"overhead per task (no-op pieces, 2 warm workers): {(dask_s - serial_s) / args.tasks * 1e3:.2f} ms "
