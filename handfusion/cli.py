@@ -135,8 +135,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("session")
     p.set_defaults(run=_cmd_info)
 
+    from .devices.cli import add_commands as add_device_commands
     from .eval.cli import add_commands as add_eval_commands
     from .live.cli import add_commands as add_live_commands
+    from .scale.cli import add_commands as add_scale_commands
     from .viz.cli import add_commands as add_viz_commands
     from .sensors.depth.cli import add_commands as add_depth_commands
     from .sensors.glove.cli import add_commands as add_glove_commands
@@ -147,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_imu_commands(sub)
     add_eval_commands(sub)
     add_live_commands(sub)
+    add_device_commands(sub)
+    add_scale_commands(sub)
     add_viz_commands(sub)
 
     for name, run, text in (

@@ -102,3 +102,48 @@ def test_a_source_that_cannot_be_recorded_loses_only_its_bad_samples(session, tm
     np.testing.assert_array_equal(again["depth"].timestamps, session["depth"].timestamps)
     assert any("glove" in i and "readings (30,)" in i and "not recorded" in i for i in summary.issues)
     assert summary.ticks > 0.9 * 4.0 * 60
+
+
+def test_kill_9_during_record_loses_at_most_the_last_second(session, tmp_path):
+    """``record`` from emulated devices, killed with SIGKILL: the file opens and holds every sample
+    the recorder had received one second before it was killed (it reports those counts once a second)."""
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "killed.mcap"
+    cmd = [sys.executable, "-m", "handfusion.cli", "record", "-s", f"emulate:{session.path}", "-o", str(out), "--duration", "30"]
+    child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    seconds = []
+    try:
+        for line in child.stdout:
+            m = re.match(r"t\s+([\d.]+) s\s+(.*)", line)
+            if m:
+                counts = dict((k, int(v)) for k, v in re.findall(r"(\S+) (\d+)", m.group(2)))
+                seconds.append((float(m.group(1)), counts))
+            if len(seconds) == 3:
+                child.send_signal(signal.SIGKILL)
+                break
+    finally:
+        child.kill()
+        child.wait(timeout=30)
+    assert child.returncode == -signal.SIGKILL, "the recorder ended before it was killed"
+    rec = read_recording(out)
+    assert not rec.complete  # no summary: it was killed
+    (t_before, before), (t_last, _) = seconds[-2], seconds[-1]
+    assert t_last - t_before >= 0.99
+    assert set(before) == set(INPUT_STREAMS)
+    for name, n in before.items():
+        assert len(rec[name]) >= n, f"{name}: {len(rec[name])} samples on disk, {n} received a second before the kill"
+    # What is on disk is what the emulated devices sent, in order: a serial device's lines from when
+    # the port was opened on, and some of the camera's frames (it skips frames, as a real one does).
+    for name in ("glove", "imu/hand"):
+        field = next(iter(rec[name].spec.fields))
+        got, sent = rec[name][field][: before[name]], session[name][field]
+        first = int(np.argmin(np.abs(sent - got[0]).reshape(len(sent), -1).max(axis=1)))
+        assert first < 0.5 * len(got)
+        np.testing.assert_allclose(got, sent[first : first + len(got)], rtol=1e-6)
+    frames = session["depth"]["depth"].reshape(len(session["depth"]), -1)
+    index = [int(np.flatnonzero((frames == f.reshape(-1)).all(axis=1))[0]) for f in rec["depth"]["depth"][: before["depth"]]]
+    assert index == sorted(set(index))

@@ -78,8 +78,12 @@ def _run(sources, args, make_tracker, record_path=None) -> int:
             poses.append(pose)
 
     pipeline = Pipeline(sources, make_tracker=make_tracker, sinks=sinks, record_path=record_path, side=args.hand)
+    def on_second(t, counts):
+        if make_tracker is None and not getattr(args, "quiet", False):  # recording only: say what is on disk
+            print(f"t {t:7.1f} s  " + "  ".join(f"{k} {v}" for k, v in counts.items()), flush=True)
+
     try:
-        summary = pipeline.run(duration_s=args.duration, on_pose=on_pose)
+        summary = pipeline.run(duration_s=args.duration, on_pose=on_pose, on_second=on_second)
     except (SourceError, ValueError, OSError) as exc:
         print(f"handfusion {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_INPUT_ERROR

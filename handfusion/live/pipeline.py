@@ -116,9 +116,10 @@ class Pipeline:
     metadata: dict = field(default_factory=dict)
     poll_s: float = 0.005
 
-    def run(self, duration_s: float | None = None, stop=None, on_pose=None) -> RunSummary:
+    def run(self, duration_s: float | None = None, stop=None, on_pose=None, on_second=None) -> RunSummary:
         """Until ``duration_s`` (session clock) passes, every source has finished, ``stop``
-        (a ``threading.Event``) is set, or Ctrl-C.  ``on_pose(pose)`` is called for each pose."""
+        (a ``threading.Event``) is set, or Ctrl-C.  ``on_pose(pose)`` is called for each pose,
+        ``on_second(t, samples)`` once a second of the session clock with the samples per stream so far."""
         clock = SessionClock()
         started = []
         writer = tracker = None
@@ -140,6 +141,7 @@ class Pipeline:
                 writer = RecordingWriter(self.record_path, meta, streams)
             if self.make_tracker is not None:
                 tracker = self.make_tracker(meta, {s.name: s.rate_hz for s in streams})
+            next_second = 1.0
             while True:
                 got = False
                 for source in self.sources:
@@ -166,6 +168,9 @@ class Pipeline:
                             sinks.send(pose)
                             if on_pose is not None:
                                 on_pose(pose)
+                if on_second is not None and clock.now() >= next_second:
+                    on_second(clock.now(), dict(counts))
+                    next_second = math.floor(clock.now()) + 1.0
                 done = all(getattr(s, "finished", False) for s in self.sources)
                 if done or (stop is not None and stop.is_set()):
                     break
