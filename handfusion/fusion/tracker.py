@@ -619,9 +619,11 @@ class Tracker:
                 "label": bool(palm_conf.min() >= self.settings.label_confidence)}  # fmt: skip
 
     def calibration_state(self) -> dict:
-        """What self-calibration has learnt so far: ``phalange_lengths_mm`` (5, 3), ``glove_refits_adopted``,
-        ``glove_coverage`` (20,), ``arm`` (:meth:`~handfusion.sensors.imu.ArmCalibration.to_dict`, or None)."""
-        return {"phalange_lengths_mm": np.array(self.model.phalange_lengths), "glove_refits_adopted": self.calibrator.adopted,
+        """What self-calibration has learnt so far: ``phalange_lengths_mm`` (5, 3), ``base_joints_mm`` (5, 3)
+        the digit bases in the hand frame, ``glove_refits_adopted``, ``glove_coverage`` (20,), ``arm``
+        (:meth:`~handfusion.sensors.imu.ArmCalibration.to_dict`, or None)."""
+        return {"phalange_lengths_mm": np.array(self.model.phalange_lengths), "base_joints_mm": np.array(self._base_joints),
+                "glove_refits_adopted": self.calibrator.adopted,
                 "glove_coverage": self.calibrator.coverage(), "arm": self.arm.to_dict() if self.arm is not None else None}  # fmt: skip
 
     def _consistent_with_imu(self, td: float, derived) -> bool:
