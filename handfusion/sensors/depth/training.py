@@ -156,6 +156,7 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     ckpt_path = workdir / "checkpoint.pt"
+    torch.manual_seed(config.seed)  # the starting weights too derive from the seed: a run is reproducible
     model = DenseRegressionNet(config.net)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     step, elapsed, history = 0, 0.0, []
