@@ -67,6 +67,16 @@ def test_replay_through_the_pipeline_equals_the_batch_tracker_and_records_every_
     assert summary.samples == {n: len(session[n]) for n in INPUT_STREAMS}
 
 
+def test_a_loop_running_behind_still_feeds_the_streams_in_time_order(session, batch):
+    """Polled a source at a time with a second of samples queued in each (a loop running behind),
+    the glove and IMUs must not get a second ahead of the camera: the poses stay the batch tracker's."""
+    sources = [RecordingSource(session, batch_s=1.0, only=("glove", "imu/hand", "imu/forearm", "imu/upper_arm")),
+               RecordingSource(session, batch_s=1.0, only=("depth",))]  # fmt: skip
+    out = Collect()
+    Pipeline(sources, make_tracker=make_tracker, sinks=[out]).run()
+    np.testing.assert_array_equal(np.array([p.joints for p in out.poses]), batch.joints)
+
+
 def test_realtime_replay_hands_on_no_sample_before_it_is_due(session):
     source = RecordingSource(session, realtime=True, speed=2.0)
     clock = SessionClock()

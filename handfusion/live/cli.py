@@ -100,9 +100,15 @@ def _run(sources, args, make_tracker, record_path=None) -> int:
 
 
 def _tracker_factory(args):
-    from ..fusion.tracker import Tracker
+    import torch
 
-    return lambda metadata, rates: Tracker.from_metadata(metadata, rates_hz=rates)
+    from ..fusion.tracker import Tracker
+    from ..sensors.depth.estimator import DepthPoseEstimator
+
+    # Loaded before the devices start: loading on the first frame stalls the stream for a second or two.
+    torch.set_num_threads(1)
+    estimator = DepthPoseEstimator.default()
+    return lambda metadata, rates: Tracker.from_metadata(metadata, rates_hz=rates, depth_estimator=estimator)
 
 
 def _cmd_record(args) -> int:

@@ -23,29 +23,43 @@ from ..sensors.imu.calibration import SEGMENTS
 _IMU = {f"imu/{s}": s for s in SEGMENTS}
 
 
-def feed(tracker, samples) -> list:
-    """Push ``samples`` (any interleaving of streams, each stream in time order) into ``tracker``;
-    returns the fused poses of the ticks they completed.  Runs of one IMU go in as one chunk."""
-    poses, i, n = [], 0, len(samples)
-    while i < n:
-        s = samples[i]
+def feed(tracker, samples, issues: list | None = None) -> list:
+    """Push ``samples`` (any interleaving of streams, each stream in time order) into ``tracker`` in
+    time order; returns the fused poses of the ticks they completed.
+
+    Time order across streams matters when the loop runs behind: fed a source at a time, a second
+    of glove samples ahead of the depth frames of that second would make the camera look silent
+    (stale) and its frames late.  An IMU's samples between two glove or depth samples go in as one
+    chunk (the AHRS runs faster on arrays).  A sample the tracker refuses is named in ``issues``.
+    """
+    poses, pending = [], {}
+
+    def push(call, stream, *args):
+        try:
+            return call(*args)
+        except ValueError as exc:  # a sample the tracker cannot take: the loop goes on without it
+            if issues is not None and (message := f"{stream}: samples not tracked ({exc})") not in issues:
+                issues.append(message)
+            return []
+
+    def flush():
+        out = []
+        for stream, run in pending.items():
+            out += push(tracker.push_imu, stream, _IMU[stream], np.array([r.timestamp for r in run]),
+                        *(np.array([r.fields[f] for r in run]) for f in ("gyro", "accel", "mag")))  # fmt: skip
+        pending.clear()
+        return out
+
+    for s in sorted(samples, key=lambda s: s.timestamp):  # stable: each stream keeps its order
         if s.stream in _IMU:
-            j = i + 1
-            while j < n and samples[j].stream == s.stream:
-                j += 1
-            run = samples[i:j]
-            poses += tracker.push_imu(
-                _IMU[s.stream], np.array([r.timestamp for r in run]),
-                *(np.array([r.fields[f] for r in run]) for f in ("gyro", "accel", "mag")),
-            )  # fmt: skip
-            i = j
+            pending.setdefault(s.stream, []).append(s)
             continue
+        poses += flush()
         if s.stream == "glove":
-            poses += tracker.push_glove(s.timestamp, s.fields["readings"])
+            poses += push(tracker.push_glove, s.stream, s.timestamp, s.fields["readings"])
         elif s.stream == "depth":
-            poses += tracker.push_depth(s.timestamp, s.fields["depth"])
-        i += 1
-    return poses
+            poses += push(tracker.push_depth, s.stream, s.timestamp, s.fields["depth"])
+    return poses + flush()
 
 
 def session_metadata(sources, side: str, extra: dict | None = None) -> dict:
@@ -143,31 +157,25 @@ class Pipeline:
                 tracker = self.make_tracker(meta, {s.name: s.rate_hz for s in streams})
             next_second = 1.0
             while True:
-                got = False
+                batch = []
                 for source in self.sources:
                     samples = _fitting(source.poll(self.poll_s / max(len(self.sources), 1)), specs, issues)
-                    if not samples:
-                        continue
-                    got = True
-                    for s in samples:
-                        counts[s.stream] = counts.get(s.stream, 0) + 1
-                    if writer is not None:
+                    if samples and writer is not None:
                         _write(writer, samples, issues)
-                    if tracker is not None:
-                        t0 = time.perf_counter()
-                        try:
-                            poses = feed(tracker, samples)
-                        except ValueError as exc:  # samples the tracker cannot take (e.g. a swapped glove)
-                            issues.append(f"{source.name}: samples not tracked ({exc})")
-                            poses = []
-                        if poses:
-                            tick_s += [(time.perf_counter() - t0) / len(poses)] * len(poses)
-                        now = clock.now()
-                        for pose in poses:
-                            lags.append(now - pose.timestamp)
-                            sinks.send(pose)
-                            if on_pose is not None:
-                                on_pose(pose)
+                    batch += samples
+                for s in batch:
+                    counts[s.stream] = counts.get(s.stream, 0) + 1
+                if batch and tracker is not None:
+                    t0 = time.perf_counter()
+                    poses = feed(tracker, batch, issues)
+                    if poses:
+                        tick_s += [(time.perf_counter() - t0) / len(poses)] * len(poses)
+                    now = clock.now()
+                    for pose in poses:
+                        lags.append(now - pose.timestamp)
+                        sinks.send(pose)
+                        if on_pose is not None:
+                            on_pose(pose)
                 if on_second is not None and clock.now() >= next_second:
                     on_second(clock.now(), dict(counts))
                     next_second = math.floor(clock.now()) + 1.0
@@ -176,7 +184,7 @@ class Pipeline:
                     break
                 if duration_s is not None and clock.now() >= duration_s:
                     break
-                if not got:
+                if not batch:
                     time.sleep(self.poll_s / 5)
             if tracker is not None:
                 for pose in tracker.finish():

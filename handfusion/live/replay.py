@@ -26,15 +26,19 @@ class RecordingSource:
         recording: a path or a loaded :class:`Recording`.
         realtime: pace the samples by the session clock (``speed`` times real time).
         batch_s: without ``realtime``, how many seconds of samples one :meth:`poll` returns.
+        only: replay just these of :data:`INPUT_STREAMS` (e.g. ``("glove",)``).
     """
 
-    def __init__(self, recording, realtime: bool = False, speed: float = 1.0, batch_s: float = 0.1):
+    def __init__(self, recording, realtime: bool = False, speed: float = 1.0, batch_s: float = 0.1, only=None):
         self.recording = recording if isinstance(recording, Recording) else read_recording(recording)
         if not speed > 0:
             raise ValueError(f"replay speed must be positive, got {speed}")
         self.name = f"replay:{Path(self.recording.path).name}"
         self.realtime, self.speed, self.batch_s = bool(realtime), float(speed), float(batch_s)
-        names = [n for n in INPUT_STREAMS if n in self.recording.streams and len(self.recording.streams[n])]
+        unknown = sorted(set(only or ()) - set(INPUT_STREAMS))
+        if unknown:
+            raise ValueError(f"{self.name}: {unknown[0]!r} is not one of the input streams {', '.join(INPUT_STREAMS)}")
+        names = [n for n in INPUT_STREAMS if n in self.recording.streams and len(self.recording.streams[n]) and (only is None or n in only)]
         if not names:
             raise ValueError(f"{self.name}: the recording has none of the streams {', '.join(INPUT_STREAMS)}")
         self._names = names
