@@ -118,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="recording to write (.mcap)")
     p.add_argument("--duration", type=positive_float, default=60.0, help="seconds (default 60; a scenario file sets its own)")
     p.add_argument("--scenario", help="visible, partly_occluded, fully_occluded, out_of_view, holding_object, mixed (default) or a JSON file")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--user", type=non_negative_int, default=0, help="simulated user (hand and arm shape), default 0")
     p.add_argument("--side", choices=("right", "left"), default="right")
     p.add_argument("--resolution", type=resolution, default=(320, 240), help="depth image WxH (default 320x240; same field of view)")
@@ -160,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=text)
         p.add_argument("--sequences", type=positive_int, default=8, help="number of seeded sequences (default 8)")
         p.add_argument("--frames", type=positive_int, default=900, help="frames per sequence at 30 Hz (default 900)")
-        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--seed", type=non_negative_int, default=0)
         if name == "demo":
             p.add_argument("--duration", type=positive_float, default=90.0, help="simulated session, s (default 90)")
             p.add_argument("-o", "--output", default="out", help="folder for the demo's files (default ./out)")

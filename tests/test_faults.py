@@ -264,6 +264,25 @@ def test_every_clock_jump_is_counted_and_named(runs):
         "glove", "depth", "imu/hand"}  # fmt: skip
 
 
+def test_a_silence_of_every_stream_is_skipped_not_filled_with_ticks():
+    """A glove that stops for 1000 s: no 60,000 ticks of nothing when it comes back, nor for a time of 1e300 s."""
+    tracker = Tracker(settings=SETTINGS)
+    rng = np.random.default_rng(0)
+    poses = []
+    for start in (0.0, 1000.0):
+        for t in start + np.arange(30) / 30.0:
+            poses += tracker.push_glove(t, rng.uniform(40.0, 60.0, tracker.glove_model.n_sensors))
+    poses += tracker.push_glove(1e300, np.full(tracker.glove_model.n_sensors, 50.0))
+    t = np.array([p.timestamp for p in poses + tracker.finish()])
+    # Each second of samples gives its ticks (the first also those until stale_s after its last sample).
+    first, second = t[t < 500], t[t > 500]
+    assert len(first) == round((29 / 30 + SETTINGS.stale_s) * HZ) + 1 and first.max() <= 1.0 + SETTINGS.stale_s
+    np.testing.assert_allclose(second, 1000.0 + np.arange(len(second)) / HZ)
+    assert len(second) == round(29 / 30 * HZ) + 1
+    assert tracker.gaps_skipped == 1 and any("no samples from 0.97 to 1000.00 s" in i for i in tracker.issues)
+    assert tracker.late_samples == 1  # the time beyond 1e10 s
+
+
 # --------------------------------------------------------------------------- late and repeated samples
 
 

@@ -62,6 +62,7 @@ from .poses import FusedPose, FusedTrack
 
 _WRIST_SCALE_MM = 20.0  # a wrist position error of this size lowers the global confidence to 0.6
 _HISTORY_MARGIN_S = 10.0  # IMU history kept beyond the label window (s)
+_MAX_TIME_S = 1e10  # s: a later (or earlier) timestamp is no time (ticks 1/60 s apart stay representable)
 #: How the tracker may calibrate the glove (:attr:`TrackerSettings.glove_calibration`).
 GLOVE_CALIBRATION = ("affine", "full", "off")
 
@@ -108,6 +109,8 @@ class TrackerSettings:
             timestamps leap more than ``max_lead_s`` ahead of every other stream, or fall back behind
             its own, is out of line; once its out-of-line samples span ``resync_s`` of its own clock
             while the other streams go on, its clock is re-synchronised to theirs.
+        max_gap_s: a silence of every stream longer than this is not filled with ticks: they resume with
+            the first sample after it.
         frozen_samples: this many bit-identical samples in a row are a frozen sensor (treated as missing).
         imu_gyro_range_rad_s, imu_accel_range_m_s2, imu_mag_range_ut: the IMUs' full scale; a reading at
             or beyond it (saturated, or garbage) makes the sample invalid (the magnetometer: unused).
@@ -153,6 +156,7 @@ class TrackerSettings:
     keep_modalities: bool = True
     search_every: int = 3
     max_lead_s: float = 0.15
+    max_gap_s: float = 1.0
     resync_s: float = 0.5
     frozen_samples: int = 3
     imu_gyro_range_rad_s: float = math.radians(2000.0)
@@ -168,7 +172,7 @@ class TrackerSettings:
             raise ValueError(f"TrackerSettings.glove_calibration must be one of {GLOVE_CALIBRATION}, got {self.glove_calibration!r}")
         for name in ("output_hz", "stale_s", "depth_max_age_s", "glove_max_age_s", "depth_angle_sigma_rad",
                      "depth_rotation_sigma_rad", "depth_wrist_sigma_mm", "imu_rotation_sigma_rad", "imu_wrist_sigma_mm",
-                     "anchor_s", "handover_s", "calibration_interval_s", "imu_refit_s", "imu_init_s", "max_lead_s",
+                     "anchor_s", "handover_s", "calibration_interval_s", "imu_refit_s", "imu_init_s", "max_lead_s", "max_gap_s",
                      "resync_s", "imu_gyro_range_rad_s", "imu_accel_range_m_s2", "imu_mag_range_ut",
                      "imu_max_angular_accel_rad_s2", "imu_trouble_s", "depth_max_distance_mm", "depth_max_palm_rms_mm"):  # fmt: skip
             value = getattr(self, name)
@@ -295,6 +299,8 @@ class Tracker:
         self._issue_keys: dict[str, int] = {}  # issue key -> index in issues
         self.late_samples = 0  # samples dropped: out of time order, repeated, or while a clock re-synchronised
         self.clock_resyncs = 0  # times a stream's clock was re-synchronised to the others'
+        self.gaps_skipped = 0  # silences of every stream longer than max_gap_s, not filled with ticks
+        self._gaps = deque()  # (last sample before, first after) of such silences whose ticks are not skipped yet
         self.depth_rejected = 0  # depth poses inconsistent with the IMU chain
         self.depth_implausible = 0  # depth poses that are no hand (palm fits no rigid palm)
 
@@ -343,9 +349,10 @@ class Tracker:
         u = t + s.offset
         prev = np.concatenate([[s.latest], u[:-1]])
         with np.errstate(invalid="ignore"):
-            in_order = bool(np.all(u > prev))  # False for any NaN
+            in_order = bool(np.all(u > prev) and np.all(np.abs(u) < _MAX_TIME_S))  # False for any NaN
         if in_order and s.run is None and not (u[-1] > self._newest + cfg.max_lead_s and self._others(name)
                                                and np.any((u - prev > cfg.max_lead_s) & (u > self._newest + cfg.max_lead_s))):  # fmt: skip
+            self._note_gap(float(u[0]))
             s.latest, s.count = float(u[-1]), s.count + len(u)
             self._newest = max(self._newest, s.latest)
             keep = np.ones(len(u), bool)
@@ -353,7 +360,8 @@ class Tracker:
             keep = np.zeros(len(u), bool)
             u = np.array(u)
             for i in range(len(u)):
-                ui = self._admit_one(s, float(t[i]), float(t[-1] - t[i]))
+                before_last = float(t[-1]) - float(t[i])
+                ui = self._admit_one(s, float(t[i]), before_last if math.isfinite(before_last) else 0.0)
                 if ui is not None:
                     keep[i], u[i] = True, ui
         if self._next_tick is None and keep.any():
@@ -365,14 +373,14 @@ class Tracker:
         which arrived with it): its time on the tracker's clock, or None."""
         cfg = self.settings
         u = t + s.offset
-        behind = not math.isfinite(u) or u <= s.latest
+        behind = not abs(u) < _MAX_TIME_S or u <= s.latest
         ahead = not behind and u - s.latest > cfg.max_lead_s and u > self._newest + cfg.max_lead_s and self._others(s.name)
         if not (behind or ahead):
             s.run = None
         else:
             self.late_samples += 1
-            if not math.isfinite(u):
-                self._note(f"{s.name}: samples without a finite time are dropped", f"{s.name} time")
+            if not abs(u) < _MAX_TIME_S:
+                self._note(f"{s.name}: samples without a finite time (or beyond {_MAX_TIME_S:g} s) are dropped", f"{s.name} time")
                 return None
             kind, run = ("behind" if behind else "ahead"), s.run
             if run is None or run[0] != kind:
@@ -398,9 +406,27 @@ class Tracker:
                 self._note(f"{s.name}: clock jumped by {-shift:+.3f} s at {target:.2f} s; its timestamps are shifted by "
                            f"{s.offset:+.3f} s since", f"{s.name} clock")  # fmt: skip
             u = target
+        self._note_gap(u)
         s.latest, s.count = u, s.count + 1
         self._newest = max(self._newest, u)
         return u
+
+    def _note_gap(self, t: float) -> None:
+        """Remember a silence of every stream up to a sample at ``t`` longer than ``max_gap_s``."""
+        if t - self._newest > self.settings.max_gap_s and self._newest > -math.inf:
+            self._gaps.append((self._newest, t))
+
+    def _skip_gap(self) -> None:
+        """Past a silence of every stream (once its stale ticks are done), the ticks resume at its end."""
+        hz = self.settings.output_hz
+        while self._gaps and self._next_tick / hz > self._gaps[0][0] + self.settings.stale_s:
+            start, end = self._gaps.popleft()
+            first = math.ceil(end * hz - 1e-9)
+            if first > self._next_tick:
+                self._note(f"no samples from {start:.2f} to {end:.2f} s (nor in {self.gaps_skipped} earlier gaps): no poses "
+                           "for that time", "gap")  # fmt: skip
+                self.gaps_skipped += 1
+                self._next_tick = first
 
     def _others(self, name: str) -> bool:
         """Whether any stream other than ``name`` has delivered a sample."""
@@ -511,6 +537,8 @@ class Tracker:
             depth = _numbers(depth, "depth frame", dtype=None)
             if depth.ndim != 2 or min(depth.shape) < 1:
                 raise ValueError(f"depth frame must be (H, W), got shape {depth.shape}")
+            if self.intrinsics is None:
+                raise ValueError("depth frames need the camera's intrinsics (Tracker(intrinsics=...)); or push estimated poses")
             values = depth.reshape(-1) if depth.any() else None
         keep, u = self._admit("depth", t)
         if keep[0]:
@@ -527,7 +555,10 @@ class Tracker:
         out = []
         if self._next_tick is None:
             return out
-        while self._next_tick / self.settings.output_hz <= self._newest + 1e-9:
+        while True:
+            self._skip_gap()
+            if self._next_tick / self.settings.output_hz > self._newest + 1e-9:
+                break
             out.append(self._tick(self._next_tick / self.settings.output_hz))
             self._next_tick += 1
         return out
@@ -564,6 +595,7 @@ class Tracker:
             return out
         cfg = self.settings
         while True:
+            self._skip_gap()
             t = self._next_tick / cfg.output_hz
             if t > self._newest + 1e-9:
                 break
@@ -601,19 +633,24 @@ class Tracker:
             return None
         conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
         palm_conf = conf[cv.PALM_JOINTS]
-        rot, wrist, rms = rigid_palm_fit(pose.joints[cv.PALM_JOINTS], self._base_joints, palm_conf)
+        rot, wrist, _ = rigid_palm_fit(pose.joints[cv.PALM_JOINTS], self._base_joints, palm_conf)
+        # Every palm joint counts here: a weighted fit to one confident joint of garbage fits perfectly.
+        rms = float(np.sqrt(np.mean(np.sum((palm_joints_in_frame(rot, wrist, self._base_joints) - pose.joints[cv.PALM_JOINTS]) ** 2, -1))))
         if not rms <= self.settings.depth_max_palm_rms_mm:  # no rigid palm fits: not a hand (garbage)
             self.depth_implausible += 1
             self._note(f"depth: {self.depth_implausible} hand poses whose palm joints fit no rigid palm "
                        f"(RMS > {self.settings.depth_max_palm_rms_mm:g} mm) ignored", "depth implausible")  # fmt: skip
             return None
         dof_conf = dof_confidence_from_joints(conf)
-        angles = angles_from_joints(pose.joints[None], "fixed", self.model)[0]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            angles = angles_from_joints(pose.joints[None], "fixed", self.model)[0]
+        dof_conf = np.where(np.isfinite(angles), dof_conf, 0.0)  # degenerate joints (garbage): no angle there
         perpendicular = None
         if self.settings.perpendicular:
             chain = conf[cv.FINGER_CHAINS]
             alpha = np.minimum(chain[:, :-1], chain[:, 1:])
             perpendicular = merge_perpendicular(perpendicular_components(pose.joints[None], self.model, angles[None])[0], alpha)
+            perpendicular = np.where(np.isfinite(perpendicular), perpendicular, 0.0)  # degenerate digits
         return {"angles": angles, "dof_conf": dof_conf, "rot": rot, "wrist": wrist, "palm_conf": float(palm_conf.min()),
                 "perpendicular": perpendicular,
                 "label": bool(palm_conf.min() >= self.settings.label_confidence)}  # fmt: skip
@@ -832,6 +869,10 @@ class Tracker:
             angles = np.where(have_angles, angles, 0.0)
         available = (depth is not None, glove is not None, imu is not None)
         vec = np.concatenate([wrist, angles])
+        if not (np.all(np.isfinite(vec)) and np.all(np.isfinite(rot))):  # never let NaN into the filters' state
+            self._note("numerical trouble in a tick (non-finite pose); the last pose is held there", "non-finite")
+            vec = self._last_raw[0].copy() if self._last_raw is not None else np.where(np.isfinite(vec), vec, 0.0)
+            rot = self._last_raw[1].copy() if self._last_raw is not None else np.eye(3)
         if self._offset is None:
             self._offset = (np.zeros_like(vec), np.zeros(3))
         decay = math.exp(-1.0 / (cfg.output_hz * cfg.handover_s))
@@ -881,6 +922,9 @@ class Tracker:
             digit_share = share_a[0].reshape(-1)[_DIGIT_DOFS].mean(axis=1)
             perpendicular = depth["perpendicular"] * digit_share[:, None]
         joints = reconstruct_joints(palm, dofs, self.model.phalange_lengths, perpendicular, self.model)
+        if not np.all(np.isfinite(joints)):
+            self._note("numerical trouble in a tick (non-finite joints); those joints from the DOFs there", "non-finite joints")
+            joints = np.where(np.isfinite(joints), joints, forward_kinematics(dofs, self.model).joints)
         if cfg.joint_merge and depth is not None and depth["consistent"]:
             # Where the camera sees a joint well, its position is better than the chain of angles
             # leading to it: per joint, the inverse-variance mean of the two positions.
@@ -1013,15 +1057,18 @@ def _times(value, what: str, single: bool = False) -> np.ndarray:
 
 
 def _numbers(value, what: str, dtype=float) -> np.ndarray:
-    """``value`` as a numeric array (``dtype``, or its own numeric dtype when None); ``ValueError`` naming ``what``."""
+    """``value`` as a numeric array (``dtype``, or its own numeric dtype when None); ``ValueError`` naming ``what``
+    for anything that is not numbers (None, text, objects, ragged lists: numpy would make some of them NaN)."""
     try:
-        with np.errstate(invalid="ignore"):  # a signalling NaN (garbage) widened to float64
-            a = np.asarray(value, dtype)
-    except (TypeError, ValueError, OverflowError):
-        a = None
-    if a is None or a.dtype.kind not in "biuf":
+        raw = np.asarray(value)
+    except (TypeError, ValueError):
+        raw = None
+    if raw is None or raw.dtype.kind not in "biuf":
         raise ValueError(f"{what} must be numbers, got {type(value).__name__} {_short(value)}")
-    return a
+    if dtype is None:
+        return raw
+    with np.errstate(invalid="ignore", over="ignore"):  # a signalling NaN (garbage) widened to float64
+        return raw.astype(dtype, copy=False)
 
 
 def _short(value) -> str:
