@@ -85,24 +85,21 @@ def _mutate(original: bytes, draw) -> bytes:
     return bytes(b)
 
 
-def read_bytes(data: bytes):
-    """``read_recording`` of ``data`` written to a file: a Recording, or the RecordingError raised."""
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "fuzzed.mcap"
-        path.write_bytes(data)
-        try:
-            return read_recording(path)
-        except RecordingError as exc:
-            return exc
+@pytest.fixture(scope="module")
+def fuzz_file(tmp_path_factory) -> Path:
+    """Where each fuzzed recording is written (one file, overwritten by every example)."""
+    return tmp_path_factory.mktemp("recording_fuzz") / "fuzzed.mcap"
 
 
 @fuzz(300)
 @given(st.data())
-def test_a_mutated_recording_opens_as_a_recording_or_is_a_recording_error(data):
+def test_a_mutated_recording_opens_as_a_recording_or_is_a_recording_error(fuzz_file, data):
     original, written = _small_recording()
-    result = read_bytes(_mutate(original, data.draw))
-    if isinstance(result, RecordingError):
-        assert str(result) and "\n" not in str(result)
+    fuzz_file.write_bytes(_mutate(original, data.draw))
+    try:
+        result = read_recording(fuzz_file)
+    except RecordingError as exc:
+        assert str(exc).startswith(str(fuzz_file)) and "\n" not in str(exc)
         return
     assert isinstance(result, Recording)
     for name, stream in result.streams.items():
