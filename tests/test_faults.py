@@ -6,6 +6,7 @@ and with the simulated truth.
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -48,6 +49,28 @@ KEEP_MODALITIES = ("baseline", "depth")  # runs that also report the glove + IMU
 
 def _fault(run: str, stream: str, kind: str, mode: str = "bits") -> Fault:
     return next(f for f in RUNS[run] if f.stream == stream and f.kind == kind and f.params.get("mode", "bits") == mode)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_blas_thread():
+    """The tracker's matrix products are small: on a shared, loaded machine a second BLAS thread only waits
+    for a core (one thread runs this module about 2.5x faster).  Restored afterwards."""
+    import ctypes
+    import re
+
+    found = (
+        re.findall(r"(/\S*scipy_openblas\S*\.so\S*)", Path("/proc/self/maps").read_text())
+        if Path("/proc/self/maps").exists()
+        else []
+    )
+    lib = ctypes.CDLL(found[0]) if found else None
+    if lib is None or not hasattr(lib, "scipy_openblas_set_num_threads64_"):
+        yield
+        return
+    before = lib.scipy_openblas_get_num_threads64_()
+    lib.scipy_openblas_set_num_threads64_(1)
+    yield
+    lib.scipy_openblas_set_num_threads64_(before)
 
 
 @pytest.fixture(scope="module")
@@ -363,13 +386,11 @@ def test_each_fault_does_what_it_says():
     assert np.isnan(Feed.from_streams(streams, [Fault("imu", "nan", 0.0, 0.5)]).fields["imu/hand"]["gyro"][:25]).all()
 
 
-def test_a_time_reversed_stream_retraces_its_motion():
+def test_a_shifted_stream_keeps_its_samples():
     s = _toy_streams()["imu/hand"]
-    back = s.time_reversed(4.0)
-    np.testing.assert_allclose(back.timestamps, 4.0 - s.timestamps[::-1])
-    np.testing.assert_array_equal(back.fields["gyro"], -s.fields["gyro"][::-1])
-    np.testing.assert_array_equal(back.fields["accel"], s.fields["accel"][::-1])
-    np.testing.assert_allclose(s.shifted(2.0).timestamps, s.timestamps + 2.0)
+    moved = s.shifted(60.0)
+    np.testing.assert_allclose(moved.timestamps, s.timestamps + 60.0)
+    assert moved.fields is s.fields
 
 
 def test_bad_faults_are_named():

@@ -61,9 +61,11 @@ def _small_recording() -> tuple[bytes, dict]:
         return path.read_bytes(), data
 
 
-def _mutate(original: bytes, draw) -> bytes:
-    """Overwrite, flip, insert, delete, duplicate or cut bytes anywhere (1-6 edits)."""
-    b = bytearray(original)
+@st.composite
+def mutated_recordings(draw) -> bytes:
+    """The small recording with 1-6 bytes overwritten or flipped, or runs inserted, deleted, repeated,
+    zeroed or cut off anywhere."""
+    b = bytearray(_small_recording()[0])
     for _ in range(draw(st.integers(1, 6))):
         kind = draw(st.sampled_from(["set", "flip", "insert", "delete", "repeat", "cut", "zero"]))
         at = draw(st.integers(0, max(len(b) - 1, 0)))
@@ -85,21 +87,15 @@ def _mutate(original: bytes, draw) -> bytes:
     return bytes(b)
 
 
-@pytest.fixture(scope="module")
-def fuzz_file(tmp_path_factory) -> Path:
-    """Where each fuzzed recording is written (one file, overwritten by every example)."""
-    return tmp_path_factory.mktemp("recording_fuzz") / "fuzzed.mcap"
-
-
-@fuzz(300)
-@given(st.data())
-def test_a_mutated_recording_opens_as_a_recording_or_is_a_recording_error(fuzz_file, data):
-    original, written = _small_recording()
-    fuzz_file.write_bytes(_mutate(original, data.draw))
+def check_recording_bytes(path: Path, data: bytes) -> None:
+    """``data`` written to ``path`` opens as a well-formed Recording (what the checksums let through is a
+    prefix of what was written), or is a one-line ``RecordingError`` naming the file."""
+    written = _small_recording()[1]
+    path.write_bytes(data)
     try:
-        result = read_recording(fuzz_file)
+        result = read_recording(path)
     except RecordingError as exc:
-        assert str(exc).startswith(str(fuzz_file)) and "\n" not in str(exc)
+        assert str(exc).startswith(str(path)) and "\n" not in str(exc)
         return
     assert isinstance(result, Recording)
     for name, stream in result.streams.items():
@@ -107,8 +103,19 @@ def test_a_mutated_recording_opens_as_a_recording_or_is_a_recording_error(fuzz_f
         for field, spec in stream.spec.fields.items():
             assert stream[field].shape == (n, *spec[1]) and stream[field].dtype == np.dtype(spec[0])
         if name in written and stream.spec.fields.keys() == written[name][1].keys():
-            # What the checksums let through is what was written (a prefix of it).
             np.testing.assert_array_equal(stream.timestamps, written[name][0][:n])
+
+
+@pytest.fixture(scope="module")
+def fuzz_file(tmp_path_factory) -> Path:
+    """Where each fuzzed recording is written (one file, overwritten by every example)."""
+    return tmp_path_factory.mktemp("recording_fuzz") / "fuzzed.mcap"
+
+
+@fuzz(300)
+@given(data=mutated_recordings())
+def test_a_mutated_recording_opens_as_a_recording_or_is_a_recording_error(fuzz_file, data):
+    check_recording_bytes(fuzz_file, data)
 
 
 # --------------------------------------------------------------------------- the tracker's push calls
@@ -186,11 +193,16 @@ def _check_poses(poses) -> None:
         assert np.all((p.dof_confidence >= 0) & (p.dof_confidence <= 1))
 
 
-@fuzz(150)
-@given(st.lists(st.one_of(st.tuples(st.just("glove"), glove_call()), st.tuples(st.just("imu"), imu_call()),
-                          st.tuples(st.just("depth"), depth_call())), max_size=30))  # fmt: skip
-def test_any_push_gives_a_clear_value_error_or_finite_poses(calls):
+#: Sequences of push calls, each ``(kind, (well_formed, args))``.
+push_calls = st.lists(st.one_of(st.tuples(st.just("glove"), glove_call()), st.tuples(st.just("imu"), imu_call()),
+                                st.tuples(st.just("depth"), depth_call())), max_size=30)  # fmt: skip
+
+
+def check_pushes(calls) -> int:
+    """Push ``calls`` into a fresh tracker: a malformed call is a one-line ``ValueError``, a well-formed one
+    returns finite poses, and so does ``finish``.  Returns the ticks fused."""
     tracker = Tracker(glove_model=GloveModel.default(), nominal_mountings=MOUNTINGS, settings=FUZZ_SETTINGS)
+    ticks = 0
     for kind, (well_formed, args) in calls:
         try:
             if kind == "glove":
@@ -205,9 +217,16 @@ def test_any_push_gives_a_clear_value_error_or_finite_poses(calls):
             continue
         assert well_formed, f"{kind} push of malformed arguments was taken: {args!r}"
         _check_poses(poses)
+        ticks += len(poses)
     final = tracker.finish()
     _check_poses(final)
-    event(f"ticks fused: {min(tracker._next_tick or 0, 30) // 10 * 10}+")
+    return ticks + len(final)
+
+
+@fuzz(150)
+@given(calls=push_calls)
+def test_any_push_gives_a_clear_value_error_or_finite_poses(calls):
+    event(f"ticks fused: {min(check_pushes(calls), 30) // 10 * 10}+")
 
 
 # --------------------------------------------------------------------------- the command line
@@ -272,10 +291,8 @@ def argv(draw):
     return args
 
 
-@pytest.fixture(scope="module")
-def fuzz_folder(tmp_path_factory):
-    """A working folder of files for the commands to trip over."""
-    d = tmp_path_factory.mktemp("cli_fuzz")
+def make_fuzz_folder(d: Path) -> Path:
+    """Fill ``d`` with files for the commands to trip over."""
     (d / "garbage.mcap").write_bytes(bytes(range(256)) * 4)
     (d / "empty.npy").write_bytes(b"")
     np.save(d / "joints.npy", np.random.default_rng(0).normal(0, 50, (3, 21, 3)))
@@ -289,12 +306,12 @@ def fuzz_folder(tmp_path_factory):
     return d
 
 
-@fuzz(150)
-@given(args=argv())
-def test_the_command_line_exits_0_or_2_without_a_traceback(fuzz_folder, args):
+def check_argv(folder: Path, args: list[str]) -> int:
+    """``handfusion ARGS`` in a fresh copy of ``folder`` exits 0 or 2, without a traceback, and an error
+    of its own (not argparse's usage) is one line.  Returns the exit code."""
     out, err = io.StringIO(), io.StringIO()
     with tempfile.TemporaryDirectory() as d:  # a fresh copy: what one command writes is not the next one's input
-        work = shutil.copytree(fuzz_folder, Path(d) / "work")
+        work = shutil.copytree(folder, Path(d) / "work")
         with contextlib.chdir(work), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             try:
                 code = main(args)
@@ -304,3 +321,15 @@ def test_the_command_line_exits_0_or_2_without_a_traceback(fuzz_folder, args):
     assert "Traceback" not in err.getvalue()
     if code == 2 and not err.getvalue().startswith("usage:"):
         assert err.getvalue().strip().count("\n") == 0, f"{args}: {err.getvalue()!r}"
+    return code
+
+
+@pytest.fixture(scope="module")
+def fuzz_folder(tmp_path_factory):
+    return make_fuzz_folder(tmp_path_factory.mktemp("cli_fuzz"))
+
+
+@fuzz(150)
+@given(args=argv())
+def test_the_command_line_exits_0_or_2_without_a_traceback(fuzz_folder, args):
+    check_argv(fuzz_folder, args)

@@ -62,6 +62,7 @@ from .poses import FusedPose, FusedTrack
 
 _WRIST_SCALE_MM = 20.0  # a wrist position error of this size lowers the global confidence to 0.6
 _HISTORY_MARGIN_S = 10.0  # IMU history kept beyond the label window (s)
+_DRIFT_WINDOW_S = 0.25  # s of anchor offsets averaged (against depth noise) to see how fast the offset moves
 _MAX_TIME_S = 1e10  # s: a later (or earlier) timestamp is no time (ticks 1/60 s apart stay representable)
 #: How the tracker may calibrate the glove (:attr:`TrackerSettings.glove_calibration`).
 GLOVE_CALIBRATION = ("affine", "full", "off")
@@ -279,6 +280,8 @@ class Tracker:
         self._lost_frames = 0
         self._current_depth = None  # (t, pose, derived dict) of the latest consumed frame
         self._anchors = deque()  # (t, D (3, 3), wrist offset (3,) or None, label rotation, label wrist)
+        self._offset_seen = None  # (t, mean anchor offset, arm) at the last calibration tick
+        self._wrist_drift_mm_per_s = None  # measured drift of the anchor offset (see _measure_wrist_drift)
         self._pending = []  # labels waiting for the next calibration
         self._labels = {"t": [], "rot": [], "wrist": [], "conf": []}
         self._last_label_t = -math.inf
@@ -506,7 +509,7 @@ class Tracker:
         range, a gyro step no hand makes, frozen, or within ``imu_trouble_s`` after such a one: garbage
         that happens to look plausible comes among implausible samples), and those whose magnetometer is out of range."""
         cfg, s = self.settings, self._streams[name]
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", over="ignore"):
             over = np.any(np.abs(imu) >= np.array([cfg.imu_gyro_range_rad_s, cfg.imu_accel_range_m_s2, cfg.imu_mag_range_ut])[:, None], axis=2)  # fmt: skip
             gyro_before = np.concatenate([[s.last_gyro], imu[:-1, 0]])
             dt = np.maximum(np.diff(t, prepend=s.last_t), s.period)
@@ -704,8 +707,24 @@ class Tracker:
                 fresh.append((t, rot @ chain_rot.T, wrist - chain_wrist if c_w > 0 else None, rot, wrist))
         self._anchors = fresh
 
+    def _measure_wrist_drift(self, t: float) -> None:
+        """How fast the anchored chain's wrist offset moves while the camera sees the hand (mm/s, smoothed):
+        how fast the chain's wrist goes wrong once it is not anchored any more.  A chain calibrated on a
+        few seconds of labels can drift by tens of mm/s, far more than ``imu_drift_mm_per_s``."""
+        recent = [a[2] for a in self._anchors if a[2] is not None and a[0] >= t - _DRIFT_WINDOW_S]
+        if len(recent) < 3:
+            return
+        mean, seen = np.mean(recent, axis=0), self._offset_seen
+        if seen is not None and seen[2] is self.arm and 0.0 < t - seen[0] <= 2.0 * self.settings.calibration_interval_s:
+            rate = float(np.linalg.norm(mean - seen[1])) / (t - seen[0])
+            # Up at once, down slowly: a chain that drifted fast once will again at that pose.
+            old = self._wrist_drift_mm_per_s or 0.0
+            self._wrist_drift_mm_per_s = max(rate, 0.7 * old + 0.3 * rate)
+        self._offset_seen = (t, mean, self.arm)
+
     def _calibrate(self, t: float) -> None:
         cfg = self.settings
+        self._measure_wrist_drift(t)
         pending, self._pending = self._pending, []
         with_glove = [p for p in pending if p[3] is not None and len(p[3]) == self.glove_model.n_sensors]
         if cfg.glove_calibration == "off":
@@ -791,7 +810,8 @@ class Tracker:
         if c_w <= 0 or not (offsets or self.arm.calibrated):
             sigma_wrist = math.inf  # the nominal arm places the wrist only to a few decimetres
         else:  # an un-anchored calibrated chain: its shoulder and arm lengths are off by a centimetre or two
-            sigma_wrist = factor * (cfg.imu_wrist_sigma_mm * (1 if offsets else 3) + cfg.imu_drift_mm_per_s * age) / c_w
+            drift = max(cfg.imu_drift_mm_per_s, self._wrist_drift_mm_per_s or 0.0)
+            sigma_wrist = factor * (cfg.imu_wrist_sigma_mm * (1 if offsets else 3) + drift * age) / c_w
         return rot, wrist, sigma_rot, sigma_wrist
 
     def _tick(self, t: float) -> FusedPose:

@@ -155,13 +155,6 @@ class StreamSamples:
         """The same samples ``offset_s`` later."""
         return StreamSamples(self.name, self.timestamps + offset_s, self.fields)
 
-    def time_reversed(self, end_s: float) -> "StreamSamples":
-        """The samples played backwards, sample ``t`` at ``end_s - t``: the motion retraced, so a session
-        followed by its reverse joins up without a jump (gyro rates change sign; everything else is a
-        function of the pose)."""
-        fields = {k: (-v if k == "gyro" else v)[::-1] for k, v in self.fields.items()}
-        return StreamSamples(self.name, (end_s - self.timestamps)[::-1], fields)
-
 
 def streams_from_recording(recording, depth_poses=None) -> dict[str, StreamSamples]:
     """The input streams of a loaded recording: ``glove``, ``imu/<segment>``, and ``depth`` as frames, or
