@@ -169,13 +169,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from .devices.samples import SourceError
     from .io.recording import RecordingError
     from .sim.scenarios import ScenarioError
 
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (InputError, RecordingError, ScenarioError) as exc:
+    except (InputError, RecordingError, ScenarioError, SourceError) as exc:
         print(f"handfusion {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_INPUT_ERROR
     except BrokenPipeError:  # the reader of our output went away (e.g. `| head`)

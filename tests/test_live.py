@@ -157,3 +157,16 @@ def test_kill_9_during_record_loses_at_most_the_last_second(session, tmp_path):
     frames = session["depth"]["depth"].reshape(len(session["depth"]), -1)
     index = [int(np.flatnonzero((frames == f.reshape(-1)).all(axis=1))[0]) for f in rec["depth"]["depth"][: before["depth"]]]
     assert index == sorted(set(index))
+
+
+def test_two_imu_boards_keep_every_placement_in_the_session_metadata():
+    from handfusion.live.pipeline import session_metadata
+
+    class Board:
+        def __init__(self, name, segments):
+            self.name = name
+            self.metadata = {"imus": {"rate_hz": 100.0, "placements": [{"segment": s} for s in segments]}}
+
+    meta = session_metadata([Board("a", ["hand"]), Board("b", ["forearm", "upper_arm"])], "left")
+    assert [p["segment"] for p in meta["imus"]["placements"]] == ["hand", "forearm", "upper_arm"]
+    assert meta["user"]["side"] == "left" and meta["sources"] == ["a", "b"]

@@ -75,7 +75,10 @@ def session_metadata(sources, side: str, extra: dict | None = None) -> dict:
         "sources": [s.name for s in sources],
     }
     for source in sources:
-        meta.update(source.metadata)
+        for key, value in source.metadata.items():
+            if key == "imus" and "imus" in meta:  # two IMU boards: one list of placements
+                value = {**meta["imus"], **value, "placements": meta["imus"].get("placements", []) + value.get("placements", [])}
+            meta[key] = value
     meta.update(extra or {})
     return meta
 
