@@ -165,7 +165,7 @@ def _atheris_main(target: str, libfuzzer_args: list[str]) -> None:
     with atheris.instrument_imports(include=["handfusion.io", "handfusion.devices", "handfusion.fusion"]):
         from handfusion.devices import protocol
         from handfusion.fusion.tracker import Tracker, TrackerSettings
-        from handfusion.io.recording import RecordingError, read_recording
+        from handfusion.io import recording  # noqa: F401 - instrumented for coverage
 
     import test_fuzz as fz
 
@@ -175,11 +175,7 @@ def _atheris_main(target: str, libfuzzer_args: list[str]) -> None:
         path = Path(tempfile.mkdtemp(dir="/dev/shm" if Path("/dev/shm").is_dir() else None)) / "f.mcap"
 
         def one(data: bytes) -> None:
-            path.write_bytes(data)
-            try:
-                read_recording(path)
-            except RecordingError:
-                pass
+            fz.check_recording_bytes(path, data)  # a prefix of what was written, or a RecordingError
 
     elif target == "serial protocol lines":
         (corpus / "seed").write_bytes(protocol.format_glove(1.5, np.linspace(10, 90, 44)))

@@ -103,7 +103,10 @@ def check_recording_bytes(path: Path, data: bytes) -> None:
         for field, spec in stream.spec.fields.items():
             assert stream[field].shape == (n, *spec[1]) and stream[field].dtype == np.dtype(spec[0])
         if name in written and stream.spec.fields.keys() == written[name][1].keys():
-            np.testing.assert_array_equal(stream.timestamps, written[name][0][:n])
+            first = stream.timestamps[0] if n else None
+            assert np.array_equal(stream.timestamps, written[name][0][:n]), (
+                f"{name}: the {n} samples read (from {first} s; complete={result.complete}) are not the first {n} written"
+            )
 
 
 @pytest.fixture(scope="module")
