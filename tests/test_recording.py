@@ -229,6 +229,32 @@ def test_a_damaged_chunk_in_the_middle_ends_the_prefix_there(tmp_path):
     assert max(s.timestamps[-1] for s in r.streams.values()) < middle.message_end_time / 1e9 + 1e-6
 
 
+
+def test_a_chunk_emptied_without_a_checksum_ends_the_prefix_there(tmp_path):
+    # Zeroing a chunk's sizes and CRC field leaves a valid empty chunk that no checksum flags (CRC 0
+    # means "none" in MCAP) and a summary that still checks out: only the streams' message numbers
+    # show that messages are missing.
+    data, session, _ = _small_file()
+    with open(_write_small_copy(tmp_path, data), "rb") as f:
+        reader = make_reader(f)
+        chunks = sorted(reader.get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+        middle = chunks[len(chunks) // 2]
+        # Messages are written in time order, so the chunks before this one hold the messages logged before it.
+        before = {name: 0 for name in session}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            if channel.topic in before and message.log_time < middle.message_start_time:
+                before[channel.topic] += rec._BATCH_HEADER.unpack_from(message.data)[0]
+    damaged = bytearray(data)
+    at = middle.chunk_start_offset + 1 + 8 + 8 + 8  # opcode, length, start and end times: the uncompressed size
+    n = 8 + 4 + 4 + len(middle.compression) + 8  # uncompressed size, CRC, compression name, records' length
+    damaged[at : at + n] = bytes(n)
+    r = _open_bytes(bytes(damaged))
+    assert not r.complete
+    _assert_prefix(r, session)
+    assert {name: len(r.streams[name]) for name in session} == before
+    assert 0 < sum(before.values()) < sum(len(ts) for ts, _ in session.values())
+
+
 _CHILD = r"""
 import sys, time
 import numpy as np

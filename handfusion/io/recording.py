@@ -455,6 +455,7 @@ class _Collector:
         self.specs: dict[str, StreamSpec] = {}
         self.topics: dict[int, str] = {}
         self.parts: dict[str, list] = {}
+        self.next_sequence: dict[str, int] = {}
 
     def _set_metadata(self, version, streams, session) -> None:
         if self.version is not None:
@@ -507,6 +508,12 @@ class _Collector:
             return
         spec = self.specs.get(topic)
         if spec is not None:
+            # The writer numbers each stream's messages 0, 1, 2, ...: a gap or a repeat is a message lost
+            # or doubled where no checksum saw it (a chunk whose CRC field itself was damaged to 0).
+            expected = self.next_sequence.get(topic, 0)
+            if record.sequence != expected:
+                raise _Corrupt(f"stream {topic!r}: message {record.sequence} where {expected} was next")
+            self.next_sequence[topic] = (expected + 1) & 0xFFFFFFFF
             self.parts[topic].append(_decode_batch(spec, record.data))
 
     def result(self, complete: bool, stopped_at: str = "") -> Recording:
