@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import conventions as cv
+from ..fusion.poses import METHODS
 from ..sim.scenarios import PERIOD_KINDS
 from ..viz.colours import (  # noqa: F401  (the colour code is part of this module's API too)
     BONES, DEPTH_CONFIDENT, DEPTH_ORANGE, DEPTH_RED, FUSED_DARK, FUSED_LIGHT, GLOVE_GREEN, TRUTH_GREY,
@@ -28,8 +29,6 @@ from ..viz.colours import (  # noqa: F401  (the colour code is part of this modu
 )  # fmt: skip
 from .metrics import ANGLE_COLUMNS, TABLE2_JOINTS, joint_errors, pck_auc, pck_curve
 
-#: Methods a session may carry, in the order figures and tables list them.
-METHODS: tuple[str, ...] = ("depth", "glove", "glove_calibrated", "glove_imu", "fused")
 METHOD_LABELS = {
     "depth": "depth",
     "glove": "glove (uncalibrated)",

@@ -1,6 +1,6 @@
 """``handfusion evaluate``: every modality and the fused pose against a simulated session's truth.
 
-Methods (:data:`~handfusion.fusion.tracker.METHODS`): ``depth`` (the depth estimator alone),
+Methods (:data:`~handfusion.fusion.poses.METHODS`): ``depth`` (the depth estimator alone),
 ``glove`` (the shipped glove model, uncalibrated), ``glove_calibrated`` (calibrated online from the
 camera), ``glove_imu`` (calibrated glove angles on the anchored IMU arm chain) and ``fused``.
 Each is scored per scenario (the period kinds of :data:`~handfusion.sim.scenarios.PERIOD_KINDS`)
