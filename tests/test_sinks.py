@@ -343,6 +343,36 @@ def test_fanout_isolates_a_failing_sink_pauses_it_and_tries_again():
     assert flaky.closed and keeper.closed and "closing failed" in fan.issues[-1]
 
 
+
+class _Viewer(_Keeper):
+    """A sink that also takes the session metadata and the raw samples (as a viewer does)."""
+
+    def __init__(self, fail_samples: bool = False):
+        super().__init__()
+        self.metadata, self.samples, self.fail_samples = None, [], fail_samples
+
+    def start(self, metadata):
+        self.metadata = metadata
+
+    def send_samples(self, samples):
+        if self.fail_samples:
+            raise RuntimeError("no screen")
+        self.samples += samples
+
+
+def test_fanout_gives_metadata_and_samples_only_to_sinks_that_take_them():
+    viewer, plain, broken = _Viewer(), _Keeper(), _Viewer(fail_samples=True)
+    fan = Fanout([plain, viewer, broken], max_failures=2)
+    fan.start({"side": "left"})
+    fan.send_samples(["a", "b"])
+    fan.send_samples([])  # nothing to pass on
+    fan.send_samples(["c"])
+    fan.send(synthetic_pose(np.random.default_rng(1), t=1.0))
+    assert viewer.metadata == {"side": "left"} and viewer.samples == ["a", "b", "c"]
+    assert plain.got == viewer.got == [1.0] and fan.sent == [1, 1, 0]  # the broken one is paused after two failures
+    assert not fan.active(2) and "no screen" in fan.issues[0]
+
+
 # --------------------------------------------------------------------------- CSV
 
 

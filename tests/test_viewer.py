@@ -155,6 +155,33 @@ def test_live_logger_logs_each_pose_as_it_comes(track, tmp_path):
     assert counts == list(np.where(np.isfinite(track.methods["depth"][1][:n]).all(axis=(1, 2)), 21, 0))
 
 
+
+def test_live_logger_in_a_pipeline_logs_depth_frames_at_its_rate(session, tmp_path):
+    from handfusion.live.pipeline import Pipeline
+    from handfusion.live.replay import RecordingSource
+
+    rec = read_recording(session)
+    path = tmp_path / "live_depth.rrd"
+    logger = RerunPoseLogger(path, side="right", depth_hz=10.0)  # the camera comes from the session metadata
+    Pipeline([RecordingSource(session, only=("depth",))], sinks=[logger]).run()
+    batches = _batches(path)
+    t = rec["depth"].timestamps
+    expected, next_s = [], -np.inf
+    for k, tk in enumerate(t):  # at most 10 a second: a frame whenever 0.1 s have passed since the last logged
+        if tk >= next_s:
+            expected.append(k)
+            next_s = tk + 0.1
+    np.testing.assert_allclose(_time_s(batches["/world/camera/depth"]), t[expected], atol=1e-9)
+    intr = rec.metadata["camera"]
+    k = np.array(_column(batches["/world/camera"], "Pinhole:image_from_camera")[0]).reshape(3, 3).T
+    np.testing.assert_allclose(k, [[intr["fx"], 0, intr["cx"]], [0, intr["fy"], intr["cy"]], [0, 0, 1]], rtol=1e-6)
+    z = rec["depth"]["depth"][expected[-1]][::4, ::4] * intr["depth_unit_mm"]
+    points = np.array(_column(batches[f"/{MM}/points"], "Points3D:positions")[-1])
+    np.testing.assert_allclose(np.sort(points[:, 2]), np.sort(z[z > 0]), rtol=1e-6)
+    with pytest.raises(ValueError, match="depth_hz"):
+        RerunPoseLogger(tmp_path / "x.rrd", depth_hz=-1.0)
+
+
 @pytest.fixture
 def cli(track, monkeypatch):
     """``run(*argv) -> exit code`` of the ``view`` and ``export`` commands, tracking with the fixture's track."""

@@ -158,6 +158,7 @@ class Pipeline:
                 writer = RecordingWriter(self.record_path, meta, streams)
             if self.make_tracker is not None:
                 tracker = self.make_tracker(meta, {s.name: s.rate_hz for s in streams})
+            sinks.start(meta)
             next_second = 1.0
             while True:
                 batch = []
@@ -168,6 +169,7 @@ class Pipeline:
                     batch += samples
                 for s in batch:
                     counts[s.stream] = counts.get(s.stream, 0) + 1
+                sinks.send_samples(batch)
                 if batch and tracker is not None:
                     t0 = time.perf_counter()
                     poses = feed(tracker, batch, issues)

@@ -20,7 +20,13 @@ DEFAULT_HOST = "127.0.0.1"
 
 @runtime_checkable
 class PoseSink(Protocol):
-    """Takes one fused pose per tick.  ``send`` must return quickly (the tracker's thread calls it)."""
+    """Takes one fused pose per tick.  ``send`` must return quickly (the tracker's thread calls it).
+
+    A sink that also shows the raw streams (a viewer) may define ``start(metadata)``, called once
+    with the session metadata before the first sample, and ``send_samples(samples)``, called with
+    each batch of :class:`~handfusion.devices.samples.Sample` as it arrives; :class:`Fanout` calls
+    them where they exist.
+    """
 
     def send(self, pose: FusedPose) -> None: ...
 
@@ -77,14 +83,29 @@ class Fanout(ClosingSink):
         return self._paused_until[index] is None
 
     def send(self, pose: FusedPose) -> None:
+        self._each("send", pose)
+
+    def start(self, metadata: dict) -> None:
+        """The session metadata, to each sink that has ``start``."""
+        self._each("start", metadata)
+
+    def send_samples(self, samples) -> None:
+        """A batch of raw samples, to each sink that has ``send_samples``."""
+        if samples:
+            self._each("send_samples", samples)
+
+    def _each(self, method: str, value) -> None:
         now = None
         for i, sink in enumerate(self.sinks):
+            call = getattr(sink, method, None)
+            if call is None:
+                continue
             if self._paused_until[i] is not None:
                 now = self._clock() if now is None else now
                 if now < self._paused_until[i]:
                     continue
             try:
-                sink.send(pose)
+                call(value)
             except Exception as exc:  # noqa: BLE001 - any sink error is isolated, by design
                 self._failed(i, sink, exc)
                 continue
@@ -93,7 +114,8 @@ class Fanout(ClosingSink):
                 self._paused_until[i] = None
                 self._pause_s[i] = self.retry_s
             self._failures[i] = 0
-            self.sent[i] += 1
+            if method == "send":
+                self.sent[i] += 1
 
     def _failed(self, i: int, sink, exc: Exception) -> None:
         name = sink_name(sink)

@@ -16,8 +16,8 @@ What is logged, on the ``session_time`` timeline (seconds of the session):
   IMU shares of the fused pose.
 
 :func:`log_recording` logs a whole session (the track's series in one batch each);
-:func:`log_pose` logs one live pose; :class:`RerunPoseLogger` makes that a pose sink for a running
-tracker; :func:`open_stream` opens a recording stream to a file, a spawned viewer or a running one.
+:func:`log_pose` logs one live pose, :func:`log_depth_frame` one depth frame; :class:`RerunPoseLogger`
+makes them a sink for a running tracker (poses and depth frames as they come); :func:`open_stream` opens a recording stream to a file, a spawned viewer or a running one.
 """
 
 from __future__ import annotations
@@ -169,6 +169,17 @@ def _point_grid(intrinsics, step: int):
     return rows, cols, ((cols - intrinsics.cx) / intrinsics.fx)[None, :], ((rows - intrinsics.cy) / intrinsics.fy)[:, None]
 
 
+def log_depth_frame(stream: rr.RecordingStream, timestamp: float, frame, intrinsics, grid=None) -> None:
+    """One depth frame ``(H, W)`` in the camera's depth unit at ``timestamp`` s: the image and its
+    points (back-projected on ``grid``, a :func:`_point_grid`; every 4th pixel per axis by default)."""
+    rows, cols, x_over_z, y_over_z = _point_grid(intrinsics, 4) if grid is None else grid
+    stream.set_time(TIMELINE, duration=float(timestamp))
+    stream.log("world/camera/depth", rr.DepthImage(frame, meter=1000.0 / intrinsics.depth_unit_mm))  # units per metre
+    z = np.asarray(frame)[np.ix_(rows, cols)] * intrinsics.depth_unit_mm
+    points = np.stack([z * x_over_z, z * y_over_z, z], axis=-1)[z > 0]
+    stream.log(f"{MM}/points", rr.Points3D(points, colors=_rgb8(POINT_COLOUR), radii=rr.Radius.ui_points(1.0)))
+
+
 def log_recording(stream: rr.RecordingStream, recording, track: FusedTrack | None = None, every: int = 1,
                   point_step: int = 4, model: HandModel | None = None) -> int:  # fmt: skip
     """Log ``recording`` (a path or a loaded :class:`~handfusion.io.recording.Recording`) and, if
@@ -186,17 +197,9 @@ def log_recording(stream: rr.RecordingStream, recording, track: FusedTrack | Non
     logged = 0
     if intrinsics is not None and "depth" in rec.streams and len(rec["depth"]):
         depth = rec["depth"]
-        rows, cols, x_over_z, y_over_z = _point_grid(intrinsics, point_step)
-        colour = _rgb8(POINT_COLOUR)
-        meter = 1000.0 / intrinsics.depth_unit_mm  # depth units per metre
+        grid = _point_grid(intrinsics, point_step)
         for k in range(0, len(depth), every):  # one image per logged frame: rerun takes them one by one
-            frame = depth["depth"][k]
-            stream.set_time(TIMELINE, duration=float(depth.timestamps[k]))
-            stream.log("world/camera/depth", rr.DepthImage(frame, meter=meter))
-            z = frame[np.ix_(rows, cols)] * intrinsics.depth_unit_mm
-            seen = z > 0
-            points = np.stack([z * x_over_z, z * y_over_z, z], axis=-1)[seen]
-            stream.log(f"{MM}/points", rr.Points3D(points, colors=colour, radii=rr.Radius.ui_points(1.0)))
+            log_depth_frame(stream, float(depth.timestamps[k]), depth["depth"][k], intrinsics, grid)
             logged += 1
     if "truth/glove" in rec.streams and len(rec["truth/glove"]):
         truth = rec["truth/glove"]
@@ -238,16 +241,25 @@ def log_pose(stream: rr.RecordingStream, pose: FusedPose, model: HandModel | Non
 
 
 class RerunPoseLogger:
-    """A pose sink (``send``, ``close``) logging each fused pose of a running tracker to rerun.
+    """A pose sink logging a running tracker to rerun: each fused pose (``send``) and, from the
+    raw samples (``send_samples``), the depth frames as image and point cloud, at most ``depth_hz``
+    a second (a frame costs a few ms to log); ``start(metadata)`` takes the camera from the session.
 
     Args:
         target: an open :class:`rerun.RecordingStream`; a viewer URL (``rerun+http://...``) to
             connect to; a path, written as an ``.rrd`` file; or None: a spawned viewer.
         side: the hand (its default model places the glove's angles, see :func:`log_track`).
-        model: the hand model instead of ``default_hand(side)``.  intrinsics: the depth camera, for the pinhole.
+        model: the hand model instead of ``default_hand(side)``.  intrinsics: the depth camera, for
+            the pinhole and the point cloud (else from the session metadata given to ``start``).
+        depth_hz: depth frames logged per second of the session clock at most (0: none).
     """
 
-    def __init__(self, target=None, side: str = "right", model: HandModel | None = None, intrinsics=None):
+    def __init__(self, target=None, side: str = "right", model: HandModel | None = None, intrinsics=None,
+                 depth_hz: float = 10.0):  # fmt: skip
+        if not depth_hz >= 0:
+            raise ValueError(f"depth_hz must be >= 0, got {depth_hz}")
+        self.intrinsics, self.depth_hz, self._next_depth_s = intrinsics, float(depth_hz), -np.inf
+        self._grid = None if intrinsics is None else _point_grid(intrinsics, 4)
         if isinstance(target, rr.RecordingStream):
             self.stream = target
         elif target is None:
@@ -260,6 +272,24 @@ class RerunPoseLogger:
         self.name = f"rerun:{target if target is not None else 'viewer'}"
         log_setup(self.stream, intrinsics)
         _log_series_names(self.stream)
+
+    def start(self, metadata: dict) -> None:
+        """The session's camera (if no ``intrinsics`` were given) for the pinhole and the points."""
+        from ..sensors.depth.estimator import intrinsics_from_metadata
+
+        if self.intrinsics is None and "camera" in metadata:
+            self.intrinsics = intrinsics_from_metadata(metadata)
+            self._grid = _point_grid(self.intrinsics, 4)
+            log_setup(self.stream, self.intrinsics)
+
+    def send_samples(self, samples) -> None:
+        """Log the depth frames among ``samples`` (:class:`~handfusion.devices.samples.Sample`), ``depth_hz`` at most."""
+        if self.intrinsics is None or self.depth_hz == 0:
+            return
+        for sample in samples:
+            if sample.stream == "depth" and sample.timestamp >= self._next_depth_s:
+                log_depth_frame(self.stream, sample.timestamp, sample.fields["depth"], self.intrinsics, self._grid)
+                self._next_depth_s = sample.timestamp + 1.0 / self.depth_hz
 
     def send(self, pose: FusedPose) -> None:
         log_pose(self.stream, pose, self.model)
