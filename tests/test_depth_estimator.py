@@ -285,3 +285,43 @@ def test_left_hand_session_is_tracked(tmp_path):
     err = np.linalg.norm(seq.joints - rec["truth/depth"]["joints"], axis=-1)
     visible = rec["truth/depth"]["visibility"].all(axis=1) & seq.hand_found
     assert seq.hand_found.mean() > 0.8 and np.nanmean(err[visible]) < 25.0
+
+
+def test_in_view_weights_ramp_to_zero_at_the_border_and_scale_a_cut_hand():
+    from handfusion.sensors.depth.estimator import BORDER_MARGIN, in_view_weights
+
+    intr = CameraIntrinsics(320, 240, 300.0, 300.0, 160.0, 120.0)
+    rng = np.random.default_rng(5)
+    joints = np.column_stack([rng.uniform(-60, 60, 21), rng.uniform(-50, 50, 21), rng.uniform(450, 550, 21)])
+    np.testing.assert_array_equal(in_view_weights(joints, intr), np.ones(21))  # well inside (|u - cx| < 40 px)
+    moved = joints.copy()
+    margin_px = BORDER_MARGIN * intr.width
+    z = moved[:2, 2]
+    moved[0, 0] = (-0.5 - 5.0 - intr.cx) * z[0] / intr.fx  # 5 px beyond the left border
+    moved[1, 0] = (-0.5 + margin_px / 2 - intr.cx) * z[1] / intr.fx  # half-way into the margin
+    w = in_view_weights(moved, intr)
+    share = (0.0 + 0.5 + 19.0) / 21.0
+    np.testing.assert_allclose(w, np.r_[0.0, 0.5, np.ones(19)] * share, atol=1e-9)
+    behind = joints.copy()
+    behind[3, 2] = -10.0
+    assert in_view_weights(behind, intr)[3] == 0.0
+    batch = np.stack([joints, moved])  # batch-first
+    np.testing.assert_allclose(in_view_weights(batch, intr), np.stack([np.ones(21), w]))
+
+
+def test_a_hand_cut_by_the_image_border_loses_its_confidence(estimator, test_frames):
+    fr = test_frames[0]
+    whole = estimator.estimate(fr.depth, fr.intrinsics)
+    assert whole.hand_found
+    # The same scene with the image's left edge moved to the middle of the hand: the same rays,
+    # k pixels fewer on the left (cx - k), so the hand's left part is outside the image.
+    uv = fr.intrinsics.project(fr.joints)
+    k = int(np.round(np.median(uv[:, 0])))
+    intr = CameraIntrinsics(fr.intrinsics.width - k, fr.intrinsics.height, fr.intrinsics.fx, fr.intrinsics.fy,
+                            fr.intrinsics.cx - k, fr.intrinsics.cy, fr.intrinsics.depth_unit_mm)  # fmt: skip
+    cut = estimator.estimate(np.ascontiguousarray(fr.depth[:, k:]), intr)
+    assert (fr.intrinsics.project(fr.joints)[:, 0] < k).sum() >= 5  # the truth: a good part of the hand is gone
+    assert cut.hand_found  # the network still places a hand (30 mm off on this frame) ...
+    outside = intr.project(cut.joints)[:, 0] < -0.5
+    assert outside.sum() >= 2 and np.all(cut.confidence[outside] == 0.0)  # ... but not with confidence
+    assert cut.confidence.mean() < 0.5 * whole.confidence.mean()

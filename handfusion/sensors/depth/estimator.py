@@ -32,6 +32,8 @@ DEFAULT_WEIGHTS = Path(__file__).with_name("default_depth_model.pt")
 #: Joint error (mm) below which the confidence is calibrated to say "right".
 CORRECT_MM = 20.0
 N_FEATURES = 13 + cv.N_HD_JOINTS
+#: Joints within this share of the image width of its border ramp down to confidence 0 at the border.
+BORDER_MARGIN = 0.03
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,22 @@ class DepthPoseSequence:
             np.array([p.hand_found for p in poses], bool),
             np.array([p.timings.get("total", np.nan) for p in poses], float),
         )
+
+
+def in_view_weights(joints, intrinsics: CameraIntrinsics, margin: float = BORDER_MARGIN) -> np.ndarray:
+    """``(..., 21)`` in [0, 1] for ``joints (..., 21, 3)`` mm: how far each joint is seen, times how much
+    of the hand is.
+
+    A joint projecting at or beyond the image border (or behind the camera) was not seen: 0, rising
+    linearly to 1 at ``margin`` x width inside.  A hand cut by the border is completed by the network
+    with confidences it has not earned (leaving the view: 9 of 21 joints outside, 22 mm mean error at
+    confidence 0.83), so every joint is also scaled by the mean of the hand's weights.
+    """
+    uv = intrinsics.project(joints)
+    u, v = uv[..., 0], uv[..., 1]
+    inside = np.minimum(np.minimum(u + 0.5, intrinsics.width - 0.5 - u), np.minimum(v + 0.5, intrinsics.height - 0.5 - v))
+    per_joint = np.nan_to_num(np.clip(inside / (margin * intrinsics.width), 0.0, 1.0), nan=0.0)
+    return per_joint * per_joint.mean(axis=-1, keepdims=True)
 
 
 def _sigmoid(x):
@@ -254,7 +272,8 @@ class DepthPoseEstimator:
             pose = DepthPose.not_found(why, timings)
             return (pose, None) if _features else pose
         pose, features = result
-        pose = DepthPose(pose.joints, pose.confidence, pose.hand_found, timings, pose.centre, pose.reason)
+        confidence = pose.confidence * in_view_weights(pose.joints, intrinsics) if pose.hand_found else pose.confidence
+        pose = DepthPose(pose.joints, confidence, pose.hand_found, timings, pose.centre, pose.reason)
         return (pose, features) if _features else pose
 
     def _estimate_left(self, depth, intrinsics, depth_unit_mm, previous, refine, features):
