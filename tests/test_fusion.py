@@ -1,5 +1,6 @@
 """The fusion rules, the One-Euro filter and the tracker (streaming against batch, hand-over, availability)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -288,3 +289,62 @@ def test_a_depth_hand_far_from_the_calibrated_imu_chain_is_not_trusted(visible_s
     angle = np.linalg.norm(rotvec_from_matrix(np.swapaxes(matrix_from_rotvec(track.dofs[late, 3:6]), -1, -2)
                                               @ matrix_from_rotvec(reference.dofs[late, 3:6])), axis=-1)  # fmt: skip
     assert np.degrees(np.median(angle)) < 20.0  # the fused hand follows the IMUs, not the turned depth
+
+
+def _track_every_other_depth_frame(rec, settings: TrackerSettings) -> tuple[FusedTrack, np.ndarray]:
+    """The session with its depth at 15 Hz (every other frame), each frame used for up to 70 ms:
+    the track and, per tick, the age (s) of the depth frame it had."""
+    tracker = Tracker.for_recording(rec, settings=dataclasses.replace(settings, depth_max_age_s=0.07))
+    stamps = rec["truth/depth"].timestamps
+    poses = []
+    for _, kind, payload in _samples(rec, stand_in_depth(rec)):
+        if kind == "glove":
+            poses += tracker.push_glove(*payload)
+        elif kind == "depth":
+            if int(np.searchsorted(stamps, payload[0] - 1e-9)) % 2 == 0:
+                poses += tracker.push_depth(payload[0], pose=payload[1])
+        else:
+            poses += tracker.push_imu(kind, *payload)
+    track = FusedTrack.from_poses(poses + tracker.finish())
+    used = stamps[::2]
+    age = track.timestamps - used[np.clip(np.searchsorted(used, track.timestamps + 1e-9) - 1, 0, None)]
+    return track, age
+
+
+def test_a_depth_frame_is_moved_to_the_tick_by_the_imus(visible_session):
+    truth = visible_session["truth/glove"]
+    growth = {}
+    for propagate in (True, False):
+        track, age = _track_every_other_depth_frame(visible_session, dataclasses.replace(FAST, propagate_depth=propagate))
+        k = np.clip(np.searchsorted(truth.timestamps, track.timestamps - 1e-9), 0, len(truth) - 1)
+        err = np.linalg.norm(track.joints - truth["joints"][k], axis=-1).mean(axis=1)
+        calibrated = track.timestamps > 6.0  # the arm chain calibrated
+        growth[propagate] = err[calibrated & (age > 0.03)].mean() - err[calibrated & (age < 0.005)].mean()
+    # A frame 33-67 ms old is worse than a fresh one by the hand's motion since; moved by the IMU
+    # chain's motion over that time, much less so.
+    assert growth[False] > 0.5 and growth[True] < 0.7 * growth[False]
+
+
+def test_a_hand_over_carries_the_last_pose_forward_by_a_modality_present_at_both_ticks():
+    from handfusion.fusion.tracker import _carried_forward
+
+    n = 3 + len(cv.ARTICULATION)
+    last_vec, last_rot = np.arange(n, dtype=float), matrix_from_rotvec([0.1, -0.2, 0.3])
+    turn, anchor = matrix_from_rotvec([0.0, 0.05, 0.0]), matrix_from_rotvec([0.2, 0.0, 0.0])
+    r0 = matrix_from_rotvec([0.3, 0.1, 0.0])
+    before = {"imu": (1, r0, np.array([10.0, 0.0, 400.0]), anchor), "glove": np.zeros(n - 3)}
+    now = {"imu": (1, anchor.T @ turn @ anchor @ r0, np.array([12.0, -3.0, 401.0]), anchor), "glove": np.full(n - 3, 0.01)}
+    vec, rot = _carried_forward((last_vec, last_rot), before, now)
+    np.testing.assert_allclose(vec[:3], last_vec[:3] + [2.0, -3.0, 1.0])  # the chain's wrist shift
+    np.testing.assert_allclose(rot, turn @ last_rot, atol=1e-12)  # its turn, in the anchored frame
+    np.testing.assert_allclose(vec[3:], last_vec[3:] + 0.01)  # the glove's change of each angle
+    # A new arm calibration is no motion: the depth hand's change is used instead, else none.
+    depth_turn = matrix_from_rotvec([0.0, 0.0, 0.1])
+    before["depth"], now["depth"] = (np.eye(3), np.zeros(3)), (depth_turn, np.array([0.0, 5.0, 0.0]))
+    now["imu"] = (2, *now["imu"][1:])
+    vec, rot = _carried_forward((last_vec, last_rot), before, now)
+    np.testing.assert_allclose(vec[:3], last_vec[:3] + [0.0, 5.0, 0.0])
+    np.testing.assert_allclose(rot, depth_turn @ last_rot, atol=1e-12)
+    vec, rot = _carried_forward((last_vec, last_rot), {}, now)
+    np.testing.assert_array_equal(vec, last_vec)
+    np.testing.assert_array_equal(rot, last_rot)

@@ -101,6 +101,9 @@ class TrackerSettings:
             chain's prediction is not used for the global pose nor as a label, and its angles'
             errors are multiplied by ``inconsistent_depth_factor``.
         perpendicular: use Eq. (5)–(6) (depth joints' off-plane parts) in the reconstruction.
+        propagate_depth: move the depth hand from its frame's time to the tick by the IMU chain's
+            motion in between (a 30 Hz frame is up to ``depth_max_age_s`` old at a tick: 60 mm at
+            the 1.2 m/s of a hand leaving the view).
         joint_merge: merge the rebuilt joints with the depth joints, per joint by inverse variance
             (``depth_joint_sigma_mm / confidence`` against ``fused_joint_sigma_mm``).
         keep_modalities: also report each modality's own pose (for evaluation).
@@ -152,6 +155,7 @@ class TrackerSettings:
     inconsistent_depth_factor: float = 3.0
     perpendicular: bool = True
     joint_merge: bool = True
+    propagate_depth: bool = True
     depth_joint_sigma_mm: float = 9.0
     fused_joint_sigma_mm: float = 10.0
     keep_modalities: bool = True
@@ -289,12 +293,13 @@ class Tracker:
         self._newest = -math.inf
         self._last_calibration = -math.inf
         self._last_imu_fit = -math.inf
-        self._chain_cache = None
+        self._chain_cache = {}  # (IMU time, arm) -> chain; the oldest entry goes first
         self._imu_interval = settings.imu_refit_s
         self._filter = OneEuroFilter(settings.filter, beta=self._betas())
         self._quat_filter = OneEuroFilter(settings.filter)
         self._offset = None  # hand-over offset: (wrist + articulation (23,), rotation vector (3,))
         self._last_raw = None
+        self._last_refs = {}  # each modality's own global pose and angles at the last tick
         self._last_out = None
         self._available = None
         self._q_prev = None
@@ -779,14 +784,18 @@ class Tracker:
 
         The chain of :func:`~handfusion.sensors.imu.estimate_arm` for one time, without its reports."""
         key = (self._imu_time(t), id(self.arm))
-        if self._chain_cache is None or self._chain_cache[0] != key:
+        cached = self._chain_cache.get(key)
+        if cached is None:
             arm, rot, conf = self.arm, {}, {}
             for segment, held in self._held.items():
                 r, c = held.at([key[0]])
                 rot[segment], conf[segment] = arm.segment_rotations(segment, r)[0], float(c[0])
             wrist = arm.shoulder_mm + arm.upper_arm_mm * rot["upper_arm"][:, 1] + arm.forearm_mm * rot["forearm"][:, 1]
-            self._chain_cache = (key, (rot["hand"], wrist, conf["hand"], min(conf["forearm"], conf["upper_arm"])))
-        return self._chain_cache[1]
+            cached = (rot["hand"], wrist, conf["hand"], min(conf["forearm"], conf["upper_arm"]))
+            if len(self._chain_cache) >= _CHAIN_CACHE_SIZE:
+                self._chain_cache.pop(next(iter(self._chain_cache)))
+            self._chain_cache[key] = cached
+        return cached
 
     def _imu_pose(self, t: float):
         """The anchored IMU hand frame at ``t`` with its predicted errors, or None."""
@@ -814,6 +823,25 @@ class Tracker:
             sigma_wrist = factor * (cfg.imu_wrist_sigma_mm * (1 if offsets else 3) + drift * age) / c_w
         return rot, wrist, sigma_rot, sigma_wrist
 
+    def _depth_at(self, t: float, td: float, pose, derived, imu) -> tuple[np.ndarray, np.ndarray]:
+        """The depth hand of the frame at ``td`` moved to the tick ``t``: ``(rotation (3, 3), joints (21, 3),
+        palm-fit wrist (3,))``.
+
+        The anchored IMU chain's motion from ``td`` to ``t`` (its rotation, and its wrist's
+        displacement) moves the depth hand rigidly about its wrist; without the chain at both times
+        the frame is used as it is."""
+        if not self.settings.propagate_depth or imu is None or t - td <= 1e-9:
+            return derived["rot"], pose.joints, derived["wrist"]
+        before = self._imu_pose(td)
+        if before is None:
+            return derived["rot"], pose.joints, derived["wrist"]
+        turn = imu[0] @ before[0].T
+        shift = imu[1] - before[1]
+        if not np.all(np.isfinite(shift)):  # the chain's wrist is not placed (only its rotation)
+            shift = np.zeros(3)
+        wrist = derived["wrist"]
+        return turn @ derived["rot"], (pose.joints - wrist) @ turn.T + wrist + shift, wrist + shift
+
     def _tick(self, t: float) -> FusedPose:
         cfg = self.settings
         self._consume_depth(t)
@@ -826,12 +854,15 @@ class Tracker:
         # --- each modality at t
         depth = None
         if self._current_depth is not None and t - self._current_depth[0] <= cfg.depth_max_age_s + 1e-9:
-            _, pose, depth = self._current_depth
+            td, pose, depth = self._current_depth
         readings = self._glove_at(t)
         glove = self.calibrator.predict(readings[None]) if readings is not None else None
         if glove is not None and not glove.sensor_ok.any():
             glove = None  # every sensor missing, dead or saturated: the model's prior is no measurement
         imu = self._imu_pose(t)
+        depth_rot = depth_joints = depth_wrist = None
+        if depth is not None:
+            depth_rot, depth_joints, depth_wrist = self._depth_at(t, td, pose, depth, imu)
 
         nd = len(cv.ARTICULATION)
         ang_d = depth["angles"][cv.ARTICULATION] if depth else np.full(nd, np.nan)
@@ -847,7 +878,7 @@ class Tracker:
         use_depth = depth is not None and depth["consistent"]
         rots, sig_r, names = [], [], []
         if use_depth:
-            rots.append(depth["rot"])
+            rots.append(depth_rot)
             sig_r.append(cfg.depth_rotation_sigma_rad / max(depth["palm_conf"], 0.05))
             names.append("depth")
         if imu is not None:
@@ -863,7 +894,7 @@ class Tracker:
             wrists, sig_w = [], []
             if use_depth:
                 palm_conf = np.clip(pose.confidence, 0.0, 1.0)[cv.PALM_JOINTS]
-                wrists.append(wrist_given_rotation(pose.joints[cv.PALM_JOINTS], self._base_joints, rot, palm_conf**2))
+                wrists.append(wrist_given_rotation(depth_joints[cv.PALM_JOINTS], self._base_joints, rot, palm_conf**2))
                 sig_w.append(cfg.depth_wrist_sigma_mm / max(depth["palm_conf"], 0.05))
             if imu is not None:
                 wrists.append(imu[1])
@@ -899,21 +930,32 @@ class Tracker:
         off_v, off_r = self._offset[0] * decay, self._offset[1] * decay  # off_r: a rotation vector
         if float(np.abs(off_r).max()) < 1e-7:  # a spent hand-over costs nothing more
             off_r = np.zeros(3)
+        # What each modality said at this tick: a hand-over carries the last raw pose forward by the
+        # motion of a modality present at both ticks (else a hand moving at 1 m/s would be held back
+        # by its 17 mm a tick, as if it were the modalities' disagreement).
+        imu_ref = None
+        if imu is not None:  # the un-anchored chain moves with the arm; anchoring it anew is no motion
+            chain_rot, chain_wrist, _, c_w = self._chain_at(t)
+            imu_ref = (id(self.arm), chain_rot, chain_wrist if c_w > 0 else None, imu[0] @ chain_rot.T)
+        refs = {"imu": imu_ref, "depth": (depth_rot, depth_wrist) if use_depth else None,
+                "glove": ang_g if glove is not None else None, "depth_angles": ang_d if depth is not None else None}
         if self._available is not None and available != self._available and self._last_raw is not None:
-            # The step between the last raw pose and this one is taken for the modalities' disagreement
-            # and spread out; only a pose that existed hands over (from nothing, the new one is taken).
+            # The step between the last raw pose (moved to now) and this one is taken for the modalities'
+            # disagreement and spread out; only a pose that existed hands over (from nothing, the new one is taken).
             had_global, has_global = self._available[0] or self._available[2], available[0] or available[2]
             had_angles, has_angles = self._available[0] or self._available[1], available[0] or available[1]
-            step = self._last_raw[0] - vec
+            moved_v, moved_r = _carried_forward(self._last_raw, self._last_refs, refs)
+            step = moved_v - vec
             off_v = off_v.copy()
             if had_global and has_global:
                 off_v[:3] += step[:3]
-                off_r = rotvec_from_matrix(matrix_from_rotvec(off_r) @ self._last_raw[1] @ rot.T)
+                off_r = rotvec_from_matrix(matrix_from_rotvec(off_r) @ moved_r @ rot.T)
             if had_angles and has_angles:
                 off_v[3:] += step[3:]
         self._offset = (off_v, off_r)
         self._available = available
         self._last_raw = (vec.copy(), rot.copy())
+        self._last_refs = refs
         vec = vec + off_v
         if np.any(off_r != 0.0):
             rot = matrix_from_rotvec(off_r) @ rot
@@ -950,7 +992,7 @@ class Tracker:
             # leading to it: per joint, the inverse-variance mean of the two positions.
             conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
             sig_depth = sigma_from_confidence(conf, cfg.depth_joint_sigma_mm)
-            merged, _, _ = inverse_variance_merge(np.stack([pose.joints, joints]),
+            merged, _, _ = inverse_variance_merge(np.stack([depth_joints, joints]),
                                                   np.stack([np.repeat(sig_depth[:, None], 3, 1), np.full_like(joints, cfg.fused_joint_sigma_mm)]))  # fmt: skip
             joints = np.where(np.isfinite(merged), merged, joints)
 
@@ -993,7 +1035,36 @@ class Tracker:
         return out
 
 
+#: Chain readings kept: a tick, its depth frame's time, and the next frame's (gate, anchor).
+_CHAIN_CACHE_SIZE = 4
+
 _DIGIT_DOFS = np.array([[list(cv.ARTICULATION).index(i) for i in list(cv.FLEXION[f]) + [cv.ABDUCTION[f]]] for f in range(len(cv.FINGERS))])
+
+
+def _carried_forward(last_raw, last_refs: dict, refs: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The last tick's raw ``(wrist + angles, rotation (3, 3))`` moved by the change of a modality that
+    gave it at both ticks: the global part by the un-anchored IMU chain's turn and wrist shift
+    (same arm calibration; else by the depth hand's), the angles by the glove's (else the depth's)."""
+    vec, rot = last_raw[0].copy(), last_raw[1]
+    before, now = last_refs.get("imu"), refs.get("imu")
+    if before is not None and now is not None and before[0] == now[0]:  # the same arm calibration
+        _, r0, w0, _ = before
+        _, r1, w1, anchor = now
+        rot = anchor @ r1 @ r0.T @ anchor.T @ rot  # the chain's turn, in the anchored frame
+        if w0 is not None and w1 is not None:
+            vec[:3] += w1 - w0
+    else:
+        before, now = last_refs.get("depth"), refs.get("depth")
+        if before is not None and now is not None:
+            rot = now[0] @ before[0].T @ rot
+            vec[:3] += now[1] - before[1]
+    for name in ("glove", "depth_angles"):
+        before, now = last_refs.get(name), refs.get(name)
+        if before is not None and now is not None:
+            change = now - before
+            vec[3:] += np.where(np.isfinite(change), change, 0.0)
+            break
+    return vec, rot
 
 
 def _joint_confidence(dof_conf: np.ndarray, global_conf: float) -> np.ndarray:
