@@ -84,7 +84,8 @@ class TrackerSettings:
         anchor_s: seconds of confident depth frames averaged for the IMU anchor (the wrist offset
             always; the rotation offset only before the arm is calibrated, or with ``anchor_rotation``).
         handover_s: time constant over which a hand-over step is spread.
-        filter: the One-Euro filter's settings (``beta`` per rad/s; ``position_beta`` per mm/s).
+        filter: the One-Euro filter's settings (``beta`` per rad/s; ``position_beta`` per mm/s: 0.01
+            raises the cut-off to 22 Hz at 1.2 m/s, where 0.002 lagged a hand leaving the view by 15 mm).
         calibration_interval_s: how often the gathered labels update the glove calibrator and the shape.
         glove_refit_frames: accepted labels between two refits of the glove mapping.
         glove_calibration: ``"affine"`` (per-sensor gain and offset only, under a strong prior:
@@ -140,7 +141,7 @@ class TrackerSettings:
     anchor_rotation: bool = False
     handover_s: float = 0.1
     filter: OneEuroSettings = OneEuroSettings()
-    position_beta: float = 0.002
+    position_beta: float = 0.01
     calibration_interval_s: float = 1.0
     imu_refit_s: float = 5.0
     imu_refit_max_s: float = 30.0
