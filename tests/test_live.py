@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handfusion.devices.samples import SessionClock
+from handfusion.devices.samples import Sample, SessionClock
 from handfusion.fusion.tracker import Tracker, track_recording
 from handfusion.io.recording import read_recording
 from handfusion.live.pipeline import Pipeline
@@ -170,3 +170,64 @@ def test_two_imu_boards_keep_every_placement_in_the_session_metadata():
     meta = session_metadata([Board("a", ["hand"]), Board("b", ["forearm", "upper_arm"])], "left")
     assert [p["segment"] for p in meta["imus"]["placements"]] == ["hand", "forearm", "upper_arm"]
     assert meta["user"]["side"] == "left" and meta["sources"] == ["a", "b"]
+
+
+class DepthCounter:
+    """A tracker stand-in that keeps the timestamps of the depth frames it is given."""
+
+    def __init__(self):
+        self.depth, self.issues = [], []
+
+    def push_glove(self, *args):
+        return []
+
+    def push_imu(self, *args):
+        return []
+
+    def push_depth(self, timestamp, depth):
+        self.depth.append(timestamp)
+        return []
+
+    def finish(self):
+        return []
+
+    def calibration_state(self):
+        return {}
+
+
+class Paced:
+    """A source taken for a paced one (a device), handing over what it has at once."""
+
+    realtime = True
+
+    def __init__(self, source):
+        self.source = source
+
+    def __getattr__(self, name):
+        return getattr(self.source, name)
+
+
+def test_a_loop_running_behind_estimates_only_the_newest_depth_frame_and_records_them_all(session, tmp_path):
+    from handfusion.live.pipeline import newest_depth_only
+
+    def behind(newest_only: bool):
+        # Batches of 0.1 s handed over at once, as a live loop finds them after a slow tick.
+        source = Paced(RecordingSource(session, batch_s=0.1))
+        tracker = DepthCounter()
+        path = tmp_path / f"behind-{newest_only}.mcap"
+        summary = Pipeline([source], make_tracker=lambda m, r: tracker, record_path=path, newest_depth_only=newest_only).run()
+        return tracker.depth, summary, read_recording(path)
+
+    stamps = session["depth"].timestamps
+    given, summary, recorded = behind(True)
+    assert 0 < len(given) < len(stamps) and summary.depth_skipped == len(stamps) - len(given)
+    assert set(given) <= set(stamps) and given == sorted(given)
+    assert given[-1] == stamps[-1]  # the newest of each batch: the last frame is never left out
+    np.testing.assert_array_equal(recorded["depth"].timestamps, stamps)  # the recording has every frame
+    assert "left unestimated" in summary.format()
+    given, summary, _ = behind(False)
+    assert given == list(stamps) and summary.depth_skipped == 0
+    # The rule itself: every depth frame but the newest goes, nothing else.
+    samples = [Sample("depth", 0.2, {}), Sample("glove", 0.1, {}), Sample("depth", 0.3, {}), Sample("depth", 0.1, {})]
+    kept, skipped = newest_depth_only(samples)
+    assert skipped == 2 and [(s.stream, s.timestamp) for s in kept] == [("glove", 0.1), ("depth", 0.3)]

@@ -23,6 +23,18 @@ from ..sensors.imu.calibration import SEGMENTS
 _IMU = {f"imu/{s}": s for s in SEGMENTS}
 
 
+def newest_depth_only(samples) -> tuple[list, int]:
+    """``samples`` without every depth frame but the newest, and how many were left out.
+
+    A live loop that falls behind finds several frames waiting; the depth network is most of a
+    tick's cost, so it estimates the newest only and catches up (the recording keeps them all)."""
+    depth = [k for k, s in enumerate(samples) if s.stream == "depth"]
+    if len(depth) < 2:
+        return list(samples), 0
+    newest = max(depth, key=lambda k: samples[k].timestamp)
+    return [s for k, s in enumerate(samples) if s.stream != "depth" or k == newest], len(depth) - 1
+
+
 def feed(tracker, samples, issues: list | None = None) -> list:
     """Push ``samples`` (any interleaving of streams, each stream in time order) into ``tracker`` in
     time order; returns the fused poses of the ticks they completed.
@@ -89,7 +101,8 @@ class RunSummary:
     tracker's processing time per completed tick (mean, p99); ``lag_ms`` how far behind the
     session clock each pose was emitted (mean, p99; only meaningful live or paced);
     ``sources`` their final :class:`SourceStatus`; ``issues`` of tracker and sinks; the tracker's
-    ``calibration`` at the end (:meth:`~handfusion.fusion.tracker.Tracker.calibration_state`)."""
+    ``calibration`` at the end (:meth:`~handfusion.fusion.tracker.Tracker.calibration_state`);
+    ``depth_skipped``: depth frames recorded but not estimated because the loop ran behind."""
 
     wall_s: float
     samples: dict
@@ -101,6 +114,7 @@ class RunSummary:
     recording: str | None = None
     paced: bool = True
     calibration: dict = field(default_factory=dict)
+    depth_skipped: int = 0
 
     def format(self) -> str:
         lines = [f"{self.ticks} poses in {self.wall_s:.1f} s; samples: " + ", ".join(f"{k} {v}" for k, v in self.samples.items())]
@@ -109,6 +123,8 @@ class RunSummary:
             if self.paced:
                 line += f"; pose behind the clock: mean {self.lag_ms[0]:.0f} ms, p99 {self.lag_ms[1]:.0f} ms"
             lines.append(line)
+        if self.depth_skipped:
+            lines.append(f"depth frames left unestimated while the tracker ran behind: {self.depth_skipped} (all recorded)")
         for name, st in self.sources.items():
             state = "connected" if st.connected else "finished" if name.startswith("replay:") else "disconnected"
             lines.append(f"{name}: {state}, {st.samples} samples, {st.dropped} dropped, {st.reconnects} reconnects")
@@ -123,7 +139,9 @@ class RunSummary:
 class Pipeline:
     """Runs ``sources`` into an optional recording at ``record_path``, an optional ``tracker``
     (made from the sources' metadata by ``make_tracker(metadata, rates_hz)`` once they have
-    started) and ``sinks`` (objects with ``send(pose)`` and ``close()``)."""
+    started) and ``sinks`` (objects with ``send(pose)`` and ``close()``).  With paced sources
+    (devices, a real-time replay) and ``newest_depth_only``, a loop that runs behind hands the
+    tracker only the newest of the depth frames waiting (:func:`newest_depth_only`)."""
 
     sources: list
     make_tracker: object = None
@@ -132,6 +150,7 @@ class Pipeline:
     side: str = "right"
     metadata: dict = field(default_factory=dict)
     poll_s: float = 0.005
+    newest_depth_only: bool = True
 
     def run(self, duration_s: float | None = None, stop=None, on_pose=None, on_second=None) -> RunSummary:
         """Until ``duration_s`` (session clock) passes, every source has finished, ``stop``
@@ -141,6 +160,8 @@ class Pipeline:
         started = []
         writer = tracker = None
         counts, tick_s, lags, issues = {}, [], [], []
+        paced = all(getattr(s, "realtime", True) for s in self.sources)
+        depth_skipped = 0
         sinks = Fanout(self.sinks)
         start = time.perf_counter()
         try:
@@ -172,7 +193,11 @@ class Pipeline:
                 sinks.send_samples(batch)
                 if batch and tracker is not None:
                     t0 = time.perf_counter()
-                    poses = feed(tracker, batch, issues)
+                    to_track = batch
+                    if paced and self.newest_depth_only:
+                        to_track, skipped = newest_depth_only(batch)
+                        depth_skipped += skipped
+                    poses = feed(tracker, to_track, issues)
                     if poses:
                         tick_s += [(time.perf_counter() - t0) / len(poses)] * len(poses)
                     now = clock.now()
@@ -214,7 +239,7 @@ class Pipeline:
         return RunSummary(
             time.perf_counter() - start, counts, len(lags), _mean_p99(np.array(tick_s) * 1e3), _mean_p99(np.array(lags) * 1e3),
             statuses, tuple(dict.fromkeys(issues)), str(self.record_path) if self.record_path else None,
-            all(getattr(s, "realtime", True) for s in self.sources), calibration,
+            paced, calibration, depth_skipped,
         )  # fmt: skip
 
 
