@@ -824,7 +824,7 @@ class Tracker:
             sigma_wrist = factor * (cfg.imu_wrist_sigma_mm * (1 if offsets else 3) + drift * age) / c_w
         return rot, wrist, sigma_rot, sigma_wrist
 
-    def _depth_at(self, t: float, td: float, pose, derived, imu) -> tuple[np.ndarray, np.ndarray]:
+    def _depth_at(self, t: float, td: float, pose, derived, imu) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The depth hand of the frame at ``td`` moved to the tick ``t``: ``(rotation (3, 3), joints (21, 3),
         palm-fit wrist (3,))``.
 
