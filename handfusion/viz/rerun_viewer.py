@@ -17,7 +17,8 @@ What is logged, on the ``session_time`` timeline (seconds of the session):
 
 :func:`log_recording` logs a whole session (the track's series in one batch each);
 :func:`log_pose` logs one live pose, :func:`log_depth_frame` one depth frame; :class:`RerunPoseLogger`
-makes them a sink for a running tracker (poses and depth frames as they come); :func:`open_stream` opens a recording stream to a file, a spawned viewer or a running one.
+makes them a sink for a running tracker (poses and depth frames as they come); :func:`open_stream`
+opens a recording stream to a file, a spawned viewer or a running one.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ TIMELINE = "session_time"
 APPLICATION_ID = "handfusion"
 MM = "world/mm"  # everything under it is in mm
 POINT_COLOUR = np.array([0.75, 0.75, 0.8])
+POINT_STEP = 4  # the point cloud back-projects every this many pixels per axis
 # Negative radii are rerun's UI points: skeletons stay visible at any zoom.
 _JOINT_RADIUS = -4.0
 _BONE_RADIUS = -2.0
@@ -44,6 +46,9 @@ _BONE_RADIUS = -2.0
 
 def _rgb8(colours) -> np.ndarray:
     return np.round(np.clip(np.asarray(colours, float), 0.0, 1.0) * 255).astype(np.uint8)
+
+
+_POINT_RGB8 = _rgb8(POINT_COLOUR)
 
 
 def open_stream(rrd=None, spawn: bool = False, connect: str | None = None, recording_id: str | None = None) -> rr.RecordingStream:
@@ -171,17 +176,17 @@ def _point_grid(intrinsics, step: int):
 
 def log_depth_frame(stream: rr.RecordingStream, timestamp: float, frame, intrinsics, grid=None) -> None:
     """One depth frame ``(H, W)`` in the camera's depth unit at ``timestamp`` s: the image and its
-    points (back-projected on ``grid``, a :func:`_point_grid`; every 4th pixel per axis by default)."""
-    rows, cols, x_over_z, y_over_z = _point_grid(intrinsics, 4) if grid is None else grid
+    points (back-projected on ``grid``, a :func:`_point_grid`; every ``POINT_STEP``-th pixel per axis by default)."""
+    rows, cols, x_over_z, y_over_z = _point_grid(intrinsics, POINT_STEP) if grid is None else grid
     stream.set_time(TIMELINE, duration=float(timestamp))
     stream.log("world/camera/depth", rr.DepthImage(frame, meter=1000.0 / intrinsics.depth_unit_mm))  # units per metre
     z = np.asarray(frame)[np.ix_(rows, cols)] * intrinsics.depth_unit_mm
     points = np.stack([z * x_over_z, z * y_over_z, z], axis=-1)[z > 0]
-    stream.log(f"{MM}/points", rr.Points3D(points, colors=_rgb8(POINT_COLOUR), radii=rr.Radius.ui_points(1.0)))
+    stream.log(f"{MM}/points", rr.Points3D(points, colors=_POINT_RGB8, radii=rr.Radius.ui_points(1.0)))
 
 
 def log_recording(stream: rr.RecordingStream, recording, track: FusedTrack | None = None, every: int = 1,
-                  point_step: int = 4, model: HandModel | None = None) -> int:  # fmt: skip
+                  point_step: int = POINT_STEP, model: HandModel | None = None) -> int:  # fmt: skip
     """Log ``recording`` (a path or a loaded :class:`~handfusion.io.recording.Recording`) and, if
     given, its ``track``: every ``every``-th depth frame as an image and as a point cloud of every
     ``point_step``-th pixel per axis, the truth skeleton when there is one.  Returns the depth frames logged.
@@ -259,7 +264,7 @@ class RerunPoseLogger:
         if not depth_hz >= 0:
             raise ValueError(f"depth_hz must be >= 0, got {depth_hz}")
         self.intrinsics, self.depth_hz, self._next_depth_s = intrinsics, float(depth_hz), -np.inf
-        self._grid = None if intrinsics is None else _point_grid(intrinsics, 4)
+        self._grid = None if intrinsics is None else _point_grid(intrinsics, POINT_STEP)
         if isinstance(target, rr.RecordingStream):
             self.stream = target
         elif target is None:
@@ -279,7 +284,7 @@ class RerunPoseLogger:
 
         if self.intrinsics is None and "camera" in metadata:
             self.intrinsics = intrinsics_from_metadata(metadata)
-            self._grid = _point_grid(self.intrinsics, 4)
+            self._grid = _point_grid(self.intrinsics, POINT_STEP)
             log_setup(self.stream, self.intrinsics)
 
     def send_samples(self, samples) -> None:
