@@ -247,6 +247,35 @@ def test_serial_imu_board_streams_each_segment():
         _check_times(mine, rows, t + LEAD_S, clock)
 
 
+
+def test_serial_imu_board_reconnects_mid_stream():
+    n = 400
+    data = {}
+    for k, segment in enumerate(("hand", "forearm", "upper_arm")):
+        values = np.random.default_rng(k).normal(0.0, 5.0, (3, n, 3)).astype(np.float32)
+        values[0, :, 0] = np.arange(n)  # the row, in gyro x
+        data[segment] = (np.arange(n) / 200.0, *values)
+    clock = SessionClock()
+    with SerialDeviceEmulator.imu(data, 200.0, device_clock_offset_s=-20.0) as emu:
+        emu.start(at=clock.start + LEAD_S)
+        with SerialImuSource(emu.path, **FAST) as source:
+            source.start(clock)
+            out = _collect(source, 0.4)
+            gap, during = _outage(source, emu.disconnect, emu.reconnect, 0.2)
+            out += gap
+            out += _collect(source, 2.0, until=lambda: emu.finished)
+            out += _collect(source, 0.2)
+            status = source.status()
+    assert not during.connected
+    assert status.connected and status.reconnects == 1
+    assert any("device lost" in i for i in status.issues) and any("reconnected" in i for i in status.issues)
+    for segment in data:
+        rows = np.array([int(s.fields["gyro"][0]) for s in out if s.stream == f"imu/{segment}"])
+        # Rows before the cut and after the port came back, in order, each once, up to the last one sent.
+        assert rows.min() < 0.3 * 200 and rows.max() == n - 1 and np.all(np.diff(rows) > 0)
+        assert len(rows) > 0.5 * n
+
+
 # --------------------------------------------------------------------------- OSC glove
 
 
