@@ -1,4 +1,4 @@
-"""``handfusion train-depth | estimate-depth | eval-depth``: register with :func:`add_commands`.
+"""``handfusion train-depth | export-depth | estimate-depth | eval-depth``: register with :func:`add_commands`.
 
 Errors in what the user gave (files, values) end in a one-line message naming the file and exit
 code 2.  Torch is imported only when a command runs.
@@ -7,6 +7,7 @@ code 2.  Torch is imported only when a command runs.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -51,10 +52,29 @@ def _cmd_train(args) -> int:
     workdir.mkdir(parents=True, exist_ok=True)
     try:
         train(config, workdir, out, resume=args.resume, progress=not args.quiet, calibrate_frames=args.calibrate_frames, log=log,
-              frames=frames)  # fmt: skip
+              frames=frames, workers=args.workers, threads=args.threads)  # fmt: skip
     except (FileNotFoundError, InputError) as exc:
         print(f"handfusion train-depth: error: {exc}", file=sys.stderr)
         return EXIT_INPUT_ERROR
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from .estimator import DEFAULT_WEIGHTS, DepthPoseEstimator
+    from .network import export_onnx
+
+    weights = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
+    try:
+        est = DepthPoseEstimator.load(weights)
+        out = export_onnx(est.model, weights.with_suffix(".onnx"))
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"handfusion export-depth: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+    except ImportError as exc:
+        print(f"handfusion export-depth: error: {exc.name} is not installed (pip install 'handfusion[train]')", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+    backend = DepthPoseEstimator.load(weights).backend
+    print(f"{weights} -> {out} (the estimator now runs it with {backend})")
     return 0
 
 
@@ -71,7 +91,7 @@ def _cmd_eval(args) -> int:
 
 
 def add_commands(subparsers) -> None:
-    """Register ``train-depth``, ``estimate-depth`` and ``eval-depth`` on an argparse ``subparsers``."""
+    """Register ``train-depth``, ``export-depth``, ``estimate-depth`` and ``eval-depth`` on an argparse ``subparsers``."""
     p = subparsers.add_parser("train-depth", help="train the depth hand-pose network on simulated frames")
     p.add_argument("-o", "--output", help="weights file to write (default: the package's shipped model)")
     p.add_argument("--workdir", default="depth_training", help="folder for checkpoints and the log (default ./depth_training)")
@@ -83,9 +103,17 @@ def add_commands(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--data", metavar="DIR", help="train on the frames prepared by depth-dataset in DIR (their seed) "
                                                  "instead of generating them")  # fmt: skip
+    p.add_argument("--workers", type=int, help="processes generating frames beside the training (default: 1 when the "
+                                               "machine has a second core, else 0)")  # fmt: skip
+    p.add_argument("--threads", type=positive_int, default=os.cpu_count() or 1,
+                   help="torch threads of the training (default: the machine's cores)")
     p.add_argument("--calibrate-frames", type=int, default=400, help="frames to calibrate the confidence on (default 400)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_train)
+
+    p = subparsers.add_parser("export-depth", help="export a trained depth network for ONNX Runtime (WEIGHTS.onnx beside it)")
+    p.add_argument("--weights", help="weights file (default: the shipped model)")
+    p.set_defaults(run=_cmd_export)
 
     p = subparsers.add_parser("estimate-depth", help="hand pose (21 joints, mm) and confidence from depth frames")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="a recording (.mcap) or 16-bit depth PNGs")

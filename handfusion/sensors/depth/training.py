@@ -8,8 +8,9 @@ a 2D heat map with linear fall-off over ``radius_px`` output pixels, a 3D heat m
 to the joint (supervised where ``d < r``).  L2 loss on all maps of every stack.
 
 The learning rate follows a cosine from ``lr`` to 0 over ``max(step / steps, elapsed / budget)``,
-so a wall-clock budget ends the run on a decayed rate.  At the end the vote-based confidence is
-calibrated (:func:`~.estimator.calibrate_confidence`) and the weights file is written.
+so a wall-clock budget ends the run on a decayed rate.  At the end the weights file is written,
+the network exported beside it for ONNX Runtime (``.onnx``), the vote-based confidence
+calibrated (:func:`~.estimator.calibrate_confidence`) and the weights file rewritten with it.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import numpy as np
 import torch
 
 from .crop import Crop, CropConfig, crop_hand
-from .network import N_JOINTS, DenseRegressionNet, NetConfig, count_parameters, split_maps
+from .network import N_JOINTS, DenseRegressionNet, NetConfig, count_parameters, export_onnx, split_maps
 from .synth import SceneConfig, frame_rng, synth_frame
 
 WEIGHTS_FORMAT = "handfusion-depth-dense-v1"
@@ -118,6 +119,38 @@ def dense_loss(outputs: list[torch.Tensor], batch: dict, r_mm: float, radius_px:
     return total
 
 
+class GeneratedBatches(torch.utils.data.Dataset):
+    """Item ``s``: the collated batch of training step ``s`` (frames ``s * batch ... (s + 1) * batch - 1``
+    of the seed's stream), so any number of loader processes yields the same batches in order."""
+
+    def __init__(self, config: "TrainConfig", scene: SceneConfig):
+        self.config, self.scene = config, scene
+
+    def __len__(self) -> int:
+        return self.config.steps
+
+    def __getitem__(self, step: int) -> dict[str, torch.Tensor]:
+        c = self.config
+        base = int(step) * c.batch
+        return collate([training_sample(frame_rng(c.seed, base + k), self.scene, c.crop, c.jitter_mm) for k in range(c.batch)])
+
+
+def _single_thread_worker(_worker_id: int) -> None:
+    torch.set_num_threads(1)
+
+
+def _generated_batches(config: "TrainConfig", scene: SceneConfig, first_step: int, workers: int):
+    """Batches from step ``first_step`` on, generated in ``workers`` processes beside the training
+    (0: in this process, between steps)."""
+    data = GeneratedBatches(config, scene)
+    steps = range(first_step, config.steps)
+    if workers <= 0:
+        return (data[s] for s in steps)
+    loader = torch.utils.data.DataLoader(data, batch_size=None, sampler=steps, num_workers=workers, prefetch_factor=2,
+                                         worker_init_fn=_single_thread_worker)  # fmt: skip
+    return iter(loader)
+
+
 def _lr_factor(progress: float, step: int, warmup: int) -> float:
     warm = min(1.0, (step + 1) / max(1, warmup))
     return warm * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
@@ -143,7 +176,7 @@ def weights_payload(model: DenseRegressionNet, config: TrainConfig, training: di
 
 
 def train(config: TrainConfig, workdir, weights_path, resume: bool = False, progress: bool = True,
-          calibrate_frames: int = 400, log=print, frames=None) -> Path:  # fmt: skip
+          calibrate_frames: int = 400, log=print, frames=None, workers: int | None = None, threads: int = 1) -> Path:  # fmt: skip
     """Train (or resume) in ``workdir`` (checkpoints, log) and write the weights to ``weights_path``.
 
     Resuming keeps the checkpoint's settings except ``steps`` and ``budget_minutes`` (taken from
@@ -151,8 +184,13 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
     ``frames``: prepared frames (:class:`handfusion.scale.frames.FrameShards`) instead of frames
     generated here; step ``s`` takes frames ``s * batch ... (s + 1) * batch - 1`` of the set (round
     it again past its end), the frames the same seed generates here.
+    ``workers``: processes generating frames while the network trains (default: one if the machine
+    has a second core, else none); ``threads``: torch threads of the training itself.  Neither
+    changes which frames a step sees.
     """
-    torch.set_num_threads(1)
+    if workers is None:
+        workers = 1 if (os.cpu_count() or 1) > 1 else 0
+    torch.set_num_threads(max(1, int(threads)))
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     ckpt_path = workdir / "checkpoint.pt"
@@ -193,6 +231,7 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
     last_ckpt = time.perf_counter()
     t_start = time.perf_counter() - elapsed
     losses = []
+    source = None if frames is not None else _generated_batches(config, scene, step, workers)
     while step < config.steps and elapsed < budget_s:
         progress_frac = max(step / config.steps, elapsed / budget_s)
         for g in opt.param_groups:
@@ -201,8 +240,7 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
         if frames is not None:
             batch = frames.batch(np.arange(base, base + config.batch))
         else:
-            batch = collate([training_sample(frame_rng(config.seed, base + k), scene, config.crop, config.jitter_mm)
-                             for k in range(config.batch)])  # fmt: skip
+            batch = next(source)
         loss = dense_loss(model(batch["image"]), batch, config.offset_radius_mm, config.heatmap_radius_px)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -221,6 +259,7 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
             last_ckpt = time.perf_counter()
     if bar is not None:
         bar.close()
+    del source  # stops the loader's processes
     save()
     training = {"steps": step, "frames": step * config.batch, "minutes": elapsed / 60.0,
                 "final_loss": history[-1]["loss"] if history else None, "config": json.dumps(config.to_dict()),
@@ -228,6 +267,13 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
     weights_path = Path(weights_path)
     _save_atomic(weights_payload(model, config, training, None), weights_path)
     log(f"trained {step} steps ({step * config.batch} frames) in {elapsed / 60:.1f} min -> {weights_path}")
+    onnx_path = weights_path.with_suffix(".onnx")
+    try:
+        export_onnx(model, onnx_path)
+        log(f"exported for ONNX Runtime -> {onnx_path}")
+    except ImportError as exc:  # the estimator runs the torch model instead
+        onnx_path.unlink(missing_ok=True)  # an older export would not match these weights
+        log(f"no ONNX export ({exc.name} is not installed: pip install 'handfusion[train]'); the torch model will run")
     if calibrate_frames > 0:
         from .estimator import DepthPoseEstimator, calibrate_confidence
 
