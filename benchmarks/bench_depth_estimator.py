@@ -9,11 +9,12 @@ Frames: held-out simulated test frames (users 0-19, 320x240, 300-700 mm).  Measu
 * ``tracking (1 pass)``: crop about a given centre (the previous pose's palm) + network + voting
   + confidence — what every frame costs while tracking;
 * ``from scratch (2 passes)``: localisation + two crop/network/voting passes + confidence;
-* stages of the one-pass path: crop, network, voting (mean shift);
+* stages of the one-pass path: crop, network, voting (mean shift), confidence;
 * baselines measured in the same run: the voting stage written as plain Python loops
   (:func:`~handfusion.sensors.depth.voting.mean_shift_loops`, on all votes; checked to give the
   same modes as the compiled kernel on the same votes), and the network with a Wan-et-al.-sized
-  backbone (two hourglass stacks of 128 features; random weights, timing only).
+  backbone (two hourglass stacks of 128 features; random weights, timing only); the shipped network
+  run by torch, eager and with its batch norms folded, against ONNX Runtime (what the estimator runs).
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     from handfusion.sensors.depth.crop import crop_hand, palm_centre_from_joints
     from handfusion.sensors.depth.estimator import DepthPoseEstimator
-    from handfusion.sensors.depth.network import DenseRegressionNet, NetConfig, count_parameters
+    from handfusion.sensors.depth.network import DenseRegressionNet, NetConfig, count_parameters, for_inference
     from handfusion.sensors.depth.synth import SceneConfig, frame_rng, synth_frame
     from handfusion.sensors.depth.voting import mean_shift, mean_shift_loops, pixel_votes
 
@@ -65,13 +66,13 @@ def main(argv=None) -> int:
     print(f"handfusion depth estimator benchmark: {args.frames} frames 320x240, one thread "
           f"({platform.processor() or platform.machine()}, torch {torch.__version__})")  # fmt: skip
     print(f"network: {count_parameters(est.model)} parameters, input {est.net_config.input_size}^2, "
-          f"maps {est.net_config.output_size}^2")  # fmt: skip
+          f"maps {est.net_config.output_size}^2, run by {est.backend}{' (' + est.backend_note + ')' if est.backend_note else ''}")  # fmt: skip
 
     # Warm up (numba caches, torch allocators).
     for f in frames[:3]:
         est.estimate(f.depth, f.intrinsics)
 
-    one, scratch, stages = [], [], {"crop": [], "network": [], "voting": []}
+    one, scratch, stages = [], [], {"crop": [], "network": [], "voting": [], "confidence": []}
     for f, d in zip(frames, depth_mm):
         centre = palm_centre_from_joints(f.joints)
         t0 = time.perf_counter()
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
     print(f"\ntracking (1 pass)        {_stats(one)}")
     print(f"from scratch (2 passes)  {_stats(scratch)}")
     for k, v in stages.items():
-        print(f"  stage {k:<8}         mean {np.nanmean(v):6.2f} ms   p99 {np.nanpercentile(v, 99):6.2f} ms")
+        print(f"  stage {k:<10}       mean {np.nanmean(v):6.2f} ms   p99 {np.nanpercentile(v, 99):6.2f} ms")
 
     # Baseline 1: the voting stage in plain Python loops (all votes), against the kernel on the same votes.
     fast, slow, worst = [], [], 0.0
@@ -105,19 +106,28 @@ def main(argv=None) -> int:
     print(f"\nvoting, all votes: compiled {np.mean(fast):7.2f} ms   plain Python loops {np.mean(slow):8.1f} ms   "
           f"({np.mean(slow) / np.mean(fast):.0f}x; modes agree to {worst:.1e} mm)")  # fmt: skip
 
-    # Baseline 2: a Wan-sized backbone.
+    # Baseline 2: the same network run by torch (eager, and with its batch norms folded), and a
+    # Wan-sized backbone (eager).
     big = DenseRegressionNet(NetConfig(stem=64, width=128, levels=(128, 128, 128), stacks=2)).eval()
     x = torch.from_numpy(crop.image)[None, None]
-    for net, name in ((est.model, "shipped backbone"), (big, "Wan-sized (2 x 128)")):
+    folded = for_inference(est.model)
+    x_cl = x.contiguous(memory_format=torch.channels_last)
+    runs = [("shipped, onnxruntime" if est.backend == "onnxruntime" else "shipped, as the estimator runs it", est.model,
+             lambda: est._network(crop.image)),
+            ("shipped, torch eager", est.model, lambda: est.model(x)),
+            ("shipped, torch folded", est.model, lambda: folded(x_cl)),
+            ("Wan-sized (2 x 128), eager", big, lambda: big(x))]  # fmt: skip
+    print()
+    for name, net, run in runs:
         with torch.inference_mode():
             for _ in range(3):
-                net(x)
+                run()
             ts = []
             for _ in range(30):
                 t0 = time.perf_counter()
-                net(x)
+                run()
                 ts.append(1e3 * (time.perf_counter() - t0))
-        print(f"network {name:<22} {count_parameters(net):9d} params   {_stats(ts)}")
+        print(f"network {name:<32} {count_parameters(net):9d} params   {_stats(ts)}")
     return 0
 
 

@@ -106,6 +106,88 @@ def test_voting_with_ideal_maps_recovers_the_joints(test_frames):
     np.testing.assert_allclose(res.joints[reachable], sample[1][reachable], atol=1e-2)
 
 
+def test_folded_network_computes_what_the_trained_one_does():
+    from handfusion.sensors.depth.network import DenseRegressionNet, NetConfig, for_inference
+
+    torch.manual_seed(0)
+    net = DenseRegressionNet(NetConfig(stem=8, width=16, levels=(16, 24), stacks=2))
+    for m in net.modules():  # batch norms with statistics of their own, not the identity they start as
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.2, 0.2)
+    net.eval()
+    folded = for_inference(net)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    x = torch.rand(3, 1, 64, 64)
+    with torch.inference_mode():
+        ref = net(x)
+        out = folded(x.contiguous(memory_format=torch.channels_last))
+    assert len(out) == len(ref) == 2
+    for a, b in zip(ref, out):
+        torch.testing.assert_close(b.contiguous(), a, atol=1e-4, rtol=1e-4)
+
+
+def test_onnx_runtime_runs_the_shipped_network_as_torch_does(estimator, test_frames):
+    pytest.importorskip("onnxruntime")
+    assert estimator.backend == "onnxruntime", estimator.backend_note
+    plain = DepthPoseEstimator(torch.load(DEFAULT_WEIGHTS, weights_only=True))  # no export given: torch
+    assert plain.backend == "torch"
+    for f in test_frames[:4]:
+        a, b = estimator.estimate(f.depth, f.intrinsics), plain.estimate(f.depth, f.intrinsics)
+        assert a.hand_found == b.hand_found
+        np.testing.assert_allclose(a.joints, b.joints, atol=0.01)
+        np.testing.assert_allclose(a.confidence, b.confidence, atol=1e-4)
+
+
+def test_an_export_of_other_weights_is_not_run(tmp_path):
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnxscript")
+    from handfusion.sensors.depth.network import DenseRegressionNet, NetConfig, OnnxMaps, export_onnx, weights_fingerprint
+    from handfusion.sensors.depth.training import TrainConfig, weights_payload
+
+    config = TrainConfig(net=NetConfig(stem=8, width=16, levels=(16, 24)))
+    torch.manual_seed(1)
+    net = DenseRegressionNet(config.net).eval()
+    path = export_onnx(net, tmp_path / "tiny.onnx")
+    x = np.random.default_rng(0).random((3, 1, 128, 128), np.float32)
+    with torch.inference_mode():
+        expected = net(torch.from_numpy(x))[-1].numpy()
+    np.testing.assert_allclose(OnnxMaps(path, weights_fingerprint(net.state_dict()))(x), expected, atol=1e-4)
+    assert DepthPoseEstimator(weights_payload(net, config, {}, None), onnx=path).backend == "onnxruntime"
+
+    with torch.no_grad():
+        next(net.parameters()).add_(0.01)  # the weights move on; the export stays behind
+    with pytest.raises(ValueError, match="other weights"):
+        OnnxMaps(path, weights_fingerprint(net.state_dict()))
+    stale = DepthPoseEstimator(weights_payload(net, config, {}, None), onnx=path)
+    assert stale.backend == "torch" and "other weights" in stale.backend_note
+
+
+def test_observed_depth_is_the_median_of_the_valid_window_inside_the_image():
+    from handfusion.sensors.depth.estimator import _observed_depth
+
+    intr = CameraIntrinsics.sr300_like()
+    rng = np.random.default_rng(3)
+    depth = rng.uniform(300.0, 700.0, intr.shape).astype(np.float32)
+    depth[rng.random(intr.shape) < 0.6] = 0.0
+    uv = np.stack([rng.uniform(-4, intr.width + 4, 21), rng.uniform(-4, intr.height + 4, 21)], axis=1)
+    uv[:4] = [[0, 0], [intr.width - 1, intr.height - 1], [1, intr.height - 2], [-3, 5]]  # corners, edges, outside
+    z = rng.uniform(250.0, 800.0, 21)
+    joints = np.stack([(uv[:, 0] - intr.cx) * z / intr.fx, (uv[:, 1] - intr.cy) * z / intr.fy, z], axis=1)
+    joints[4] = np.nan
+    obs, inside = _observed_depth(depth, intr, joints)
+    for k in range(21):
+        u, v = np.floor(uv[k] + 0.5).astype(int)
+        seen = k != 4 and 0 <= u < intr.width and 0 <= v < intr.height
+        assert inside[k] == seen
+        window = depth[max(0, v - 2) : v + 3, max(0, u - 2) : u + 3] if seen else np.zeros(0)
+        good = window[window > 0]
+        expected = np.median(good) if good.size else np.nan
+        np.testing.assert_allclose(obs[k], expected, rtol=1e-6, equal_nan=True)
+
+
 def test_shipped_model_accuracy_on_unseen_users(estimator, test_frames):
     errors, found = [], 0
     for fr in test_frames:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
@@ -27,7 +28,7 @@ from ...sim.depth import CameraIntrinsics
 from .crop import CropConfig, LocaliserConfig, crop_hand, locate_hand, palm_centre_from_joints
 from .voting import mean_shift, pixel_votes
 
-#: The weights that ship with the package.
+#: The weights that ship with the package (and beside them, the same network exported to ONNX).
 DEFAULT_WEIGHTS = Path(__file__).with_name("default_depth_model.pt")
 #: Joint error (mm) below which the confidence is calibrated to say "right".
 CORRECT_MM = 20.0
@@ -106,17 +107,21 @@ def _observed_depth(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, joints: 
     """``(21,)`` median valid depth (mm) in a ``(2 r + 1)^2`` window at each joint's pixel, NaN if none;
     and ``(21,)`` whether the joint projects inside the image."""
     uv = intrinsics.project(joints)
+    h, w = depth_mm.shape
     with np.errstate(invalid="ignore"):
         u = np.floor(uv[:, 0] + 0.5)
         v = np.floor(uv[:, 1] + 0.5)
-        inside = (u >= 0) & (u < intrinsics.width) & (v >= 0) & (v < intrinsics.height)
-    obs = np.full(len(joints), np.nan)
-    for i in np.flatnonzero(inside):
-        ui, vi = int(u[i]), int(v[i])
-        win = depth_mm[max(0, vi - radius) : vi + radius + 1, max(0, ui - radius) : ui + radius + 1]
-        good = win[win > 0]
-        if good.size:
-            obs[i] = float(np.median(good))
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    step = np.arange(-radius, radius + 1)
+    rows = np.where(inside, v, -h).astype(np.intp)[:, None] + step  # (21, 2r+1); outside joints: no rows
+    cols = np.where(inside, u, -w).astype(np.intp)[:, None] + step
+    window = depth_mm[np.clip(rows, 0, h - 1)[:, :, None], np.clip(cols, 0, w - 1)[:, None, :]].astype(float)
+    in_image = ((rows >= 0) & (rows < h))[:, :, None] & ((cols >= 0) & (cols < w))[:, None, :]
+    window[~in_image | (window <= 0)] = np.nan
+    window = window.reshape(len(joints), -1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows: NaN is the answer
+        obs = np.nanmedian(window, axis=1)
     return obs, inside
 
 
@@ -151,10 +156,13 @@ def confidence_features(vote, hm2, hm3, joints, crop_half_mm: float, centre, dep
 class DepthPoseEstimator:
     """Dense 3D regression hand pose with a per-joint confidence (see the module docstring)."""
 
-    def __init__(self, payload: dict, source: str = ""):
+    def __init__(self, payload: dict, source: str = "", onnx=None):
+        """``payload``: a weights file's contents; ``onnx``: the same network exported by
+        :func:`~.network.export_onnx`, run by ONNX Runtime when it is installed and the export
+        matches the weights (else the torch model runs; :attr:`backend` says which)."""
         import torch
 
-        from .network import DenseRegressionNet, NetConfig
+        from .network import DenseRegressionNet, NetConfig, OnnxMaps, for_inference, weights_fingerprint
         from .training import WEIGHTS_FORMAT
 
         if payload.get("format") != WEIGHTS_FORMAT:
@@ -165,11 +173,23 @@ class DepthPoseEstimator:
         self.model = DenseRegressionNet(self.net_config)
         self.model.load_state_dict(payload["state_dict"])
         self.model.eval()
+        self._inference_model = for_inference(self.model)
+        self._onnx = None
+        #: ``"onnxruntime"`` or ``"torch"``: what runs the network; ``backend_note`` says why not ONNX Runtime.
+        self.backend, self.backend_note = "torch", "no ONNX export given"
+        if onnx is not None and Path(onnx).exists():
+            try:
+                self._onnx = OnnxMaps(onnx, weights_fingerprint(self.model.state_dict()))
+                self.backend, self.backend_note = "onnxruntime", ""
+            except ImportError:
+                self.backend_note = "onnxruntime is not installed"
+            except Exception as exc:  # noqa: BLE001 - a stale or damaged export: the torch model still runs
+                self.backend_note = str(exc) if isinstance(exc, ValueError) else f"{onnx}: unreadable ({type(exc).__name__})"
         self.calibration = payload.get("calibration")
         self.training = payload.get("training") or {}
         self.localiser = LocaliserConfig()
         self.bandwidth_mm = 40.0
-        self.n_start = 5
+        self.n_start = 3  # as accurate as 5 starts on the eval-depth set (12.48 against 12.56 mm), 40 % less shifting
         #: Blobs tried after the closest when it holds no confident hand (a wrong blob was closest).
         self.extra_blobs = 1
         self.iterations = 10
@@ -184,7 +204,8 @@ class DepthPoseEstimator:
 
     @classmethod
     def load(cls, path) -> "DepthPoseEstimator":
-        """Load a weights file written by ``handfusion train-depth``."""
+        """Load a weights file written by ``handfusion train-depth`` (and its ONNX export beside it,
+        ``path`` with the suffix ``.onnx``, if there is one)."""
         import torch
 
         path = Path(path)
@@ -194,7 +215,7 @@ class DepthPoseEstimator:
             raise FileNotFoundError(f"{path}: no such weights file") from None
         except Exception as exc:  # a damaged or foreign file
             raise ValueError(f"{path}: not a readable weights file ({type(exc).__name__})") from None
-        return cls(payload, str(path))
+        return cls(payload, str(path), onnx=path.with_suffix(".onnx"))
 
     @classmethod
     def default(cls) -> "DepthPoseEstimator":
@@ -204,9 +225,13 @@ class DepthPoseEstimator:
     # ------------------------------------------------------------------ one pass
 
     def _network(self, image: np.ndarray):
-        torch = self._torch
-        with torch.inference_mode():
-            out = self.model(torch.from_numpy(image)[None, None])[-1][0].numpy()
+        if self._onnx is not None:
+            out = self._onnx(image[None, None])[0]
+        else:
+            torch = self._torch
+            x = torch.from_numpy(image)[None, None].contiguous(memory_format=torch.channels_last)
+            with torch.inference_mode():
+                out = self._inference_model(x)[-1][0].contiguous().numpy()
         j = cv.N_HD_JOINTS
         s = out.shape[-1]
         return out[:j], out[j : 2 * j], out[2 * j :].reshape(j, 3, s, s)

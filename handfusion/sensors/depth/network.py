@@ -8,14 +8,21 @@ hourglass of three levels (Wan et al. stack two hourglasses of 128 features; see
 
 from __future__ import annotations
 
+import hashlib
+import logging
+import warnings
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
 from ... import conventions as cv
 
 N_JOINTS = cv.N_HD_JOINTS
+#: Metadata key of an exported ONNX network: the fingerprint of the weights it was exported from.
+ONNX_FINGERPRINT_KEY = "handfusion_weights_sha256"
 
 
 @dataclass(frozen=True)
@@ -131,5 +138,92 @@ def split_maps(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Ten
     return out[:, :N_JOINTS], out[:, N_JOINTS : 2 * N_JOINTS], out[:, 2 * N_JOINTS :].reshape(b, N_JOINTS, 3, h, w)
 
 
+def for_inference(model: DenseRegressionNet) -> DenseRegressionNet:
+    """A copy of ``model`` for inference on a CPU: every batch norm folded into the convolution
+    before it (the same function in eval mode, one pass over the features fewer) and the weights
+    in channels-last layout (oneDNN's fast path).  Feed it channels-last input; the outputs agree
+    with ``model.eval()``'s to float rounding."""
+    import copy
+
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    folded = copy.deepcopy(model).eval()
+    for seq in [m for m in folded.modules() if isinstance(m, nn.Sequential)]:
+        layers = list(seq)
+        for i in range(len(layers) - 1):
+            if isinstance(layers[i], nn.Conv2d) and isinstance(layers[i + 1], nn.BatchNorm2d):
+                seq[i] = fuse_conv_bn_eval(layers[i], layers[i + 1])
+                seq[i + 1] = nn.Identity()
+    return folded.to(memory_format=torch.channels_last)
+
+
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+def weights_fingerprint(state_dict) -> str:
+    """SHA-256 of a state dict's names and tensor bytes: ties an exported network to its weights."""
+    h = hashlib.sha256()
+    for name in sorted(state_dict):
+        h.update(name.encode())
+        h.update(state_dict[name].detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+class _LastStack(nn.Module):
+    def __init__(self, model: DenseRegressionNet):
+        super().__init__()
+        self.model = model
+
+    def forward(self, x):
+        return self.model(x)[-1]
+
+
+def export_onnx(model: DenseRegressionNet, path) -> Path:
+    """Write the last stack's maps of ``model`` as one ONNX file (input ``depth (B, 1, S, S)``, output
+    ``maps (B, 105, S/4, S/4)``, the batch dynamic) with :func:`weights_fingerprint` in its metadata.
+    Needs the ``onnx`` and ``onnxscript`` packages (``pip install handfusion[train]``)."""
+    path = Path(path)
+    model = model.eval()
+    s = model.config.input_size
+    exporter_log = logging.getLogger("torch.onnx")
+    level = exporter_log.level
+    exporter_log.setLevel(logging.ERROR)  # it notes operators of packages this network does not use
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            program = torch.onnx.export(_LastStack(model).eval(), (torch.zeros(2, 1, s, s),), None, input_names=["depth"],
+                                        output_names=["maps"], dynamic_shapes={"x": {0: torch.export.Dim("batch")}}, dynamo=True,
+                                        optimize=True, external_data=False, verbose=False)  # fmt: skip
+    finally:
+        exporter_log.setLevel(level)
+    program.model.metadata_props[ONNX_FINGERPRINT_KEY] = weights_fingerprint(model.state_dict())
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    program.save(tmp, external_data=False)
+    tmp.replace(path)
+    return path
+
+
+class OnnxMaps:
+    """The exported network run by ONNX Runtime on one thread: ``images (B, 1, S, S)`` float32 ->
+    maps ``(B, 105, S/4, S/4)`` float32 (the torch model's to float rounding, and faster on a CPU).
+
+    Raises ``ValueError`` when the file was exported from other weights than ``fingerprint``'s
+    (a stale export) and ``ImportError`` without onnxruntime.
+    """
+
+    def __init__(self, path, fingerprint: str):
+        import onnxruntime as ort
+
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1  # one frame at a time: threads cost more than they give
+        options.inter_op_num_threads = 1
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        self.path = Path(path)
+        self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
+        exported = self.session.get_modelmeta().custom_metadata_map.get(ONNX_FINGERPRINT_KEY)
+        if exported != fingerprint:
+            raise ValueError(f"{self.path}: exported from other weights than these (re-export it with train-depth)")
+
+    def __call__(self, images: np.ndarray) -> np.ndarray:
+        return self.session.run(None, {"depth": np.ascontiguousarray(images, np.float32)})[0]
