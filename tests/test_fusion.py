@@ -12,7 +12,7 @@ from hypothesis.extra.numpy import arrays
 from handfusion import conventions as cv
 from handfusion.fusion.filters import OneEuroFilter, OneEuroSettings
 from handfusion.fusion.merge import (
-    blend_rotations, dof_confidence_from_joints, inverse_variance_merge, palm_joints_in_frame, rigid_palm_fit,
+    blend_rotations, dof_confidence_from_joints, gated_sigma, inverse_variance_merge, palm_joints_in_frame, rigid_palm_fit,
     wrist_given_rotation,
 )  # fmt: skip
 from handfusion.fusion.poses import METHODS, FusedTrack
@@ -44,6 +44,28 @@ def test_inverse_variance_merge_ignores_missing_estimates():
     np.testing.assert_allclose(merged[:2], [2.0, 3.0])
     assert np.isnan(merged[2]) and sigma[2] == np.inf and np.all(share[:, 2] == 0)
     np.testing.assert_allclose(share[:, 0], [0.0, 1.0])
+
+
+@given(st.floats(0.01, 1.0), st.floats(0.01, 1.0), st.floats(1.0, 5.0))
+def test_a_gated_estimate_has_a_bounded_pull_that_falls_as_it_contradicts_more(sigma, other, k):
+    joint = math.hypot(sigma, other)
+    turn = k * joint * other / sigma  # where the pull of a gated estimate peaks
+    residual = np.linspace(0.0, max(40.0 * joint, 8.0 * turn), 2000)  # the checked estimate's value; the other is at 0
+    gated = gated_sigma(np.full_like(residual, sigma), residual, other, k)
+    merged, _, _ = inverse_variance_merge(np.stack([residual, np.zeros_like(residual)]), np.stack([gated, np.full_like(residual, other)]))
+    inside = residual <= k * joint
+    np.testing.assert_array_equal(gated[inside], sigma)  # agreement: the plain merge
+    np.testing.assert_allclose(gated[~inside], sigma * residual[~inside] / (k * joint))
+    bound = max(k * joint * other**2 / joint**2, turn / 2.0)  # the plain pull at the gate, the gated one's peak
+    assert np.all(merged <= bound * (1 + 1e-9))
+    far = residual > max(turn, k * joint)
+    assert np.all(np.diff(merged[far]) <= 1e-12)  # beyond its peak the pull falls ...
+    assert merged[-1] <= 0.25 * bound * (1 + 1e-9)  # ... towards nothing
+
+
+def test_gating_leaves_missing_estimates_alone():
+    out = gated_sigma([1.0, np.inf, 1.0], [np.nan, 5.0, np.inf], [1.0, 1.0, 1.0], 3.0)
+    np.testing.assert_array_equal(out, [1.0, np.inf, 1.0])
 
 
 @settings(max_examples=30, deadline=None)
@@ -240,6 +262,8 @@ def test_tracker_settings_are_checked():
         TrackerSettings(output_hz=0)
     with pytest.raises(ValueError, match="glove_calibration"):
         TrackerSettings(glove_calibration="sometimes")
+    with pytest.raises(ValueError, match="dof_gate_sigmas"):
+        TrackerSettings(dof_gate_sigmas=-1.0)
     with pytest.raises(ValueError, match="segment"):
         Tracker().push_imu("elbow", 0.0, np.zeros(3), np.zeros(3), np.zeros(3))
 

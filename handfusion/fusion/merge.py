@@ -5,6 +5,8 @@
   infinite variance.  The fused error follows, and with it the fused confidence.
 * Global pose: the hand frame (rotation and wrist) from the depth joints' rigid palm and from the
   IMU arm chain, merged the same way (rotations on the geodesic between the two).
+* Robustness: where two estimates disagree beyond their joint predicted error, the one being
+  checked has its error inflated (:func:`gated_sigma`), so a contradiction is outvoted, not averaged.
 * Joint confidences become DOF confidences through the phalange a DOF turns: a flexion is as
   confident as the less confident of its phalange's two joints.
 """
@@ -61,6 +63,24 @@ def inverse_variance_merge(values, sigmas, axis: int = 0) -> tuple[np.ndarray, n
     merged = np.where(total > 0, merged, np.nan)
     sigma = np.where(total > 0, 1.0 / np.sqrt(np.maximum(total, _EPS)), np.inf)
     return merged, sigma, share
+
+
+def gated_sigma(sigma, residual, other_sigma, gate_sigmas: float) -> np.ndarray:
+    """``sigma`` of an estimate that differs by ``residual`` from another estimate of error
+    ``other_sigma`` (same shapes, broadcast), inflated where the two disagree beyond
+    ``gate_sigmas`` joint sigmas: times ``|residual| / (gate_sigmas * sqrt(sigma^2 + other_sigma^2))``.
+
+    Robust fusion: an estimate that contradicts the other pulls the merge no further the more it
+    contradicts (its pull falls as ``1 / |residual|``), so a confident but wrong estimate (a finger
+    the camera mistakes for an object's edge) is outvoted instead of averaged in.  Unchanged where
+    either is missing (inf or NaN residual).
+    """
+    sigma = np.asarray(sigma, float)
+    joint = np.sqrt(np.square(sigma) + np.square(np.asarray(other_sigma, float)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        factor = np.abs(np.asarray(residual, float)) / (gate_sigmas * joint)
+    factor = np.where(np.isfinite(factor) & (factor > 1.0), factor, 1.0)
+    return sigma * factor
 
 
 def blend_rotations(r_a, r_b, share_b) -> np.ndarray:

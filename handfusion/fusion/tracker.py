@@ -52,6 +52,7 @@ from .filters import OneEuroFilter, OneEuroSettings
 from .merge import (
     blend_rotations,
     dof_confidence_from_joints,
+    gated_sigma,
     global_dofs,
     inverse_variance_merge,
     palm_joints_in_frame,
@@ -110,6 +111,10 @@ class TrackerSettings:
             the 1.2 m/s of a hand leaving the view).
         joint_merge: merge the rebuilt joints with the depth joints, per joint by inverse variance
             (``depth_joint_sigma_mm / confidence`` against ``fused_joint_sigma_mm``).
+        dof_gate_sigmas: a depth angle further from the glove's, or a depth joint further from the
+            rebuilt one, than this many joint sigmas has its error inflated in proportion
+            (:func:`~.merge.gated_sigma`): it is outvoted, not averaged in.  0: plain merges
+            (``docs/fusion.md``, step 3, for what 1.5 and 3 did on the default benchmark).
         keep_modalities: also report each modality's own pose (for evaluation).
         search_every: while the camera has lost the hand, only every this many depth frames is
             searched (10 Hz at 30 Hz; a search from scratch costs two or three network passes).
@@ -163,6 +168,7 @@ class TrackerSettings:
     propagate_depth: bool = True
     depth_joint_sigma_mm: float = 9.0
     fused_joint_sigma_mm: float = 10.0
+    dof_gate_sigmas: float = 1.5
     keep_modalities: bool = True
     search_every: int = 3
     max_lead_s: float = 0.15
@@ -188,6 +194,8 @@ class TrackerSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"TrackerSettings.{name} must be a positive number, got {value!r}")
+        if not (math.isfinite(self.dof_gate_sigmas) and self.dof_gate_sigmas >= 0):
+            raise ValueError(f"TrackerSettings.dof_gate_sigmas must be a non-negative number (0: off), got {self.dof_gate_sigmas!r}")
         if not (isinstance(self.frozen_samples, int) and self.frozen_samples >= 2):
             raise ValueError(f"TrackerSettings.frozen_samples must be an integer >= 2, got {self.frozen_samples!r}")
 
@@ -880,6 +888,8 @@ class Tracker:
         sig_g = np.where(glove.confidence[0] > 0, glove.sigma[0], np.inf) if glove is not None else np.full(nd, np.inf)
         if depth is not None and not depth["consistent"]:
             sig_d = sig_d * cfg.inconsistent_depth_factor  # its palm is doubtful, so are angles measured from it
+        if cfg.dof_gate_sigmas > 0 and depth is not None and glove is not None:
+            sig_d = gated_sigma(sig_d, ang_d - ang_g, sig_g, cfg.dof_gate_sigmas)
         angles, sig_a, share_a = inverse_variance_merge(np.stack([ang_d, ang_g]), np.stack([sig_d, sig_g]))
 
         # Rotation first (depth palm against the IMU chain), then the wrist: the depth's wrist is the
@@ -1001,6 +1011,9 @@ class Tracker:
             # leading to it: per joint, the inverse-variance mean of the two positions.
             conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
             sig_depth = sigma_from_confidence(conf, cfg.depth_joint_sigma_mm)
+            if cfg.dof_gate_sigmas > 0:
+                distance = np.linalg.norm(depth_joints - joints, axis=1)
+                sig_depth = gated_sigma(sig_depth, distance, cfg.fused_joint_sigma_mm, cfg.dof_gate_sigmas)
             merged, _, _ = inverse_variance_merge(np.stack([depth_joints, joints]),
                                                   np.stack([np.repeat(sig_depth[:, None], 3, 1), np.full_like(joints, cfg.fused_joint_sigma_mm)]))  # fmt: skip
             joints = np.where(np.isfinite(merged), merged, joints)
