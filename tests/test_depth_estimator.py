@@ -316,29 +316,59 @@ def test_cli_estimate_depth_on_a_recording(tmp_path):
     assert np.linalg.norm(data["joints"][found] - truth[found], axis=-1).mean() < MPJPE_BOUND_MM
 
 
+def _sr305_sequences():
+    """``{directory: (gesture label, [PNG paths in frame order])}`` of the real SR305 reference frames."""
+    root = shared_data("sr305_depth")
+    labels = {}
+    notes = root / "annotations.txt"
+    for line in (notes.read_text().splitlines() if notes.exists() else []):
+        parts = line.split()
+        if len(parts) >= 2:
+            labels[parts[0]] = int(parts[1])
+    seqs = {d.name: (labels.get(d.name), sorted(d.glob("*.png"), key=lambda p: int(p.stem))) for d in sorted(root.iterdir()) if d.is_dir()}
+    seqs = {k: v for k, v in seqs.items() if v[1]}
+    if not seqs:
+        pytest.skip(f"no PNGs under {root}")
+    return seqs
+
+
 def test_real_sr305_frames(estimator):
+    """Real camera frames: the hand is found in every frame, its joints lie on the seen surface,
+    its bones have an adult hand's lengths, and the open palm (gesture 1: fingers stretched and
+    apart) comes out with straighter fingers than the sequence of fingers apart but not stretched."""
+    from handfusion.hand.angles import angles_from_joints
+    from handfusion.hand.model import default_hand
+    from handfusion.hand.reconstruction import phalange_lengths_from_joints
     from handfusion.sensors.depth.files import SR305_INTRINSICS, read_depth_png
 
-    root = shared_data("sr305_depth")
-    pngs = sorted(root.glob("*/*.png"))
-    if not pngs:
-        pytest.skip(f"no PNGs under {root}")
-    gaps, found = [], 0
-    for path in pngs:  # every reference sequence shows one hand
-        counts = read_depth_png(path)
-        pose = estimator.estimate(counts, SR305_INTRINSICS, depth_unit_mm=0.125)
-        if not pose.hand_found:
-            continue
-        found += 1
-        uv = SR305_INTRINSICS.project(pose.joints)
-        assert np.all((uv >= 0) & (uv < [640, 480])), path
-        depth = counts.astype(float) * 0.125
-        u, v = np.rint(uv).astype(int).T
-        seen = depth[v, u]
-        ok = seen > 0
-        gaps.append(np.abs(pose.joints[ok, 2] - seen[ok]))
-    assert found >= 0.9 * len(pngs)
+    template = default_hand().phalange_lengths  # (5, 3) mm, an average adult hand
+    gaps, finger_flexion = [], {}
+    for name, (label, pngs) in _sr305_sequences().items():
+        flexion = []
+        for path in pngs:  # every reference sequence shows one hand
+            counts = read_depth_png(path)
+            pose = estimator.estimate(counts, SR305_INTRINSICS, depth_unit_mm=0.125)
+            assert pose.hand_found, f"{path}: no hand found ({pose.reason})"
+            uv = SR305_INTRINSICS.project(pose.joints)
+            assert np.all((uv >= 0) & (uv < [640, 480])), path
+            depth = counts.astype(float) * 0.125
+            u, v = np.rint(uv).astype(int).T
+            seen = depth[v, u]
+            ok = seen > 0
+            gaps.append(np.abs(pose.joints[ok, 2] - seen[ok]))
+            ratio = phalange_lengths_from_joints(pose.joints) / template
+            # Adult phalanges are within about +-25 % of the average; one odd bone in a frame is allowed.
+            assert 0.75 <= np.median(ratio) <= 1.3, f"{path}: phalanges {np.median(ratio):.2f}x an average hand's"
+            assert np.mean((ratio > 0.5) & (ratio < 2.0)) >= 14 / 15, f"{path}: implausible phalanges {np.round(ratio, 2)}"
+            angles = angles_from_joints(pose.joints[None], "fixed")[0]
+            flexion.append(angles[cv.FLEXION][1:, 1:])  # the fingers' PIP and DIP flexion, rad
+        finger_flexion[label] = np.median(flexion)
     assert np.median(np.concatenate(gaps)) < 30.0
+    if 1 in finger_flexion:
+        assert finger_flexion[1] < 0.35, f"open palm: median PIP/DIP flexion {finger_flexion[1]:.2f} rad"
+        for label, value in finger_flexion.items():
+            if label != 1:
+                assert finger_flexion[1] < value, f"the open palm's fingers ({finger_flexion[1]:.2f} rad) no straighter than gesture {label}'s ({value:.2f})"
 
 
 def test_a_left_hand_is_the_mirrored_right_hand():

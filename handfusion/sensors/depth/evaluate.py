@@ -112,5 +112,6 @@ def run_eval_command(args) -> int:
     tr = est.training
     if tr:
         print(f"\nmodel: {tr.get('steps')} steps, {tr.get('frames')} frames, {tr.get('minutes', 0):.1f} min of training")
-    print(f"({time.perf_counter() - start:.1f} s; seed {args.seed}; single-threaded)")
+    print(f"({time.perf_counter() - start:.1f} s; seed {args.seed}; single-threaded; network run by {est.backend}"
+          f"{' - ' + est.backend_note if est.backend_note else ''})")  # fmt: skip
     return 0
