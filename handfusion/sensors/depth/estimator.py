@@ -189,7 +189,7 @@ class DepthPoseEstimator:
         self.training = payload.get("training") or {}
         self.localiser = LocaliserConfig()
         self.bandwidth_mm = 40.0
-        self.n_start = 3  # as accurate as 5 starts on the eval-depth set (12.48 against 12.56 mm), 40 % less shifting
+        self.n_start = 3  # as accurate as 5 starts (eval-depth, previous model: 12.48 against 12.56 mm), 40 % less shifting
         #: Blobs tried after the closest when it holds no confident hand (a wrong blob was closest).
         self.extra_blobs = 1
         self.iterations = 10
