@@ -111,10 +111,10 @@ class TrackerSettings:
             the 1.2 m/s of a hand leaving the view).
         joint_merge: merge the rebuilt joints with the depth joints, per joint by inverse variance
             (``depth_joint_sigma_mm / confidence`` against ``fused_joint_sigma_mm``).
-        dof_gate_sigmas: a depth angle further from the glove's, or a depth joint further from the
-            rebuilt one, than this many joint sigmas has its error inflated in proportion
-            (:func:`~.merge.gated_sigma`): it is outvoted, not averaged in.  0: plain merges
-            (``docs/fusion.md``, step 3, for what 1.5 and 3 did on the default benchmark).
+        dof_gate_sigmas: a depth angle further from the glove's than this many joint sigmas has its
+            error inflated in proportion (:func:`~.merge.gated_sigma`): it is outvoted, not averaged
+            in.  0: the plain merge (``docs/fusion.md``, step 3).  The joint merge is not gated: the
+            rebuilt joints carry the hand-over offset, and a camera coming back would be outvoted by it.
         keep_modalities: also report each modality's own pose (for evaluation).
         search_every: while the camera has lost the hand, only every this many depth frames is
             searched (10 Hz at 30 Hz; a search from scratch costs two or three network passes).
@@ -1011,9 +1011,6 @@ class Tracker:
             # leading to it: per joint, the inverse-variance mean of the two positions.
             conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
             sig_depth = sigma_from_confidence(conf, cfg.depth_joint_sigma_mm)
-            if cfg.dof_gate_sigmas > 0:
-                distance = np.linalg.norm(depth_joints - joints, axis=1)
-                sig_depth = gated_sigma(sig_depth, distance, cfg.fused_joint_sigma_mm, cfg.dof_gate_sigmas)
             merged, _, _ = inverse_variance_merge(np.stack([depth_joints, joints]),
                                                   np.stack([np.repeat(sig_depth[:, None], 3, 1), np.full_like(joints, cfg.fused_joint_sigma_mm)]))  # fmt: skip
             joints = np.where(np.isfinite(merged), merged, joints)
