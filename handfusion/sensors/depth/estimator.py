@@ -173,7 +173,6 @@ class DepthPoseEstimator:
         self.model = DenseRegressionNet(self.net_config)
         self.model.load_state_dict(payload["state_dict"])
         self.model.eval()
-        self._inference_model = for_inference(self.model)
         self._onnx = None
         #: ``"onnxruntime"`` or ``"torch"``: what runs the network; ``backend_note`` says why not ONNX Runtime.
         self.backend, self.backend_note = "torch", "no ONNX export given"
@@ -185,6 +184,8 @@ class DepthPoseEstimator:
                 self.backend_note = "onnxruntime is not installed"
             except Exception as exc:  # noqa: BLE001 - a stale or damaged export: the torch model still runs
                 self.backend_note = str(exc) if isinstance(exc, ValueError) else f"{onnx}: unreadable ({type(exc).__name__})"
+        # The torch fallback's folded copy is made only when it is what runs.
+        self._inference_model = for_inference(self.model) if self._onnx is None else None
         self.calibration = payload.get("calibration")
         self.training = payload.get("training") or {}
         self.localiser = LocaliserConfig()

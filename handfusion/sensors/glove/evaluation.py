@@ -67,7 +67,8 @@ class ModelEvaluation:
     ``curve (len(curve_s), W)`` holds the mean error over outputs after each calibration time.
     ``spearman`` is the rank correlation of the calibrated confidence and absolute error.
     ``oracle_past`` is the oracle given only the truth before the test window (no later frames);
-    ``without_drift`` the calibrated mapping on the raw readings (no :class:`~.drift.DriftTracker`).
+    ``without_drift`` the calibrated mapping on the raw readings (no :class:`~.drift.DriftTracker`;
+    None when the evaluation ran on raw readings anyway).
     """
 
     name: str
@@ -212,8 +213,9 @@ def evaluate_calibration(models: dict, config: EvaluationConfig = EvaluationConf
                     r["cal"].append(err.mean(axis=0))
                     r["conf"].append(est.confidence)
                     r["err"].append(err)
-                    static = cal if drift is None else _calibrated(model, raw, labels, label_t < t_cal, settings)
-                    r["raw"].append(np.abs(static.predict(raw[test]).angles - truth).mean(axis=0))
+                    if drift is not None:  # the same calibration on the raw readings, for comparison
+                        static = _calibrated(model, raw, labels, label_t < t_cal, settings)
+                        r["raw"].append(np.abs(static.predict(raw[test]).angles - truth).mean(axis=0))
             r["curve"].append(curve)
             oracle = GloveCalibrator(model, ORACLE_SETTINGS)
             oracle.update(x[oracle_rows], rec.angles[oracle_rows], refit=True)
@@ -230,7 +232,7 @@ def evaluate_calibration(models: dict, config: EvaluationConfig = EvaluationConf
             name=name, output_names=model.output_names, uncalibrated=np.array(r["unc"]), calibrated=np.array(r["cal"]),
             oracle=np.array(r["orc"]), curve=np.array(r["curve"]).T, spearman=rho,
             frames_per_s=inference_speed(model, speed_frames), oracle_past=np.array(r["past"]),
-            without_drift=np.array(r["raw"]),
+            without_drift=np.array(r["raw"]) if r["raw"] else None,
         ))  # fmt: skip
     return CalibrationEvaluation(config, tuple(out), time.perf_counter() - start)
 
