@@ -231,3 +231,12 @@ def test_a_loop_running_behind_estimates_only_the_newest_depth_frame_and_records
     samples = [Sample("depth", 0.2, {}), Sample("glove", 0.1, {}), Sample("depth", 0.3, {}), Sample("depth", 0.1, {})]
     kept, skipped = newest_depth_only(samples)
     assert skipped == 2 and [(s.stream, s.timestamp) for s in kept] == [("glove", 0.1), ("depth", 0.3)]
+
+
+def test_the_depth_estimates_of_a_run_give_its_poses_again_without_the_network(session, batch):
+    assert batch.depth_poses is not None and len(batch.depth_poses.hand_found) == len(session["depth"].timestamps)
+    again = track_recording(session, depth_poses=batch.depth_poses)
+    assert again.depth_poses is None  # the poses were given, nothing was estimated
+    np.testing.assert_array_equal(again.timestamps, batch.timestamps)
+    np.testing.assert_allclose(again.joints, batch.joints, atol=1e-9)
+    np.testing.assert_allclose(again.dofs, batch.dofs, atol=1e-9)

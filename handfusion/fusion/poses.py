@@ -45,7 +45,9 @@ class FusedTrack:
     """Fused poses of ``n`` ticks stacked: ``timestamps (n,)``, ``dofs (n, N_DOF)``,
     ``joints (n, 21, 3)``, ``dof_confidence (n, N_DOF)``, ``joint_confidence (n, 21)``,
     ``shares (n, 3)``, ``depth_confidence (n, 21)``; ``methods`` ``{method: (dofs (n, N_DOF), joints (n, 21, 3))}``; ``issues``; ``calibration``
-    (:meth:`Tracker.calibration_state` at the end)."""
+    (:meth:`Tracker.calibration_state` at the end); ``depth_poses``: the depth estimates the tracker made
+    of a recording's frames, one per frame (a :class:`~handfusion.sensors.depth.estimator.DepthPoseSequence`
+    to re-run the fusion on without the network; None when the poses were given)."""
 
     timestamps: np.ndarray
     dofs: np.ndarray
@@ -57,12 +59,13 @@ class FusedTrack:
     methods: dict
     issues: tuple[str, ...] = ()
     calibration: dict = field(default_factory=dict)
+    depth_poses: object = None
 
     def __len__(self) -> int:
         return len(self.timestamps)
 
     @classmethod
-    def from_poses(cls, poses, issues=(), calibration=None) -> "FusedTrack":
+    def from_poses(cls, poses, issues=(), calibration=None, depth_poses=None) -> "FusedTrack":
         poses = list(poses)
         n = len(poses)
 
@@ -76,5 +79,5 @@ class FusedTrack:
             stack(lambda p: p.timestamp, ()), stack(lambda p: p.dofs, (cv.N_DOF,)), stack(lambda p: p.joints, (cv.N_HD_JOINTS, 3)),
             stack(lambda p: p.dof_confidence, (cv.N_DOF,)), stack(lambda p: p.joint_confidence, (cv.N_HD_JOINTS,)),
             stack(lambda p: p.shares, (len(MODALITIES),)), stack(lambda p: p.depth_confidence, (cv.N_HD_JOINTS,)), methods,
-            tuple(issues), dict(calibration or {}),
+            tuple(issues), dict(calibration or {}), depth_poses,
         )  # fmt: skip

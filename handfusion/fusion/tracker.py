@@ -41,7 +41,7 @@ from ..hand.kinematics import forward_kinematics
 from ..hand.model import HandModel, default_hand
 from ..hand.reconstruction import merge_perpendicular, perpendicular_components, reconstruct_joints
 from ..hand.rotations import matrix_from_rotvec, nearest_rotation, quaternion_from_matrix, rotvec_from_matrix
-from ..sensors.depth.estimator import DepthPose
+from ..sensors.depth.estimator import DepthPose, DepthPoseSequence
 from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator
 from ..sensors.glove.drift import DriftSettings, DriftTracker
 from ..sensors.glove.model import GloveModel, confidence_from_sigma
@@ -1102,7 +1102,9 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
 
     ``depth_poses``: a :class:`~handfusion.sensors.depth.estimator.DepthPoseSequence` of the
     recording's depth frames, estimated beforehand (e.g. reprocessing); else the frames are
-    estimated here.  Extra keyword arguments go to :class:`Tracker`.
+    estimated here, and the track's ``depth_poses`` holds those estimates: given back as
+    ``depth_poses``, they give the same poses without the network.  Extra keyword arguments go to
+    :class:`Tracker`.
     """
     from ..io.recording import Recording, read_recording
 
@@ -1116,12 +1118,20 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
         from tqdm import tqdm
 
         events = tqdm(events, desc="track", unit="sample", leave=False, mininterval=0.5)
-    poses = []
+    poses, estimated = [], []
+    # The IMUs' samples go in as chunks reaching half a stale time past the event (the AHRS and the
+    # checks run faster on arrays).  A tick never reads IMU samples after it, and the lead lets a tick
+    # stop waiting for a silent glove or camera only when it is half a stale time before this event,
+    # so with all its samples in: the poses are the streaming ones.  (Not before the first event: the
+    # first push sets the first tick.)
+    lead_s = 0.0
     for kind, index, t in events:
-        # The IMUs' samples up to this event go in as chunks (the AHRS runs faster on arrays).
         for segment, stream in imu.items():
-            stop = int(np.searchsorted(stream.timestamps, t, side="right"))
-            if stop > imu_done[segment]:
+            done = imu_done[segment]
+            if done < len(stream.timestamps) and stream.timestamps[done] > t:
+                continue  # this event's samples went in with an earlier chunk
+            stop = int(np.searchsorted(stream.timestamps, t + lead_s, side="right"))
+            if stop > done:
                 sl = slice(imu_done[segment], stop)
                 poses += tracker.push_imu(segment, stream.timestamps[sl], stream["gyro"][sl], stream["accel"][sl], stream["mag"][sl])
                 imu_done[segment] = stop
@@ -1132,13 +1142,19 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
             poses += tracker.push_depth(t, pose=pose)
         else:
             poses += tracker.push_depth(t, depth["depth"][index])
+            # As the fusion took it (a frozen frame is no hand); a frame dropped as late keeps the one
+            # before, which a re-run drops alike.
+            last = tracker._last_depth_pose
+            estimated.append(last if last is not None else DepthPose.not_found("dropped as late"))
+        lead_s = 0.5 * settings.stale_s
     for segment, stream in imu.items():
         sl = slice(imu_done[segment], None)
         if len(stream.timestamps[sl]):
             poses += tracker.push_imu(segment, stream.timestamps[sl], stream["gyro"][sl], stream["accel"][sl], stream["mag"][sl])
     poses += tracker.finish()
     issues = list(dict.fromkeys(tracker.issues + [i for f in tracker.filters.values() for i in f.issues]))
-    return FusedTrack.from_poses(poses, issues, tracker.calibration_state())
+    depth_estimates = DepthPoseSequence.from_poses(estimated) if depth_poses is None and depth is not None else None
+    return FusedTrack.from_poses(poses, issues, tracker.calibration_state(), depth_estimates)
 
 
 def _events(rec) -> list:
