@@ -51,6 +51,19 @@ def test_summary_scores_each_method_and_nulls_what_has_no_output():
     assert "(no output)" in table and "fused" in table
 
 
+def test_fused_is_compared_with_each_modality_on_that_modalitys_frames():
+    summary = summarise([_result()])
+    fused_off = METHODS.index("fused") + 1.0
+    depth = summary["like_for_like"]["all"]["depth"]
+    assert depth["frames"] == 60  # depth has output in the first half only
+    assert depth["mpjpe_mm"] == pytest.approx((fused_off, METHODS.index("depth") + 1.0))
+    assert depth["table2_worst_median_rad"] == pytest.approx((0.01 * fused_off, 0.01 * (METHODS.index("depth") + 1)))
+    assert summary["like_for_like"]["all"]["glove"]["mpjpe_mm"] is None  # angles only
+    assert summary["like_for_like"]["all"]["glove"]["frames"] == 120
+    assert "depth" not in summary["like_for_like"]["fully_occluded"]
+    assert "on the frames that modality has output" in format_summary(summary)
+
+
 def test_table2_joints_are_reported_with_mean_median_variance():
     m = summarise([_result()])["scenarios"]["all"]["fused"]
     assert set(m["table2"]) == {"Index Top", "Middle Bottom", "Ring Top", "Pinky Bottom", "Thumb Bottom"}
@@ -62,11 +75,17 @@ def test_evaluate_command_on_a_short_session(tmp_path):
     session = tmp_path / "s.mcap"
     run = lambda *a: subprocess.run([sys.executable, "-m", "handfusion.cli", *a], capture_output=True, text=True)  # noqa: E731
     assert run("simulate", "-o", str(session), "--duration", "6", "--quiet").returncode == 0
-    out = run("evaluate", str(session), "--json", str(tmp_path / "e.json"), "--report", str(tmp_path / "report"), "--quiet")
+    cache = ("--depth-cache", str(tmp_path / "cache"))
+    out = run("evaluate", str(session), "--json", str(tmp_path / "e.json"), "--report", str(tmp_path / "report"), "--quiet", *cache)
     assert out.returncode == 0, out.stderr
     summary = json.loads((tmp_path / "e.json").read_text())
     assert set(summary["scenarios"]["all"]) == set(METHODS)
     assert summary["scenarios"]["all"]["fused"]["mpjpe_mm"] < 60
     assert (tmp_path / "report" / "index.html").exists()
+    assert len(list((tmp_path / "cache").glob("s-*.npz"))) == 1
+    # A re-run takes the kept depth estimates: the same figures.
+    again = run("evaluate", str(session), "--json", str(tmp_path / "again.json"), "--quiet", *cache)
+    assert again.returncode == 0, again.stderr
+    assert json.loads((tmp_path / "again.json").read_text())["scenarios"] == summary["scenarios"]
     bad = run("evaluate", str(tmp_path / "missing.mcap"))
     assert bad.returncode == 2 and "missing.mcap" in bad.stderr and "Traceback" not in bad.stderr

@@ -10,15 +10,18 @@ from ..arguments import EXIT_INPUT_ERROR
 from ..scale.cli import add_cluster_arguments
 
 
-def evaluate_piece(path: str, progress: bool = False) -> tuple:
-    """One recording evaluated (a worker's task): ``(SessionResult, seconds)``."""
+def evaluate_piece(path: str, progress: bool = False, depth_cache: str | None = None) -> tuple:
+    """One recording evaluated (a worker's task): ``(SessionResult, seconds)``; ``depth_cache`` a
+    :class:`~.depth_cache.DepthPoseCache` folder, or None for none."""
     import torch
 
+    from .depth_cache import DepthPoseCache
     from .sessions import evaluate_recording
 
     torch.set_num_threads(1)  # the tracker's own setting, here before anything runs
     start = time.perf_counter()
-    result = evaluate_recording(path, progress=progress)
+    cache = DepthPoseCache(depth_cache) if depth_cache is not None else None
+    result = evaluate_recording(path, progress=progress, depth_cache=cache)
     return result, time.perf_counter() - start
 
 
@@ -31,6 +34,7 @@ def _cmd_evaluate(args) -> int:
 
     from ..io.recording import RecordingError
     from ..scale.runner import PiecesFailed, run_pieces
+    from .depth_cache import default_folder
     from .sessions import default_benchmark, format_calibration, format_summary, session_paths, summarise, write_json
 
     try:
@@ -53,7 +57,8 @@ def _cmd_evaluate(args) -> int:
     pieces = {path.name: str(path) for path in paths}
     failed = {}
     try:
-        run = run_pieces(pieces, partial(evaluate_piece, progress=serial and not args.quiet), scheduler=args.scheduler, workers=workers,
+        cache = None if args.no_depth_cache else str(args.depth_cache or default_folder())
+        run = run_pieces(pieces, partial(evaluate_piece, progress=serial and not args.quiet, depth_cache=cache), scheduler=args.scheduler, workers=workers,
                          retries=args.retries, progress=not args.quiet and not serial, on_result=report, desc="recordings")  # fmt: skip
     except PiecesFailed as exc:
         run, failed = exc.run, exc.run.errors
@@ -101,6 +106,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--json", help="write the per-scenario comparison here")
     p.add_argument("--report", help="folder for figures and an HTML summary")
     p.add_argument("--benchmark-dir", default="benchmark_sessions", help="where the default benchmark's sessions are kept")
+    p.add_argument("--depth-cache", metavar="DIR", help="where the depth estimates of each recording are kept, so a re-run "
+                   "skips the network while the recording and the network stay the same (default: ~/.cache/handfusion/depth_poses)")
+    p.add_argument("--no-depth-cache", action="store_true", help="estimate every depth frame afresh and keep nothing")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_cluster_arguments(p)
     p.set_defaults(run=_cmd_evaluate)

@@ -29,6 +29,7 @@ from ..fusion.tracker import TrackerSettings, track_recording
 from ..io.recording import read_recording
 from ..sim.scenarios import PERIOD_KINDS, Scenario
 from .angle_table import FLEXION_LABELS
+from .depth_cache import DepthPoseCache
 from .metrics import TABLE2_JOINTS, angle_error_table, joint_errors, mpjpe, pck, pck_auc
 
 #: Methods without a position in space (their position metrics are null).
@@ -60,12 +61,22 @@ class SessionResult:
         return self.track.methods[method]
 
 
-def evaluate_recording(path, settings: TrackerSettings = TrackerSettings(), depth_poses=None, progress: bool = False) -> SessionResult:
-    """Track a simulated recording and line its truth up with the output ticks."""
+def evaluate_recording(path, settings: TrackerSettings = TrackerSettings(), depth_poses=None, progress: bool = False,
+                       depth_cache: DepthPoseCache | None = None) -> SessionResult:  # fmt: skip
+    """Track a simulated recording and line its truth up with the output ticks.
+
+    ``depth_cache``: where the tracker's depth estimates of the recording are kept for the next
+    evaluation (and taken from, when ``depth_poses`` is not given)."""
     rec = read_recording(path)
     if "truth/glove" not in rec.streams:
         raise ValueError(f"{path}: no truth/glove stream (only simulated sessions carry the truth to evaluate against)")
+    if depth_poses is None and depth_cache is not None and "depth" in rec.streams:
+        depth_poses = depth_cache.get(path, settings.search_every)
+        if depth_poses is not None and len(depth_poses.hand_found) != len(rec["depth"].timestamps):
+            depth_poses = None  # not this recording's frames after all
     track = track_recording(rec, depth_poses=depth_poses, settings=settings, progress=progress)
+    if depth_cache is not None and track.depth_poses is not None:
+        depth_cache.put(path, settings.search_every, track.depth_poses)
     truth = rec["truth/glove"]
     t_truth = np.asarray(truth.timestamps, float)
     nearest = np.clip(np.searchsorted(t_truth, track.timestamps), 0, len(t_truth) - 1)
@@ -95,9 +106,7 @@ def _calibration_errors(state: dict, metadata: dict) -> dict:
 
 
 def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool) -> dict | None:
-    has = np.isfinite(dofs[:, cv.ARTICULATION]).all(axis=1)
-    if positions:
-        has &= np.isfinite(joints).all(axis=(1, 2))
+    has = _has_output(dofs, joints, positions)
     if not has.any():
         return None
     out = {"frames": int(has.sum())}
@@ -117,25 +126,50 @@ def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool) -> 
     return out
 
 
+def _has_output(dofs, joints, positions: bool) -> np.ndarray:
+    has = np.isfinite(dofs[:, cv.ARTICULATION]).all(axis=1)
+    return has & np.isfinite(joints).all(axis=(1, 2)) if positions else has
+
+
+def _like_for_like(outputs: dict, truth_d, truth_j) -> dict:
+    """Fused against each single modality on the frames that modality has output: ``{method: {"frames",
+    "mpjpe_mm": (fused, method) | None, "table2_worst_median_rad": (fused, method)}}`` (no entry
+    where the modality has no frame).  A modality seen on some frames only (depth at the edge of the
+    view) is compared there, not with the fused pose over the whole period."""
+    out = {}
+    for method in METHODS:
+        if method == "fused":
+            continue
+        positions = method not in ANGLES_ONLY
+        has = _has_output(*outputs[method], positions) & _has_output(*outputs["fused"], positions)
+        if not has.any():
+            continue
+        row = {"frames": int(has.sum()), "mpjpe_mm": None}
+        if positions:
+            row["mpjpe_mm"] = tuple(mpjpe(outputs[m][1][has], truth_j[has]) for m in ("fused", method))
+        tables = [angle_error_table(outputs[m][0][has], truth_d[has]) for m in ("fused", method)]
+        row["table2_worst_median_rad"] = tuple(float(max(t[j]["median_rad"] for j in TABLE2_JOINTS)) for t in tables)
+        out[method] = row
+    return out
+
+
 def summarise(results) -> dict:
-    """``{"scenarios": {kind: {method: metrics | None}}, "frames": {kind: n}, "sessions": [names],
-    "calibration": {name: errors}}``, pooled over sessions; kind ``all`` pools every period."""
+    """``{"scenarios": {kind: {method: metrics | None}}, "frames": {kind: n}, "like_for_like": {kind: ...}
+    (:func:`_like_for_like`), "sessions": [names], "calibration": {name: errors}}``, pooled over
+    sessions; kind ``all`` pools every period."""
     results = list(results)
-    out = {"scenarios": {}, "frames": {}, "sessions": [r.name for r in results],
+    out = {"scenarios": {}, "frames": {}, "like_for_like": {}, "sessions": [r.name for r in results],
            "calibration": {r.name: r.calibration for r in results}}
     for k, kind in enumerate(PERIOD_KINDS + ("all",)):
         sel = [(r, r.period == k if kind != "all" else np.ones(len(r.period), bool)) for r in results]
         if not any(s.any() for _, s in sel):
             continue
         out["frames"][kind] = int(sum(s.sum() for _, s in sel))
-        row = {}
-        for method in METHODS:
-            dofs = np.concatenate([r.outputs(method)[0][s] for r, s in sel])
-            joints = np.concatenate([r.outputs(method)[1][s] for r, s in sel])
-            truth_d = np.concatenate([r.truth_dofs[s] for r, s in sel])
-            truth_j = np.concatenate([r.truth_joints[s] for r, s in sel])
-            row[method] = _method_metrics(dofs, joints, truth_d, truth_j, method not in ANGLES_ONLY)
-        out["scenarios"][kind] = row
+        truth_d = np.concatenate([r.truth_dofs[s] for r, s in sel])
+        truth_j = np.concatenate([r.truth_joints[s] for r, s in sel])
+        outputs = {m: tuple(np.concatenate([r.outputs(m)[i][s] for r, s in sel]) for i in (0, 1)) for m in METHODS}
+        out["scenarios"][kind] = {m: _method_metrics(*outputs[m], truth_d, truth_j, m not in ANGLES_ONLY) for m in METHODS}
+        out["like_for_like"][kind] = _like_for_like(outputs, truth_d, truth_j)
     return out
 
 
@@ -154,6 +188,12 @@ def format_summary(summary: dict) -> str:
                          f"{fmt(m['mpjpe_pa_mm'], 7, 1)}{fmt(m['pck_auc'], 6, 2)}{fmt(m['angle_median_rad'], 9, 3)}"
                          f"{fmt(m['table2_worst_median_rad'], 9, 3)}")  # fmt: skip
         lines.append("")
+    lines.append("fused against each modality on the frames that modality has output (fused / modality):")
+    lines.append(f"{'scenario':<16}{'method':<18}{'frames':>7}{'MPJPE mm':>16}{'T2 worst rad':>16}")
+    for kind, row in summary.get("like_for_like", {}).items():
+        for method, m in row.items():
+            mp = "-" if m["mpjpe_mm"] is None else "{:.1f} / {:.1f}".format(*m["mpjpe_mm"])
+            lines.append(f"{kind:<16}{method:<18}{m['frames']:>7}{mp:>16}{'{:.3f} / {:.3f}'.format(*m['table2_worst_median_rad']):>16}")
     return "\n".join(lines)
 
 

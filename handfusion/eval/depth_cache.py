@@ -1,0 +1,79 @@
+"""Depth estimates of recordings kept between evaluations, so a re-run after a change to the fusion
+or the calibration skips the network (a quarter of an evaluation's time on the default benchmark).
+
+An entry is the :class:`~handfusion.sensors.depth.estimator.DepthPoseSequence` the tracker made of a
+recording's frames.  It is found again only for the same recording file (path, size, modification
+time), the same shipped depth network and estimator code, and the same lost-hand search
+(``TrackerSettings.search_every``); anything else is a miss, and the frames are estimated afresh.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from ..sensors.depth import estimator as depth_estimator
+from ..sensors.depth.estimator import DepthPoseSequence
+
+_FIELDS = ("joints", "confidence", "hand_found", "timings_ms")
+
+
+def default_folder() -> Path:
+    """``$XDG_CACHE_HOME/handfusion/depth_poses`` (``~/.cache`` without it)."""
+    root = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(root) / "handfusion" / "depth_poses"
+
+
+@lru_cache(maxsize=1)
+def _estimator_identity() -> str:
+    """SHA-256 of the shipped weights and the depth estimator's source: what makes its estimates."""
+    h = hashlib.sha256()
+    package = Path(depth_estimator.__file__).parent
+    for path in [depth_estimator.DEFAULT_WEIGHTS, *sorted(package.glob("*.py"))]:
+        h.update(path.name.encode())
+        h.update(path.read_bytes() if path.exists() else b"missing")
+    return h.hexdigest()
+
+
+class DepthPoseCache:
+    """Depth estimates of recordings in ``folder`` (one ``.npz`` each, written atomically)."""
+
+    def __init__(self, folder=None):
+        self.folder = Path(default_folder() if folder is None else folder)
+
+    def path_for(self, recording, search_every: int) -> Path:
+        """Where the estimates of ``recording`` (a file) would be kept."""
+        recording = Path(recording).resolve()
+        stat = recording.stat()
+        key = hashlib.sha256(f"{recording}|{stat.st_size}|{stat.st_mtime_ns}|{search_every}|{_estimator_identity()}".encode())
+        return self.folder / f"{recording.stem}-{key.hexdigest()[:20]}.npz"
+
+    def get(self, recording, search_every: int) -> DepthPoseSequence | None:
+        """The kept estimates, or None (none kept, or unreadable: then they are made again)."""
+        path = self.path_for(recording, search_every)
+        try:
+            with np.load(path) as f:
+                return DepthPoseSequence(*(np.array(f[k]) for k in _FIELDS))
+        except (OSError, KeyError, ValueError):
+            return None
+
+    def put(self, recording, search_every: int, poses: DepthPoseSequence) -> Path | None:
+        """Keep ``poses``; None where the folder cannot be written (the cache is only a speed-up)."""
+        path = self.path_for(recording, search_every)
+        tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "wb") as f:
+                np.savez(f, **{k: getattr(poses, k) for k in _FIELDS})
+            os.replace(tmp, path)
+        except OSError:
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:  # the folder itself could not be made
+                pass
+            return None
+        return path
