@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import BlockingOSCUDPServer
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.frames import CloseCode
 from websockets.sync.client import connect
 
@@ -223,6 +223,25 @@ def test_websocket_server_binds_localhost_and_broadcasts_every_pose_to_every_cli
             np.testing.assert_allclose(back.joints, pose.joints, atol=5e-4)
             np.testing.assert_allclose(back.shares, pose.shares, atol=5e-7)
     assert server.dropped == 0
+
+
+@pytest.mark.parametrize(
+    "origin, served",
+    [(None, True), ("http://localhost:3000", True), ("https://127.0.0.1", True), ("http://[::1]:8080", True),
+     ("https://app.example.org", True), ("https://evil.example", False), ("null", False),
+     ("http://localhost.evil.example", False), ("http://127.0.0.1.evil.example:80", False)],
+)  # fmt: skip
+def test_browser_pages_are_served_only_from_this_machine_or_an_allowed_origin(origin, served):
+    with WebSocketPoseServer(port=0, origins=["https://APP.example.org/"]) as server:
+        url = f"ws://127.0.0.1:{server.port}/"
+        if served:
+            with connect(url, origin=origin, open_timeout=5):
+                _wait(lambda: server.clients == 1)
+            assert server.refused == 0
+        else:
+            with pytest.raises(InvalidStatus, match="403"):
+                connect(url, origin=origin, open_timeout=5)
+            assert server.refused == 1 and server.clients == 0
 
 
 def _stalled_client(port: int) -> socket.socket:

@@ -32,7 +32,7 @@ def _open_sinks(args) -> tuple[list, list]:
     if args.websocket:
         from ..sinks.websocket import WebSocketPoseServer
 
-        server = WebSocketPoseServer(*args.websocket, side=args.hand)
+        server = WebSocketPoseServer(*args.websocket, side=args.hand, origins=args.websocket_origin or ())
         print(f"serving fused poses on ws://{server.host}:{server.port}", flush=True)
         sinks.append(server)
     if args.csv:
@@ -145,6 +145,9 @@ def _cmd_replay(args) -> int:
 def _add_outputs(p) -> None:
     p.add_argument("--osc", type=host_port, metavar="HOST:PORT", help=_OUTPUT_HELP["osc"])
     p.add_argument("--websocket", type=host_port, metavar="HOST:PORT", help=_OUTPUT_HELP["websocket"])
+    p.add_argument("--websocket-origin", action="append", metavar="ORIGIN",
+                   help="also serve browser pages of this origin (e.g. https://app.example.org, or null for file:// "
+                        "pages; repeatable); pages on this machine and clients that are not browsers always are")
     p.add_argument("--csv", metavar="OUT.csv", help=_OUTPUT_HELP["csv"])
     p.add_argument("--bvh", metavar="OUT.bvh", help=_OUTPUT_HELP["bvh"])
     p.add_argument("--rerun", metavar="OUT.rrd|spawn", help=_OUTPUT_HELP["rerun"])

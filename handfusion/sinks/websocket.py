@@ -6,11 +6,19 @@ The tracker's thread only encodes the pose and hands the text to the server's ev
 client that reads slower than the tracker writes loses its oldest queued poses (counted in
 :attr:`WebSocketPoseServer.dropped`) and always gets the newest, while the others get every pose.
 Bound to 127.0.0.1 unless told otherwise.
+
+A browser sends every page's origin when it opens a WebSocket, and any site the user visits may
+try ``ws://127.0.0.1:8765``: so a connection whose ``Origin`` is a web page's is served only when
+the page is on this machine (``http(s)://localhost``, ``127.0.0.1`` or ``[::1]``, any port) or
+its origin is allowed (``origins``; ``"null"`` is what ``file://`` pages and sandboxed frames
+send).  Clients that are not browsers send no ``Origin`` and are always served.
 """
 
 from __future__ import annotations
 
 import asyncio
+import http
+import re
 import threading
 
 from websockets.asyncio.server import ServerConnection, serve
@@ -21,6 +29,9 @@ from .. import conventions as cv
 from ..fusion.poses import FusedPose
 from .base import DEFAULT_HOST, ClosingSink
 from .schema import pose_json
+
+#: Origins of pages served from this machine (scheme, host, optional port).
+_LOCAL_ORIGIN = re.compile(r"https?://(localhost|127\.0\.0\.1|\[::1\])(:\d{1,5})?", re.IGNORECASE)
 
 
 class WebSocketPoseServer(ClosingSink):
@@ -34,14 +45,17 @@ class WebSocketPoseServer(ClosingSink):
         max_pending: poses handed to the event loop but not yet queued before new ones are dropped
             (the server thread starved of CPU must not hoard memory).
         close_timeout_s: how long :meth:`close` waits for each client's closing handshake.
+        origins: web origins served besides this machine's pages (``"https://app.example.org"``, ``"null"``).
 
     Raises ``OSError`` if the address cannot be bound (the port is in use, not this machine's address).
     """
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = 8765, side: str = "right", max_queue: int = 8,
-                 max_pending: int = 256, close_timeout_s: float = 1.0, start_timeout_s: float = 10.0):  # fmt: skip
+                 max_pending: int = 256, close_timeout_s: float = 1.0, start_timeout_s: float = 10.0, origins=()):  # fmt: skip
         if max_queue < 1 or max_pending < 1:
             raise ValueError(f"max_queue and max_pending must be at least 1, got {max_queue}, {max_pending}")
+        self.origins = frozenset(str(o).rstrip("/").lower() for o in origins)
+        self.refused = 0  # connections refused for their web origin
         self.side = cv.check_side(side)
         self.max_queue = max_queue
         self.max_pending = max_pending
@@ -86,7 +100,7 @@ class WebSocketPoseServer(ClosingSink):
         try:
             # No compression: pose messages are small and the tracker shares the CPU.
             server = await serve(self._client, host, port, compression=None, close_timeout=self._close_timeout_s,
-                                 ping_interval=5.0, ping_timeout=5.0)  # fmt: skip
+                                 ping_interval=5.0, ping_timeout=5.0, process_request=self._check_origin)  # fmt: skip
         except OSError as exc:
             self._error = exc
             self._ready.set()
@@ -109,6 +123,15 @@ class WebSocketPoseServer(ClosingSink):
                 await asyncio.wait_for(server.wait_closed(), 1.0)
             except TimeoutError:
                 pass
+
+    def _check_origin(self, connection: ServerConnection, request):
+        """None (go on with the handshake) or a 403 for a web page neither local nor allowed."""
+        origin = request.headers.get("Origin")
+        if origin is None or _LOCAL_ORIGIN.fullmatch(origin) or origin.rstrip("/").lower() in self.origins:
+            return None
+        self.refused += 1
+        return connection.respond(http.HTTPStatus.FORBIDDEN, f"origin {origin} is not allowed: start the server with "
+                                  f"--websocket-origin {origin} to serve it\n")  # fmt: skip
 
     async def _client(self, connection: ServerConnection) -> None:
         queue: asyncio.Queue = asyncio.Queue(self.max_queue)
