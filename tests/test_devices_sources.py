@@ -21,7 +21,7 @@ from handfusion.devices.osc import OscGloveSource
 from handfusion.devices.protocol import Header, checksum, format_glove
 from handfusion.devices.reader import DeviceClock
 from handfusion.devices.realsense import RealSenseSource
-from handfusion.devices.samples import SessionClock, SourceError
+from handfusion.devices.samples import SessionClock, SourceError, SourceStatus
 from handfusion.devices.serial import SerialGloveSource, SerialImuSource
 from handfusion.devices.specs import SpecError, open_sources, parse_source_spec, source_spec
 from handfusion.io.recording import RecordingWriter, StreamSpec, read_recording
@@ -547,6 +547,23 @@ def test_emulated_session_records_what_the_recording_holds(tmp_path):
         delay = b.timestamps - a.timestamps[rows]  # the recording's time 0 is the session clock's
         assert (np.diff(b.timestamps) > 0).all() and delay.min() >= -1e-3 and delay.max() < 1.0, name
         assert np.isclose(np.diff(b.timestamps), np.diff(a.timestamps[rows]), rtol=0, atol=1e-5).mean() > 0.8, name
+
+
+def test_an_emulated_device_at_its_recordings_end_is_finished_not_lost():
+    from types import SimpleNamespace
+
+    from handfusion.devices.specs import EmulatedSource
+
+    lost_and_back = "device lost (TimeoutError: no frame for 1 s); reconnecting"
+    reader = SimpleNamespace(name="depth=emulate:s.mcap", queued=0,
+                             status=lambda: SourceStatus(False, 90, issues=(lost_and_back, "a frame of 10x10 px", lost_and_back)))  # fmt: skip
+    emulator = SimpleNamespace(finished=False)
+    source = EmulatedSource(reader, emulator)
+    assert source.status().issues[-1] == lost_and_back and not source.status().finished  # still playing: a real loss
+    emulator.finished = True
+    st = source.status()
+    # The reader giving up after the last frame is the end; the loss it came back from stays.
+    assert st.finished and st.issues == (lost_and_back, "a frame of 10x10 px")
 
 
 def test_emulate_specs_name_what_is_missing(tmp_path):

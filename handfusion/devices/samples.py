@@ -45,13 +45,15 @@ class Sample:
 @dataclass(frozen=True)
 class SourceStatus:
     """How a source is doing: ``connected``; ``samples`` delivered; ``dropped`` lines or frames it
-    could not use; ``reconnects``; ``issues``, one line each (newest last)."""
+    could not use; ``reconnects``; ``issues``, one line each (newest last); ``finished``: a replay
+    or an emulated device that has played everything it had."""
 
     connected: bool
     samples: int = 0
     dropped: int = 0
     reconnects: int = 0
     issues: tuple[str, ...] = ()
+    finished: bool = False
 
 
 class SessionClock:

@@ -17,6 +17,7 @@ is a :class:`SpecError` naming it, in one line.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -219,7 +220,16 @@ class EmulatedSource:
         return self.source.poll(timeout_s)
 
     def status(self) -> SourceStatus:
-        return self.source.status()
+        """The reader's status; once the emulator has played everything, ``finished``, and the reader
+        giving up on a device that sends nothing more is the recording's end, not a lost device (a loss
+        it came back from stays listed)."""
+        st = self.source.status()
+        if not self.emulator.finished:
+            return st
+        issues = st.issues
+        if not st.connected and issues and issues[-1].startswith("device lost"):
+            issues = issues[:-1]
+        return dataclasses.replace(st, issues=issues, finished=True)
 
     def close(self) -> None:
         self.source.close()

@@ -126,7 +126,7 @@ class RunSummary:
         if self.depth_skipped:
             lines.append(f"depth frames left unestimated while the tracker ran behind: {self.depth_skipped} (all recorded)")
         for name, st in self.sources.items():
-            state = "connected" if st.connected else "finished" if name.startswith("replay:") else "disconnected"
+            state = "finished" if st.finished else "connected" if st.connected else "disconnected"
             lines.append(f"{name}: {state}, {st.samples} samples, {st.dropped} dropped, {st.reconnects} reconnects")
             lines += [f"  {issue}" for issue in st.issues[-5:]]
         lines += [f"issue: {i}" for i in self.issues]

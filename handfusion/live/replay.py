@@ -98,7 +98,7 @@ class RecordingSource:
         return out
 
     def status(self) -> SourceStatus:
-        return SourceStatus(connected=not self.finished, samples=self._next)
+        return SourceStatus(connected=not self.finished, samples=self._next, finished=self.finished)
 
     def close(self) -> None:
         self._next = len(self._t)
