@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import time
 
 import numpy as np
 import pytest
@@ -294,6 +295,28 @@ def visible_session(tmp_path_factory):
     path = tmp_path_factory.mktemp("fusion") / "visible.mcap"
     simulate_session(SessionConfig(scenario=Scenario.from_name("visible", 14.0), seed=6, user=3), path)
     return read_recording(path)
+
+
+def test_calibration_on_a_second_thread_gives_the_same_poses_whatever_its_speed(visible_session, monkeypatch):
+    import handfusion.fusion.tracker as tracker_module
+
+    often = dataclasses.replace(FAST, glove_refit_frames=90)  # glove refits every 3 s of labels
+    batch = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), settings=often)
+    assert batch.calibration["glove_refits_adopted"] > 0 and batch.calibration["arm"]["calibrated"]
+    real = tracker_module._BackgroundJob
+
+    class Slow(real):  # each fit takes its time: the ticks in between must not see it early
+        def _run(self, fn):
+            time.sleep(0.05)
+            super()._run(fn)
+
+    monkeypatch.setattr(tracker_module, "_BackgroundJob", Slow)
+    slow = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), settings=often)
+    np.testing.assert_array_equal(slow.dofs, batch.dofs)
+    # In the tick instead: the same fits, each in use one calibration tick earlier.
+    inline = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), settings=dataclasses.replace(often, background_calibration=False))
+    assert inline.calibration["glove_refits_adopted"] > 0
+    assert np.nanmedian(np.abs(inline.dofs - batch.dofs)[:, cv.ARTICULATION]) < 0.01
 
 
 def test_a_depth_hand_far_from_the_calibrated_imu_chain_is_not_trusted(visible_session):

@@ -216,6 +216,27 @@ def test_streaming_updates_refit_as_labels_arrive(model, wear):
     assert mae(cal.predict(rec.readings[test]).angles, truth) < mae(model.predict(rec.readings[test]).angles, truth)
 
 
+def test_a_refit_run_elsewhere_and_adopted_later_is_the_refit_done_in_place(model, wear):
+    rec, labels, test = wear
+    k = slice(0, 300)
+    frames = (rec.readings[labels.frames[k]], labels.angles[k], labels.confidence[k])
+    in_place = GloveCalibrator(model)
+    assert in_place.update(*frames).adopted
+    later = GloveCalibrator(model)
+    assert not later.update(*frames, refit=False).refitted and later.refit_due
+    job = later.refit_later()
+    assert not later.refit_due  # the frames are taken: the next refit waits for new ones
+    # Frames arriving meanwhile neither reach the job nor change the mapping in use.
+    later.update(rec.readings[labels.frames[300:330]], labels.angles[300:330], labels.confidence[300:330], refit=False)
+    assert not later.calibrated
+    adopt = job()
+    assert not later.calibrated  # nothing changes until adopted
+    assert adopt() == "affine" and later.calibrated
+    np.testing.assert_array_equal(later.gain, in_place.gain)
+    np.testing.assert_array_equal(later.offset, in_place.offset)
+    np.testing.assert_array_equal(later.predict(rec.readings[test]).angles, in_place.predict(rec.readings[test]).angles)
+
+
 def test_calibration_is_generic_in_sensors_and_outputs():
     """A ridge model of another glove (25 sensors, 21 outputs) calibrates to a new wearing."""
     rng = np.random.default_rng(3)

@@ -14,7 +14,10 @@ At each tick (see :mod:`.merge` for the rules, ``docs/fusion.md`` for the measur
    wrist; a confident one is also a label (glove pairs, hand shape, IMU arm calibration).
 2. Every ``calibration_interval_s`` the labels gathered so far calibrate the glove and the hand
    shape; the IMU arm chain is refitted at growing intervals.  Occluded periods use the result,
-   so calibration runs online, inside the tracker.
+   so calibration runs online, inside the tracker.  The two heavy fits (the glove mapping's refit,
+   the arm chain) run on a second thread from that tick's data and take effect at the next
+   calibration tick (``background_calibration``): ticks meanwhile do not wait for them, and the
+   poses do not depend on how fast they ran.
 3. Articulation: depth-derived angles (fixed-plane) and calibrated glove angles merged per DOF by
    their predicted errors.  Global pose: the rotation of the rigid palm fitted to the depth joints
    merged with the calibrated IMU chain's, then the wrist the depth palm implies under it merged
@@ -29,6 +32,7 @@ At each tick (see :mod:`.merge` for the rules, ``docs/fusion.md`` for the measur
 from __future__ import annotations
 
 import math
+import threading
 from collections import deque
 from dataclasses import dataclass
 
@@ -109,6 +113,9 @@ class TrackerSettings:
         propagate_depth: move the depth hand from its frame's time to the tick by the IMU chain's
             motion in between (a 30 Hz frame is up to ``depth_max_age_s`` old at a tick: 60 mm at
             the 1.2 m/s of a hand leaving the view).
+        background_calibration: the glove refit and the arm calibration run on a second thread and
+            take effect at the next calibration tick (False: in the tick, which then waits for them,
+            up to half a second on a 2-core machine).
         joint_merge: merge the rebuilt joints with the depth joints, per joint by inverse variance
             (``depth_joint_sigma_mm / confidence`` against ``fused_joint_sigma_mm``).
         dof_gate_sigmas: a depth angle further from the glove's than this many joint sigmas has its
@@ -170,6 +177,7 @@ class TrackerSettings:
     fused_joint_sigma_mm: float = 10.0
     dof_gate_sigmas: float = 1.5
     keep_modalities: bool = True
+    background_calibration: bool = True
     search_every: int = 3
     max_lead_s: float = 0.15
     max_gap_s: float = 1.0
@@ -252,6 +260,44 @@ class _HeldOrientations:
         return np.array(self._f.rotations[kc]), conf
 
 
+class _FrozenOrientations:
+    """:class:`_HeldOrientations` read once at ``timestamps (n,)`` s (sorted): ``at`` answers for
+    those times only, whatever the filter takes in later (for a fit on another thread)."""
+
+    def __init__(self, held: _HeldOrientations, timestamps):
+        self.name = held.name
+        self._t = np.asarray(timestamps, float)
+        self._rot, self._conf = held.at(self._t)
+
+    def at(self, timestamps) -> tuple[np.ndarray, np.ndarray]:
+        q = np.atleast_1d(np.asarray(timestamps, float))
+        k = np.clip(np.searchsorted(self._t, q), 0, max(len(self._t) - 1, 0))
+        if not len(self._t) or not np.array_equal(self._t[k], q):
+            raise ValueError("orientations were read at other times than these")
+        return self._rot[k], self._conf[k]
+
+
+class _BackgroundJob:
+    """``fn()`` on a thread of its own; :meth:`result` waits for it and returns (or raises) what it did."""
+
+    def __init__(self, fn):
+        self._value, self._error = None, None
+        self._thread = threading.Thread(target=self._run, args=(fn,), name="handfusion-calibration", daemon=True)
+        self._thread.start()
+
+    def _run(self, fn) -> None:
+        try:
+            self._value = fn()
+        except BaseException as exc:  # noqa: BLE001 - handed to the tracker's thread by result()
+            self._error = exc
+
+    def result(self):
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+
 class Tracker:
     """Streaming fusion of one glove, three IMUs and one depth camera; not thread-safe.
 
@@ -303,6 +349,8 @@ class Tracker:
         self._wrist_drift_mm_per_s = None  # measured drift of the anchor offset (see _measure_wrist_drift)
         self._pending = []  # labels waiting for the next calibration
         self._labels = {"t": [], "rot": [], "wrist": [], "conf": []}
+        self._glove_refit: _BackgroundJob | None = None  # returns the calibrator's adopt()
+        self._arm_fit: _BackgroundJob | None = None  # returns an ArmCalibration (or raises CalibrationError)
         self._last_label_t = -math.inf
         self._next_tick = None
         self._newest = -math.inf
@@ -744,8 +792,26 @@ class Tracker:
             self._wrist_drift_mm_per_s = max(rate, 0.7 * old + 0.3 * rate)
         self._offset_seen = (t, mean, self.arm)
 
+    def _adopt_background_fits(self) -> None:
+        """Put the fits started at the last calibration tick in use (waiting for them if still running)."""
+        if self._glove_refit is not None:
+            job, self._glove_refit = self._glove_refit, None
+            job.result()()
+        if self._arm_fit is not None:
+            job, self._arm_fit = self._arm_fit, None
+            try:
+                self._use_arm(job.result())
+            except CalibrationError as exc:
+                self._note(f"IMU arm calibration postponed: {exc}", "imu calibration")
+
+    def _use_arm(self, arm: ArmCalibration) -> None:
+        self.arm = arm
+        self._recompute_anchors()
+        self._imu_interval = min(2.0 * self._imu_interval, self.settings.imu_refit_max_s)  # only a fit that worked waits longer
+
     def _calibrate(self, t: float) -> None:
         cfg = self.settings
+        self._adopt_background_fits()
         self._measure_wrist_drift(t)
         pending, self._pending = self._pending, []
         with_glove = [p for p in pending if p[3] is not None and len(p[3]) == self.glove_model.n_sensors]
@@ -755,9 +821,12 @@ class Tracker:
             joints = np.array([p[1].joints for p in with_glove])
             labels = angles_from_joints(joints, "fixed", self.model)[:, cv.ARTICULATION]
             conf = np.array([p[2]["dof_conf"] for p in with_glove])[:, cv.ARTICULATION]
-            report = self.calibrator.update(np.array([p[3] for p in with_glove]), labels, conf)
+            background = cfg.background_calibration
+            report = self.calibrator.update(np.array([p[3] for p in with_glove]), labels, conf, refit=False if background else None)
             for name in report.bad_sensors:
                 self._note(f"glove sensor {name}: faulty reading seen while calibrating; its DOFs are less confident")
+            if background and self.calibrator.refit_due:
+                self._glove_refit = _BackgroundJob(self.calibrator.refit_later())
         if pending:
             estimate = self.shape.update(np.array([p[1].joints for p in pending]), np.array([p[1].confidence for p in pending]))
             self.model = estimate.to_model(self.template)
@@ -777,12 +846,16 @@ class Tracker:
             lab = self._labels
             pick = np.unique(np.linspace(0, len(lab["t"]) - 1, min(len(lab["t"]), cfg.imu_max_labels)).astype(int))
             labels = DepthLabels(*(np.array(lab[k])[pick] for k in ("t", "rot", "wrist", "conf")))
-            try:
-                self.arm = calibrate_arm(self._held, labels, self.nominal_mountings, self.prior, self.model)
-                self._recompute_anchors()
-                self._imu_interval = min(2.0 * self._imu_interval, cfg.imu_refit_max_s)  # only a fit that worked waits longer
-            except CalibrationError as exc:
-                self._note(f"IMU arm calibration postponed: {exc}", "imu calibration")
+            if cfg.background_calibration:
+                # The filters go on taking samples meanwhile: the fit gets their orientations at the labels now.
+                held = {seg: _FrozenOrientations(h, labels.timestamps) for seg, h in self._held.items()}
+                args = (held, labels, dict(self.nominal_mountings), self.prior, self.model)
+                self._arm_fit = _BackgroundJob(lambda: calibrate_arm(*args))
+            else:
+                try:
+                    self._use_arm(calibrate_arm(self._held, labels, self.nominal_mountings, self.prior, self.model))
+                except CalibrationError as exc:
+                    self._note(f"IMU arm calibration postponed: {exc}", "imu calibration")
 
     def _imu_time(self, t: float) -> float:
         """The latest IMU sample time at or before ``t`` (the earliest over the IMUs): what the chain is

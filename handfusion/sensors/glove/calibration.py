@@ -30,6 +30,7 @@ every :attr:`CalibrationSettings.refit_every` accepted frames.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
@@ -342,6 +343,33 @@ class GloveCalibrator:
             heldout_error=self._heldout_error(self._mapping) if adopted else before, heldout_error_before=before,
             candidate_errors=candidates, coverage=self.coverage(), bad_sensors=check.bad_sensors,
         )  # fmt: skip
+
+    @property
+    def refit_due(self) -> bool:
+        """Whether enough frames were accepted since the last refit, and the buffers hold enough, for the next."""
+        cfg = self.settings
+        return self._since_refit >= cfg.refit_every and len(self._train) >= cfg.min_frames and len(self._heldout) >= cfg.min_heldout
+
+    def refit_later(self):
+        """A refit on the frames buffered now, to run elsewhere (another thread): ``job()`` does the
+        work on its own copy of this calibrator's state and returns ``adopt()``, which puts its result
+        in use here.  Meanwhile, updates and predictions go on with the mapping in use now."""
+        shadow = copy.copy(self)
+        shadow._train, shadow._heldout = copy.copy(self._train), copy.copy(self._heldout)  # add() replaces their arrays
+        self._since_refit = 0
+
+        def job():
+            adopted, _ = shadow._refit(shadow._heldout_error(shadow._mapping))
+
+            def adopt() -> str | None:
+                if adopted is not None:
+                    self._mapping, self._scale = shadow._mapping, shadow._scale
+                    self.adopted += 1
+                return adopted
+
+            return adopt
+
+        return job
 
     def refit(self) -> CalibrationReport:
         """Refit now on the buffered frames (no new frames)."""
