@@ -169,9 +169,14 @@ def test_glove_trouble_lowers_the_glove_share_and_its_dofs_confidence(runs, kind
     assert run.track.shares[during, GLOVE].mean() < 0.1 * base.track.shares[during, GLOVE].mean()
     conf, base_conf = run.track.dof_confidence[during][:, art].mean(), base.track.dof_confidence[during][:, art].mean()
     assert conf < base_conf - 0.2
-    # Back after the fault.
+    # Back after the fault.  The hand-over spreads the step over a few tenths of a second: right
+    # after it the angles are still off, and the confidence says so; then both are back.
     assert run.track.shares[after, GLOVE].mean() > 0.8 * base.track.shares[after, GLOVE].mean()
-    assert run.track.dof_confidence[after][:, art].mean() > base.track.dof_confidence[after][:, art].mean() - 0.05
+    first, settled = run.at(fault.end_s, fault.end_s + 0.1), run.at(fault.end_s + 0.35, fault.end_s + 0.65)
+    angle_error = lambda r, sel: np.abs(r.track.dofs[sel][:, art] - r.truth_dofs[sel][:, art]).mean()  # noqa: E731
+    if angle_error(run, first) > 2.0 * angle_error(base, first):
+        assert run.track.dof_confidence[first][:, art].mean() < base.track.dof_confidence[first][:, art].mean() - 0.2
+    assert run.track.dof_confidence[settled][:, art].mean() > base.track.dof_confidence[settled][:, art].mean() - 0.05
     # The camera carries the fingers meanwhile.
     assert run.error_mm[during].mean() < base.error_mm[during].mean() + 3.0
 

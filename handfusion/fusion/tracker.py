@@ -362,6 +362,7 @@ class Tracker:
         self._quat_filter = OneEuroFilter(settings.filter)
         self._offset = None  # hand-over offset: (wrist + articulation (23,), rotation vector (3,))
         self._last_raw = None
+        self._last_sigmas = None  # predicted errors of the last pose given out: (angles (20,), rotation rad, wrist mm)
         self._last_refs = {}  # each modality's own global pose and angles at the last tick
         self._last_out = None
         self._available = None
@@ -1090,6 +1091,15 @@ class Tracker:
 
         # --- confidences and shares
         dof_conf = np.zeros(cv.N_DOF)
+        # The pose given out is the merged one plus what is left of a hand-over's step, i.e. partly the
+        # pose before the hand-over: its predicted error holds that offset, up to the error the pose
+        # before had (the camera coming back after the unanchored chain drifted 60 mm is not right
+        # until the offset has decayed; a glove coming back to the camera's angles is about right).
+        before = self._last_sigmas or (np.full(len(sig_a), np.inf), math.inf, math.inf)
+        sig_a = np.hypot(sig_a, np.minimum(np.abs(off_v[3:]), before[0]))
+        sigma_rot = math.hypot(sigma_rot, min(float(np.linalg.norm(off_r)), before[1]))
+        sigma_wrist = math.hypot(sigma_wrist, min(float(np.linalg.norm(off_v[:3])), before[2]))
+        self._last_sigmas = (sig_a, sigma_rot, sigma_wrist)
         dof_conf[cv.ARTICULATION] = np.where(np.isfinite(sig_a), confidence_from_sigma(sig_a), 0.0)
         global_conf = float(confidence_from_sigma(sigma_rot)) * float(np.exp(-0.5 * (sigma_wrist / _WRIST_SCALE_MM) ** 2))
         dof_conf[:6] = global_conf
