@@ -24,6 +24,16 @@ def _intrinsics(text: str) -> tuple[float, float, float, float]:
     return values  # type: ignore[return-value]
 
 
+def _levels(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive feature counts such as 64,96,96, got {text!r}")
+    return values
+
+
 def _cmd_train(args) -> int:
     from dataclasses import replace
 
@@ -31,6 +41,13 @@ def _cmd_train(args) -> int:
     from .training import TrainConfig, train
 
     config = TrainConfig(steps=args.steps, budget_minutes=args.minutes, batch=args.batch, lr=args.lr, seed=args.seed)
+    shape = {k: v for k, v in (("stacks", args.stacks), ("width", args.width), ("levels", args.levels)) if v is not None}
+    if shape:  # a resumed run keeps its checkpoint's network whatever is asked here
+        try:
+            config = replace(config, net=replace(config.net, **shape))
+        except ValueError as exc:
+            print(f"handfusion train-depth: error: {exc}", file=sys.stderr)
+            return EXIT_INPUT_ERROR
     frames = None
     if args.data:
         from ...scale.frames import FrameShards
@@ -108,6 +125,11 @@ def add_commands(subparsers) -> None:
     p.add_argument("--threads", type=positive_int, default=os.cpu_count() or 1,
                    help="torch threads of the training (default: the machine's cores)")
     p.add_argument("--calibrate-frames", type=int, default=400, help="frames to calibrate the confidence on (default 400)")
+    # The network's shape (default: the shipped network's, TrainConfig.net); a resumed run keeps its own.
+    p.add_argument("--stacks", type=positive_int, help="hourglasses in sequence, each supervised")
+    p.add_argument("--width", type=positive_int, help="features at the output resolution")
+    p.add_argument("--levels", type=_levels, help="features of each hourglass level below the output resolution, "
+                                                  "comma-separated (e.g. 64,96,96)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_train)
 

@@ -151,6 +151,10 @@ def _generated_batches(config: "TrainConfig", scene: SceneConfig, first_step: in
     return iter(loader)
 
 
+def _channels_last_trains(model: torch.nn.Module) -> bool:
+    return all(not 1 < m.out_channels < 8 for m in model.modules() if isinstance(m, torch.nn.Conv2d))
+
+
 def _lr_factor(progress: float, step: int, warmup: int) -> float:
     warm = min(1.0, (step + 1) / max(1, warmup))
     return warm * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
@@ -211,8 +215,11 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
         opt.load_state_dict(ckpt["optimizer"])
         step, elapsed, history = int(ckpt["step"]), float(ckpt["elapsed_s"]), json.loads(ckpt["history"])
         log(f"resumed at step {step} ({elapsed / 60:.1f} min trained)")
-    # Channels-last convolutions train about 12 % faster on a CPU (oneDNN); the weights saved are the same.
-    model = model.to(memory_format=torch.channels_last)
+    # Channels-last convolutions train about 12 % faster on a CPU (oneDNN); the weights saved are the
+    # same.  Not for a network with a convolution of 2-7 output channels: its backward pass crashes
+    # the process there (torch 2.13, AVX2).
+    layout = torch.channels_last if _channels_last_trains(model) else torch.contiguous_format
+    model = model.to(memory_format=layout)
     log(f"network: {count_parameters(model)} parameters, {config.net}")
     if frames is not None:
         frames.check(config)
@@ -243,7 +250,7 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
             batch = frames.batch(np.arange(base, base + config.batch))
         else:
             batch = next(source)
-        image = batch["image"].contiguous(memory_format=torch.channels_last)
+        image = batch["image"].contiguous(memory_format=layout)
         loss = dense_loss(model(image), batch, config.offset_radius_mm, config.heatmap_radius_px)
         opt.zero_grad(set_to_none=True)
         loss.backward()

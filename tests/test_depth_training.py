@@ -1,0 +1,72 @@
+"""train-depth: a killed run resumed from its checkpoint ends where the uninterrupted run does; the
+command's network shape options."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from handfusion.cli import main
+from handfusion.sensors.depth import training
+from handfusion.sensors.depth.network import NetConfig
+from handfusion.sensors.depth.training import TrainConfig, train
+
+#: A network and run small enough for a test; a checkpoint after every step.
+TINY = TrainConfig(steps=6, budget_minutes=1000.0, batch=2, warmup_steps=2, checkpoint_minutes=0.0,
+                   net=NetConfig(stem=8, width=8, levels=(8,)))  # fmt: skip
+
+
+def _run(workdir, weights, resume=False, log=None):
+    return train(TINY, workdir, weights, resume=resume, progress=False, calibrate_frames=0, log=log or (lambda _: None),
+                 workers=0, threads=1)  # fmt: skip
+
+
+def _state(path) -> dict:
+    return torch.load(path, weights_only=True)["state_dict"]
+
+
+def test_a_killed_run_resumed_from_its_checkpoint_ends_where_the_uninterrupted_run_does(tmp_path, monkeypatch):
+    _run(tmp_path / "straight", tmp_path / "straight.pt")
+
+    generate = training.GeneratedBatches.__getitem__
+
+    def killed_at_step_4(self, step):
+        if step == 4:
+            raise KeyboardInterrupt  # the process dies while step 4's frames are made
+        return generate(self, step)
+
+    monkeypatch.setattr(training.GeneratedBatches, "__getitem__", killed_at_step_4)
+    with pytest.raises(KeyboardInterrupt):
+        _run(tmp_path / "killed", tmp_path / "killed.pt")
+    assert not (tmp_path / "killed.pt").exists()
+    monkeypatch.setattr(training.GeneratedBatches, "__getitem__", generate)
+    lines = []
+    _run(tmp_path / "killed", tmp_path / "killed.pt", resume=True, log=lines.append)
+    assert any(line.startswith("resumed at step 4") for line in lines)
+    assert torch.load(tmp_path / "killed.pt", weights_only=True)["training"]["steps"] == TINY.steps
+    straight, resumed = _state(tmp_path / "straight.pt"), _state(tmp_path / "killed.pt")
+    assert straight.keys() == resumed.keys()
+    for name in straight:  # the same frames, order and schedule (the first steps' rate moves by 1e-10 with the clock)
+        torch.testing.assert_close(resumed[name], straight[name], rtol=1e-5, atol=1e-6)
+
+
+def test_a_network_too_thin_for_channels_last_trains_in_the_plain_layout(tmp_path):
+    thin = dataclasses.replace(TINY, steps=2, net=NetConfig(stem=4, width=8, levels=(8,)))  # 4 channels: see train()
+    train(thin, tmp_path, tmp_path / "w.pt", progress=False, calibrate_frames=0, log=lambda _: None, workers=0, threads=1)
+    assert torch.load(tmp_path / "w.pt", weights_only=True)["training"]["steps"] == 2
+
+
+def test_train_depth_trains_the_network_shape_it_is_given(tmp_path):
+    out = tmp_path / "w.pt"
+    code = main(["train-depth", "-o", str(out), "--workdir", str(tmp_path / "run"), "--steps", "2", "--batch", "2",
+                 "--stacks", "2", "--width", "8", "--levels", "8,8", "--calibrate-frames", "0", "--workers", "0",
+                 "--threads", "1", "--quiet"])  # fmt: skip
+    assert code == 0
+    net = torch.load(out, weights_only=True)["net"]
+    assert (net["stacks"], net["width"], net["levels"]) == (2, 8, [8, 8])
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train-depth", "--levels", "64,zero", "--workdir", str(tmp_path / "bad")])
+    assert exit_info.value.code == 2
+
