@@ -15,6 +15,15 @@ from handfusion import conventions as cv
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def private_cache(tmp_path_factory):
+    """Caches the commands keep (the depth estimates of ``evaluate``) go to a folder of the test run,
+    not the user's ``~/.cache`` (subprocesses inherit it)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("cache")))
+        yield
+
+
 def shared_data(name: str) -> Path:
     """Path to a reference data folder, or skip the test with the reason."""
     path = SHARED_DATA / name

@@ -69,9 +69,11 @@ def test_a_two_worker_cluster_makes_the_serial_dataset_and_evaluation(client, se
         assert rec.metadata["user"]["index"] == 3 + piece["index"]
 
     serial_json, cluster_json = tmp_path / "serial.json", tmp_path / "cluster.json"
-    assert main(["evaluate", str(serial_sessions), "--serial", "--json", str(serial_json), "--quiet"]) == 0
+    # Without the depth cache, or the cluster would take the serial run's depth estimates.
+    assert main(["evaluate", str(serial_sessions), "--serial", "--json", str(serial_json), "--quiet", "--no-depth-cache"]) == 0
     address = client.scheduler.address
-    assert main(["evaluate", str(serial_sessions), "--scheduler", address, "--json", str(cluster_json), "--quiet"]) == 0
+    assert main(["evaluate", str(serial_sessions), "--scheduler", address, "--json", str(cluster_json), "--quiet",
+                 "--no-depth-cache"]) == 0  # fmt: skip
     assert cluster_json.read_text() == serial_json.read_text()  # every float to the last digit
     assert json.loads(cluster_json.read_text())["sessions"] == [f"session-0000{k}" for k in range(4)]
 
