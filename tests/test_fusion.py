@@ -313,7 +313,7 @@ def test_calibration_on_a_second_thread_gives_the_same_poses_whatever_its_speed(
     monkeypatch.setattr(tracker_module, "_BackgroundJob", Slow)
     slow = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), settings=often)
     np.testing.assert_array_equal(slow.dofs, batch.dofs)
-    # In the tick instead: the same fits, each in use one calibration tick earlier.
+    # In the tick instead: the same fits, each in use two calibration ticks earlier.
     inline = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), settings=dataclasses.replace(often, background_calibration=False))
     assert inline.calibration["glove_refits_adopted"] > 0
     assert np.nanmedian(np.abs(inline.dofs - batch.dofs)[:, cv.ARTICULATION]) < 0.01

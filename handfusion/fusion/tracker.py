@@ -15,9 +15,9 @@ At each tick (see :mod:`.merge` for the rules, ``docs/fusion.md`` for the measur
 2. Every ``calibration_interval_s`` the labels gathered so far calibrate the glove and the hand
    shape; the IMU arm chain is refitted at growing intervals.  Occluded periods use the result,
    so calibration runs online, inside the tracker.  The two heavy fits (the glove mapping's refit,
-   the arm chain) run on a second thread from that tick's data and take effect at the next
-   calibration tick (``background_calibration``): ticks meanwhile do not wait for them, and the
-   poses do not depend on how fast they ran.
+   the arm chain) run on a second thread from that tick's data and take effect two calibration
+   ticks later (``background_calibration``): ticks meanwhile do not wait for them, and the poses
+   do not depend on how fast they ran.
 3. Articulation: depth-derived angles (fixed-plane) and calibrated glove angles merged per DOF by
    their predicted errors.  Global pose: the rotation of the rigid palm fitted to the depth joints
    merged with the calibrated IMU chain's, then the wrist the depth palm implies under it merged
@@ -114,7 +114,7 @@ class TrackerSettings:
             motion in between (a 30 Hz frame is up to ``depth_max_age_s`` old at a tick: 60 mm at
             the 1.2 m/s of a hand leaving the view).
         background_calibration: the glove refit and the arm calibration run on a second thread and
-            take effect at the next calibration tick (False: in the tick, which then waits for them,
+            take effect two calibration ticks later (False: in the tick, which then waits for them,
             up to half a second on a 2-core machine).
         joint_merge: merge the rebuilt joints with the depth joints, per joint by inverse variance
             (``depth_joint_sigma_mm / confidence`` against ``fused_joint_sigma_mm``).
@@ -349,8 +349,11 @@ class Tracker:
         self._wrist_drift_mm_per_s = None  # measured drift of the anchor offset (see _measure_wrist_drift)
         self._pending = []  # labels waiting for the next calibration
         self._labels = {"t": [], "rot": [], "wrist": [], "conf": []}
-        self._glove_refit: _BackgroundJob | None = None  # returns the calibrator's adopt()
-        self._arm_fit: _BackgroundJob | None = None  # returns an ArmCalibration (or raises CalibrationError)
+        self._ahead = None  # (times, joints, confidences) of depth poses announced to come (batch)
+        self._derived_ahead = {}  # time -> numbers of an announced pose, derived under this calibration state
+        self._calibrations = 0  # calibration ticks so far
+        self._glove_refit: tuple[int, _BackgroundJob] | None = None  # (tick to use it at, job returning the calibrator's adopt())
+        self._arm_fit: tuple[int, _BackgroundJob] | None = None  # (tick to use it at, job returning an ArmCalibration)
         self._last_label_t = -math.inf
         self._next_tick = None
         self._newest = -math.inf
@@ -705,29 +708,52 @@ class Tracker:
         """Angles, DOF confidences and the rigid-palm hand frame of a depth pose (None without a hand)."""
         if not pose.hand_found or not np.all(np.isfinite(pose.joints)):
             return None
-        conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
-        palm_conf = conf[cv.PALM_JOINTS]
-        rot, wrist, _ = rigid_palm_fit(pose.joints[cv.PALM_JOINTS], self._base_joints, palm_conf)
+        d = self._derived_ahead.pop(td, None)
+        if d is None or not (np.array_equal(d["joints"], pose.joints) and np.array_equal(d["confidence"], pose.confidence)):
+            d = self._derive_ahead(td, pose)
         # Every palm joint counts here: a weighted fit to one confident joint of garbage fits perfectly.
-        rms = float(np.sqrt(np.mean(np.sum((palm_joints_in_frame(rot, wrist, self._base_joints) - pose.joints[cv.PALM_JOINTS]) ** 2, -1))))
-        if not rms <= self.settings.depth_max_palm_rms_mm:  # no rigid palm fits: not a hand (garbage)
+        if not d["rms"] <= self.settings.depth_max_palm_rms_mm:  # no rigid palm fits: not a hand (garbage)
             self.depth_implausible += 1
             self._note(f"depth: {self.depth_implausible} hand poses whose palm joints fit no rigid palm "
                        f"(RMS > {self.settings.depth_max_palm_rms_mm:g} mm) ignored", "depth implausible")  # fmt: skip
             return None
-        dof_conf = dof_confidence_from_joints(conf)
+        palm_conf = float(d["palm_conf"])
+        return {"angles": d["angles"], "dof_conf": d["dof_conf"], "rot": d["rot"], "wrist": d["wrist"], "palm_conf": palm_conf,
+                "perpendicular": d["perpendicular"], "label": bool(palm_conf >= self.settings.label_confidence)}  # fmt: skip
+
+    def _announce_depth(self, timestamps, poses) -> None:
+        """The depth poses to come (``timestamps (m,)`` s, a DepthPoseSequence): each is then derived
+        together with the others due before the next calibration (:meth:`_derive_ahead`)."""
+        self._ahead = (np.asarray(timestamps, float), np.asarray(poses.joints, float), np.asarray(poses.confidence, float))
+
+    def _derive_ahead(self, td: float, pose) -> dict:
+        """:meth:`_derive_depth`'s numbers for this pose, in one vectorised pass with the announced poses
+        due up to the next calibration tick (they share this calibration state); those are kept."""
+        joints, conf, times = pose.joints[None], np.asarray(pose.confidence, float)[None], np.array([td])
+        if self._ahead is not None:
+            cfg = self.settings
+            t_ahead, j_ahead, c_ahead = self._ahead
+            upto = self._last_calibration + cfg.calibration_interval_s + 0.5 / cfg.output_hz
+            sel = np.arange(np.searchsorted(t_ahead, td, side="right"), np.searchsorted(t_ahead, max(upto, td), side="right"))
+            sel = sel[np.isfinite(j_ahead[sel]).all(axis=(1, 2))]
+            joints, conf, times = np.concatenate([joints, j_ahead[sel]]), np.concatenate([conf, c_ahead[sel]]), np.concatenate([times, t_ahead[sel]])
+        c = np.clip(conf, 0.0, 1.0)
+        palm = joints[:, cv.PALM_JOINTS]
+        rot, wrist, _ = rigid_palm_fit(palm, self._base_joints, c[:, cv.PALM_JOINTS])
+        rms = np.sqrt(np.mean(np.sum((palm_joints_in_frame(rot, wrist, self._base_joints) - palm) ** 2, -1), -1))
         with np.errstate(invalid="ignore", divide="ignore"):
-            angles = angles_from_joints(pose.joints[None], "fixed", self.model)[0]
-        dof_conf = np.where(np.isfinite(angles), dof_conf, 0.0)  # degenerate joints (garbage): no angle there
-        perpendicular = None
+            angles = angles_from_joints(joints, "fixed", self.model)
+        dof_conf = np.where(np.isfinite(angles), dof_confidence_from_joints(c), 0.0)  # degenerate joints (garbage): no angle there
+        perpendicular = [None] * len(times)
         if self.settings.perpendicular:
-            chain = conf[cv.FINGER_CHAINS]
-            alpha = np.minimum(chain[:, :-1], chain[:, 1:])
-            perpendicular = merge_perpendicular(perpendicular_components(pose.joints[None], self.model, angles[None])[0], alpha)
-            perpendicular = np.where(np.isfinite(perpendicular), perpendicular, 0.0)  # degenerate digits
-        return {"angles": angles, "dof_conf": dof_conf, "rot": rot, "wrist": wrist, "palm_conf": float(palm_conf.min()),
-                "perpendicular": perpendicular,
-                "label": bool(palm_conf.min() >= self.settings.label_confidence)}  # fmt: skip
+            chain = c[:, cv.FINGER_CHAINS]
+            merged = merge_perpendicular(perpendicular_components(joints, self.model, angles), np.minimum(chain[..., :-1], chain[..., 1:]))
+            perpendicular = np.where(np.isfinite(merged), merged, 0.0)  # degenerate digits
+        derived = [{"joints": joints[k], "confidence": conf[k], "rot": rot[k], "wrist": wrist[k], "rms": float(rms[k]),
+                    "angles": angles[k], "dof_conf": dof_conf[k], "perpendicular": perpendicular[k],
+                    "palm_conf": c[k, cv.PALM_JOINTS].min()} for k in range(len(times))]  # fmt: skip
+        self._derived_ahead.update(zip(times[1:].tolist(), derived[1:]))
+        return derived[0]
 
     def calibration_state(self) -> dict:
         """What self-calibration has learnt so far: ``phalange_lengths_mm`` (5, 3), ``base_joints_mm`` (5, 3)
@@ -794,12 +820,12 @@ class Tracker:
         self._offset_seen = (t, mean, self.arm)
 
     def _adopt_background_fits(self) -> None:
-        """Put the fits started at the last calibration tick in use (waiting for them if still running)."""
-        if self._glove_refit is not None:
-            job, self._glove_refit = self._glove_refit, None
+        """Put the fits started ``_FIT_LAG_TICKS`` calibration ticks ago in use (waiting for them if still running)."""
+        if self._glove_refit is not None and self._glove_refit[0] <= self._calibrations:
+            job, self._glove_refit = self._glove_refit[1], None
             job.result()()
-        if self._arm_fit is not None:
-            job, self._arm_fit = self._arm_fit, None
+        if self._arm_fit is not None and self._arm_fit[0] <= self._calibrations:
+            job, self._arm_fit = self._arm_fit[1], None
             try:
                 self._use_arm(job.result())
             except CalibrationError as exc:
@@ -812,6 +838,7 @@ class Tracker:
 
     def _calibrate(self, t: float) -> None:
         cfg = self.settings
+        self._calibrations += 1
         self._adopt_background_fits()
         self._measure_wrist_drift(t)
         pending, self._pending = self._pending, []
@@ -826,11 +853,12 @@ class Tracker:
             report = self.calibrator.update(np.array([p[3] for p in with_glove]), labels, conf, refit=False if background else None)
             for name in report.bad_sensors:
                 self._note(f"glove sensor {name}: faulty reading seen while calibrating; its DOFs are less confident")
-            if background and self.calibrator.refit_due:
-                self._glove_refit = _BackgroundJob(self.calibrator.refit_later())
+            if background and self.calibrator.refit_due and self._glove_refit is None:
+                self._glove_refit = (self._calibrations + _FIT_LAG_TICKS, _BackgroundJob(self.calibrator.refit_later()))
         if pending:
             estimate = self.shape.update(np.array([p[1].joints for p in pending]), np.array([p[1].confidence for p in pending]))
             self.model = estimate.to_model(self.template)
+            self._derived_ahead = {}  # derived under the shape before
             if estimate.base_joints is not None:
                 self._base_joints = np.asarray(estimate.base_joints, float)
             lab = self._labels
@@ -842,7 +870,7 @@ class Tracker:
             start = np.searchsorted(lab["t"], t - cfg.imu_label_window_s)
             for key in lab:
                 del lab[key][:start]
-        if self._arm_ready() and t - self._last_imu_fit >= self._imu_interval and len(self._labels["t"]) >= 90:
+        if self._arm_ready() and t - self._last_imu_fit >= self._imu_interval and len(self._labels["t"]) >= 90 and self._arm_fit is None:
             self._last_imu_fit = t
             lab = self._labels
             pick = np.unique(np.linspace(0, len(lab["t"]) - 1, min(len(lab["t"]), cfg.imu_max_labels)).astype(int))
@@ -851,7 +879,7 @@ class Tracker:
                 # The filters go on taking samples meanwhile: the fit gets their orientations at the labels now.
                 held = {seg: _FrozenOrientations(h, labels.timestamps) for seg, h in self._held.items()}
                 args = (held, labels, dict(self.nominal_mountings), self.prior, self.model)
-                self._arm_fit = _BackgroundJob(lambda: calibrate_arm(*args))
+                self._arm_fit = (self._calibrations + _FIT_LAG_TICKS, _BackgroundJob(lambda: calibrate_arm(*args)))
             else:
                 try:
                     self._use_arm(calibrate_arm(self._held, labels, self.nominal_mountings, self.prior, self.model))
@@ -1137,6 +1165,10 @@ class Tracker:
         return out
 
 
+#: Calibration ticks between starting a fit on the second thread and using it.  It shares the
+#: interpreter with the ticks: on a 2-core machine a glove refit took up to 1.5 s there.
+_FIT_LAG_TICKS = 2
+
 #: Chain readings kept: a tick, its depth frame's time, and the next frame's (gate, anchor).
 _CHAIN_CACHE_SIZE = 4
 
@@ -1194,6 +1226,8 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
     rec = recording if isinstance(recording, Recording) else read_recording(recording)
     tracker = Tracker.for_recording(rec, settings=settings, **kwargs)
     depth = rec.streams.get("depth")
+    if depth_poses is not None and depth is not None:
+        tracker._announce_depth(depth.timestamps, depth_poses)  # derived a calibration interval at a time
     imu = {s: rec[f"imu/{s}"] for s in SEGMENTS if f"imu/{s}" in rec.streams and len(rec.streams[f"imu/{s}"])}
     imu_done = dict.fromkeys(imu, 0)
     events = _events(rec)
