@@ -741,14 +741,14 @@ class Tracker:
         palm = joints[:, cv.PALM_JOINTS]
         rot, wrist, _ = rigid_palm_fit(palm, self._base_joints, c[:, cv.PALM_JOINTS])
         rms = np.sqrt(np.mean(np.sum((palm_joints_in_frame(rot, wrist, self._base_joints) - palm) ** 2, -1), -1))
-        with np.errstate(invalid="ignore", divide="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore"):  # degenerate joints (garbage) give NaN, handled below
             angles = angles_from_joints(joints, "fixed", self.model)
-        dof_conf = np.where(np.isfinite(angles), dof_confidence_from_joints(c), 0.0)  # degenerate joints (garbage): no angle there
-        perpendicular = [None] * len(times)
-        if self.settings.perpendicular:
-            chain = c[:, cv.FINGER_CHAINS]
-            merged = merge_perpendicular(perpendicular_components(joints, self.model, angles), np.minimum(chain[..., :-1], chain[..., 1:]))
-            perpendicular = np.where(np.isfinite(merged), merged, 0.0)  # degenerate digits
+            perpendicular = [None] * len(times)
+            if self.settings.perpendicular:
+                chain = c[:, cv.FINGER_CHAINS]
+                merged = merge_perpendicular(perpendicular_components(joints, self.model, angles), np.minimum(chain[..., :-1], chain[..., 1:]))
+                perpendicular = np.where(np.isfinite(merged), merged, 0.0)  # degenerate digits
+        dof_conf = np.where(np.isfinite(angles), dof_confidence_from_joints(c), 0.0)  # no angle where it is degenerate
         derived = [{"joints": joints[k], "confidence": conf[k], "rot": rot[k], "wrist": wrist[k], "rms": float(rms[k]),
                     "angles": angles[k], "dof_conf": dof_conf[k], "perpendicular": perpendicular[k],
                     "palm_conf": c[k, cv.PALM_JOINTS].min()} for k in range(len(times))]  # fmt: skip
