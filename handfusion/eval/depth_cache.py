@@ -1,5 +1,6 @@
 """Depth estimates of recordings kept between evaluations, so a re-run after a change to the fusion
-or the calibration skips the network (a quarter of an evaluation's time on the default benchmark).
+or the calibration skips the network (on the default benchmark the tracking took 236 s with the
+network, 125 s from the cache).
 
 An entry is the :class:`~handfusion.sensors.depth.estimator.DepthPoseSequence` the tracker made of a
 recording's frames.  It is found again only for the same recording file (path, size, modification

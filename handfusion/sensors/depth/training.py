@@ -215,8 +215,8 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
         opt.load_state_dict(ckpt["optimizer"])
         step, elapsed, history = int(ckpt["step"]), float(ckpt["elapsed_s"]), json.loads(ckpt["history"])
         log(f"resumed at step {step} ({elapsed / 60:.1f} min trained)")
-    # Channels-last convolutions train about 12 % faster on a CPU (oneDNN); the weights saved are the
-    # same.  Not for a network with a convolution of 2-7 output channels: its backward pass crashes
+    # Channels-last convolutions take 12 % less time a step on a CPU (oneDNN; 0.30 against 0.34 s on
+    # a fixed batch, 2 threads); the weights saved are the same.  Not for a network with a convolution of 2-7 output channels: its backward pass crashes
     # the process there (torch 2.13, AVX2).
     layout = torch.channels_last if _channels_last_trains(model) else torch.contiguous_format
     model = model.to(memory_format=layout)
