@@ -120,10 +120,15 @@ def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool) -> 
     a_err = np.abs(dofs[has][:, cv.ARTICULATION] - truth_dofs[has][:, cv.ARTICULATION])
     table = angle_error_table(dofs[has], truth_dofs[has])
     out.update(angle_mean_rad=float(a_err.mean()), angle_median_rad=float(np.median(a_err)),
-               angle_worst_median_rad=float(max(table[j]["median_rad"] for j in FLEXION_LABELS)),
-               table2_worst_median_rad=float(max(table[j]["median_rad"] for j in TABLE2_JOINTS)),
+               angle_worst_median_rad=_worst_median(table, FLEXION_LABELS),
+               table2_worst_median_rad=_worst_median(table, TABLE2_JOINTS),
                table2={j: table[j] for j in TABLE2_JOINTS}, joints=table)  # fmt: skip
     return out
+
+
+def _worst_median(table: dict, joints) -> float:
+    """rad: the largest median angle error among ``joints`` of an :func:`angle_error_table`."""
+    return float(max(table[j]["median_rad"] for j in joints))
 
 
 def _has_output(dofs, joints, positions: bool) -> np.ndarray:
@@ -148,7 +153,7 @@ def _like_for_like(outputs: dict, truth_d, truth_j) -> dict:
         if positions:
             row["mpjpe_mm"] = tuple(mpjpe(outputs[m][1][has], truth_j[has]) for m in ("fused", method))
         tables = [angle_error_table(outputs[m][0][has], truth_d[has]) for m in ("fused", method)]
-        row["table2_worst_median_rad"] = tuple(float(max(t[j]["median_rad"] for j in TABLE2_JOINTS)) for t in tables)
+        row["table2_worst_median_rad"] = tuple(_worst_median(t, TABLE2_JOINTS) for t in tables)
         out[method] = row
     return out
 
