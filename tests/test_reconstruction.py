@@ -36,6 +36,26 @@ def test_measure_then_reconstruct_round_trips(unit, side):
     np.testing.assert_allclose(reconstruct_joints(joints[:, cv.PALM_JOINTS], angles, model=hand), joints, atol=1e-6)
 
 
+@settings(max_examples=30, deadline=None)
+@given(unit_poses, translations, rotvecs, st.booleans())
+def test_one_frame_a_batch_and_broadcast_shapes_agree(unit, translation, rotvec, with_perpendicular):
+    # Batch-first: a frame alone, the frame inside a batch, and shared angles broadcast over
+    # several palms all rebuild the same joints.
+    rng = np.random.default_rng(7)
+    dofs = dofs_within_limits(unit, translation, rotvec)  # (n, N_DOF)
+    palm = forward_kinematics(dofs, default_hand()).joints[:, cv.PALM_JOINTS]
+    perp = rng.normal(0.0, 3.0, (len(dofs), 5, 3)) if with_perpendicular else None
+    batch = reconstruct_joints(palm, dofs, perpendicular=perp)
+    assert batch.shape == (len(dofs), cv.N_HD_JOINTS, 3)
+    for i in range(len(dofs)):
+        one = reconstruct_joints(palm[i], dofs[i], perpendicular=None if perp is None else perp[i])
+        assert one.shape == (cv.N_HD_JOINTS, 3)
+        np.testing.assert_allclose(one, batch[i], rtol=0, atol=1e-9)
+    shared = reconstruct_joints(np.stack([palm, palm]), dofs[0], perpendicular=None if perp is None else perp[0])
+    assert shared.shape == (2, len(dofs), cv.N_HD_JOINTS, 3)
+    np.testing.assert_allclose(shared[1, 0], reconstruct_joints(palm[0], dofs[0], perpendicular=None if perp is None else perp[0]), atol=1e-9)
+
+
 components = hnp.arrays(float, (5, 3, 3), elements=st.floats(-20.0, 20.0))
 
 

@@ -17,6 +17,8 @@ angles, which move only the forearm (they need the forearm IMU).
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from .. import conventions as cv
@@ -48,20 +50,32 @@ def _palm_axes(wrist, radial, middle, ulnar) -> tuple:
     return x, y, z
 
 
-_PALM_POINTS = [cv.WRIST, cv.HD_INDEX["index_mcp"], cv.HD_INDEX["middle_mcp"], cv.HD_INDEX["pinky_mcp"]]
+#: The H_D joints the palm axes are built from: wrist, index, middle and pinky base joints.
+PALM_AXES_JOINTS = (cv.WRIST, cv.HD_INDEX["index_mcp"], cv.HD_INDEX["middle_mcp"], cv.HD_INDEX["pinky_mcp"])
+_palm_offsets: "weakref.WeakKeyDictionary[HandModel, tuple]" = weakref.WeakKeyDictionary()
+
+
+def palm_axes_offset(model: HandModel) -> tuple[np.ndarray, np.ndarray]:
+    """``(3, 3)`` the rotation from the palm axes to the model's hand frame (hand rotation = axes
+    @ offset, axes as columns X, Y, Z) and ``(3,)`` mm the wrist joint in the hand frame; measured
+    once per model on its rest pose (the palm is rigid)."""
+    known = _palm_offsets.get(model)
+    if known is None:
+        rest_rot, rest_pos = model.rest_frames
+        rest = model.rest_joints
+        rest_axes = np.array(_palm_axes(*(rest[i] for i in PALM_AXES_JOINTS))).T  # columns X, Y, Z
+        known = (np.ascontiguousarray(rest_axes.T @ rest_rot[cv.HAND]), rest_rot[cv.HAND].T @ (rest[cv.WRIST] - rest_pos[cv.HAND]))
+        _palm_offsets[model] = known
+    return known
 
 
 def hand_frame_from_components(components: np.ndarray, model: HandModel) -> tuple[np.ndarray, np.ndarray]:
     """:func:`hand_frame_from_joints` on component-major joints ``(3, 21, n)``: rotation ``(3, 3, n)``, origin ``(3, n)`` mm."""
-    rest_rot, rest_pos = model.rest_frames
-    rest = model.rest_joints
-    rest_axes = np.array(_palm_axes(*(rest[i] for i in _PALM_POINTS))).T  # columns X, Y, Z
-    offset = rest_axes.T @ rest_rot[cv.HAND]
-    axes = _palm_axes(*(components[:, i] for i in _PALM_POINTS))
+    offset, wrist_local = palm_axes_offset(model)
+    axes = _palm_axes(*(components[:, i] for i in PALM_AXES_JOINTS))
     # rot = axes @ offset, with axes' columns X, Y, Z.
-    rot = np.array([[sum(axes[k][i] * offset[k, j] for k in range(3)) for j in range(3)] for i in range(3)])
+    rot = np.einsum("kin,kj->ijn", np.array(axes), offset)
     # The wrist joint sits at a fixed point of the hand frame.
-    wrist_local = rest_rot[cv.HAND].T @ (rest[cv.WRIST] - rest_pos[cv.HAND])
     origin = components[:, cv.WRIST] - np.einsum("ijn,j->in", rot, wrist_local)
     return rot, origin
 

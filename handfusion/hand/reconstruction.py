@@ -13,37 +13,17 @@ Exact (to rounding) for hands whose digits bend in one plane at rest, as the pro
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
+from numba import njit
 
 from .. import conventions as cv
-from .angles import BLOCK_FRAMES, hand_frame_from_components, angles_from_joints
+from .angles import PALM_AXES_JOINTS, angles_from_joints, hand_frame_from_components, palm_axes_offset
 from .kinematics import check_dofs
 from .model import HandModel, default_hand
 
 _N_PALM = len(cv.PALM_JOINTS)
-
-
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _rodrigues(v, n, cos, sin):
-    """Eq. (1) on component tuples: rotate ``v`` about unit ``n`` by the angle of (cos, sin)."""
-    nxv = _cross(n, v)
-    ndv = _dot(n, v) * (1.0 - cos)
-    return tuple(vi * cos + ci * sin + ni * ndv for vi, ci, ni in zip(v, nxv, n))
-
-
-def _palm_components(palm_joints: np.ndarray) -> np.ndarray:
-    """Component-major ``(3, 21, n)`` array holding the palm joints (the rest is unused)."""
-    n = palm_joints.shape[0]
-    comps = np.zeros((3, cv.N_HD_JOINTS, n))
-    comps[:, cv.PALM_JOINTS] = palm_joints.transpose(2, 1, 0)
-    return comps
 
 
 def _digit_planes(hand_rot: np.ndarray, flexion1: np.ndarray, abduction: np.ndarray, model: HandModel):
@@ -85,42 +65,97 @@ def reconstruct_joints(palm_joints, dofs, phalange_lengths=None, perpendicular=N
         raise ValueError(f"palm_joints must have shape (..., {_N_PALM}, 3), got {palm_joints.shape}")
     dofs = check_dofs(dofs)
     lead = np.broadcast_shapes(palm_joints.shape[:-2], dofs.shape[:-1])
+    n_digits = len(cv.FINGERS)
     palm = np.broadcast_to(palm_joints, lead + (_N_PALM, 3)).reshape(-1, _N_PALM, 3)
     n = palm.shape[0]
     raw = np.broadcast_to(dofs, lead + dofs.shape[-1:]).reshape(n, -1)[:, : cv.N_DOF] * model.dof_signs[: cv.N_DOF]
     lengths = model.phalange_lengths if phalange_lengths is None else np.asarray(phalange_lengths, float)
-    lengths = np.broadcast_to(lengths, lead + (len(cv.FINGERS), 3)).reshape(n, len(cv.FINGERS), 3)
-    if perpendicular is not None:
-        perpendicular = np.broadcast_to(np.asarray(perpendicular, float), lead + (len(cv.FINGERS), 3)).reshape(n, len(cv.FINGERS), 3)
+    lengths = np.broadcast_to(lengths, lead + (n_digits, 3)).reshape(n, n_digits, 3)
+    perp = np.zeros((n_digits, 3)) if perpendicular is None else np.asarray(perpendicular, float)
+    perp = np.broadcast_to(perp, lead + (n_digits, 3)).reshape(n, n_digits, 3)
     out = np.empty((n, cv.N_HD_JOINTS, 3))
-    for start in range(0, n, BLOCK_FRAMES):  # cache-sized blocks, each vectorised
-        block = slice(start, start + BLOCK_FRAMES)
-        perp = None if perpendicular is None else perpendicular[block]
-        out[block] = _reconstruct_block(palm[block], raw[block], lengths[block], perp, model)
+    offset = palm_axes_offset(model)[0]
+    base_rest, base_direction = _base_phalanges_at_rest(model)
+    _reconstruct_kernel(np.ascontiguousarray(palm), np.ascontiguousarray(raw[:, cv.FLEXION]), np.ascontiguousarray(raw[:, cv.ABDUCTION]),
+                        np.ascontiguousarray(lengths), np.ascontiguousarray(perp), offset, base_rest, base_direction, out)  # fmt: skip
     return out.reshape(lead + (cv.N_HD_JOINTS, 3))
 
 
-def _reconstruct_block(palm, raw, lengths, perpendicular, model: HandModel) -> np.ndarray:
-    """``(n, 21, 3)`` joints from ``palm (n, 6, 3)``, raw angles ``(n, N_DOF)``, ``lengths (n, 5, 3)``."""
-    n = palm.shape[0]
-    lengths = lengths.transpose(1, 2, 0)
-    hand_rot, _ = hand_frame_from_components(_palm_components(palm), model)
-    flexion = raw[:, cv.FLEXION].transpose(1, 2, 0)  # (5, 3, n)
-    bone, normal = _digit_planes(hand_rot, flexion[:, 0], raw[:, cv.ABDUCTION].T, model)
-    perp = (0.0, 0.0, 0.0) if perpendicular is None else tuple(perpendicular[..., i].T for i in range(3))
+# Positions in the PALM_JOINTS order of the joints the palm axes are built from.
+_AXES_POINTS = np.array([list(cv.PALM_JOINTS).index(i) for i in PALM_AXES_JOINTS])
+_base_phalanges: "weakref.WeakKeyDictionary[HandModel, tuple]" = weakref.WeakKeyDictionary()
 
-    out = np.empty((3, cv.N_HD_JOINTS, n))
-    out[:, cv.PALM_JOINTS] = palm.transpose(2, 1, 0)
-    digits = out[:, 1:].reshape(3, len(cv.FINGERS), 4, n)  # a view: writes land in ``out``
-    parallel = tuple(bone[i] * lengths[:, 0] for i in range(3))  # the base phalange lies in the plane
-    for k in range(3):  # phalanges along the chain, all digits and frames at once
-        if k:
-            parallel = _rodrigues(parallel, normal, np.cos(flexion[:, k]), np.sin(flexion[:, k]))
-        v = tuple(p + q for p, q in zip(parallel, perp))  # Eq. (2)
-        scale = lengths[:, k] / np.sqrt(_dot(v, v))  # Eq. (3)
-        for i in range(3):
-            digits[i, :, k + 1] = digits[i, :, k] + v[i] * scale
-    return out.transpose(2, 1, 0)
+
+def _base_phalanges_at_rest(model: HandModel) -> tuple[np.ndarray, np.ndarray]:
+    """A model's ``(5, 3, 3)`` rest rotations of the base phalanges and ``(5, 3)`` their rest directions."""
+    known = _base_phalanges.get(model)
+    if known is None:
+        known = (np.ascontiguousarray(model.rest_rotations[cv.FINGER_PHALANGES[:, 0]], float),
+                 np.ascontiguousarray(model.chain_directions[:, 0], float))  # fmt: skip
+        _base_phalanges[model] = known
+    return known
+
+
+@njit(cache=True)
+def _reconstruct_kernel(palm, flexion, abduction, lengths, perp, offset, base_rest, base_direction, out):
+    """Eq. (1)–(3) frame by frame (the same steps as :func:`_digit_planes` and
+    :func:`hand_frame_from_components`): ``palm (n, 6, 3)``, raw angles ``flexion (n, 5, 3)`` and
+    ``abduction (n, 5)``, ``lengths`` and ``perp (n, 5, 3)``; writes ``out (n, 21, 3)``."""
+    w_i, r_i, m_i, u_i = _AXES_POINTS[0], _AXES_POINTS[1], _AXES_POINTS[2], _AXES_POINTS[3]
+    rot = np.empty((3, 3))
+    g = np.empty((3, 3))
+    bone = np.empty(3)
+    normal = np.empty(3)
+    par = np.empty(3)
+    for f in range(palm.shape[0]):
+        # The hand frame from the palm joints (as _palm_axes), turned onto the model's hand frame.
+        a0, a1, a2 = palm[f, r_i, 0] - palm[f, w_i, 0], palm[f, r_i, 1] - palm[f, w_i, 1], palm[f, r_i, 2] - palm[f, w_i, 2]
+        b0, b1, b2 = palm[f, u_i, 0] - palm[f, w_i, 0], palm[f, u_i, 1] - palm[f, w_i, 1], palm[f, u_i, 2] - palm[f, w_i, 2]
+        c0, c1, c2 = palm[f, m_i, 0] - palm[f, w_i, 0], palm[f, m_i, 1] - palm[f, w_i, 1], palm[f, m_i, 2] - palm[f, w_i, 2]
+        z0, z1, z2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+        inv = 1.0 / np.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
+        z0, z1, z2 = z0 * inv, z1 * inv, z2 * inv
+        d = c0 * z0 + c1 * z1 + c2 * z2
+        y0, y1, y2 = c0 - d * z0, c1 - d * z1, c2 - d * z2
+        inv = 1.0 / np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        y0, y1, y2 = y0 * inv, y1 * inv, y2 * inv
+        x0, x1, x2 = y1 * z2 - y2 * z1, y2 * z0 - y0 * z2, y0 * z1 - y1 * z0
+        for j in range(3):
+            rot[0, j] = x0 * offset[0, j] + y0 * offset[1, j] + z0 * offset[2, j]
+            rot[1, j] = x1 * offset[0, j] + y1 * offset[1, j] + z1 * offset[2, j]
+            rot[2, j] = x2 * offset[0, j] + y2 * offset[1, j] + z2 * offset[2, j]
+        for k in range(3):
+            out[f, 0, k] = palm[f, 0, k]
+        for dg in range(base_rest.shape[0]):
+            for i in range(3):  # the digit's rest frame in the world, G = rot @ rest
+                for j in range(3):
+                    g[i, j] = rot[i, 0] * base_rest[dg, 0, j] + rot[i, 1] * base_rest[dg, 1, j] + rot[i, 2] * base_rest[dg, 2, j]
+            cf, sf = np.cos(flexion[f, dg, 0]), np.sin(flexion[f, dg, 0])
+            ca, sa = np.cos(abduction[f, dg]), np.sin(abduction[f, dg])
+            ux, uy, uz = base_direction[dg, 0], base_direction[dg, 1], base_direction[dg, 2]
+            # M = Rx(flexion) Rz(abduction); local bone = M u, local normal = M e_x.
+            l0, l1, l2 = ca * ux - sa * uy, cf * sa * ux + cf * ca * uy - sf * uz, sf * sa * ux + sf * ca * uy + cf * uz
+            n0, n1, n2 = ca, cf * sa, sf * sa
+            for i in range(3):
+                bone[i] = g[i, 0] * l0 + g[i, 1] * l1 + g[i, 2] * l2
+                normal[i] = g[i, 0] * n0 + g[i, 1] * n1 + g[i, 2] * n2
+            base = 1 + 4 * dg
+            for i in range(3):
+                out[f, base, i] = palm[f, 1 + dg, i]
+                par[i] = bone[i] * lengths[f, dg, 0]  # the base phalange lies in the plane
+            for k in range(3):
+                if k:  # Eq. (1): Rodrigues about the plane normal
+                    c, s = np.cos(flexion[f, dg, k]), np.sin(flexion[f, dg, k])
+                    cx = normal[1] * par[2] - normal[2] * par[1]
+                    cy = normal[2] * par[0] - normal[0] * par[2]
+                    cz = normal[0] * par[1] - normal[1] * par[0]
+                    nd = (normal[0] * par[0] + normal[1] * par[1] + normal[2] * par[2]) * (1.0 - c)
+                    par[0], par[1], par[2] = par[0] * c + cx * s + normal[0] * nd, par[1] * c + cy * s + normal[1] * nd, par[2] * c + cz * s + normal[2] * nd
+                v0, v1, v2 = par[0] + perp[f, dg, 0], par[1] + perp[f, dg, 1], par[2] + perp[f, dg, 2]  # Eq. (2)
+                scale = lengths[f, dg, k] / np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)  # Eq. (3)
+                out[f, base + k + 1, 0] = out[f, base + k, 0] + v0 * scale
+                out[f, base + k + 1, 1] = out[f, base + k, 1] + v1 * scale
+                out[f, base + k + 1, 2] = out[f, base + k, 2] + v2 * scale
 
 
 def phalange_lengths_from_joints(joints) -> np.ndarray:
