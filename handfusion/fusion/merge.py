@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from .. import conventions as cv
 from ..hand.rotations import matrix_from_rotvec, nearest_rotation, rotvec_from_matrix
@@ -53,16 +54,40 @@ def inverse_variance_merge(values, sigmas, axis: int = 0) -> tuple[np.ndarray, n
     Returns the merged value, its sigma (inf where no estimate) and each estimate's weight share
     (stacked like the input; all 0 where nothing was merged).  Where nothing is available the value is NaN.
     """
-    v = np.asarray(values, float)
-    s = np.asarray(sigmas, float)
-    ok = np.isfinite(v) & np.isfinite(s) & (s > 0)
-    w = np.where(ok, 1.0 / np.where(ok, s, 1.0) ** 2, 0.0)
-    total = w.sum(axis=axis)
-    share = np.divide(w, np.expand_dims(total, axis), out=np.zeros_like(w), where=np.expand_dims(total, axis) > 0)
-    merged = np.sum(share * np.where(ok, v, 0.0), axis=axis)
-    merged = np.where(total > 0, merged, np.nan)
-    sigma = np.where(total > 0, 1.0 / np.sqrt(np.maximum(total, _EPS)), np.inf)
-    return merged, sigma, share
+    v, s = np.asarray(values, float), np.asarray(sigmas, float)
+    if v.shape != s.shape:
+        v, s = np.broadcast_arrays(v, s)
+    if axis != 0:
+        v, s = np.moveaxis(v, axis, 0), np.moveaxis(s, axis, 0)
+    k = v.shape[0]
+    merged, sigma, share = np.empty(v.shape[1:]), np.empty(v.shape[1:]), np.empty(v.shape)
+    # A compiled loop: a tracker tick merges three small stacks, where numpy's dozen calls cost
+    # 50 us a merge.
+    _merge_kernel(np.ascontiguousarray(v).reshape(k, -1), np.ascontiguousarray(s).reshape(k, -1),
+                  merged.reshape(-1), sigma.reshape(-1), share.reshape(k, -1))  # fmt: skip
+    return merged, sigma, (share if axis == 0 else np.moveaxis(share, 0, axis))
+
+
+@njit(cache=True)
+def _merge_kernel(v, s, merged, sigma, share):
+    """:func:`inverse_variance_merge` of ``v, s (k, m)`` into ``merged, sigma (m,)``, ``share (k, m)``."""
+    k, m = v.shape
+    for j in range(m):
+        total = 0.0
+        for i in range(k):
+            ok = np.isfinite(v[i, j]) and np.isfinite(s[i, j]) and s[i, j] > 0.0
+            share[i, j] = 1.0 / (s[i, j] * s[i, j]) if ok else 0.0
+            total += share[i, j]
+        acc = 0.0
+        for i in range(k):
+            if total > 0.0:
+                share[i, j] = share[i, j] / total
+                if share[i, j] > 0.0:
+                    acc += share[i, j] * v[i, j]
+            else:
+                share[i, j] = 0.0
+        merged[j] = acc if total > 0.0 else np.nan
+        sigma[j] = 1.0 / np.sqrt(max(total, _EPS)) if total > 0.0 else np.inf
 
 
 def gated_sigma(sigma, residual, other_sigma, gate_sigmas: float) -> np.ndarray:

@@ -7,6 +7,7 @@ stacked ``matmul`` on 3x3 matrices costs several times more than the same arithm
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 
 def _stack33(*entries) -> np.ndarray:
@@ -64,25 +65,6 @@ def matrix_from_rotvec(rotvec) -> np.ndarray:
     )  # fmt: skip
 
 
-def _quaternion_shepperd(m: np.ndarray) -> np.ndarray:
-    """``(n, 4)`` unnormalised quaternions (w, x, y, z) of ``(n, 3, 3)`` matrices, best pivot each."""
-    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
-    m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
-    m20, m21, m22 = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
-    trace = m00 + m11 + m22
-    cand = np.stack(
-        [
-            np.stack([1.0 + trace, m21 - m12, m02 - m20, m10 - m01], -1),
-            np.stack([m21 - m12, 1.0 + m00 - m11 - m22, m01 + m10, m02 + m20], -1),
-            np.stack([m02 - m20, m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21], -1),
-            np.stack([m10 - m01, m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22], -1),
-        ],
-        -2,
-    )
-    pivot = np.argmax(np.stack([trace, m00, m11, m22], -1), axis=-1)
-    return np.take_along_axis(cand, pivot[:, None, None], axis=-2)[:, 0, :]
-
-
 def quaternion_from_matrix(matrix) -> np.ndarray:
     """``(..., 4)`` unit quaternions **(w, x, y, z)**, w >= 0, of ``(..., 3, 3)`` rotation matrices.
 
@@ -91,18 +73,35 @@ def quaternion_from_matrix(matrix) -> np.ndarray:
     """
     m = np.asarray(matrix, float)
     lead = m.shape[:-2]
-    m = m.reshape(-1, 3, 3)
-    trace = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    q = np.empty((m.shape[0], 4))
-    q[:, 0] = 1.0 + trace
-    q[:, 1] = m[:, 2, 1] - m[:, 1, 2]
-    q[:, 2] = m[:, 0, 2] - m[:, 2, 0]
-    q[:, 3] = m[:, 1, 0] - m[:, 0, 1]
-    far = trace < 0.0
-    if far.any():
-        q[far] = _quaternion_shepperd(m[far])
-    q *= np.where(q[:, :1] < 0.0, -1.0, 1.0) / np.linalg.norm(q, axis=-1, keepdims=True)
-    return q.reshape(lead + (4,))
+    q = np.empty(lead + (4,))
+    # Compiled: a tracker tick converts one or two matrices, where numpy's calls cost 0.15 ms each.
+    _quaternion_kernel(np.ascontiguousarray(m).reshape(-1, 3, 3), q.reshape(-1, 4))
+    return q
+
+
+@njit(cache=True)
+def _quaternion_kernel(m, q):
+    for i in range(m.shape[0]):
+        m00, m01, m02 = m[i, 0, 0], m[i, 0, 1], m[i, 0, 2]
+        m10, m11, m12 = m[i, 1, 0], m[i, 1, 1], m[i, 1, 2]
+        m20, m21, m22 = m[i, 2, 0], m[i, 2, 1], m[i, 2, 2]
+        trace = m00 + m11 + m22
+        pivot = 0
+        if trace < 0.0:  # Shepperd: the largest of the four candidates' leading terms
+            best = trace
+            for k, d in enumerate((m00, m11, m22)):
+                if d > best:
+                    pivot, best = k + 1, d
+        if pivot == 0:
+            w, x, y, z = 1.0 + trace, m21 - m12, m02 - m20, m10 - m01
+        elif pivot == 1:
+            w, x, y, z = m21 - m12, 1.0 + m00 - m11 - m22, m01 + m10, m02 + m20
+        elif pivot == 2:
+            w, x, y, z = m02 - m20, m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21
+        else:
+            w, x, y, z = m10 - m01, m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22
+        scale = (-1.0 if w < 0.0 else 1.0) / np.sqrt(w * w + x * x + y * y + z * z)
+        q[i, 0], q[i, 1], q[i, 2], q[i, 3] = w * scale, x * scale, y * scale, z * scale
 
 
 def rotvec_from_matrix(matrix) -> np.ndarray:
