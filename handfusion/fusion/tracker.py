@@ -378,6 +378,7 @@ class Tracker:
         self._gaps = deque()  # (last sample before, first after) of such silences whose ticks are not skipped yet
         self.depth_rejected = 0  # depth poses inconsistent with the IMU chain
         self.depth_implausible = 0  # depth poses that are no hand (palm fits no rigid palm)
+        _load_compiled_geometry(self.model)
 
     @classmethod
     def for_recording(cls, recording, **kwargs) -> "Tracker":
@@ -1350,6 +1351,14 @@ def _glove_calibration_settings(settings: TrackerSettings) -> CalibrationSetting
     # benchmark's first two users this takes the glove from 0.054 / 0.109 rad to 0.053 / 0.085 rad,
     # where labels from 0.5 up made the first worse (0.062).
     return CalibrationSettings(refit_every=settings.glove_refit_frames, refit_head=False, affine_prior=100.0, min_confidence=0.9)
+
+
+def _load_compiled_geometry(model: HandModel) -> None:
+    """Call the compiled functions a tick uses once, so that the first tick does not load them (0.2 s
+    for a process's first numba function): a live application's first pose would be that late."""
+    reconstruct_joints(model.rest_joints[cv.PALM_JOINTS], np.zeros(cv.N_DOF), model=model)
+    inverse_variance_merge(np.zeros((2, 1)), np.ones((2, 1)))
+    quaternion_wxyz_to_matrix(quaternion_from_matrix(np.eye(3)))
 
 
 def _rotvec_from_quaternion(q: np.ndarray) -> np.ndarray:

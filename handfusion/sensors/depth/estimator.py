@@ -200,6 +200,15 @@ class DepthPoseEstimator:
         self.retrack_threshold = max(self.found_threshold, 0.5 * float(cal.get("median_confidence", 0.0)))
         self.source = source
         self._torch = torch
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """One network pass on an empty crop and one vote, so that the first frame costs what the
+        others do (without them it took 320 ms: ONNX Runtime's first run and loading the compiled voting)."""
+        s = self.net_config.input_size
+        self._network(np.ones((s, s), np.float32))
+        j = cv.N_HD_JOINTS
+        mean_shift(np.zeros((j, 4, 3), np.float32), np.ones((j, 4), np.float32), self.n_start, 1, self.bandwidth_mm)
 
     # ------------------------------------------------------------------ construction
 
