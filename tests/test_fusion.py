@@ -288,6 +288,26 @@ def test_imus_lost_mid_session_hand_over_to_the_camera(session):
     assert step[(track.timestamps[1:] > 8.9) & (track.timestamps[1:] < 9.5)].max() < 20.0  # no jump at the hand-over
 
 
+def test_the_cameras_pull_on_the_joints_is_smoothed(session, batch):
+    # The stand-in depth joints carry 6 mm of noise per axis, new every frame.  Merged into the
+    # rebuilt joints raw, that noise reaches the output; low-passed (joint_merge_cutoff_hz), the
+    # output accelerates less and is no less accurate.
+    raw = track_recording(session, depth_poses=stand_in_depth(session), settings=dataclasses.replace(FAST, joint_merge_cutoff_hz=1e6))
+    truth = session["truth/glove"]
+    idx = np.clip(np.searchsorted(truth.timestamps, batch.timestamps), 0, len(truth) - 1)
+    seen = batch.shares[1:-1, 0] > 0.2
+
+    def jitter(joints):  # mm per frame^2, mean over joints
+        return np.linalg.norm(joints[2:] - 2 * joints[1:-1] + joints[:-2], axis=-1).mean(axis=1)[seen].mean()
+
+    def error(joints):
+        return np.linalg.norm(joints - truth["joints"][idx], axis=-1).mean(axis=1)[1:-1][seen].mean()
+
+    assert jitter(batch.joints) < 0.7 * jitter(raw.joints)
+    assert error(batch.joints) <= error(raw.joints)
+    assert jitter(truth["joints"][idx]) < jitter(batch.joints)  # the noise is still there, only smaller
+
+
 @pytest.fixture(scope="module")
 def visible_session(tmp_path_factory):
     from handfusion.sim.scenarios import Scenario
@@ -362,7 +382,9 @@ def test_a_depth_frame_is_moved_to_the_tick_by_the_imus(visible_session):
     truth = visible_session["truth/glove"]
     growth = {}
     for propagate in (True, False):
-        track, age = _track_every_other_depth_frame(visible_session, dataclasses.replace(FAST, propagate_depth=propagate))
+        # The camera's pull on the joints unsmoothed, so that each tick shows its own frame's age.
+        settings = dataclasses.replace(FAST, propagate_depth=propagate, joint_merge_cutoff_hz=1e6)
+        track, age = _track_every_other_depth_frame(visible_session, settings)
         k = np.clip(np.searchsorted(truth.timestamps, track.timestamps - 1e-9), 0, len(truth) - 1)
         err = np.linalg.norm(track.joints - truth["joints"][k], axis=-1).mean(axis=1)
         calibrated = track.timestamps > 6.0  # the arm chain calibrated

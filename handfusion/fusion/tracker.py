@@ -117,7 +117,9 @@ class TrackerSettings:
             take effect two calibration ticks later (False: in the tick, which then waits for them,
             up to half a second on a 2-core machine).
         joint_merge: merge the rebuilt joints with the depth joints, per joint by inverse variance
-            (``depth_joint_sigma_mm / confidence`` against ``fused_joint_sigma_mm``).
+            (``depth_joint_sigma_mm / confidence`` against ``fused_joint_sigma_mm``).  The pull this
+            gives each joint is low-passed at ``joint_merge_cutoff_hz``: a depth frame's noise made
+            the output jitter otherwise, and the pull comes and goes smoothly with the camera.
         dof_gate_sigmas: a depth angle further from the glove's than this many joint sigmas has its
             error inflated in proportion (:func:`~.merge.gated_sigma`): it is outvoted, not averaged
             in.  0: the plain merge (``docs/fusion.md``, step 3).  The joint merge is not gated: the
@@ -175,6 +177,7 @@ class TrackerSettings:
     propagate_depth: bool = True
     depth_joint_sigma_mm: float = 9.0
     fused_joint_sigma_mm: float = 10.0
+    joint_merge_cutoff_hz: float = 3.0
     dof_gate_sigmas: float = 1.5
     keep_modalities: bool = True
     background_calibration: bool = True
@@ -196,7 +199,7 @@ class TrackerSettings:
             raise ValueError(f"TrackerSettings.glove_calibration must be one of {GLOVE_CALIBRATION}, got {self.glove_calibration!r}")
         for name in ("output_hz", "stale_s", "depth_max_age_s", "glove_max_age_s", "depth_angle_sigma_rad",
                      "depth_rotation_sigma_rad", "depth_wrist_sigma_mm", "imu_rotation_sigma_rad", "imu_wrist_sigma_mm",
-                     "anchor_s", "handover_s", "calibration_interval_s", "imu_refit_s", "imu_init_s", "max_lead_s", "max_gap_s",
+                     "anchor_s", "handover_s", "joint_merge_cutoff_hz", "calibration_interval_s", "imu_refit_s", "imu_init_s", "max_lead_s", "max_gap_s",
                      "resync_s", "imu_gyro_range_rad_s", "imu_accel_range_m_s2", "imu_mag_range_ut",
                      "imu_max_angular_accel_rad_s2", "imu_trouble_s", "depth_max_distance_mm", "depth_max_palm_rms_mm"):  # fmt: skip
             value = getattr(self, name)
@@ -363,6 +366,7 @@ class Tracker:
         self._imu_interval = settings.imu_refit_s
         self._filter = OneEuroFilter(settings.filter, beta=self._betas())
         self._quat_filter = OneEuroFilter(settings.filter)
+        self._pull_filter = OneEuroFilter(OneEuroSettings(min_cutoff_hz=settings.joint_merge_cutoff_hz, beta=0.0))
         self._offset = None  # hand-over offset: (wrist + articulation (23,), rotation vector (3,))
         self._last_raw = None
         self._last_sigmas = None  # predicted errors of the last pose given out: (angles (20,), rotation rad, wrist mm)
@@ -1109,14 +1113,20 @@ class Tracker:
         if not np.all(np.isfinite(joints)):
             self._note("numerical trouble in a tick (non-finite joints); those joints from the DOFs there", "non-finite joints")
             joints = np.where(np.isfinite(joints), joints, forward_kinematics(dofs, self.model).joints)
-        if cfg.joint_merge and depth is not None and depth["consistent"]:
+        if cfg.joint_merge:
             # Where the camera sees a joint well, its position is better than the chain of angles
-            # leading to it: per joint, the inverse-variance mean of the two positions.
-            conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
-            sig_depth = sigma_from_confidence(conf, cfg.depth_joint_sigma_mm)
-            merged, _, _ = inverse_variance_merge(np.stack([depth_joints, joints]),
-                                                  np.stack([np.repeat(sig_depth[:, None], 3, 1), np.full_like(joints, cfg.fused_joint_sigma_mm)]))  # fmt: skip
-            joints = np.where(np.isfinite(merged), merged, joints)
+            # leading to it: per joint, the inverse-variance mean of the two positions.  That pull
+            # towards the depth joint is low-passed (zero without the camera): raw, each frame's
+            # noise reached the output, whose joints jittered 7x the hand's own acceleration
+            # (1.65 against 0.22 mm/frame^2 while visible), and it started and stopped with a jump.
+            pull = np.zeros_like(joints)
+            if depth is not None and depth["consistent"]:
+                conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
+                sig_depth = sigma_from_confidence(conf, cfg.depth_joint_sigma_mm)
+                merged, _, _ = inverse_variance_merge(np.stack([depth_joints, joints]),
+                                                      np.stack([np.repeat(sig_depth[:, None], 3, 1), np.full_like(joints, cfg.fused_joint_sigma_mm)]))  # fmt: skip
+                pull = np.where(np.isfinite(merged), merged - joints, 0.0)
+            joints = joints + self._pull_filter(t, pull.reshape(-1)).reshape(joints.shape)
 
         # --- confidences and shares
         dof_conf = np.zeros(cv.N_DOF)
