@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from handfusion import conventions as cv
-from handfusion.eval.sessions import SessionResult, format_summary, summarise
+from handfusion.eval.sessions import SessionResult, format_summary, joint_jitter, summarise
 from handfusion.fusion.poses import METHODS, FusedTrack
 from handfusion.hand.kinematics import forward_kinematics
 from handfusion.sim.scenarios import PERIOD_KINDS
@@ -62,6 +62,28 @@ def test_fused_is_compared_with_each_modality_on_that_modalitys_frames():
     assert summary["like_for_like"]["all"]["glove"]["frames"] == 120
     assert "depth" not in summary["like_for_like"]["fully_occluded"]
     assert "on the frames that modality has output" in format_summary(summary)
+
+
+def test_jitter_is_the_joints_acceleration_and_a_constant_offset_adds_none():
+    # Constant velocity: no acceleration.  A frame stepping out by 2 mm and back: 4 mm at it, 2 either side.
+    line = np.linspace(0.0, 100.0, 7)[:, None, None] * np.ones((1, cv.N_HD_JOINTS, 3)) / np.sqrt(3.0)
+    np.testing.assert_allclose(joint_jitter(line)[1:-1], 0.0, atol=1e-12)
+    bump = np.zeros((5, cv.N_HD_JOINTS, 3))
+    bump[2, :, 0] = 2.0
+    np.testing.assert_allclose(joint_jitter(bump), [np.nan, 2.0, 4.0, 2.0, np.nan])
+    result = _result()
+    summary = summarise([result])
+    visible = summary["scenarios"]["visible"]
+    truth = summary["truth_jitter_mm"]["visible"]  # frames 1-59 (0 has no frame before it)
+    assert truth == pytest.approx(joint_jitter(result.truth_joints)[1:60].mean()) and truth > 0
+    for m in METHODS:  # each method is the truth shifted by a constant
+        if m in ("glove", "glove_calibrated"):
+            assert "jitter_mm" not in visible[m]  # angles only
+        elif m == "depth":  # no output from frame 60 on, so frame 59 has no jitter
+            assert visible[m]["jitter_mm"] == pytest.approx(joint_jitter(result.truth_joints)[1:59].mean())
+        else:
+            assert visible[m]["jitter_mm"] == pytest.approx(truth)
+    assert "jitter" in format_summary(summary) and "(truth)" in format_summary(summary)
 
 
 def test_table2_joints_are_reported_with_mean_median_variance():

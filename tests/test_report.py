@@ -70,6 +70,7 @@ SUMMARY = {
                 "mpjpe_pa_mm": 7.5,
                 "pck_auc": 0.812,
                 "angle_median_rad": 0.123,
+                "jitter_mm": 1.83,
             },
             "fused": {
                 "mpjpe_mm": 9.1,
@@ -77,6 +78,7 @@ SUMMARY = {
                 "mpjpe_pa_mm": 6.2,
                 "pck_auc": 0.874,
                 "angle_median_rad": 0.061,
+                "jitter_mm": 0.49,
             },
         },
         "fully_occluded": {
@@ -87,6 +89,7 @@ SUMMARY = {
                 "mpjpe_pa_mm": None,
                 "pck_auc": float("nan"),
                 "angle_median_rad": 0.205,
+                "jitter_mm": 0.32,
             },
         },
     }
@@ -133,7 +136,7 @@ def test_page_lists_sessions_and_summary(written):
     assert "desk &amp; chair" in page and "desk & chair" not in page
     assert "glove only" in page
     visible = _row(page, "visible")
-    expected = "12.3 10.7 7.5 0.812 0.123 9.1 8.4 6.2 0.874 0.061"
+    expected = "12.3 10.7 7.5 0.812 0.123 1.83 9.1 8.4 6.2 0.874 0.061 0.49"
     for value in expected.split():
         assert f"<td>{value}</td>" in visible
     assert r.MISSING not in visible

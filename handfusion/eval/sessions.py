@@ -158,13 +158,34 @@ def _like_for_like(outputs: dict, truth_d, truth_j) -> dict:
     return out
 
 
+def joint_jitter(joints) -> np.ndarray:
+    """``(n,)`` mm/frame^2: each frame's mean joint acceleration, the norm of the second difference of
+    ``joints (n, 21, 3)`` over the frames either side (NaN at the ends and beside a frame without joints)."""
+    joints = np.asarray(joints, float)
+    out = np.full(len(joints), np.nan)
+    if len(joints) >= 3:
+        out[1:-1] = np.linalg.norm(joints[2:] - 2.0 * joints[1:-1] + joints[:-2], axis=-1).mean(axis=-1)
+    return out
+
+
+def _pooled_jitter(per_session, selections) -> float | None:
+    """The mean of :func:`joint_jitter` arrays over the selected frames of each session (None without any)."""
+    values = np.concatenate([j[s] for j, s in zip(per_session, selections)])
+    values = values[np.isfinite(values)]
+    return float(values.mean()) if len(values) else None
+
+
 def summarise(results) -> dict:
     """``{"scenarios": {kind: {method: metrics | None}}, "frames": {kind: n}, "like_for_like": {kind: ...}
-    (:func:`_like_for_like`), "sessions": [names], "calibration": {name: errors}}``, pooled over
-    sessions; kind ``all`` pools every period."""
+    (:func:`_like_for_like`), "truth_jitter_mm": {kind: mm/frame^2}, "sessions": [names],
+    "calibration": {name: errors}}``, pooled over sessions; kind ``all`` pools every period.  A
+    method with positions also has ``jitter_mm`` (:func:`joint_jitter`, to compare with the truth's)."""
     results = list(results)
-    out = {"scenarios": {}, "frames": {}, "like_for_like": {}, "sessions": [r.name for r in results],
+    out = {"scenarios": {}, "frames": {}, "like_for_like": {}, "truth_jitter_mm": {}, "sessions": [r.name for r in results],
            "calibration": {r.name: r.calibration for r in results}}
+    # Per session, before pooling: a second difference must not span two sessions.
+    jitter = {m: [joint_jitter(r.outputs(m)[1]) for r in results] for m in METHODS if m not in ANGLES_ONLY}
+    truth_jitter = [joint_jitter(r.truth_joints) for r in results]
     for k, kind in enumerate(PERIOD_KINDS + ("all",)):
         sel = [(r, r.period == k if kind != "all" else np.ones(len(r.period), bool)) for r in results]
         if not any(s.any() for _, s in sel):
@@ -174,14 +195,21 @@ def summarise(results) -> dict:
         truth_j = np.concatenate([r.truth_joints[s] for r, s in sel])
         outputs = {m: tuple(np.concatenate([r.outputs(m)[i][s] for r, s in sel]) for i in (0, 1)) for m in METHODS}
         out["scenarios"][kind] = {m: _method_metrics(*outputs[m], truth_d, truth_j, m not in ANGLES_ONLY) for m in METHODS}
+        masks = [m for _, m in sel]
+        for method, per_session in jitter.items():
+            if out["scenarios"][kind][method] is not None:
+                out["scenarios"][kind][method]["jitter_mm"] = _pooled_jitter(per_session, masks)
+        out["truth_jitter_mm"][kind] = _pooled_jitter(truth_jitter, masks)
         out["like_for_like"][kind] = _like_for_like(outputs, truth_d, truth_j)
     return out
 
 
 def format_summary(summary: dict) -> str:
     """The comparison table: MPJPE (absolute / root-relative / Procrustes-aligned, mm), PCK AUC (0-50 mm),
-    the median angle error over all digit DOFs and the worst median of the supplement's Table 2 joints (rad)."""
-    lines = [f"{'scenario':<16}{'method':<18}{'frames':>7}{'MPJPE':>8}{'root':>7}{'PA':>7}{'AUC':>6}{'ang med':>9}{'T2 worst':>9}"]
+    the median angle error over all digit DOFs, the worst median of the supplement's Table 2 joints (rad)
+    and the joints' jitter (mm/frame^2, :func:`joint_jitter`; the truth's on its own line)."""
+    lines = [f"{'scenario':<16}{'method':<18}{'frames':>7}{'MPJPE':>8}{'root':>7}{'PA':>7}{'AUC':>6}{'ang med':>9}{'T2 worst':>9}"
+             f"{'jitter':>8}"]
     fmt = lambda v, w, p: f"{v:>{w}.{p}f}" if isinstance(v, (int, float)) and math.isfinite(v) else f"{'-':>{w}}"  # noqa: E731
     for kind, row in summary["scenarios"].items():
         for method in METHODS:
@@ -191,7 +219,10 @@ def format_summary(summary: dict) -> str:
                 continue
             lines.append(f"{kind:<16}{method:<18}{m['frames']:>7}{fmt(m['mpjpe_mm'], 8, 1)}{fmt(m['mpjpe_root_mm'], 7, 1)}"
                          f"{fmt(m['mpjpe_pa_mm'], 7, 1)}{fmt(m['pck_auc'], 6, 2)}{fmt(m['angle_median_rad'], 9, 3)}"
-                         f"{fmt(m['table2_worst_median_rad'], 9, 3)}")  # fmt: skip
+                         f"{fmt(m['table2_worst_median_rad'], 9, 3)}{fmt(m.get('jitter_mm'), 8, 2)}")  # fmt: skip
+        truth_jitter = summary.get("truth_jitter_mm", {}).get(kind)
+        if truth_jitter is not None:
+            lines.append(f"{kind:<16}{'(truth)':<18}{'':>7}{'':>8}{'':>7}{'':>7}{'':>6}{'':>9}{'':>9}{fmt(truth_jitter, 8, 2)}")
         lines.append("")
     lines.append("fused against each modality on the frames that modality has output (fused / modality):")
     lines.append(f"{'scenario':<16}{'method':<18}{'frames':>7}{'MPJPE mm':>16}{'T2 worst rad':>16}")
