@@ -145,7 +145,7 @@ def _run_atheris(target: str, seconds: float, work: Path) -> tuple[int, int, str
     try:
         import atheris  # noqa: F401
     except ImportError:
-        return 0, 0, "atheris is not installed (pip install atheris)"
+        return 0, 0, "atheris is not installed (pip install 'handfusion[fuzz]')"
     corpus = work / f"corpus-{target.split()[0]}"
     corpus.mkdir(exist_ok=True)
     cmd = [sys.executable, __file__, "--atheris-target", target, str(corpus), f"-max_total_time={int(seconds)}",
@@ -159,10 +159,19 @@ def _run_atheris(target: str, seconds: float, work: Path) -> tuple[int, int, str
     return tried, 1, f"stopped at the first crash: {crash[-1] if crash else proc.stderr[-300:]}"
 
 
+def _compiled_modules() -> list[str]:
+    """The package's modules holding numba kernels: atheris' branch tracing, written into their
+    bytecode, is nothing numba can compile."""
+    root = Path(__file__).resolve().parents[1] / "handfusion"
+    return [".".join(("handfusion", *p.relative_to(root).with_suffix("").parts)) for p in sorted(root.rglob("*.py"))
+            if "@njit" in p.read_text(encoding="utf-8")]  # fmt: skip
+
+
 def _atheris_main(target: str, libfuzzer_args: list[str]) -> None:
     import atheris
 
-    with atheris.instrument_imports(include=["handfusion.io", "handfusion.devices", "handfusion.fusion"]):
+    # atheris selects by top-level package: all of handfusion but its compiled kernels.
+    with atheris.instrument_imports(include=["handfusion"], exclude=_compiled_modules()):
         from handfusion.devices import protocol
         from handfusion.fusion.tracker import Tracker, TrackerSettings
         from handfusion.io import recording  # noqa: F401 - instrumented for coverage
