@@ -165,15 +165,47 @@ def wrist_given_rotation(palm_joints, base_joints_mm, rotation, weights=None, ro
     hand frame's ``rotation (..., 3, 3)`` is known (e.g. from the IMUs): a robust weighted mean of
     each joint's implied wrist, so the palm's poorly seen joints do not tilt anything."""
     obs = np.asarray(palm_joints, float)
+    rotation = np.asarray(rotation, float)
+    n_joints = obs.shape[-2]
+    w0 = np.ones(n_joints) if weights is None else np.maximum(np.asarray(weights, float), 1e-6)
+    lead = np.broadcast_shapes(obs.shape[:-2], rotation.shape[:-2], w0.shape[:-1])
+    if lead:
+        obs = np.broadcast_to(obs, lead + (n_joints, 3)).reshape(-1, n_joints, 3)
+        rotation = np.broadcast_to(rotation, lead + (3, 3)).reshape(-1, 3, 3)
+        w0 = np.broadcast_to(w0, lead + (n_joints,)).reshape(-1, n_joints)
     model = np.concatenate([np.zeros((1, 3)), np.asarray(base_joints_mm, float)], axis=0)
-    implied = obs - np.einsum("...ij,kj->...ki", np.asarray(rotation, float), model)  # (..., 6, 3)
-    w0 = np.ones(obs.shape[:-1]) if weights is None else np.maximum(np.asarray(weights, float), 1e-6)
-    w = w0
-    for _ in range(iterations + 1):
-        wrist = np.sum(w[..., None] * implied, axis=-2) / w.sum(axis=-1, keepdims=True)
-        resid = np.linalg.norm(implied - wrist[..., None, :], axis=-1)
-        w = w0 * np.minimum(1.0, robust_mm / np.maximum(resid, 1e-9))
-    return wrist
+    out = np.empty(lead + (3,))
+    # Compiled: a tick's one palm cost 114 us in numpy's calls.
+    _wrist_kernel(np.ascontiguousarray(obs).reshape(-1, n_joints, 3), np.ascontiguousarray(rotation).reshape(-1, 3, 3),
+                  np.ascontiguousarray(w0).reshape(-1, n_joints), model, float(robust_mm), int(iterations), out.reshape(-1, 3))  # fmt: skip
+    return out
+
+
+@njit(cache=True)
+def _wrist_kernel(obs, rotation, w0, model, robust_mm, iterations, out):
+    n_joints = obs.shape[1]
+    implied = np.empty((n_joints, 3))
+    w = np.empty(n_joints)
+    for f in range(obs.shape[0]):
+        for j in range(n_joints):  # each joint's wrist: obs - R @ model_j
+            for i in range(3):
+                implied[j, i] = obs[f, j, i] - (rotation[f, i, 0] * model[j, 0] + rotation[f, i, 1] * model[j, 1]
+                                                + rotation[f, i, 2] * model[j, 2])  # fmt: skip
+            w[j] = w0[f, j]
+        for _ in range(iterations + 1):
+            total = 0.0
+            for i in range(3):
+                out[f, i] = 0.0
+            for j in range(n_joints):
+                total += w[j]
+                for i in range(3):
+                    out[f, i] += w[j] * implied[j, i]
+            for i in range(3):
+                out[f, i] /= total
+            for j in range(n_joints):  # Huber weights about the mean
+                d0, d1, d2 = implied[j, 0] - out[f, 0], implied[j, 1] - out[f, 1], implied[j, 2] - out[f, 2]
+                resid = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                w[j] = w0[f, j] * min(1.0, robust_mm / max(resid, 1e-9))
 
 
 def global_dofs(rotation, wrist_mm) -> np.ndarray:
