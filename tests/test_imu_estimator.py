@@ -20,7 +20,7 @@ from handfusion.sensors.imu.evaluation import (
     TARGET_ORIENTATION_DEG, TARGET_WRIST_MM, depth_labels_from_truth, evaluate_recording, recording_user,
     simulate_occlusion_session, truth_at_depth,
 )  # fmt: skip
-from handfusion.sensors.imu.frames import quaternion_wxyz_to_matrix
+from handfusion.hand.rotations import matrix_from_quaternion
 from handfusion.sim.depth import CameraIntrinsics
 from handfusion.sim.imu import ImuErrors, ImuNoise, MagneticDisturbance, simulate_imu
 
@@ -74,7 +74,7 @@ def test_ahrs_on_a_simulated_session_is_within_a_few_degrees(session):
         track = session.tracks[segment]
         ok = track.confidence > 0
         assert ok.mean() > 0.9 and not track.issues
-        true_rot = quaternion_wxyz_to_matrix(truth[:, i])
+        true_rot = matrix_from_quaternion(truth[:, i])
         est = NWU_TO_CAMERA @ track.rotations
         err = np.degrees(rotation_angle(true_rot, est))[ok]
         # Absolute: accelerometer and gyro offsets tilt each filter by a few degrees, which
@@ -89,7 +89,7 @@ def test_ahrs_on_a_simulated_session_is_within_a_few_degrees(session):
 
 def test_without_the_hard_iron_fit_the_heading_is_far_off(session):
     stream = session.recording["imu/hand"]
-    truth = quaternion_wxyz_to_matrix(session.recording["truth/imu"]["orientation_wxyz"][:, 0])
+    truth = matrix_from_quaternion(session.recording["truth/imu"]["orientation_wxyz"][:, 0])
     fitted = session.tracks["hand"]
     raw = track_orientations(stream, stream.timestamps, AhrsConfig(fit_hard_iron=False), "hand")
     ok = fitted.confidence > 0

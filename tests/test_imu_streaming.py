@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from handfusion.hand.rotations import matrix_from_rotvec
+from handfusion.hand.rotations import matrix_from_quaternion, matrix_from_rotvec
 from handfusion.io.recording import read_recording
 from handfusion.sensors.imu import (
     NWU_TO_CAMERA,
@@ -218,7 +218,7 @@ def assert_offline_pass_going_on(
         mag_c,
         initial_offset_deg=window.seed_deg,
     )
-    assert np.array_equal(f.rotations, frames.quaternion_wxyz_to_matrix(quats))
+    assert np.array_equal(f.rotations, matrix_from_quaternion(quats))
     assert np.array_equal(
         f.confidence, ahrs_module._confidence(valid, startup, mag_ok, config)
     )
@@ -421,7 +421,7 @@ def test_causal_orientations_are_as_accurate_as_the_offline_ones(session):
     truth = session.recording["truth/imu"]["orientation_wxyz"]
     for i, segment in enumerate(SEGMENTS):
         f, off = session.filters[segment], session.offline[segment]
-        true_rot = frames.quaternion_wxyz_to_matrix(truth[:, i])
+        true_rot = matrix_from_quaternion(truth[:, i])
         ok = (f.confidence > 0) & (off.confidence > 0)
         stream_mean, stream_varying = _split(NWU_TO_CAMERA @ f.rotations, true_rot, ok)
         offline_mean, offline_varying = _split(

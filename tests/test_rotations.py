@@ -47,6 +47,18 @@ def test_rodrigues_is_eq1_and_a_rotation(v, n, theta):
     np.testing.assert_allclose(rodrigues(v, np.broadcast_to(n, v.shape), np.full(len(v), theta)), expected, atol=1e-12)
 
 
+@given(hnp.arrays(float, (5, 4), elements=st.floats(-1.0, 1.0)).filter(lambda q: np.all(np.linalg.norm(q, axis=1) > 0.1)))
+def test_matrix_from_quaternion_against_scipy_and_back(q):
+    from handfusion.hand.rotations import matrix_from_quaternion, quaternion_from_matrix
+
+    m = matrix_from_quaternion(q * 3.0)  # normalised first
+    np.testing.assert_allclose(m, Rotation.from_quat(q, scalar_first=True).as_matrix(), atol=1e-12)
+    back = quaternion_from_matrix(m)
+    unit = q / np.linalg.norm(q, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.abs(np.sum(back * unit, axis=1)), 1.0, atol=1e-12)  # the same rotation, q or -q
+    assert matrix_from_quaternion(q[0]).shape == (3, 3)
+
+
 @given(vectors)
 def test_quaternion_wxyz_against_scipy(v):
     from handfusion.hand.rotations import quaternion_from_matrix

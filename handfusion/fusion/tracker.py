@@ -44,13 +44,13 @@ from ..hand.angles import angles_from_joints
 from ..hand.kinematics import forward_kinematics
 from ..hand.model import HandModel, default_hand
 from ..hand.reconstruction import merge_perpendicular, perpendicular_components, reconstruct_joints
-from ..hand.rotations import matrix_from_rotvec, nearest_rotation, quaternion_from_matrix, rotvec_from_matrix
+from ..hand.rotations import matrix_from_quaternion, matrix_from_rotvec, nearest_rotation, quaternion_from_matrix, rotvec_from_matrix
 from ..sensors.depth.estimator import DepthPose, DepthPoseSequence
 from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator
 from ..sensors.glove.drift import DriftSettings, DriftTracker
 from ..sensors.glove.model import GloveModel, confidence_from_sigma
 from ..sensors.imu.calibration import SEGMENTS, ArmCalibration, ArmPrior, CalibrationError, DepthLabels, calibrate_arm
-from ..sensors.imu.frames import STANDARD_GRAVITY, quaternion_wxyz_to_matrix
+from ..sensors.imu.frames import STANDARD_GRAVITY
 from ..sensors.imu.streaming import OrientationFilter
 from .filters import OneEuroFilter, OneEuroSettings
 from .merge import (
@@ -1094,7 +1094,7 @@ class Tracker:
         q_f = self._quat_filter(t, q)
         q_f = q_f / np.linalg.norm(q_f)
         self._q_prev = q_f
-        rot = quaternion_wxyz_to_matrix(q_f)
+        rot = matrix_from_quaternion(q_f)
         wrist, angles = filtered[:3], filtered[3:]
         self._last_out = (angles.copy(), wrist.copy(), rot.copy())
 
@@ -1368,7 +1368,7 @@ def _load_compiled_geometry(model: HandModel) -> None:
     for a process's first numba function): a live application's first pose would be that late."""
     reconstruct_joints(model.rest_joints[cv.PALM_JOINTS], np.zeros(cv.N_DOF), model=model)
     inverse_variance_merge(np.zeros((2, 1)), np.ones((2, 1)))
-    quaternion_wxyz_to_matrix(quaternion_from_matrix(np.eye(3)))
+    matrix_from_quaternion(quaternion_from_matrix(np.eye(3)))
 
 
 def _rotvec_from_quaternion(q: np.ndarray) -> np.ndarray:

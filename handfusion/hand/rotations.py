@@ -2,6 +2,10 @@
 
 Small 3x3 products are written out component by component: for millions of frames numpy's
 stacked ``matmul`` on 3x3 matrices costs several times more than the same arithmetic on arrays.
+The conversions between rotation vectors, matrices and quaternions are compiled loops over the
+rotations (numba): the same code serves the one rotation of a tracker tick, where numpy's
+per-call cost was nearly all the time (30-70 us a call, now 2-3), and millions in a batch.
+Quaternions are **(w, x, y, z)**, the order of the AHRS (imufusion).
 """
 
 from __future__ import annotations
@@ -48,13 +52,18 @@ def joint_rotation(flexion, abduction, twist=0.0) -> np.ndarray:
     )  # fmt: skip
 
 
+def _per_rotation(kernel, values, item_shape: tuple, out_shape: tuple) -> np.ndarray:
+    """``kernel(items (n, *item_shape), out (n, *out_shape))`` over ``values (..., *item_shape)``:
+    the ``(..., *out_shape)`` result."""
+    values = np.asarray(values, float)
+    out = np.empty(values.shape[: values.ndim - len(item_shape)] + out_shape)
+    kernel(np.ascontiguousarray(values).reshape((-1,) + item_shape), out.reshape((-1,) + out_shape))
+    return out
+
+
 def matrix_from_rotvec(rotvec) -> np.ndarray:
     """``(..., 3, 3)`` rotation matrices from ``(..., 3)`` rotation vectors (axis * angle, rad)."""
-    rotvec = np.asarray(rotvec, float)
-    out = np.empty(rotvec.shape[:-1] + (3, 3))
-    # Compiled: numpy's dozen calls cost 73 us for the one vector a tracker tick turns.
-    _matrix_from_rotvec_kernel(np.ascontiguousarray(rotvec).reshape(-1, 3), out.reshape(-1, 3, 3))
-    return out
+    return _per_rotation(_matrix_from_rotvec_kernel, rotvec, (3,), (3, 3))
 
 
 @njit(cache=True)
@@ -77,12 +86,7 @@ def quaternion_from_matrix(matrix) -> np.ndarray:
     The trace formula where it is well conditioned (angles below 120 degrees), Shepperd's
     best-pivot choice elsewhere, so it is accurate near pi too.
     """
-    m = np.asarray(matrix, float)
-    lead = m.shape[:-2]
-    q = np.empty(lead + (4,))
-    # Compiled: a tracker tick converts one or two matrices, where numpy's calls cost 0.15 ms each.
-    _quaternion_kernel(np.ascontiguousarray(m).reshape(-1, 3, 3), q.reshape(-1, 4))
-    return q
+    return _per_rotation(_quaternion_kernel, matrix, (3, 3), (4,))
 
 
 @njit(cache=True)
@@ -108,6 +112,21 @@ def _quaternion_kernel(m, q):
             w, x, y, z = m10 - m01, m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22
         scale = (-1.0 if w < 0.0 else 1.0) / np.sqrt(w * w + x * x + y * y + z * z)
         q[i, 0], q[i, 1], q[i, 2], q[i, 3] = w * scale, x * scale, y * scale, z * scale
+
+
+def matrix_from_quaternion(q) -> np.ndarray:
+    """``(..., 3, 3)`` rotation matrices of ``(..., 4)`` quaternions (w, x, y, z), normalised first."""
+    return _per_rotation(_matrix_from_quaternion_kernel, q, (4,), (3, 3))
+
+
+@njit(cache=True)
+def _matrix_from_quaternion_kernel(q, m):
+    for i in range(q.shape[0]):
+        inv = 1.0 / np.sqrt(q[i, 0] * q[i, 0] + q[i, 1] * q[i, 1] + q[i, 2] * q[i, 2] + q[i, 3] * q[i, 3])
+        w, x, y, z = q[i, 0] * inv, q[i, 1] * inv, q[i, 2] * inv, q[i, 3] * inv
+        m[i, 0, 0], m[i, 0, 1], m[i, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        m[i, 1, 0], m[i, 1, 1], m[i, 1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        m[i, 2, 0], m[i, 2, 1], m[i, 2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
 
 
 def rotvec_from_matrix(matrix) -> np.ndarray:

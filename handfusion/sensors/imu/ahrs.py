@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import imufusion
 import numpy as np
 
-from ...hand.rotations import rotvec_from_matrix
+from ...hand.rotations import matrix_from_quaternion, rotvec_from_matrix
 from . import frames
 from ._geometry import describe_runs, prefix_products, relative_step_rotations, runs, slerp_at
 
@@ -267,7 +267,7 @@ def _offset_from_rates(quats, t, gyro_deg, usable, min_samples: int = 500) -> np
     pair = usable[:-1] & usable[1:]
     if pair.sum() < min_samples:
         return np.zeros(3)
-    r = frames.quaternion_wxyz_to_matrix(quats)
+    r = matrix_from_quaternion(quats)
     rates = np.degrees(rotvec_from_matrix(np.swapaxes(r[:-1], -1, -2) @ r[1:])) / np.diff(t)[:, None]
     return (gyro_deg[1:] - rates)[pair].mean(axis=0)
 
@@ -429,7 +429,7 @@ def _track(gyro, accel, mag, t, finite_t, valid, mag_ok, config: AhrsConfig, nam
 
     confidence = _confidence(valid, startup, mag_ok, config)
     offset = np.radians(offset_deg)
-    rotations = frames.quaternion_wxyz_to_matrix(quats)
+    rotations = matrix_from_quaternion(quats)
     track = OrientationTrack(name, t, rotations, confidence, ignored, offset, hard, config.max_gap_s, tuple(issues))
     return _Offline(track, quats, valid, mag_ok, rate, period, restarts, seed_used, state)
 

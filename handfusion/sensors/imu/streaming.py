@@ -44,6 +44,7 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
+from ...hand.rotations import matrix_from_quaternion
 from . import frames
 from ._geometry import runs, slerp_at
 from .ahrs import (
@@ -465,7 +466,7 @@ class OrientationFilter:
     def _convert(self) -> None:
         """Rotation matrices for the quaternions not converted yet."""
         if self._rot_n < self._n:
-            self._rot[self._rot_n : self._n] = frames.quaternion_wxyz_to_matrix(
+            self._rot[self._rot_n : self._n] = matrix_from_quaternion(
                 self._q[self._rot_n : self._n]
             )
             self._rot_n = self._n
