@@ -92,6 +92,9 @@ class TrackerSettings:
         handover_s: time constant over which a hand-over step is spread.
         filter: the One-Euro filter's settings (``beta`` per rad/s; ``position_beta`` per mm/s: 0.01
             raises the cut-off to 22 Hz at 1.2 m/s, where 0.002 lagged a hand leaving the view by 15 mm).
+        glove_angle_beta: the angles' ``beta`` (per rad/s) in proportion to the glove's share of each:
+            the glove's angles are smooth, so their cut-off may open with speed (2.0: 14 Hz at 2 rad/s);
+            depth-derived angles keep ``filter.beta``, their frame-to-frame noise would read as speed.
         calibration_interval_s: how often the gathered labels update the glove calibrator and the shape.
         glove_refit_frames: accepted labels between two refits of the glove mapping.
         glove_calibration: ``"affine"`` (per-sensor gain and offset only, under a strong prior:
@@ -159,6 +162,7 @@ class TrackerSettings:
     handover_s: float = 0.1
     filter: OneEuroSettings = OneEuroSettings()
     position_beta: float = 0.01
+    glove_angle_beta: float = 2.0
     calibration_interval_s: float = 1.0
     imu_refit_s: float = 5.0
     imu_refit_max_s: float = 30.0
@@ -205,6 +209,8 @@ class TrackerSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"TrackerSettings.{name} must be a positive number, got {value!r}")
+        if not (math.isfinite(self.glove_angle_beta) and self.glove_angle_beta >= 0):
+            raise ValueError(f"TrackerSettings.glove_angle_beta must be a non-negative number, got {self.glove_angle_beta!r}")
         if not (math.isfinite(self.dof_gate_sigmas) and self.dof_gate_sigmas >= 0):
             raise ValueError(f"TrackerSettings.dof_gate_sigmas must be a non-negative number (0: off), got {self.dof_gate_sigmas!r}")
         if not (isinstance(self.frozen_samples, int) and self.frozen_samples >= 2):
@@ -1090,6 +1096,7 @@ class Tracker:
         q = quaternion_from_matrix(rot)
         if self._q_prev is not None and np.dot(q, self._q_prev) < 0:
             q = -q
+        self._filter.beta[3:] = cfg.filter.beta + (cfg.glove_angle_beta - cfg.filter.beta) * share_a[1]
         filtered = self._filter(t, vec)
         q_f = self._quat_filter(t, q)
         q_f = q_f / np.linalg.norm(q_f)
