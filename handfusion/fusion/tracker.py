@@ -1373,9 +1373,11 @@ def _glove_calibration_settings(settings: TrackerSettings) -> CalibrationSetting
 def _load_compiled_geometry(model: HandModel) -> None:
     """Call the compiled functions a tick uses once, so that the first tick does not load them (0.2 s
     for a process's first numba function): a live application's first pose would be that late."""
-    reconstruct_joints(model.rest_joints[cv.PALM_JOINTS], np.zeros(cv.N_DOF), model=model)
+    palm = model.rest_joints[cv.PALM_JOINTS]
+    reconstruct_joints(palm, np.zeros(cv.N_DOF), model=model)
     inverse_variance_merge(np.zeros((2, 1)), np.ones((2, 1)))
-    matrix_from_quaternion(quaternion_from_matrix(np.eye(3)))
+    matrix_from_quaternion(quaternion_from_matrix(matrix_from_rotvec(np.zeros(3))))
+    wrist_given_rotation(palm, palm[1:] - palm[0], np.eye(3))
 
 
 def _rotvec_from_quaternion(q: np.ndarray) -> np.ndarray:
