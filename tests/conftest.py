@@ -6,10 +6,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from handfusion import conventions as cv
+
+# Tests never assert on wall-clock time, and hypothesis's default 200 ms deadline is such an
+# assertion: an example's first call may compile a numba kernel (0.6 s on a cold cache).
+settings.register_profile("handfusion", deadline=None)
+settings.load_profile("handfusion")
 
 #: ``../shared/data`` beside the repository (absent in a user's clone).
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
