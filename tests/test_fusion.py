@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from handfusion import conventions as cv
+from handfusion.eval.sessions import joint_jitter
 from handfusion.fusion.filters import OneEuroFilter, OneEuroSettings
 from handfusion.fusion.merge import (
     blend_rotations, dof_confidence_from_joints, gated_sigma, inverse_variance_merge, palm_joints_in_frame, rigid_palm_fit,
@@ -295,13 +296,14 @@ def test_the_cameras_pull_on_the_joints_is_smoothed(session, batch):
     raw = track_recording(session, depth_poses=stand_in_depth(session), settings=dataclasses.replace(FAST, joint_merge_cutoff_hz=1e6))
     truth = session["truth/glove"]
     idx = np.clip(np.searchsorted(truth.timestamps, batch.timestamps), 0, len(truth) - 1)
-    seen = batch.shares[1:-1, 0] > 0.2
+    seen = batch.shares[:, 0] > 0.2
+    seen[[0, -1]] = False  # no jitter at the ends
 
     def jitter(joints):  # mm per frame^2, mean over joints
-        return np.linalg.norm(joints[2:] - 2 * joints[1:-1] + joints[:-2], axis=-1).mean(axis=1)[seen].mean()
+        return joint_jitter(joints)[seen].mean()
 
     def error(joints):
-        return np.linalg.norm(joints - truth["joints"][idx], axis=-1).mean(axis=1)[1:-1][seen].mean()
+        return np.linalg.norm(joints - truth["joints"][idx], axis=-1).mean(axis=1)[seen].mean()
 
     assert jitter(batch.joints) < 0.7 * jitter(raw.joints)
     assert error(batch.joints) <= error(raw.joints)

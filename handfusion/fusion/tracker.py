@@ -837,13 +837,15 @@ class Tracker:
             job.result()()
         if self._arm_fit is not None and self._arm_fit[0] <= self._calibrations:
             job, self._arm_fit = self._arm_fit[1], None
-            try:
-                self._use_arm(job.result())
-            except CalibrationError as exc:
-                self._note(f"IMU arm calibration postponed: {exc}", "imu calibration")
+            self._use_arm_fit(job.result)
 
-    def _use_arm(self, arm: ArmCalibration) -> None:
-        self.arm = arm
+    def _use_arm_fit(self, fit) -> None:
+        """Put the :class:`ArmCalibration` that ``fit()`` returns in use; one that fails is noted, and tried again later."""
+        try:
+            self.arm = fit()
+        except CalibrationError as exc:
+            self._note(f"IMU arm calibration postponed: {exc}", "imu calibration")
+            return
         self._recompute_anchors()
         self._imu_interval = min(2.0 * self._imu_interval, self.settings.imu_refit_max_s)  # only a fit that worked waits longer
 
@@ -892,10 +894,7 @@ class Tracker:
                 args = (held, labels, dict(self.nominal_mountings), self.prior, self.model)
                 self._arm_fit = (self._calibrations + _FIT_LAG_TICKS, _BackgroundJob(lambda: calibrate_arm(*args)))
             else:
-                try:
-                    self._use_arm(calibrate_arm(self._held, labels, self.nominal_mountings, self.prior, self.model))
-                except CalibrationError as exc:
-                    self._note(f"IMU arm calibration postponed: {exc}", "imu calibration")
+                self._use_arm_fit(lambda: calibrate_arm(self._held, labels, self.nominal_mountings, self.prior, self.model))
 
     def _imu_time(self, t: float) -> float:
         """The latest IMU sample time at or before ``t`` (the earliest over the IMUs): what the chain is

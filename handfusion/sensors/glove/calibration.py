@@ -332,7 +332,7 @@ class GloveCalibrator:
         before = self._heldout_error(self._mapping)
         refitted, adopted, candidates = False, None, {}
         due = self._since_refit >= cfg.refit_every if refit is None else bool(refit)
-        if due and len(self._train) >= cfg.min_frames and len(self._heldout) >= cfg.min_heldout:
+        if due and self._buffers_ready():
             refitted = True
             adopted, candidates = self._refit(before)
             self._since_refit = 0
@@ -347,8 +347,11 @@ class GloveCalibrator:
     @property
     def refit_due(self) -> bool:
         """Whether enough frames were accepted since the last refit, and the buffers hold enough, for the next."""
-        cfg = self.settings
-        return self._since_refit >= cfg.refit_every and len(self._train) >= cfg.min_frames and len(self._heldout) >= cfg.min_heldout
+        return self._since_refit >= self.settings.refit_every and self._buffers_ready()
+
+    def _buffers_ready(self) -> bool:
+        """Whether the buffers hold enough frames to fit on and to check the fit against."""
+        return len(self._train) >= self.settings.min_frames and len(self._heldout) >= self.settings.min_heldout
 
     def refit_later(self):
         """A refit on the frames buffered now, to run elsewhere (another thread): ``job()`` does the
