@@ -7,9 +7,9 @@ Prints figures; it never asserts on time.
 Frames: held-out simulated test frames (users 0-19, 320x240, 300-700 mm).  Measured per frame:
 
 * ``tracking (1 pass)``: crop about a given centre (the previous pose's palm) + network + voting
-  + confidence — what every frame costs while tracking;
+  + confidence + pose refiner — what every frame costs while tracking;
 * ``from scratch (2 passes)``: localisation + two crop/network/voting passes + confidence;
-* stages of the one-pass path: crop, network, voting (mean shift), confidence;
+* stages of the one-pass path: crop, network, voting (mean shift), confidence, refine (the pose refiner);
 * baselines measured in the same run: the voting stage written as plain Python loops
   (:func:`~handfusion.sensors.depth.voting.mean_shift_loops`, on all votes; checked to give the
   same modes as the compiled kernel on the same votes), and the network with a Wan-et-al.-sized
@@ -72,7 +72,7 @@ def main(argv=None) -> int:
     for f in frames[:3]:
         est.estimate(f.depth, f.intrinsics)
 
-    one, scratch, stages = [], [], {"crop": [], "network": [], "voting": [], "confidence": []}
+    one, scratch, stages = [], [], {"crop": [], "network": [], "voting": [], "confidence": [], "refine": []}
     for f, d in zip(frames, depth_mm):
         centre = palm_centre_from_joints(f.joints)
         t0 = time.perf_counter()

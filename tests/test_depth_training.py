@@ -20,7 +20,7 @@ TINY = TrainConfig(steps=6, budget_minutes=1000.0, batch=2, warmup_steps=2, chec
 
 def _run(workdir, weights, resume=False, log=None):
     return train(TINY, workdir, weights, resume=resume, progress=False, calibrate_frames=0, log=log or (lambda _: None),
-                 workers=0, threads=1)  # fmt: skip
+                 workers=0, threads=1, refiner_frames=0)  # fmt: skip
 
 
 def _state(path) -> dict:
@@ -54,14 +54,15 @@ def test_a_killed_run_resumed_from_its_checkpoint_ends_where_the_uninterrupted_r
 
 def test_a_network_too_thin_for_channels_last_trains_in_the_plain_layout(tmp_path):
     thin = dataclasses.replace(TINY, steps=2, net=NetConfig(stem=4, width=8, levels=(8,)))  # 4 channels: see train()
-    train(thin, tmp_path, tmp_path / "w.pt", progress=False, calibrate_frames=0, log=lambda _: None, workers=0, threads=1)
+    train(thin, tmp_path, tmp_path / "w.pt", progress=False, calibrate_frames=0, log=lambda _: None, workers=0, threads=1,
+          refiner_frames=0)  # fmt: skip
     assert torch.load(tmp_path / "w.pt", weights_only=True)["training"]["steps"] == 2
 
 
 def test_train_depth_trains_the_network_shape_it_is_given(tmp_path):
     out = tmp_path / "w.pt"
     code = main(["train-depth", "-o", str(out), "--workdir", str(tmp_path / "run"), "--steps", "2", "--batch", "2",
-                 "--stacks", "2", "--width", "8", "--levels", "8,8", "--calibrate-frames", "0", "--workers", "0",
+                 "--stacks", "2", "--width", "8", "--levels", "8,8", "--calibrate-frames", "0", "--refiner-frames", "0", "--workers", "0",
                  "--threads", "1", "--quiet"])  # fmt: skip
     assert code == 0
     net = torch.load(out, weights_only=True)["net"]
@@ -70,3 +71,24 @@ def test_train_depth_trains_the_network_shape_it_is_given(tmp_path):
         main(["train-depth", "--levels", "64,zero", "--workdir", str(tmp_path / "bad")])
     assert exit_info.value.code == 2
 
+
+
+def test_calibrate_depth_fits_a_refiner_and_keeps_the_network(tmp_path):
+    from handfusion.sensors.depth.estimator import DEFAULT_WEIGHTS, DepthPoseEstimator
+
+    weights = tmp_path / "w.pt"
+    weights.write_bytes(DEFAULT_WEIGHTS.read_bytes())
+    weights.with_suffix(".onnx").write_bytes(DEFAULT_WEIGHTS.with_suffix(".onnx").read_bytes())
+    before = _state(weights)
+    code = main(["calibrate-depth", "--weights", str(weights), "--refiner-frames", "60", "--calibrate-frames", "20",
+                 "--workers", "1", "--quiet"])  # fmt: skip
+    assert code == 0
+    payload = torch.load(weights, weights_only=True)
+    assert "fitted on" in payload["refiner"]["report"] and 10 <= payload["calibration"]["frames"] <= 20
+    assert all(torch.equal(before[k], payload["state_dict"][k]) for k in before)
+    est = DepthPoseEstimator.load(weights)
+    assert est.refiner is not None and est.backend == "onnxruntime"  # the export still matches the weights
+
+    assert main(["calibrate-depth", "--weights", str(tmp_path / "none.pt"), "--quiet"]) == 2
+    (tmp_path / "junk.pt").write_text("not weights")
+    assert main(["calibrate-depth", "--weights", str(tmp_path / "junk.pt"), "--quiet"]) == 2

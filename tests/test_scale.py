@@ -227,7 +227,7 @@ def test_depth_frame_shards_are_the_frames_training_generates(client, tmp_path):
 
     # Two steps on the prepared frames are the two steps that generate them.
     small = TrainConfig(steps=2, batch=3, seed=3, warmup_steps=1)
-    quiet = dict(progress=False, calibrate_frames=0, log=lambda text: None)
+    quiet = dict(progress=False, calibrate_frames=0, refiner_frames=0, log=lambda text: None)
     torch.manual_seed(0)  # the network's initial weights
     train(small, tmp_path / "gen", tmp_path / "gen.pt", **quiet)
     torch.manual_seed(0)

@@ -1,4 +1,4 @@
-"""``handfusion train-depth | export-depth | estimate-depth | eval-depth``: register with :func:`add_commands`.
+"""``handfusion train-depth | calibrate-depth | export-depth | estimate-depth | eval-depth``: register with :func:`add_commands`.
 
 Errors in what the user gave (files, values) end in a one-line message naming the file and exit
 code 2.  Torch is imported only when a command runs.
@@ -69,10 +69,25 @@ def _cmd_train(args) -> int:
     workdir.mkdir(parents=True, exist_ok=True)
     try:
         train(config, workdir, out, resume=args.resume, progress=not args.quiet, calibrate_frames=args.calibrate_frames, log=log,
-              frames=frames, workers=args.workers, threads=args.threads)  # fmt: skip
+              frames=frames, workers=args.workers, threads=args.threads, refiner_frames=args.refiner_frames)  # fmt: skip
     except (FileNotFoundError, InputError) as exc:
         print(f"handfusion train-depth: error: {exc}", file=sys.stderr)
         return EXIT_INPUT_ERROR
+    return 0
+
+
+def _cmd_calibrate(args) -> int:
+    from .estimator import DEFAULT_WEIGHTS
+    from .training import fit_refiner_and_confidence
+
+    weights = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
+    try:
+        fit_refiner_and_confidence(weights, args.refiner_frames, args.calibrate_frames, args.workers or os.cpu_count() or 1,
+                                   progress=not args.quiet, log=lambda text: print(text, flush=True))  # fmt: skip
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"handfusion calibrate-depth: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+    print(f"{weights}: refiner and confidence rewritten")
     return 0
 
 
@@ -108,7 +123,8 @@ def _cmd_eval(args) -> int:
 
 
 def add_commands(subparsers) -> None:
-    """Register ``train-depth``, ``export-depth``, ``estimate-depth`` and ``eval-depth`` on an argparse ``subparsers``."""
+    """Register ``train-depth``, ``calibrate-depth``, ``export-depth``, ``estimate-depth`` and ``eval-depth``
+    on an argparse ``subparsers``."""
     p = subparsers.add_parser("train-depth", help="train the depth hand-pose network on simulated frames")
     p.add_argument("-o", "--output", help="weights file to write (default: the package's shipped model)")
     p.add_argument("--workdir", default="depth_training", help="folder for checkpoints and the log (default ./depth_training)")
@@ -125,6 +141,8 @@ def add_commands(subparsers) -> None:
     p.add_argument("--threads", type=positive_int, default=os.cpu_count() or 1,
                    help="torch threads of the training (default: the machine's cores)")
     p.add_argument("--calibrate-frames", type=int, default=400, help="frames to calibrate the confidence on (default 400)")
+    p.add_argument("--refiner-frames", type=int, default=100000,
+                   help="frames to fit the pose refiner on (default 100000; 0: none)")
     # The network's shape (default: the shipped network's, TrainConfig.net); a resumed run keeps its own.
     p.add_argument("--stacks", type=positive_int, help="hourglasses in sequence, each supervised")
     p.add_argument("--width", type=positive_int, help="features at the output resolution")
@@ -132,6 +150,16 @@ def add_commands(subparsers) -> None:
                                                   "comma-separated (e.g. 64,96,96)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_train)
+
+    p = subparsers.add_parser("calibrate-depth", help="fit the pose refiner and calibrate the confidence of a trained depth "
+                                                      "network on simulated frames (rewrites its weights file)")  # fmt: skip
+    p.add_argument("--weights", help="weights file (default: the shipped model)")
+    p.add_argument("--refiner-frames", type=int, default=100000,
+                   help="frames to fit the pose refiner on (default 100000; 0: keep the file's refiner)")
+    p.add_argument("--calibrate-frames", type=int, default=400, help="frames to calibrate the confidence on (default 400)")
+    p.add_argument("--workers", type=positive_int, help="processes estimating the frames (default: the machine's cores)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_cmd_calibrate)
 
     p = subparsers.add_parser("export-depth", help="export a trained depth network for ONNX Runtime (WEIGHTS.onnx beside it)")
     p.add_argument("--weights", help="weights file (default: the shipped model)")

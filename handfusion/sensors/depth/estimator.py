@@ -2,11 +2,12 @@
 
 Pipeline: localise (the previous pose's palm centre while tracking, else the closest hand blob,
 :func:`~.crop.locate_hand`), crop the 250 mm cube (:func:`~.crop.crop_hand`), run the network,
-vote and mean-shift (:mod:`.voting`); without a prior a second pass re-crops about the palm
-centre of the first pass's joints.  The confidence is a logistic function of vote statistics
-(weight at the mode, share of the weight within the bandwidth, spread, heat-map peaks) and of
-the agreement of each joint with the observed depth at its pixel, calibrated on simulated frames
-of users seen neither in training nor in the test (``P(error < 20 mm)``).
+vote and mean-shift (:mod:`.voting`), correct the voted joints (:mod:`.refine`); without a prior
+a second pass re-crops about the palm centre of the first pass's joints.  The confidence is a
+logistic function of vote statistics (weight at the mode, share of the weight within the
+bandwidth, spread, heat-map peaks) and of the agreement of each voted joint with the observed
+depth at its pixel, calibrated on simulated frames of users seen neither in training nor in the
+test (``P(error < 20 mm)`` of the refined joint).
 
 Never raises on bad frames: empty, all-zero, saturated, NaN, wrong shape or dtype frames give
 ``hand_found=False`` with zero confidence (the tracker keeps running).
@@ -26,6 +27,7 @@ import numpy as np
 from ... import conventions as cv
 from ...sim.depth import CameraIntrinsics
 from .crop import CropConfig, LocaliserConfig, crop_hand, locate_hand, palm_centre_from_joints
+from .refine import PoseRefiner
 from .voting import mean_shift, pixel_votes
 
 #: The weights that ship with the package (and beside them, the same network exported to ONNX).
@@ -45,7 +47,8 @@ class DepthPose:
         joints: ``(21, 3)`` mm, H_D joints in the camera frame (NaN when no hand was found).
         confidence: ``(21,)`` in [0, 1]; 0 when no hand was found.
         hand_found: whether a hand was localised and estimated.
-        timings: milliseconds per stage (``localise``, ``crop``, ``network``, ``voting``, ``total``).
+        timings: milliseconds per stage (``localise``, ``crop``, ``network``, ``voting``, ``confidence``,
+            ``refine``, ``total``).
         centre: ``(3,)`` mm, the crop centre used (NaN if none).
         reason: why no hand was found ('' when one was).
     """
@@ -187,6 +190,8 @@ class DepthPoseEstimator:
         # The torch fallback's folded copy is made only when it is what runs.
         self._inference_model = for_inference(self.model) if self._onnx is None else None
         self.calibration = payload.get("calibration")
+        #: The learnt correction of the voted joints (:mod:`.refine`); None: the votes as they are.
+        self.refiner = PoseRefiner.from_dict(payload["refiner"]) if payload.get("refiner") else None
         self.training = payload.get("training") or {}
         self.localiser = LocaliserConfig()
         self.bandwidth_mm = 40.0
@@ -209,6 +214,10 @@ class DepthPoseEstimator:
         self._network(np.ones((s, s), np.float32))
         j = cv.N_HD_JOINTS
         mean_shift(np.zeros((j, 4, 3), np.float32), np.ones((j, 4), np.float32), self.n_start, 1, self.bandwidth_mm)
+        if self.refiner is not None:
+            from ...hand.model import default_hand
+
+            self.refiner.apply(default_hand().rest_joints + [0.0, 0.0, 400.0], np.zeros((j, N_FEATURES)))
 
     # ------------------------------------------------------------------ construction
 
@@ -359,7 +368,13 @@ class DepthPoseEstimator:
         t0 = time.perf_counter()
         features = confidence_features(vote, hm2, hm3, joints, self.crop_config.half_mm, crop.centre, depth_mm, intrinsics)
         conf = self.confidence_from_features(features)
-        timings["confidence"] = timings.get("confidence", 0.0) + 1e3 * (time.perf_counter() - t0)
+        t1 = time.perf_counter()
+        timings["confidence"] = timings.get("confidence", 0.0) + 1e3 * (t1 - t0)
+        if self.refiner is not None:
+            # The confidence reads the votes and the depth at the voted joints; it is calibrated
+            # on the refined joints' errors, which are what leave here.
+            joints = self.refiner.apply(joints, features)
+            timings["refine"] = timings.get("refine", 0.0) + 1e3 * (time.perf_counter() - t1)
         return joints, conf, features, crop.centre
 
     def _from_centre(self, depth_mm, intrinsics, centres, timings, passes: int):
@@ -453,17 +468,19 @@ def _default_estimator() -> DepthPoseEstimator:
 # --------------------------------------------------------------------------- confidence calibration
 
 
-def _fit_logistic(x: np.ndarray, y: np.ndarray, l2: float = 1.0, iterations: int = 50):
-    """L2-regularised logistic regression by Newton's method: ``(coef (D,), bias)``."""
+def _fit_logistic(x: np.ndarray, y: np.ndarray, l2: float = 1.0, iterations: int = 50, weights=None):
+    """L2-regularised logistic regression by Newton's method, ``weights (N,)`` per sample (default
+    1): ``(coef (D,), bias)``."""
     n, d = x.shape
+    w = np.ones(n) if weights is None else np.asarray(weights, float)
     a = np.concatenate([x, np.ones((n, 1))], axis=1)
     beta = np.zeros(d + 1)
     reg = np.full(d + 1, l2)
     reg[-1] = 0.0
     for _ in range(iterations):
         p = _sigmoid(a @ beta)
-        g = a.T @ (p - y) + reg * beta
-        h = (a * (p * (1 - p))[:, None]).T @ a + np.diag(reg) + 1e-9 * np.eye(d + 1)
+        g = a.T @ (w * (p - y)) + reg * beta
+        h = (a * (w * p * (1 - p))[:, None]).T @ a + np.diag(reg) + 1e-9 * np.eye(d + 1)
         step = np.linalg.solve(h, g)
         beta -= step
         if np.abs(step).max() < 1e-7:
@@ -499,9 +516,10 @@ def _negative_frame(rng: np.random.Generator):
 
 
 def calibrate_confidence(estimator: DepthPoseEstimator, n_frames: int = 400, seed: int = 777, progress: bool = False,
-                         negative_share: float = 0.15):  # fmt: skip
+                         negative_share: float = 0.15, negative_weight: float = 0.3):  # fmt: skip
     """Fit the confidence on simulated frames of calibration users (training-like scenes, plus
-    hand-free clutter frames whose joints all count as wrong).  Returns ``(calibration dict, report)``."""
+    hand-free clutter frames whose joints all count as wrong, weighing ``negative_weight`` each in
+    the fit).  Returns ``(calibration dict, report)``."""
     from .synth import SceneConfig, frame_rng, synth_frame
 
     saved = estimator.calibration, estimator.found_threshold
@@ -536,7 +554,10 @@ def calibrate_confidence(estimator: DepthPoseEstimator, n_frames: int = 400, see
     mean, std = x.mean(0), x.std(0)
     std[std < 1e-6] = 1.0
     mean[-cv.N_HD_JOINTS :], std[-cv.N_HD_JOINTS :] = 0.0, 1.0  # joint indicators as they are
-    coef, bias = _fit_logistic((x - mean) / std, y)
+    # Hand-free frames weigh less in the fit: at full weight the logistic spent itself telling
+    # clutter from a hand, and ranked the joints within a hand worse (Spearman rho -0.52 against
+    # -0.57 at 0.3, on held-out frames); at 0.3 the threshold below still rejects every hand-free frame.
+    coef, bias = _fit_logistic((x - mean) / std, y, weights=np.where(neg, negative_weight, 1.0))
     conf = _sigmoid(((x - mean) / std) @ coef + bias)
     # hand_found: the mean confidence a frame needs.  Good frames: hands with at least half the
     # joints right; bad frames: hand-free clutter and hands with under a tenth right (a wrong blob).

@@ -9,8 +9,9 @@ to the joint (supervised where ``d < r``).  L2 loss on all maps of every stack.
 
 The learning rate follows a cosine from ``lr`` to 0 over ``max(step / steps, elapsed / budget)``,
 so a wall-clock budget ends the run on a decayed rate.  At the end the weights file is written,
-the network exported beside it for ONNX Runtime (``.onnx``), the vote-based confidence
-calibrated (:func:`~.estimator.calibrate_confidence`) and the weights file rewritten with it.
+the network exported beside it for ONNX Runtime (``.onnx``), the pose refiner fitted
+(:mod:`.refine`), the vote-based confidence calibrated on the refined joints
+(:func:`~.estimator.calibrate_confidence`) and the weights file rewritten with both.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import torch
 
 from .crop import Crop, CropConfig, crop_hand
 from .network import N_JOINTS, DenseRegressionNet, NetConfig, count_parameters, export_onnx, split_maps
+from .refine import DEFAULT_FRAMES as REFINER_FRAMES
 from .synth import SceneConfig, frame_rng, synth_frame
 
 WEIGHTS_FORMAT = "handfusion-depth-dense-v1"
@@ -167,7 +169,8 @@ def _save_atomic(obj, path: Path) -> None:
 
 
 def weights_payload(model: DenseRegressionNet, config: TrainConfig, training: dict, calibration: dict | None) -> dict:
-    """What a weights file holds (plain types and tensors: loads with ``weights_only=True``)."""
+    """What a weights file holds (plain types and tensors: loads with ``weights_only=True``); the
+    pose refiner is added by :func:`fit_refiner_and_confidence`."""
     return {
         "format": WEIGHTS_FORMAT,
         "net": config.net.to_dict(),
@@ -175,22 +178,53 @@ def weights_payload(model: DenseRegressionNet, config: TrainConfig, training: di
         "offset_radius_mm": config.offset_radius_mm,
         "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
         "calibration": calibration,
+        "refiner": None,
         "training": training,
     }
 
 
+def fit_refiner_and_confidence(weights_path, refiner_frames: int = REFINER_FRAMES, calibrate_frames: int = 400, workers: int = 1,
+                               progress: bool = True, log=print, seed: int = 4711) -> None:  # fmt: skip
+    """Fit the pose refiner (:mod:`.refine`) on ``refiner_frames`` simulated frames, then calibrate
+    the confidence on the refined joints, and rewrite the weights file with both (the network's
+    weights, and so its ONNX export, stay as they are).  ``refiner_frames=0`` keeps the refiner
+    the file has (a new network's: none), ``calibrate_frames=0`` the calibration."""
+    from .estimator import DepthPoseEstimator, calibrate_confidence
+    from .refine import fit_pose_refiner, refiner_examples
+
+    weights_path = Path(weights_path)
+    DepthPoseEstimator.load(weights_path)  # a missing or foreign file: FileNotFoundError / ValueError naming it
+    payload = torch.load(weights_path, map_location="cpu", weights_only=True)
+    if refiner_frames > 0:
+        t0 = time.perf_counter()
+        joints, features, truth = refiner_examples(weights_path, refiner_frames, seed, workers, progress)
+        refiner = fit_pose_refiner(joints, features, truth, log=log)
+        payload["refiner"] = refiner.to_dict()
+        log(f"pose refiner {refiner.report} ({(time.perf_counter() - t0) / 60:.1f} min, {refiner_frames} frames simulated)")
+    _save_atomic(payload, weights_path)
+    if calibrate_frames > 0:
+        est = DepthPoseEstimator.load(weights_path)
+        calibration, report = calibrate_confidence(est, calibrate_frames, progress=progress)
+        payload["calibration"] = calibration
+        _save_atomic(payload, weights_path)
+        log(f"confidence calibrated on {calibrate_frames} frames: {report}")
+
+
 def train(config: TrainConfig, workdir, weights_path, resume: bool = False, progress: bool = True,
-          calibrate_frames: int = 400, log=print, frames=None, workers: int | None = None, threads: int = 1) -> Path:  # fmt: skip
+          calibrate_frames: int = 400, log=print, frames=None, workers: int | None = None, threads: int = 1,
+          refiner_frames: int = REFINER_FRAMES) -> Path:  # fmt: skip
     """Train (or resume) in ``workdir`` (checkpoints, log) and write the weights to ``weights_path``.
 
     Resuming keeps the checkpoint's settings except ``steps`` and ``budget_minutes`` (taken from
-    ``config``, so a run can be extended); a finished run resumed only recalibrates and rewrites.
+    ``config``, so a run can be extended); a finished run resumed only refits the refiner and the
+    confidence and rewrites.
     ``frames``: prepared frames (:class:`handfusion.scale.frames.FrameShards`) instead of frames
     generated here; step ``s`` takes frames ``s * batch ... (s + 1) * batch - 1`` of the set (round
     it again past its end), the frames the same seed generates here.
     ``workers``: processes generating frames while the network trains (default: one if the machine
     has a second core, else none); ``threads``: torch threads of the training itself.  Neither
-    changes which frames a step sees.
+    changes which frames a step sees.  After the network: the pose refiner on ``refiner_frames``
+    frames and the confidence on ``calibrate_frames`` (:func:`fit_refiner_and_confidence`).
     """
     if workers is None:
         workers = 1 if (os.cpu_count() or 1) > 1 else 0
@@ -285,11 +319,5 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
     except ImportError as exc:  # the estimator runs the torch model instead
         onnx_path.unlink(missing_ok=True)  # an older export would not match these weights
         log(f"no ONNX export ({exc.name} is not installed: pip install 'handfusion[train]'); the torch model will run")
-    if calibrate_frames > 0:
-        from .estimator import DepthPoseEstimator, calibrate_confidence
-
-        est = DepthPoseEstimator.load(weights_path)
-        calibration, report = calibrate_confidence(est, calibrate_frames, progress=progress)
-        _save_atomic(weights_payload(model, config, training, calibration), weights_path)
-        log(f"confidence calibrated on {calibrate_frames} frames: {report}")
+    fit_refiner_and_confidence(weights_path, refiner_frames, calibrate_frames, os.cpu_count() or 1, progress, log)
     return weights_path
