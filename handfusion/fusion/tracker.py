@@ -93,7 +93,7 @@ class TrackerSettings:
         filter: the One-Euro filter's settings (``beta`` per rad/s; ``position_beta`` per mm/s: 0.01
             raises the cut-off to 22 Hz at 1.2 m/s, where 0.002 lagged a hand leaving the view by 15 mm).
         glove_angle_beta: the angles' ``beta`` (per rad/s) in proportion to the glove's share of each:
-            the glove's angles are smooth, so their cut-off may open with speed (2.0: 14 Hz at 2 rad/s);
+            the glove's angles are smooth, so their cut-off may open with speed (15: 40 Hz at 2 rad/s);
             depth-derived angles keep ``filter.beta``, their frame-to-frame noise would read as speed.
         calibration_interval_s: how often the gathered labels update the glove calibrator and the shape.
         glove_refit_frames: accepted labels between two refits of the glove mapping.
@@ -162,7 +162,7 @@ class TrackerSettings:
     handover_s: float = 0.1
     filter: OneEuroSettings = OneEuroSettings()
     position_beta: float = 0.01
-    glove_angle_beta: float = 2.0
+    glove_angle_beta: float = 15.0
     calibration_interval_s: float = 1.0
     imu_refit_s: float = 5.0
     imu_refit_max_s: float = 30.0
