@@ -97,10 +97,11 @@ class TrackerSettings:
             depth-derived angles keep ``filter.beta``, their frame-to-frame noise would read as speed.
         calibration_interval_s: how often the gathered labels update the glove calibrator and the shape.
         glove_refit_frames: accepted labels between two refits of the glove mapping.
-        glove_calibration: ``"affine"`` (per-sensor gain and offset only, under a strong prior:
-            what a new wearing changes), ``"full"`` (also the model's last layer) or ``"off"``.
-            Depth-derived labels are biased (pose-dependently, by up to 0.2 rad on some DOFs with
-            the shipped network), so the conservative ``affine`` is the default.
+        glove_calibration: ``"full"`` (per-sensor gain and offset and the model's last layer),
+            ``"affine"`` (gain and offset only, under a strong prior: what a new wearing changes) or
+            ``"off"``.  The last layer learns the labels' bias too, so ``full`` needs good depth
+            joints: with the refined depth poses it beats ``affine`` in every period (worst Table 2
+            median out of view 0.052 against 0.071 rad); with the votes alone it was worse.
         glove_drift: whether the glove readings are drift-corrected (:class:`~..sensors.glove.drift.DriftTracker`)
             before the calibrator learns from them and the glove model reads them.
         imu_refit_s, imu_refit_max_s: the IMU arm chain is refitted after ``imu_refit_s``, then at
@@ -168,7 +169,7 @@ class TrackerSettings:
     imu_refit_max_s: float = 30.0
     imu_max_labels: int = 600
     glove_refit_frames: int = 300
-    glove_calibration: str = "affine"
+    glove_calibration: str = "full"
     glove_drift: bool = True
     imu_init_s: float = 10.0
     imu_label_window_s: float = 90.0
