@@ -64,7 +64,7 @@ def refiner_inputs(joints, features) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return x, centre, rotation
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # arrays inside: compare refiners by their outputs
 class PoseRefiner:
     """A residual MLP on voted joints (see the module docstring).
 
