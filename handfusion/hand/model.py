@@ -9,7 +9,7 @@ A :class:`HandModel` is an immutable value.  It is built either by :func:`defaul
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -260,6 +260,15 @@ def default_hand(
     breadth_mm: float = REFERENCE_BREADTH_MM,
     digit_scale=(1.0, 1.0, 1.0, 1.0, 1.0),
 ) -> HandModel:
+    """The project's default sphere-mesh hand (see :func:`_default_hand`); built once per size and
+    shared, as the model is immutable (building one takes 0.6 ms, and per-model caches such as
+    the palm axes' offset then hit)."""
+    scale = tuple(float(s) for s in np.broadcast_to(np.asarray(digit_scale, float), (len(cv.FINGERS),)))
+    return _default_hand(side, float(length_mm), float(breadth_mm), scale)
+
+
+@lru_cache(maxsize=64)
+def _default_hand(side: str, length_mm: float, breadth_mm: float, digit_scale: tuple) -> HandModel:
     """The project's default sphere-mesh hand.
 
     Args:

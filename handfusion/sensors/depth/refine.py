@@ -16,13 +16,11 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
 from ... import conventions as cv
 from ...hand.angles import hand_frame_from_joints
-from ...hand.model import default_hand
 from .crop import palm_centre_from_joints
 
 #: Per-joint statistics the refiner reads: the columns of ``confidence_features`` before the joint indicators.
@@ -37,17 +35,10 @@ LOCALISED_MM = 40.0
 DEFAULT_FRAMES = 100000
 
 
-@lru_cache(maxsize=1)
-def _reference_hand():
-    # One model for every call: default_hand() builds a new one (0.6 ms), and the palm axes'
-    # offset is cached per model.
-    return default_hand()
-
-
 def palm_frame(joints) -> tuple[np.ndarray, np.ndarray]:
     """``(..., 3)`` mm palm centre and ``(..., 3, 3)`` rotation (columns: the hand's X, Y, Z in the
     camera frame) of H_D joints ``(..., 21, 3)`` mm."""
-    rotation, _ = hand_frame_from_joints(joints, _reference_hand())
+    rotation, _ = hand_frame_from_joints(joints)
     return palm_centre_from_joints(joints), rotation
 
 
