@@ -279,6 +279,58 @@ def test_out_of_order_samples_are_dropped_and_named():
     assert math.isfinite(tracker.finish()[0].dofs[cv.ARTICULATION][0])
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_imu_samples_are_judged_alike_one_at_a_time_or_in_packets(seed):
+    """Frozen runs, NaN, saturated and late samples: the same verdicts and the same orientations
+    whether the samples come one by one (the streamed path) or in packets (the batch path)."""
+    rng = np.random.default_rng(seed)
+    n = 1400  # 14 s at 100 Hz: past the AHRS's 10 s start-up window
+    t = np.arange(n) / 100.0
+    gyro = rng.normal(0.0, 0.3, (n, 3))
+    accel = np.array([0.0, 0.0, 9.81]) + rng.normal(0.0, 0.2, (n, 3))
+    mag = np.array([20.0, 0.0, -40.0]) + rng.normal(0.0, 0.5, (n, 3))
+    for start in rng.choice(np.arange(1, n - 8), 12, replace=False):  # frozen runs of 2-6 repeats
+        stop = start + int(rng.integers(2, 7))
+        gyro[start:stop], accel[start:stop], mag[start:stop] = gyro[start - 1], accel[start - 1], mag[start - 1]
+    gyro[rng.choice(n, 5)] = np.nan
+    accel[rng.choice(n, 3)] = 400.0  # beyond full scale
+    t[rng.choice(np.arange(1, n), 4)] -= 0.015  # late: before the sample ahead of them
+    one, packets = Tracker(), Tracker()
+    for i in range(n):
+        one.push_imu("hand", t[i], gyro[i], accel[i], mag[i])
+    ends = np.append(np.cumsum(rng.integers(1, 9, n)), n)
+    ends = np.unique(np.minimum(ends, n))
+    for start, stop in zip(np.concatenate([[0], ends[:-1]]), ends):
+        packets.push_imu("hand", t[start:stop], gyro[start:stop], accel[start:stop], mag[start:stop])
+    assert one.late_samples == packets.late_samples > 0
+    assert sorted(one.issues) == sorted(packets.issues)
+    assert any("values frozen" in i for i in one.issues) and any("implausible" in i for i in one.issues)
+    a, b = one.filters["hand"], packets.filters["hand"]
+    np.testing.assert_array_equal(a.timestamps, b.timestamps)
+    np.testing.assert_array_equal(a.confidence, b.confidence)
+    np.testing.assert_allclose(a.rotations, b.rotations, atol=1e-12)
+
+
+def test_the_chain_reads_one_time_as_it_reads_many():
+    """The tick's one-time read of an IMU's held orientation is the batch read's (gaps, start, end)."""
+    from handfusion.fusion.tracker import _HeldOrientations
+    from handfusion.sensors.imu.streaming import OrientationFilter
+
+    rng = np.random.default_rng(5)
+    f = OrientationFilter("hand", init_s=1.0)
+    t = np.concatenate([np.arange(300), np.arange(340, 500)]) / 100.0  # a 0.4 s gap: confidence 0 across it
+    f.push(t, rng.normal(0.0, 0.5, (len(t), 3)), np.array([0.0, 0.0, 9.81]) + rng.normal(0.0, 0.1, (len(t), 3)),
+           np.array([20.0, 0.0, -40.0]) + rng.normal(0.0, 0.5, (len(t), 3)))  # fmt: skip
+    held = _HeldOrientations(f)
+    queries = np.concatenate([[-1.0, t[0], t[-1], t[-1] + 1.0, 3.2], rng.uniform(0.0, 5.5, 200)])
+    rot, conf = held.at(queries)
+    assert (conf == 0).any() and (conf > 0).any()
+    for q, r, c in zip(queries, rot, conf):
+        r1, c1 = held.at_one(float(q))
+        np.testing.assert_array_equal(r1, r)
+        assert c1 == c
+
+
 def test_imus_lost_mid_session_hand_over_to_the_camera(session):
     _, track = _track(session, imu_until_s=9.0)  # the IMUs' cable comes out at 9 s
     assert len(track) >= 14 * 60 - 2 and np.all(np.isfinite(track.joints))

@@ -269,6 +269,17 @@ class _HeldOrientations:
         conf = np.where((k >= 0) & (q - stamps[kc] <= self.max_gap_s), self._f.confidence[kc], 0.0)
         return np.array(self._f.rotations[kc]), conf
 
+    def at_one(self, t: float) -> tuple[np.ndarray, float]:
+        """:meth:`at` for one time: ``(3, 3)`` and a confidence (the tick's path: a tenth of the time)."""
+        stamps = self._f.timestamps
+        if len(stamps) == 0:
+            return np.eye(3), 0.0
+        k = int(stamps.searchsorted(t + 1e-9, side="right")) - 1
+        if k < 0:  # before the first sample: that one's rotation, no confidence
+            return np.array(self._f.rotations[0]), 0.0
+        conf = float(self._f.confidence[k]) if t - stamps[k] <= self.max_gap_s else 0.0
+        return np.array(self._f.rotations[k]), conf
+
 
 class _FrozenOrientations:
     """:class:`_HeldOrientations` read once at ``timestamps (n,)`` s (sorted): ``at`` answers for
@@ -355,6 +366,7 @@ class Tracker:
         self._lost_frames = 0
         self._current_depth = None  # (t, pose, derived dict) of the latest consumed frame
         self._anchors = deque()  # (t, D (3, 3), wrist offset (3,) or None, label rotation, label wrist)
+        self._anchor_means = {}  # the anchors' mean offsets, until they change (see _anchor_mean)
         self._offset_seen = None  # (t, mean anchor offset, arm) at the last calibration tick
         self._wrist_drift_mm_per_s = None  # measured drift of the anchor offset (see _measure_wrist_drift)
         self._pending = []  # labels waiting for the next calibration
@@ -369,7 +381,7 @@ class Tracker:
         self._newest = -math.inf
         self._last_calibration = -math.inf
         self._last_imu_fit = -math.inf
-        self._chain_cache = {}  # (IMU time, arm) -> chain; the oldest entry goes first
+        self._chain_cache = {}  # (time, arm) -> chain; the oldest entry goes first
         self._imu_interval = settings.imu_refit_s
         self._filter = OneEuroFilter(settings.filter, beta=self._betas())
         self._quat_filter = OneEuroFilter(settings.filter)
@@ -434,11 +446,17 @@ class Tracker:
         s = self._streams.get(name) or self._streams.setdefault(name, _Stream(name, 60.0))
         cfg = self.settings
         u = t + s.offset
-        prev = np.concatenate([[s.latest], u[:-1]])
-        with np.errstate(invalid="ignore"):
-            in_order = bool(np.all(u > prev) and np.all(np.abs(u) < _MAX_TIME_S))  # False for any NaN
-        if in_order and s.run is None and not (u[-1] > self._newest + cfg.max_lead_s and self._others(name)
-                                               and np.any((u - prev > cfg.max_lead_s) & (u > self._newest + cfg.max_lead_s))):  # fmt: skip
+        lead = self._newest + cfg.max_lead_s
+        if len(u) == 1:  # a streamed sample: the same rule on floats
+            u0 = float(u[0])
+            in_order = u0 > s.latest and abs(u0) < _MAX_TIME_S  # False for NaN
+            leap = u0 > lead and u0 - s.latest > cfg.max_lead_s and self._others(name)
+        else:
+            prev = np.concatenate([[s.latest], u[:-1]])
+            with np.errstate(invalid="ignore"):
+                in_order = bool(np.all(u > prev) and np.all(np.abs(u) < _MAX_TIME_S))  # False for any NaN
+            leap = u[-1] > lead and self._others(name) and bool(np.any((u - prev > cfg.max_lead_s) & (u > lead)))
+        if in_order and s.run is None and not leap:
             self._note_gap(float(u[0]))
             s.latest, s.count = float(u[-1]), s.count + len(u)
             self._newest = max(self._newest, s.latest)
@@ -524,13 +542,18 @@ class Tracker:
         before them bit for bit (a frozen sensor: real readings always carry noise)."""
         s = self._streams[name]
         prev = s.last_values if s.last_values is not None and s.last_values.shape == values.shape[1:] else None
-        before = np.concatenate([values[:1] if prev is None else prev[None], values[:-1]])
-        same = np.all(_same(values, before), axis=1) & ~np.all(_same(values, np.nan), axis=1)
-        if prev is None:
-            same[0] = False
-        index = np.arange(len(values))
-        last_new = np.maximum.accumulate(np.where(same, -1, index))
-        run = np.where(last_new >= 0, index - last_new + 1, s.same + index + 1)
+        if len(values) == 1:  # a streamed sample: the same rule in a few operations
+            v = values[0]
+            repeat = prev is not None and bool(np.all(_same(v, prev))) and not bool(np.all(_same(v, np.nan)))
+            run = np.array([s.same + 1 if repeat else 1])
+        else:
+            before = np.concatenate([values[:1] if prev is None else prev[None], values[:-1]])
+            same = np.all(_same(values, before), axis=1) & ~np.all(_same(values, np.nan), axis=1)
+            if prev is None:
+                same[0] = False
+            index = np.arange(len(values))
+            last_new = np.maximum.accumulate(np.where(same, -1, index))
+            run = np.where(last_new >= 0, index - last_new + 1, s.same + index + 1)
         s.same, s.last_values = int(run[-1]), values[-1].copy()
         frozen = run >= self.settings.frozen_samples
         if frozen.any():
@@ -806,6 +829,7 @@ class Tracker:
                                       derived["rot"], derived["wrist"]))  # fmt: skip
         while self._anchors and self._anchors[0][0] < td - self.settings.anchor_s:
             self._anchors.popleft()
+        self._anchor_means = {}
 
     def _recompute_anchors(self) -> None:
         """After a new arm calibration, the anchors' offsets are measured against the new chain."""
@@ -815,6 +839,19 @@ class Tracker:
             if c_h > 0:
                 fresh.append((t, rot @ chain_rot.T, wrist - chain_wrist if c_w > 0 else None, rot, wrist))
         self._anchors = fresh
+        self._anchor_means = {}
+
+    def _anchor_mean(self, which: str):
+        """The anchors' mean ``"rotation"`` offset (3, 3) or ``"wrist"`` offset (3,) (None without any);
+        kept until the anchors change (a tick and its depth frame ask several times)."""
+        if which not in self._anchor_means:
+            if which == "rotation":
+                mean = nearest_rotation(np.mean([a[1] for a in self._anchors], axis=0)) if self._anchors else None
+            else:
+                offsets = [a[2] for a in self._anchors if a[2] is not None]
+                mean = np.mean(offsets, axis=0) if offsets else None
+            self._anchor_means[which] = mean
+        return self._anchor_means[which]
 
     def _measure_wrist_drift(self, t: float) -> None:
         """How fast the anchored chain's wrist offset moves while the camera sees the hand (mm/s, smoothed):
@@ -913,13 +950,16 @@ class Tracker:
         and calibration: a depth frame's time is asked for by the gate, the anchor and the tick).
 
         The chain of :func:`~handfusion.sensors.imu.estimate_arm` for one time, without its reports."""
-        key = (self._imu_time(t), id(self.arm))
+        # Keyed by the time asked for: all IMU samples up to it are in when it is first asked (a tick
+        # waits for them), so its IMU time stays what it was.
+        key = (t, id(self.arm))
         cached = self._chain_cache.get(key)
         if cached is None:
+            t_imu = self._imu_time(t)
             arm, rot, conf = self.arm, {}, {}
             for segment, held in self._held.items():
-                r, c = held.at([key[0]])
-                rot[segment], conf[segment] = arm.segment_rotations(segment, r)[0], float(c[0])
+                r, conf[segment] = held.at_one(t_imu)
+                rot[segment] = arm.segment_rotations(segment, r)
             wrist = arm.shoulder_mm + arm.upper_arm_mm * rot["upper_arm"][:, 1] + arm.forearm_mm * rot["forearm"][:, 1]
             cached = (rot["hand"], wrist, conf["hand"], min(conf["forearm"], conf["upper_arm"]))
             if len(self._chain_cache) >= _CHAIN_CACHE_SIZE:
@@ -939,18 +979,19 @@ class Tracker:
         if anchored and (cfg.anchor_rotation or not self.arm.calibrated):
             # Once calibrated, the chain's orientation is better than a second of depth frames
             # (about 4 deg against 9-10 deg): only an uncalibrated chain is anchored in rotation.
-            rot = nearest_rotation(np.mean([a[1] for a in self._anchors], axis=0)) @ rot
-        offsets = [a[2] for a in self._anchors if a[2] is not None]
-        if offsets:
-            wrist = wrist + np.mean(offsets, axis=0)
+            rot = self._anchor_mean("rotation") @ rot
+        offset = self._anchor_mean("wrist")
+        if offset is not None:
+            wrist = wrist + offset
         age = max(0.0, t - self._last_label_t) if anchored else 0.0
         factor = 1.0 if self.arm.calibrated else cfg.uncalibrated_imu_factor
         sigma_rot = factor * (cfg.imu_rotation_sigma_rad + cfg.imu_drift_rad_per_s * age) / c_h
-        if c_w <= 0 or not (offsets or self.arm.calibrated):
+        anchored_wrist = offset is not None
+        if c_w <= 0 or not (anchored_wrist or self.arm.calibrated):
             sigma_wrist = math.inf  # the nominal arm places the wrist only to a few decimetres
         else:  # an un-anchored calibrated chain: its shoulder and arm lengths are off by a centimetre or two
             drift = max(cfg.imu_drift_mm_per_s, self._wrist_drift_mm_per_s or 0.0)
-            sigma_wrist = factor * (cfg.imu_wrist_sigma_mm * (1 if offsets else 3) + drift * age) / c_w
+            sigma_wrist = factor * (cfg.imu_wrist_sigma_mm * (1 if anchored_wrist else 3) + drift * age) / c_w
         return rot, wrist, sigma_rot, sigma_wrist
 
     def _depth_at(self, t: float, td: float, pose, derived, imu) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

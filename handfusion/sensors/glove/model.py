@@ -464,7 +464,7 @@ class LayoutGloveModel(GloveModel):
             "b2": np.ascontiguousarray((self.b2.T + self.u2_bias[:, None]).reshape(c, s, 1)), "adj": self.adjacency,
             "fc": fc, "fc_bias": self.fc_bias[:, None], "u2_t": np.ascontiguousarray(self.u2.T),
             "v2_t": np.ascontiguousarray(self.v2.T), "adj_t": np.ascontiguousarray(self.adjacency.T),
-            "w1_t": np.ascontiguousarray(w1.T), "fc_t": np.ascontiguousarray(fc.T),
+            "w1_z_t": np.ascontiguousarray(w1[:, 0::2].T), "fc_t": np.ascontiguousarray(fc.T),
         }  # fmt: skip
 
     def _forward(self, z, ok):
@@ -509,7 +509,7 @@ class LayoutGloveModel(GloveModel):
             back += p["u2_t"] @ g
             back = back.reshape(c * s, d, b)
             back *= (h1.reshape(c * s, 1, b) > 0)
-            gx = (p["w1_t"] @ back.reshape(c * s, d * b)).reshape(2 * s, d, b)[0::2]  # (S, D, b), readings only
+            gx = (p["w1_z_t"] @ back.reshape(c * s, d * b)).reshape(s, d, b)  # (S, D, b): the readings' inputs only
             out[lo : lo + step] = (gx * m.T[:, None, :]).transpose(2, 1, 0)
         return out
 
