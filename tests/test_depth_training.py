@@ -73,6 +73,18 @@ def test_train_depth_trains_the_network_shape_it_is_given(tmp_path):
 
 
 
+def test_the_commands_defaults_are_the_training_defaults():
+    """The CLI spells its defaults out (it must not import torch to parse arguments): they are the
+    library's, the recipe that trains within 2 hours on 2 cores."""
+    from handfusion.cli import build_parser
+    from handfusion.sensors.depth.refine import DEFAULT_FRAMES
+
+    parser = build_parser()
+    train_args = parser.parse_args(["train-depth"])
+    assert train_args.minutes == TrainConfig().budget_minutes
+    assert train_args.refiner_frames == DEFAULT_FRAMES == parser.parse_args(["calibrate-depth"]).refiner_frames
+
+
 def test_calibrate_depth_fits_a_refiner_and_keeps_the_network(tmp_path):
     from handfusion.sensors.depth.estimator import DEFAULT_WEIGHTS, DepthPoseEstimator
 

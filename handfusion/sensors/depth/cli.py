@@ -129,7 +129,10 @@ def add_commands(subparsers) -> None:
     p.add_argument("-o", "--output", help="weights file to write (default: the package's shipped model)")
     p.add_argument("--workdir", default="depth_training", help="folder for checkpoints and the log (default ./depth_training)")
     p.add_argument("--resume", action="store_true", help="continue from WORKDIR/checkpoint.pt")
-    p.add_argument("--minutes", type=positive_float, default=120.0, help="wall-clock training budget (default 120)")
+    # The defaults are TrainConfig's and refine.DEFAULT_FRAMES (not imported here: those modules import
+    # torch and scipy, and every command parses these arguments); a test checks they agree.
+    p.add_argument("--minutes", type=positive_float, default=105.0,
+                   help="wall-clock budget of the network's training (default 105; the refiner's fit follows)")
     p.add_argument("--steps", type=positive_int, default=200000, help="at most this many steps (default 200000)")
     p.add_argument("--batch", type=positive_int, default=32)
     p.add_argument("--lr", type=positive_float, default=2e-3)
@@ -141,8 +144,8 @@ def add_commands(subparsers) -> None:
     p.add_argument("--threads", type=positive_int, default=os.cpu_count() or 1,
                    help="torch threads of the training (default: the machine's cores)")
     p.add_argument("--calibrate-frames", type=int, default=400, help="frames to calibrate the confidence on (default 400)")
-    p.add_argument("--refiner-frames", type=int, default=100000,
-                   help="frames to fit the pose refiner on (default 100000; 0: none)")
+    p.add_argument("--refiner-frames", type=int, default=40000,
+                   help="frames to fit the pose refiner on (default 40000: 11 min on 2 cores; 0: none)")
     # The network's shape (default: the shipped network's, TrainConfig.net); a resumed run keeps its own.
     p.add_argument("--stacks", type=positive_int, help="hourglasses in sequence, each supervised")
     p.add_argument("--width", type=positive_int, help="features at the output resolution")
@@ -154,8 +157,8 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser("calibrate-depth", help="fit the pose refiner and calibrate the confidence of a trained depth "
                                                       "network on simulated frames (rewrites its weights file)")  # fmt: skip
     p.add_argument("--weights", help="weights file (default: the shipped model)")
-    p.add_argument("--refiner-frames", type=int, default=100000,
-                   help="frames to fit the pose refiner on (default 100000; 0: keep the file's refiner)")
+    p.add_argument("--refiner-frames", type=int, default=40000,
+                   help="frames to fit the pose refiner on (default 40000; 0: keep the file's refiner)")
     p.add_argument("--calibrate-frames", type=int, default=400, help="frames to calibrate the confidence on (default 400)")
     p.add_argument("--workers", type=positive_int, help="processes estimating the frames (default: the machine's cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -30,9 +30,10 @@ JOINT_SCALE_MM = 100.0
 CORRECTION_SCALE_MM = 10.0
 #: A frame whose median joint error exceeds this (mm) found some other object: left out of the fit.
 LOCALISED_MM = 40.0
-#: Frames the shipped refiner was fitted on (on the held-out calibration users: 40,000 gave
-#: 8.9 mm, 80,000 gave 8.4 mm from the votes' 12.8).
-DEFAULT_FRAMES = 100000
+#: Frames a refiner is fitted on by default: 11 min on 2 cores, so that ``train-depth`` ends within
+#: 2 hours.  More help a little (on held-out calibration users 40,000 gave 8.9 mm, 80,000 8.4 mm
+#: from the votes' 12.8); the shipped refiner was fitted on 100,000 (32 min).
+DEFAULT_FRAMES = 40000
 
 
 def palm_frame(joints) -> tuple[np.ndarray, np.ndarray]:

@@ -39,7 +39,7 @@ class TrainConfig:
     """Training settings (mm, minutes)."""
 
     steps: int = 200000
-    budget_minutes: float = 120.0
+    budget_minutes: float = 105.0  # with the refiner's 11 min: 1 h 56 min on 2 cores
     batch: int = 32
     lr: float = 2e-3
     warmup_steps: int = 150
