@@ -31,7 +31,7 @@ CORRECTION_SCALE_MM = 10.0
 #: A frame whose median joint error exceeds this (mm) found some other object: left out of the fit.
 LOCALISED_MM = 40.0
 #: Frames a refiner is fitted on by default: 11 min on 2 cores, so that ``train-depth`` ends within
-#: 2 hours.  More help a little (on held-out calibration users 40,000 gave 8.9 mm, 80,000 8.4 mm
+#: 2 hours.  More frames help a little (on held-out calibration users 40,000 gave 8.9 mm, 80,000 8.4 mm
 #: from the votes' 12.8); the shipped refiner was fitted on 100,000 (32 min).
 DEFAULT_FRAMES = 40000
 
