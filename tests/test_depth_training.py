@@ -82,7 +82,7 @@ def test_the_commands_defaults_are_the_training_defaults():
     parser = build_parser()
     train_args = parser.parse_args(["train-depth"])
     assert train_args.minutes == TrainConfig().budget_minutes
-    assert train_args.refiner_frames == DEFAULT_FRAMES == parser.parse_args(["calibrate-depth"]).refiner_frames
+    assert train_args.refiner_frames == DEFAULT_FRAMES
 
 
 def test_calibrate_depth_fits_a_refiner_and_keeps_the_network(tmp_path):

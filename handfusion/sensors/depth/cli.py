@@ -157,8 +157,10 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser("calibrate-depth", help="fit the pose refiner and calibrate the confidence of a trained depth "
                                                       "network on simulated frames (rewrites its weights file)")  # fmt: skip
     p.add_argument("--weights", help="weights file (default: the shipped model)")
-    p.add_argument("--refiner-frames", type=int, default=40000,
-                   help="frames to fit the pose refiner on (default 40000; 0: keep the file's refiner)")
+    # As many frames as the shipped refiner's: refitting the shipped weights (the default file) keeps them as good.
+    p.add_argument("--refiner-frames", type=int, default=100000,
+                   help="frames to fit the pose refiner on (default 100000, as the shipped one: 32 min on 2 cores; "
+                        "0: keep the file's refiner)")  # fmt: skip
     p.add_argument("--calibrate-frames", type=int, default=400, help="frames to calibrate the confidence on (default 400)")
     p.add_argument("--workers", type=positive_int, help="processes estimating the frames (default: the machine's cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
