@@ -225,16 +225,8 @@ class DepthPoseEstimator:
     def load(cls, path) -> "DepthPoseEstimator":
         """Load a weights file written by ``handfusion train-depth`` (and its ONNX export beside it,
         ``path`` with the suffix ``.onnx``, if there is one)."""
-        import torch
-
         path = Path(path)
-        try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise FileNotFoundError(f"{path}: no such weights file") from None
-        except Exception as exc:  # a damaged or foreign file
-            raise ValueError(f"{path}: not a readable weights file ({type(exc).__name__})") from None
-        return cls(payload, str(path), onnx=path.with_suffix(".onnx"))
+        return cls(read_weights(path), str(path), onnx=path.with_suffix(".onnx"))
 
     @classmethod
     def default(cls) -> "DepthPoseEstimator":
@@ -459,6 +451,26 @@ def intrinsics_from_metadata(metadata: dict) -> CameraIntrinsics:
 
 
 @lru_cache(maxsize=1)
+def read_weights(path) -> dict:
+    """A weights file's contents (``FileNotFoundError`` or ``ValueError`` naming the file if it is
+    missing, unreadable or not a handfusion depth model)."""
+    import torch
+
+    from .training import WEIGHTS_FORMAT
+
+    path = Path(path)
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such weights file") from None
+    except Exception as exc:  # a damaged or foreign file
+        raise ValueError(f"{path}: not a readable weights file ({type(exc).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise ValueError(f"{path}: not a handfusion depth model (format {found!r})")
+    return payload
+
+
 def _default_estimator() -> DepthPoseEstimator:
     if not DEFAULT_WEIGHTS.exists():
         raise FileNotFoundError(f"{DEFAULT_WEIGHTS}: the shipped depth model is missing (run handfusion train-depth)")

@@ -189,12 +189,11 @@ def fit_refiner_and_confidence(weights_path, refiner_frames: int = REFINER_FRAME
     the confidence on the refined joints, and rewrite the weights file with both (the network's
     weights, and so its ONNX export, stay as they are).  ``refiner_frames=0`` keeps the refiner
     the file has (a new network's: none), ``calibrate_frames=0`` the calibration."""
-    from .estimator import DepthPoseEstimator, calibrate_confidence
+    from .estimator import DepthPoseEstimator, calibrate_confidence, read_weights
     from .refine import fit_pose_refiner, refiner_examples
 
     weights_path = Path(weights_path)
-    DepthPoseEstimator.load(weights_path)  # a missing or foreign file: FileNotFoundError / ValueError naming it
-    payload = torch.load(weights_path, map_location="cpu", weights_only=True)
+    payload = read_weights(weights_path)  # a missing or foreign file: FileNotFoundError / ValueError naming it
     if refiner_frames > 0:
         t0 = time.perf_counter()
         joints, features, truth = refiner_examples(weights_path, refiner_frames, seed, workers, progress)
