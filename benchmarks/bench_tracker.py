@@ -1,4 +1,4 @@
-"""Speed of the fusion tracker on a recorded session, one CPU thread: real-time factor and latency.
+"""Speed of the fusion tracker on a recorded session, its ticks on one CPU thread: real-time factor and latency.
 
 Prints figures; it never asserts on time.
 
@@ -15,6 +15,9 @@ Three runs over the same simulated session (mixed scenario; glove 60 Hz, IMUs 10
   fused poses only (``keep_modalities=False``: no per-modality poses for evaluation).
 * **baseline, same run**: the depth network alone over the session's frames (the tracker cannot
   be faster than that); the ratio says what fusion and calibration add.
+
+In both tracker runs the heavy calibration fits (glove refit, arm chain) run in the tracker's worker
+process (:mod:`handfusion.fusion.background`), on the machine's second core.
 
 Targets (issue "The fusion tracker"): live >= 2x real time, p99 latency <= 33 ms, batch >= 10x.
 """
@@ -97,7 +100,7 @@ def main(argv=None) -> int:
         span = float(rec["glove"].timestamps[-1] - rec["glove"].timestamps[0])
         estimator = DepthPoseEstimator.default()
         print(f"handfusion tracker benchmark: {span:.0f} s session ({path.name}), {platform.processor() or platform.machine()}, "
-              f"one thread\n")  # fmt: skip
+              f"ticks on one thread, calibration fits in a worker process\n")  # fmt: skip
 
         start = time.perf_counter()
         intr = intrinsics_from_metadata(rec.metadata)

@@ -367,38 +367,55 @@ def visible_session(tmp_path_factory):
     from handfusion.sim.scenarios import Scenario
 
     path = tmp_path_factory.mktemp("fusion") / "visible.mcap"
-    simulate_session(SessionConfig(scenario=Scenario.from_name("visible", 14.0), seed=6, user=3), path)
+    simulate_session(SessionConfig(scenario=Scenario.from_name("visible", 18.0), seed=6, user=3), path)
     return read_recording(path)
 
 
-def test_calibration_on_a_second_thread_gives_the_same_poses_whatever_its_speed(visible_session, monkeypatch):
-    import handfusion.fusion.tracker as tracker_module
+def _slowly(fn, *args):
+    time.sleep(0.05)
+    return fn(*args)
+
+
+def test_background_calibration_gives_the_same_poses_wherever_and_however_fast_it_runs(visible_session, monkeypatch):
+    from handfusion.fusion import background
 
     often = dataclasses.replace(FAST, glove_refit_frames=90)  # glove refits every 3 s of labels
-    batch = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), settings=often)
+    batch = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), settings=often)  # in the worker process
     assert batch.calibration["glove_refits_adopted"] > 0 and batch.calibration["arm"]["calibrated"]
-    real = tracker_module._BackgroundJob
-
-    class Slow(real):  # each fit takes its time: the ticks in between must not see it early
-        def _run(self, fn):
-            time.sleep(0.05)
-            super()._run(fn)
-
-    monkeypatch.setattr(tracker_module, "_BackgroundJob", Slow)
+    real = background.start
+    # On a thread instead, each fit taking its time: the ticks in between must not see it early.
+    monkeypatch.setattr(background, "start", lambda fn, *args, process=True: real(_slowly, fn, *args, process=False))
     slow = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), settings=often)
-    np.testing.assert_array_equal(slow.dofs, batch.dofs)
-    # In the tick instead: the same fits, each in use two calibration ticks earlier.
+    # Bit for bit where both run their BLAS on one thread (the worker always does); else apart by its rounding.
+    np.testing.assert_allclose(slow.dofs, batch.dofs, rtol=0, atol=1e-6)
+    monkeypatch.undo()
+    # In the tick instead: the same fits, each in use six calibration ticks earlier.
     inline = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), settings=dataclasses.replace(often, background_calibration=False))
     assert inline.calibration["glove_refits_adopted"] > 0
     assert np.nanmedian(np.abs(inline.dofs - batch.dofs)[:, cv.ARTICULATION]) < 0.01
+
+
+def test_fits_that_fail_in_the_background_leave_the_tracker_going(visible_session, monkeypatch):
+    import math
+
+    from handfusion.fusion import background
+
+    real = background.start
+    monkeypatch.setattr(background, "start", lambda fn, *args, process=True: real(math.sqrt, -1.0))  # every fit raises
+    often = dataclasses.replace(FAST, glove_refit_frames=90)
+    track = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), settings=often)
+    assert len(track.timestamps) > 0 and np.isfinite(track.joints).all()
+    assert track.calibration["glove_refits_adopted"] == 0 and not track.calibration["arm"]["calibrated"]
+    assert any("glove refit failed (ValueError: math domain error)" in i for i in track.issues), track.issues
+    assert any("IMU arm calibration failed (ValueError" in i for i in track.issues)
 
 
 def test_a_depth_hand_far_from_the_calibrated_imu_chain_is_not_trusted(visible_session):
     """A depth hand turned 90 degrees from what the calibrated IMUs say is gated out of the global pose."""
     turn = matrix_from_rotvec([0.0, 0.0, np.pi / 2])
 
-    def confused(t, pose):  # after 10 s the network takes the hand for something turned
-        if t <= 10.0 or not pose.hand_found:
+    def confused(t, pose):  # once the arm is calibrated (15 s), the network takes the hand for something turned
+        if t <= 15.5 or not pose.hand_found:
             return pose
         centre = pose.joints[0]
         return DepthPose((pose.joints - centre) @ turn.T + centre, pose.confidence, True)
@@ -406,7 +423,7 @@ def test_a_depth_hand_far_from_the_calibrated_imu_chain_is_not_trusted(visible_s
     _, reference = _track(visible_session)
     tracker, track = _track(visible_session, confused)
     assert tracker.arm.calibrated and tracker.depth_rejected > 0
-    late = track.timestamps > 10.5
+    late = track.timestamps > 16.0
     angle = np.linalg.norm(rotvec_from_matrix(np.swapaxes(matrix_from_rotvec(track.dofs[late, 3:6]), -1, -2)
                                               @ matrix_from_rotvec(reference.dofs[late, 3:6])), axis=-1)  # fmt: skip
     assert np.degrees(np.median(angle)) < 20.0  # the fused hand follows the IMUs, not the turned depth

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pickle
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from handfusion.sensors.glove import (
     CalibrationError, CalibrationSettings, GloveCalibrator, GloveModel, GloveModelError, LayoutGloveModel,
     RidgeGloveModel, load_glove_model,
 )  # fmt: skip
+from handfusion.sensors.glove.calibration import run_refit
 from handfusion.sensors.glove.cli import add_commands
 from handfusion.sensors.glove.data import TRAIN_USERS, depth_labels, simulate_wear
 from handfusion.sensors.glove.train import fit_ridge_model
@@ -229,9 +231,9 @@ def test_a_refit_run_elsewhere_and_adopted_later_is_the_refit_done_in_place(mode
     # Frames arriving meanwhile neither reach the job nor change the mapping in use.
     later.update(rec.readings[labels.frames[300:330]], labels.angles[300:330], labels.confidence[300:330], refit=False)
     assert not later.calibrated
-    adopt = job()
+    refit = pickle.loads(pickle.dumps(run_refit(pickle.loads(pickle.dumps(job)))))  # as in another process
     assert not later.calibrated  # nothing changes until adopted
-    assert adopt() == "affine" and later.calibrated
+    assert later.adopt(refit) == "affine" and later.calibrated
     np.testing.assert_array_equal(later.gain, in_place.gain)
     np.testing.assert_array_equal(later.offset, in_place.offset)
     np.testing.assert_array_equal(later.predict(rec.readings[test]).angles, in_place.predict(rec.readings[test]).angles)

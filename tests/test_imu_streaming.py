@@ -299,10 +299,17 @@ def test_before_the_window_is_complete_everything_has_confidence_zero():
         and len(empty) == 0
         and empty.issues == f.issues
     )
+    assert f.ready_since == np.inf
     # The sample at 2.00 s completes the window.
     f.push(t[stop], gyro[stop], accel[stop], mag[stop])
     assert f.ready and len(f) == stop + 1 and f.latest_time == t[stop]
     assert f.hard_iron is f.track().hard_iron
+    assert f.ready_since == t[stop]
+    # Pushed with later samples, the window is complete at that same time (a reader at an earlier
+    # time must not take the filter as started: the window's orientations depend on that sample).
+    ahead = OrientationFilter("forearm", init_s=INIT_S)
+    ahead.push(t[: stop + 30], gyro[: stop + 30], accel[: stop + 30], mag[: stop + 30])
+    assert ahead.ready and ahead.ready_since == t[stop]
 
 
 def test_the_window_starts_at_the_first_valid_sample():

@@ -5,4 +5,5 @@
 * :mod:`.poses`: :class:`~.poses.FusedPose` and :class:`~.poses.FusedTrack`, what the tracker emits.
 * :mod:`.tracker`: :class:`~.tracker.Tracker` (streaming) and :func:`~.tracker.track_recording` (batch),
   with the self-calibration running inside.
+* :mod:`.background`: the worker process the tracker's heavy calibration fits run in.
 """

@@ -65,12 +65,17 @@ class OneEuroFilter:
             return x
         dt = float(t) - self._t
         fresh = ~np.isfinite(self._x)  # channels restarting after a gap
-        prev = np.where(fresh, x, self._x)
+        restart = bool(fresh.any())
+        prev = np.where(fresh, x, self._x) if restart else self._x
         dx = (x - prev) / dt
-        a_d = _alpha(self.settings.derivative_cutoff_hz, dt)
-        dx_hat = np.where(fresh, 0.0, a_d * dx + (1.0 - a_d) * self._dx)
+        tau_d = 1.0 / (2.0 * math.pi * self.settings.derivative_cutoff_hz)
+        a_d = 1.0 / (1.0 + tau_d / dt)
+        dx_hat = a_d * dx + (1.0 - a_d) * self._dx
+        if restart:
+            dx_hat = np.where(fresh, 0.0, dx_hat)
         cutoff = self.settings.min_cutoff_hz + self.beta * np.abs(dx_hat)
         a = _alpha(cutoff, dt)
         out = a * x + (1.0 - a) * prev
-        self._x, self._dx, self._t = out, np.where(np.isfinite(dx_hat), dx_hat, 0.0), float(t)
+        finite = np.isfinite(dx_hat)
+        self._x, self._dx, self._t = out, dx_hat if finite.all() else np.where(finite, dx_hat, 0.0), float(t)
         return out.copy()

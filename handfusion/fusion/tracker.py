@@ -15,9 +15,9 @@ At each tick (see :mod:`.merge` for the rules, ``docs/fusion.md`` for the measur
 2. Every ``calibration_interval_s`` the labels gathered so far calibrate the glove and the hand
    shape; the IMU arm chain is refitted at growing intervals.  Occluded periods use the result,
    so calibration runs online, inside the tracker.  The two heavy fits (the glove mapping's refit,
-   the arm chain) run on a second thread from that tick's data and take effect two calibration
-   ticks later (``background_calibration``): ticks meanwhile do not wait for them, and the poses
-   do not depend on how fast they ran.
+   the arm chain) run in a worker process (:mod:`.background`) from that tick's data and take
+   effect six calibration ticks later (``background_calibration``): ticks meanwhile do not wait
+   for them, and the poses do not depend on where or how fast they ran.
 3. Articulation: depth-derived angles (fixed-plane) and calibrated glove angles merged per DOF by
    their predicted errors.  Global pose: the rotation of the rigid palm fitted to the depth joints
    merged with the calibrated IMU chain's, then the wrist the depth palm implies under it merged
@@ -32,7 +32,6 @@ At each tick (see :mod:`.merge` for the rules, ``docs/fusion.md`` for the measur
 from __future__ import annotations
 
 import math
-import threading
 from collections import deque
 from dataclasses import dataclass
 
@@ -46,12 +45,13 @@ from ..hand.model import HandModel, default_hand
 from ..hand.reconstruction import merge_perpendicular, perpendicular_components, reconstruct_joints
 from ..hand.rotations import matrix_from_quaternion, matrix_from_rotvec, nearest_rotation, quaternion_from_matrix, rotvec_from_matrix
 from ..sensors.depth.estimator import DepthPose, DepthPoseSequence
-from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator
+from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator, run_refit
 from ..sensors.glove.drift import DriftSettings, DriftTracker
 from ..sensors.glove.model import GloveModel, confidence_from_sigma
 from ..sensors.imu.calibration import SEGMENTS, ArmCalibration, ArmPrior, CalibrationError, DepthLabels, calibrate_arm
 from ..sensors.imu.frames import STANDARD_GRAVITY
 from ..sensors.imu.streaming import OrientationFilter
+from . import background
 from .filters import OneEuroFilter, OneEuroSettings
 from .merge import (
     blend_rotations,
@@ -117,8 +117,8 @@ class TrackerSettings:
         propagate_depth: move the depth hand from its frame's time to the tick by the IMU chain's
             motion in between (a 30 Hz frame is up to ``depth_max_age_s`` old at a tick: 60 mm at
             the 1.2 m/s of a hand leaving the view).
-        background_calibration: the glove refit and the arm calibration run on a second thread and
-            take effect two calibration ticks later (False: in the tick, which then waits for them,
+        background_calibration: the glove refit and the arm calibration run in a worker process (on a
+            thread where there is none) and take effect six calibration ticks later (False: in the tick, which then waits for them,
             up to half a second on a 2-core machine).
         joint_merge: merge the rebuilt joints with the depth joints, per joint by inverse variance
             (``depth_joint_sigma_mm / confidence`` against ``fused_joint_sigma_mm``).  The pull this
@@ -241,7 +241,9 @@ class _Stream:
 
 class _HeldOrientations:
     """A causal view of an IMU's filter for the arm chain: the orientation of its last sample at or
-    before each query time (no interpolation towards later samples, which may not have arrived)."""
+    before each query time (no interpolation towards later samples, which may not have arrived).  A
+    tick's read (:meth:`at_one`) has no confidence before the sample that completed the filter's
+    start-up window; a fit's (:meth:`at`), made later, takes the window's orientations."""
 
     def __init__(self, orientation_filter: OrientationFilter):
         self._f = orientation_filter
@@ -277,7 +279,7 @@ class _HeldOrientations:
         k = int(stamps.searchsorted(t + 1e-9, side="right")) - 1
         if k < 0:  # before the first sample: that one's rotation, no confidence
             return np.array(self._f.rotations[0]), 0.0
-        conf = float(self._f.confidence[k]) if t - stamps[k] <= self.max_gap_s else 0.0
+        conf = float(self._f.confidence[k]) if t - stamps[k] <= self.max_gap_s and t >= self._f.ready_since else 0.0
         return np.array(self._f.rotations[k]), conf
 
 
@@ -296,27 +298,6 @@ class _FrozenOrientations:
         if not len(self._t) or not np.array_equal(self._t[k], q):
             raise ValueError("orientations were read at other times than these")
         return self._rot[k], self._conf[k]
-
-
-class _BackgroundJob:
-    """``fn()`` on a thread of its own; :meth:`result` waits for it and returns (or raises) what it did."""
-
-    def __init__(self, fn):
-        self._value, self._error = None, None
-        self._thread = threading.Thread(target=self._run, args=(fn,), name="handfusion-calibration", daemon=True)
-        self._thread.start()
-
-    def _run(self, fn) -> None:
-        try:
-            self._value = fn()
-        except BaseException as exc:  # noqa: BLE001 - handed to the tracker's thread by result()
-            self._error = exc
-
-    def result(self):
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        return self._value
 
 
 class Tracker:
@@ -374,8 +355,10 @@ class Tracker:
         self._ahead = None  # (times, joints, confidences) of depth poses announced to come (batch)
         self._derived_ahead = {}  # time -> numbers of an announced pose, derived under this calibration state
         self._calibrations = 0  # calibration ticks so far
-        self._glove_refit: tuple[int, _BackgroundJob] | None = None  # (tick to use it at, job returning the calibrator's adopt())
-        self._arm_fit: tuple[int, _BackgroundJob] | None = None  # (tick to use it at, job returning an ArmCalibration)
+        self._glove_refit: tuple[int, background.Fit] | None = None  # (tick to use it at, fit returning a glove Refit)
+        self._arm_fit: tuple[int, background.Fit] | None = None  # (tick to use it at, fit returning an ArmCalibration)
+        if settings.background_calibration:
+            background.prestart()  # ready by the first fit, seconds of session later
         self._last_label_t = -math.inf
         self._next_tick = None
         self._newest = -math.inf
@@ -814,15 +797,17 @@ class Tracker:
         distance = float(np.linalg.norm(derived["wrist"] - imu[1]))
         return not (math.isfinite(imu[3]) and distance > cfg.gate_sigmas * math.hypot(cfg.depth_wrist_sigma_mm / c, imu[3]))
 
-    def _arm_ready(self) -> bool:
-        return self.arm is not None and self.filters["hand"].ready
+    def _arm_ready(self, t: float) -> bool:
+        """Whether the arm chain may be read at ``t`` s: the hand IMU's start-up window was complete by then
+        (whenever its later samples arrived)."""
+        return self.arm is not None and t >= self.filters["hand"].ready_since
 
     def _add_label(self, td: float, pose, derived, calibrate: bool) -> None:
         """A consistent depth frame: an IMU anchor, and (``calibrate``) a calibration label."""
         if calibrate:
             self._pending.append((td, pose, derived, self._glove_at(td)))
         self._last_label_t = td
-        if self._arm_ready():
+        if self._arm_ready(td):
             rot, wrist, c_h, c_w = self._chain_at(td)
             if c_h > 0:
                 self._anchors.append((td, derived["rot"] @ rot.T, derived["wrist"] - wrist if c_w > 0 else None,
@@ -872,7 +857,10 @@ class Tracker:
         """Put the fits started ``_FIT_LAG_TICKS`` calibration ticks ago in use (waiting for them if still running)."""
         if self._glove_refit is not None and self._glove_refit[0] <= self._calibrations:
             job, self._glove_refit = self._glove_refit[1], None
-            job.result()()
+            try:
+                self.calibrator.adopt(job.result())
+            except Exception as exc:  # noqa: BLE001 - a failed refit leaves the mapping in use; the tracker goes on
+                self._note(f"glove refit failed ({type(exc).__name__}: {exc}); the mapping in use stays", "glove refit")
         if self._arm_fit is not None and self._arm_fit[0] <= self._calibrations:
             job, self._arm_fit = self._arm_fit[1], None
             self._use_arm_fit(job.result)
@@ -883,6 +871,9 @@ class Tracker:
             self.arm = fit()
         except CalibrationError as exc:
             self._note(f"IMU arm calibration postponed: {exc}", "imu calibration")
+            return
+        except Exception as exc:  # noqa: BLE001 - a fit that broke leaves the calibration in use; the tracker goes on
+            self._note(f"IMU arm calibration failed ({type(exc).__name__}: {exc}); tried again later", "imu calibration")
             return
         self._recompute_anchors()
         self._imu_interval = min(2.0 * self._imu_interval, self.settings.imu_refit_max_s)  # only a fit that worked waits longer
@@ -900,12 +891,12 @@ class Tracker:
             joints = np.array([p[1].joints for p in with_glove])
             labels = angles_from_joints(joints, "fixed", self.model)[:, cv.ARTICULATION]
             conf = np.array([p[2]["dof_conf"] for p in with_glove])[:, cv.ARTICULATION]
-            background = cfg.background_calibration
-            report = self.calibrator.update(np.array([p[3] for p in with_glove]), labels, conf, refit=False if background else None)
+            later = cfg.background_calibration
+            report = self.calibrator.update(np.array([p[3] for p in with_glove]), labels, conf, refit=False if later else None)
             for name in report.bad_sensors:
                 self._note(f"glove sensor {name}: faulty reading seen while calibrating; its DOFs are less confident")
-            if background and self.calibrator.refit_due and self._glove_refit is None:
-                self._glove_refit = (self._calibrations + _FIT_LAG_TICKS, _BackgroundJob(self.calibrator.refit_later()))
+            if later and self.calibrator.refit_due and self._glove_refit is None:
+                self._glove_refit = (self._calibrations + _FIT_LAG_TICKS, background.start(run_refit, self.calibrator.refit_later()))
         if pending:
             estimate = self.shape.update(np.array([p[1].joints for p in pending]), np.array([p[1].confidence for p in pending]))
             self.model = estimate.to_model(self.template)
@@ -921,18 +912,22 @@ class Tracker:
             start = np.searchsorted(lab["t"], t - cfg.imu_label_window_s)
             for key in lab:
                 del lab[key][:start]
-        if self._arm_ready() and t - self._last_imu_fit >= self._imu_interval and len(self._labels["t"]) >= 90 and self._arm_fit is None:
-            self._last_imu_fit = t
+        if self._arm_ready(t) and t - self._last_imu_fit >= self._imu_interval and len(self._labels["t"]) >= _ARM_MIN_LABELS and self._arm_fit is None:
             lab = self._labels
             pick = np.unique(np.linspace(0, len(lab["t"]) - 1, min(len(lab["t"]), cfg.imu_max_labels)).astype(int))
             labels = DepthLabels(*(np.array(lab[k])[pick] for k in ("t", "rot", "wrist", "conf")))
+            # As the fit counts them: confident labels with a working hand IMU (none in its start-up
+            # window).  With fewer, the fit would only be postponed, and known so a lag later.
+            if int(np.count_nonzero(self._held["hand"].at(labels.confident().timestamps)[1] > 0)) < _ARM_MIN_LABELS:
+                return
+            self._last_imu_fit = t
             if cfg.background_calibration:
                 # The filters go on taking samples meanwhile: the fit gets their orientations at the labels now.
                 held = {seg: _FrozenOrientations(h, labels.timestamps) for seg, h in self._held.items()}
-                args = (held, labels, dict(self.nominal_mountings), self.prior, self.model)
-                self._arm_fit = (self._calibrations + _FIT_LAG_TICKS, _BackgroundJob(lambda: calibrate_arm(*args)))
+                args = (held, labels, dict(self.nominal_mountings), self.prior, self.model, _ARM_MIN_LABELS)
+                self._arm_fit = (self._calibrations + _FIT_LAG_TICKS, background.start(calibrate_arm, *args))
             else:
-                self._use_arm_fit(lambda: calibrate_arm(self._held, labels, self.nominal_mountings, self.prior, self.model))
+                self._use_arm_fit(lambda: calibrate_arm(self._held, labels, self.nominal_mountings, self.prior, self.model, _ARM_MIN_LABELS))
 
     def _imu_time(self, t: float) -> float:
         """The latest IMU sample time at or before ``t`` (the earliest over the IMUs): what the chain is
@@ -969,7 +964,7 @@ class Tracker:
 
     def _imu_pose(self, t: float):
         """The anchored IMU hand frame at ``t`` with its predicted errors, or None."""
-        if not self._arm_ready():
+        if not self._arm_ready(t):
             return None
         rot, wrist, c_h, c_w = self._chain_at(t)
         if c_h <= 0:
@@ -1224,9 +1219,13 @@ class Tracker:
         return out
 
 
-#: Calibration ticks between starting a fit on the second thread and using it.  It shares the
-#: interpreter with the ticks: on a 2-core machine a glove refit took up to 1.5 s there.
-_FIT_LAG_TICKS = 2
+#: Calibration ticks between starting a fit in the worker process and using it: reprocessing the
+#: tracker benchmark's session on a 2-core machine (60 s in 8.4 s), the ticks waited 1.2 s for fits
+#: with a lag of 2, 0.3 s with 4, none with 6.
+_FIT_LAG_TICKS = 6
+
+#: Usable depth labels the arm calibration needs (:func:`~handfusion.sensors.imu.calibrate_arm`'s ``min_frames``).
+_ARM_MIN_LABELS = 90
 
 #: Chain readings kept: a tick, its depth frame's time, and the next frame's (gate, anchor).
 _CHAIN_CACHE_SIZE = 4
@@ -1295,11 +1294,12 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
 
         events = tqdm(events, desc="track", unit="sample", leave=False, mininterval=0.5)
     poses, estimated = [], []
-    # The IMUs' samples go in as chunks reaching half a stale time past the event (the AHRS and the
-    # checks run faster on arrays).  A tick never reads IMU samples after it, and the lead lets a tick
-    # stop waiting for a silent glove or camera only when it is half a stale time before this event,
-    # so with all its samples in: the poses are the streaming ones.  (Not before the first event: the
-    # first push sets the first tick.)
+    # The IMUs' samples go in as chunks reaching 0.9 of a stale time past the event (the AHRS and
+    # the checks run faster on arrays: nine samples a push).  A tick never reads IMU samples after
+    # it (nor takes a filter as started before its start-up window was complete), and a lead under
+    # a stale time lets a tick stop waiting for a silent glove or camera only when it is before this
+    # event, so with all its samples in: the poses are the streaming ones.  (Not before the first
+    # event: the first push sets the first tick.)
     lead_s = 0.0
     for kind, index, t in events:
         for segment, stream in imu.items():
@@ -1322,7 +1322,7 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
             # before, which a re-run drops alike.
             last = tracker._last_depth_pose
             estimated.append(last if last is not None else DepthPose.not_found("dropped as late"))
-        lead_s = 0.5 * settings.stale_s
+        lead_s = 0.9 * settings.stale_s
     for segment, stream in imu.items():
         sl = slice(imu_done[segment], None)
         if len(stream.timestamps[sl]):

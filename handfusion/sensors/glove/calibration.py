@@ -45,6 +45,12 @@ CALIBRATION_FORMAT = "handfusion.glove_calibration"
 CALIBRATION_VERSION = 1
 _MAD_TO_SD = 1.4826
 
+#: A Gauss-Newton step that lowers the objective by more than this share takes a new Jacobian for the
+#: next one.  On the tracker benchmark's session the first refit (from the identity) drops 35 % in
+#: its first step and takes two Jacobians; the warm-started ones drop 2-4 % and take one.  The four
+#: refits took 47 % of the time of a Jacobian per step and ended within 0.3 % of its objective.
+_JACOBIAN_REFRESH_DROP = 0.1
+
 
 class CalibrationError(ValueError):
     """A calibration file or input is wrong; the message says why."""
@@ -77,7 +83,8 @@ class CalibrationSettings:
             users 20-25, one minute of depth labels, test 1-3 min later: 2.43 deg with the head,
             2.29 deg without; ``benchmarks/bench_glove_calibration.py``'s oracle keeps it on).
         curvature: whether the input transform also has a curvature per sensor (``+ c z^2``).
-        gauss_newton_steps: Gauss-Newton iterations per refit; ``max_fit_frames`` frames (the most
+        gauss_newton_steps: Gauss-Newton iterations per refit (the Jacobian is taken anew only after
+            a step that still lowered the objective by a tenth); ``max_fit_frames`` frames (the most
             recent, and a spread sample of the older) enter the affine fit.
         coverage_bins, coverage_min: an output's typical range is cut into ``coverage_bins`` bins;
             a bin is covered once ``coverage_min`` accepted labels fell in it.
@@ -353,26 +360,21 @@ class GloveCalibrator:
         """Whether the buffers hold enough frames to fit on and to check the fit against."""
         return len(self._train) >= self.settings.min_frames and len(self._heldout) >= self.settings.min_heldout
 
-    def refit_later(self):
-        """A refit on the frames buffered now, to run elsewhere (another thread): ``job()`` does the
-        work on its own copy of this calibrator's state and returns ``adopt()``, which puts its result
+    def refit_later(self) -> "GloveCalibrator":
+        """A refit on the frames buffered now, to run elsewhere (another thread or process): a copy
+        of this calibrator's state that :func:`run_refit` refits; :meth:`adopt` puts what it returns
         in use here.  Meanwhile, updates and predictions go on with the mapping in use now."""
         shadow = copy.copy(self)
         shadow._train, shadow._heldout = copy.copy(self._train), copy.copy(self._heldout)  # add() replaces their arrays
         self._since_refit = 0
+        return shadow
 
-        def job():
-            adopted, _ = shadow._refit(shadow._heldout_error(shadow._mapping))
-
-            def adopt() -> str | None:
-                if adopted is not None:
-                    self._mapping, self._scale = shadow._mapping, shadow._scale
-                    self.adopted += 1
-                return adopted
-
-            return adopt
-
-        return job
+    def adopt(self, refit: "Refit") -> str | None:
+        """Put a :func:`run_refit` result in use (if its guard took it); returns the candidate taken, or None."""
+        if refit.adopted is not None:
+            self._mapping, self._scale = refit.mapping, refit.scale
+            self.adopted += 1
+        return refit.adopted
 
     def refit(self) -> CalibrationReport:
         """Refit now on the buffered frames (no new frames)."""
@@ -483,9 +485,13 @@ class GloveCalibrator:
             return float((self._huber(r, w) * r * r).sum() + (lam * (t - prior) ** 2).sum()), r
 
         value, resid = objective(theta)
-        damping = 1e-3
+        damping, jz, drop = 1e-3, None, 1.0
         for _ in range(self.settings.gauss_newton_steps):  # iterations, each vectorised over frames
-            jz = self.model.output_jacobian(mapping(theta).transform(z), ok, m.head_weight)  # (n, D, S)
+            if drop > _JACOBIAN_REFRESH_DROP:
+                # The Jacobian is most of a refit's time (the network backwards per frame and output).
+                # It is taken anew only while the fit still moves far: a warm-started refit is near
+                # its optimum, where the one of the first step serves the rest (a chord method).
+                jz = self.model.output_jacobian(mapping(theta).transform(z), ok, m.head_weight)  # (n, D, S)
             parts = [jz * z[:, None, :], jz, jz * (z * z)[:, None, :]][:k]
             jac = np.concatenate(parts, axis=2)  # (n, D, k S)
             wr = self._huber(resid, w)
@@ -498,6 +504,7 @@ class GloveCalibrator:
                 t_new = theta + np.linalg.solve(hess + damping * np.diag(diag), grad)
                 v_new, r_new = objective(t_new)
                 if v_new <= value:
+                    drop = (value - v_new) / max(value, 1e-300)
                     theta, value, resid = t_new, v_new, r_new
                     damping = max(damping / 10.0, 1e-6)
                     break
@@ -654,3 +661,20 @@ def model_fingerprint(model: GloveModel) -> str:
 
 
 __all__ = ["CalibrationError", "CalibrationReport", "CalibrationSettings", "GloveCalibrator", "GloveModelError", "model_fingerprint"]
+
+
+@dataclass(frozen=True)
+class Refit:
+    """What :func:`run_refit` found: the candidate its guard took (None: none beat the mapping in use),
+    and the mapping and residual scale to use with it."""
+
+    adopted: str | None
+    mapping: _Mapping
+    scale: np.ndarray | None
+
+
+def run_refit(shadow: GloveCalibrator) -> Refit:
+    """Refit a :meth:`GloveCalibrator.refit_later` copy (on any thread or process); the original's
+    :meth:`~GloveCalibrator.adopt` takes the result."""
+    adopted, _ = shadow._refit(shadow._heldout_error(shadow._mapping))
+    return Refit(adopted, shadow._mapping, shadow._scale)

@@ -80,20 +80,29 @@ class SensorCheck:
     code: np.ndarray
     names: tuple[str, ...]
 
-    @property
+    @cached_property
     def ok(self) -> np.ndarray:
         """``(n, S)`` bool, the usable readings."""
         return self.code == OK
 
+    @cached_property
+    def all_ok(self) -> bool:
+        """Whether every reading is usable (the common case, which skips the flags' arithmetic)."""
+        return bool(self.ok.all())
+
     @property
     def bad_sensors(self) -> tuple[str, ...]:
         """Names of the sensors flagged in any frame, in reading order."""
+        if self.all_ok:
+            return ()
         return tuple(self.names[i] for i in np.flatnonzero((self.code != OK).any(axis=0)))
 
     @property
     def faults(self) -> dict[str, str]:
         """``{sensor: "missing" | "dead" | "saturated"}``: each flagged sensor's most frequent fault."""
         out = {}
+        if self.all_ok:
+            return out
         for i in np.flatnonzero((self.code != OK).any(axis=0)):
             counts = np.bincount(self.code[:, i], minlength=4)[1:]
             out[self.names[i]] = FAULT_NAMES[int(np.argmax(counts)) + 1]
@@ -292,22 +301,25 @@ class GloveModel:
         b = b0 if head_bias is None else head_bias
         ok = check.ok
         n, d = len(z), self.n_outputs
-        angles, logvar = np.empty((n, d)), np.empty((n, d))
-        both = np.concatenate([w, lw], axis=1)
-        for lo in range(0, n, BLOCK_FRAMES):  # blocks of frames, each vectorised
-            hi = min(lo + BLOCK_FRAMES, n)
-            out = self.features(z[lo:hi], ok[lo:hi]) @ both
-            angles[lo:hi] = out[:, :d] + b
-            logvar[lo:hi] = out[:, d:] + lb
+        if n <= BLOCK_FRAMES:  # one block (a tick's frame): no copies
+            features = self.features(z, ok)
+            angles, logvar = features @ w + b, features @ lw + lb
+        else:
+            angles, logvar = np.empty((n, d)), np.empty((n, d))
+            for lo in range(0, n, BLOCK_FRAMES):  # blocks of frames, each vectorised
+                hi = min(lo + BLOCK_FRAMES, n)
+                features = self.features(z[lo:hi], ok[lo:hi])
+                angles[lo:hi], logvar[lo:hi] = features @ w + b, features @ lw + lb
         var = np.exp(np.clip(logvar, -30.0, 10.0))
         if sigma_scale is not None:
             var = var * np.asarray(sigma_scale, float) ** 2
         if extra_var is not None:
             var = var + np.asarray(extra_var, float)
-        var = var + (~ok).astype(float) @ self.impute_var
-        # With most sensors gone the estimate falls back on the prior: the outputs' own spread.
-        flagged = 1.0 - ok.mean(axis=1, keepdims=True)
-        var = np.maximum(var, flagged**2 * self.prior_var)
+        if not check.all_ok:
+            var = var + (~ok).astype(float) @ self.impute_var
+            # With most sensors gone the estimate falls back on the prior: the outputs' own spread.
+            flagged = 1.0 - ok.mean(axis=1, keepdims=True)
+            var = np.maximum(var, flagged**2 * self.prior_var)
         sigma = np.sqrt(var)
         return GloveEstimate(angles, confidence_from_sigma(sigma), sigma, ok, check.bad_sensors, check.faults)
 

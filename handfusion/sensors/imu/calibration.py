@@ -169,6 +169,10 @@ class ArmCalibration:
         if missing:
             raise ValueError(f"ArmCalibration needs a mounting for every segment; missing {missing}")
 
+    def __reduce__(self):  # the read-only mappings do not pickle; the constructor freezes them again
+        return (type(self), (self.earth_to_camera, dict(self.imu_corrections), dict(self.mountings), self.upper_arm_mm,
+                             self.forearm_mm, self.shoulder_mm, self.calibrated, dict(self.report), self.issues))  # fmt: skip
+
     @classmethod
     def nominal(cls, nominal_mountings: Mapping[str, np.ndarray], prior: ArmPrior = ArmPrior()) -> "ArmCalibration":
         """The uncalibrated guess: nominal mountings, the level north-facing camera, the prior's arm."""

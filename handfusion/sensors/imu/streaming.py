@@ -147,6 +147,7 @@ class OrientationFilter:
         self._mag_ok = np.empty(0, bool)
         # Set by the window.
         self._state: _PassState | None = None
+        self._ready_since = math.inf
         self._hard = _NO_HARD_IRON
         self._rate = math.nan
         self._period = math.nan
@@ -171,6 +172,13 @@ class OrientationFilter:
     def ready(self) -> bool:
         """Whether the start-up window has been processed (before that, confidence 0 everywhere)."""
         return self._state is not None
+
+    @property
+    def ready_since(self) -> float:
+        """s, the time of the sample that completed the start-up window (inf before): a reader at an
+        earlier time must not take the filter as :attr:`ready` (the window is processed as a whole,
+        so its orientations depend on that sample)."""
+        return self._ready_since
 
     @property
     def latest_time(self) -> float | None:
@@ -314,6 +322,7 @@ class OrientationFilter:
         self._p_imu[n:need] = imu[:cut]
         self._pending = need
         if cut < k:  # the window is complete
+            self._ready_since = float(t[cut])
             self._process_window()
         return t[cut:], imu[cut:]
 
