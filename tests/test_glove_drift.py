@@ -88,6 +88,15 @@ def test_any_split_into_pushes_gives_the_same_readings(model, session, sizes):
     np.testing.assert_array_equal(one.push(x[0]), whole[0])
 
 
+def test_frame_by_frame_gives_the_same_readings(model, session):
+    t, x = session
+    shifted = np.where((t >= 15.0)[:, None], x + 0.5 * bound(model), x)  # so that the correction moves
+    whole = DriftTracker(model, FAST).push(shifted)
+    one = DriftTracker(model, FAST)
+    np.testing.assert_array_equal(np.array([one.push(row) for row in shifted]), whole)
+    assert np.all(one.drift_pf != 0)
+
+
 def test_settings_are_checked():
     with pytest.raises(ValueError, match="step_s"):
         DriftSettings(window_s=1.0, step_s=2.0)

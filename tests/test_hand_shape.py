@@ -1,8 +1,12 @@
+import warnings
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from handfusion import conventions as cv
-from handfusion.calibration.hand_shape import HandShapeEstimator
+from handfusion.calibration.hand_shape import HandShapeEstimator, _nanmedian
 from handfusion.eval.angle_table import off_plane_noise
 from handfusion.hand.angles import angles_from_joints
 from handfusion.hand.kinematics import forward_kinematics
@@ -76,3 +80,15 @@ def test_estimator_memory_is_bounded():
     assert estimate.measurements.max() == 100
     with pytest.raises(ValueError, match="frames"):
         estimator.update(joints[:5], np.ones((4, 21)))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 1300), st.floats(0.0, 1.0), st.integers(0, 2**31))
+def test_the_shapes_median_is_numpys_nanmedian(n, nan_share, seed):
+    rng = np.random.default_rng(seed)
+    x = np.round(rng.normal(30.0, 5.0, (n, 5, 3)), 1)  # rounded: ties
+    x[rng.random(x.shape) < nan_share] = np.nan
+    with warnings.catch_warnings():  # all-NaN columns
+        warnings.simplefilter("ignore", RuntimeWarning)
+        expected = np.nanmedian(x, axis=0) if n else np.full((5, 3), np.nan)
+    np.testing.assert_array_equal(_nanmedian(x), expected)

@@ -11,7 +11,6 @@ outlier frames.  The result updates the H_G model used by kinematics and reconst
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,14 +84,23 @@ class HandShapeEstimator:
         """The current estimate (the template's lengths where nothing was measured yet)."""
         samples = np.where(self._length_ok, self._lengths, np.nan)
         count = self._length_ok.sum(axis=0)
-        with warnings.catch_warnings():  # all-NaN columns: nothing measured there yet
-            warnings.simplefilter("ignore", RuntimeWarning)
-            median = np.nanmedian(samples, axis=0)
-            spread = np.nanmedian(np.abs(samples - median), axis=0)
-            base = np.nanmedian(self._base, axis=0) if np.isfinite(self._base).any() else None
+        median = _nanmedian(samples)
+        spread = _nanmedian(np.abs(samples - median))
+        base = _nanmedian(self._base) if np.isfinite(self._base).any() else None
         lengths = np.where(count > 0, median, self.template.phalange_lengths)
         spread = np.where(count > 0, spread, np.inf)
         if base is not None and not np.all(np.isfinite(base)):
             base = None
         return HandShapeEstimate(phalange_lengths=lengths, length_spread_mm=spread, measurements=count, base_joints=base)
 
+
+def _nanmedian(x: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(x, axis=0)`` (NaN where a column is all NaN), by one sort: NumPy's loops over
+    the columns in Python for more than 600 rows, and this runs at every calibration tick."""
+    if len(x) == 0:
+        return np.full(x.shape[1:], np.nan)
+    ordered = np.sort(x, axis=0)  # NaNs last
+    n = np.count_nonzero(~np.isnan(x), axis=0)
+    lo = np.take_along_axis(ordered, np.maximum((n - 1) // 2, 0)[None], axis=0)[0]
+    hi = np.take_along_axis(ordered, (n // 2)[None], axis=0)[0]
+    return np.where(n > 0, (lo + hi) / 2.0, np.nan)

@@ -273,14 +273,12 @@ class _HeldOrientations:
 
     def at_one(self, t: float) -> tuple[np.ndarray, float]:
         """:meth:`at` for one time: ``(3, 3)`` and a confidence (the tick's path: a tenth of the time)."""
-        stamps = self._f.timestamps
-        if len(stamps) == 0:
+        last = self._f.last_at(t + 1e-9)
+        if last is None:
             return np.eye(3), 0.0
-        k = int(stamps.searchsorted(t + 1e-9, side="right")) - 1
-        if k < 0:  # before the first sample: that one's rotation, no confidence
-            return np.array(self._f.rotations[0]), 0.0
-        conf = float(self._f.confidence[k]) if t - stamps[k] <= self.max_gap_s and t >= self._f.ready_since else 0.0
-        return np.array(self._f.rotations[k]), conf
+        time, rot, conf = last  # before the first sample: that one's rotation, no confidence
+        ok = time <= t + 1e-9 and t - time <= self.max_gap_s and t >= self._f.ready_since
+        return rot, conf if ok else 0.0
 
 
 class _FrozenOrientations:
@@ -366,8 +364,8 @@ class Tracker:
         self._last_imu_fit = -math.inf
         self._chain_cache = {}  # (time, arm) -> chain; the oldest entry goes first
         self._imu_interval = settings.imu_refit_s
-        self._filter = OneEuroFilter(settings.filter, beta=self._betas())
-        self._quat_filter = OneEuroFilter(settings.filter)
+        # One filter for the wrist, the angles and the rotation's quaternion (same settings, per-channel betas).
+        self._filter = OneEuroFilter(settings.filter, beta=np.concatenate([self._betas(), np.full(4, settings.filter.beta)]))
         self._pull_filter = OneEuroFilter(OneEuroSettings(min_cutoff_hz=settings.joint_merge_cutoff_hz, beta=0.0))
         self._offset = None  # hand-over offset: (wrist + articulation (23,), rotation vector (3,))
         self._last_raw = None
@@ -527,16 +525,22 @@ class Tracker:
         prev = s.last_values if s.last_values is not None and s.last_values.shape == values.shape[1:] else None
         if len(values) == 1:  # a streamed sample: the same rule in a few operations
             v = values[0]
-            repeat = prev is not None and bool(np.all(_same(v, prev))) and not bool(np.all(_same(v, np.nan)))
+            repeat = prev is not None and bool(_same(v, prev).all()) and not bool(np.isnan(v).all())
             run = np.array([s.same + 1 if repeat else 1])
         else:
             before = np.concatenate([values[:1] if prev is None else prev[None], values[:-1]])
-            same = np.all(_same(values, before), axis=1) & ~np.all(_same(values, np.nan), axis=1)
+            if np.isnan(values).any():
+                same = np.all(_same(values, before), axis=1) & ~np.all(_same(values, np.nan), axis=1)
+            else:  # the same without NaN to match (the usual packet)
+                same = (values == before).all(axis=1)
             if prev is None:
                 same[0] = False
-            index = np.arange(len(values))
-            last_new = np.maximum.accumulate(np.where(same, -1, index))
-            run = np.where(last_new >= 0, index - last_new + 1, s.same + index + 1)
+            if same.any():
+                index = np.arange(len(values))
+                last_new = np.maximum.accumulate(np.where(same, -1, index))
+                run = np.where(last_new >= 0, index - last_new + 1, s.same + index + 1)
+            else:  # every sample differs from the one before
+                run = np.ones(len(values), int)
         s.same, s.last_values = int(run[-1]), values[-1].copy()
         frozen = run >= self.settings.frozen_samples
         if frozen.any():
@@ -604,7 +608,9 @@ class Tracker:
         with np.errstate(invalid="ignore", over="ignore"):
             over = np.any(np.abs(imu) >= np.array([cfg.imu_gyro_range_rad_s, cfg.imu_accel_range_m_s2, cfg.imu_mag_range_ut])[:, None], axis=2)  # fmt: skip
             gyro_before = np.concatenate([[s.last_gyro], imu[:-1, 0]])
-            dt = np.maximum(np.diff(t, prepend=s.last_t), s.period)
+            steps = np.empty(len(t))  # np.diff(t, prepend=s.last_t), without its concatenation
+            steps[0], steps[1:] = t[0] - s.last_t, t[1:] - t[:-1]
+            dt = np.maximum(steps, s.period)
             jump = np.linalg.norm(imu[:, 0] - gyro_before, axis=1) > cfg.imu_max_angular_accel_rad_s2 * dt
         flagged = over[:, 0] | over[:, 1] | jump | self._frozen(name, imu.reshape(len(t), 9))
         s.last_gyro, s.last_t = imu[-1, 0].copy(), float(t[-1])
@@ -724,7 +730,7 @@ class Tracker:
 
     def _derive_depth(self, td: float, pose):
         """Angles, DOF confidences and the rigid-palm hand frame of a depth pose (None without a hand)."""
-        if not pose.hand_found or not np.all(np.isfinite(pose.joints)):
+        if not pose.hand_found or not np.isfinite(pose.joints).all():
             return None
         d = self._derived_ahead.pop(td, None)
         if d is None or not (np.array_equal(d["joints"], pose.joints) and np.array_equal(d["confidence"], pose.confidence)):
@@ -934,10 +940,9 @@ class Tracker:
         read at, so a tick never depends on samples after it, however they were chunked."""
         times = [t]
         for f in self.filters.values():
-            stamps = f.timestamps
-            k = int(np.searchsorted(stamps, t + 1e-9, side="right"))
-            if k and t - stamps[k - 1] < 0.05:
-                times.append(float(stamps[k - 1]))
+            last = f.last_at(t + 1e-9)
+            if last is not None and last[0] <= t + 1e-9 and t - last[0] < 0.05:
+                times.append(last[0])
         return min(times)
 
     def _chain_at(self, t: float):
@@ -1003,7 +1008,7 @@ class Tracker:
             return derived["rot"], pose.joints, derived["wrist"]
         turn = imu[0] @ before[0].T
         shift = imu[1] - before[1]
-        if not np.all(np.isfinite(shift)):  # the chain's wrist is not placed (only its rotation)
+        if not np.isfinite(shift).all():  # the chain's wrist is not placed (only its rotation)
             shift = np.zeros(3)
         wrist = derived["wrist"]
         return turn @ derived["rot"], (pose.joints - wrist) @ turn.T + wrist + shift, wrist + shift
@@ -1069,7 +1074,7 @@ class Tracker:
                 sig_w.append(imu[3])
             wrist, sigma_wrist, share_w = inverse_variance_merge(np.stack(wrists), np.repeat(np.array(sig_w)[:, None], 3, 1))
             sigma_wrist = float(sigma_wrist[0])
-            if not np.all(np.isfinite(wrist)):  # only a rotation (the IMU before it was anchored)
+            if not np.isfinite(wrist).all():  # only a rotation (the IMU before it was anchored)
                 wrist = self._last_out[1] if self._last_out is not None else np.zeros(3)
                 sigma_wrist = math.inf
                 share_w = np.zeros((len(rots), 3))
@@ -1088,7 +1093,7 @@ class Tracker:
             angles = np.where(have_angles, angles, 0.0)
         available = (depth is not None, glove is not None, imu is not None)
         vec = np.concatenate([wrist, angles])
-        if not (np.all(np.isfinite(vec)) and np.all(np.isfinite(rot))):  # never let NaN into the filters' state
+        if not (np.isfinite(vec).all() and np.isfinite(rot).all()):  # never let NaN into the filters' state
             self._note("numerical trouble in a tick (non-finite pose); the last pose is held there", "non-finite")
             vec = self._last_raw[0].copy() if self._last_raw is not None else np.where(np.isfinite(vec), vec, 0.0)
             rot = self._last_raw[1].copy() if self._last_raw is not None else np.eye(3)
@@ -1125,16 +1130,16 @@ class Tracker:
         self._last_raw = (vec.copy(), rot.copy())
         self._last_refs = refs
         vec = vec + off_v
-        if np.any(off_r != 0.0):
+        if (off_r != 0.0).any():
             rot = matrix_from_rotvec(off_r) @ rot
 
         # --- temporal filter (positions and angles; the rotation as a sign-continuous quaternion)
         q = quaternion_from_matrix(rot)
         if self._q_prev is not None and np.dot(q, self._q_prev) < 0:
             q = -q
-        self._filter.beta[3:] = cfg.filter.beta + (cfg.glove_angle_beta - cfg.filter.beta) * share_a[1]
-        filtered = self._filter(t, vec)
-        q_f = self._quat_filter(t, q)
+        self._filter.beta[3 : len(vec)] = cfg.filter.beta + (cfg.glove_angle_beta - cfg.filter.beta) * share_a[1]
+        filtered = self._filter(t, np.concatenate([vec, q]))
+        filtered, q_f = filtered[: len(vec)], filtered[len(vec) :]
         q_f = q_f / np.linalg.norm(q_f)
         self._q_prev = q_f
         rot = matrix_from_quaternion(q_f)
@@ -1153,7 +1158,7 @@ class Tracker:
             digit_share = share_a[0].reshape(-1)[_DIGIT_DOFS].mean(axis=1)
             perpendicular = depth["perpendicular"] * digit_share[:, None]
         joints = reconstruct_joints(palm, dofs, self.model.phalange_lengths, perpendicular, self.model)
-        if not np.all(np.isfinite(joints)):
+        if not np.isfinite(joints).all():
             self._note("numerical trouble in a tick (non-finite joints); those joints from the DOFs there", "non-finite joints")
             joints = np.where(np.isfinite(joints), joints, forward_kinematics(dofs, self.model).joints)
         if cfg.joint_merge:

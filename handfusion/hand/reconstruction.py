@@ -64,15 +64,21 @@ def reconstruct_joints(palm_joints, dofs, phalange_lengths=None, perpendicular=N
     if palm_joints.ndim < 2 or palm_joints.shape[-2:] != (_N_PALM, 3):
         raise ValueError(f"palm_joints must have shape (..., {_N_PALM}, 3), got {palm_joints.shape}")
     dofs = check_dofs(dofs)
-    lead = np.broadcast_shapes(palm_joints.shape[:-2], dofs.shape[:-1])
     n_digits = len(cv.FINGERS)
-    palm = np.broadcast_to(palm_joints, lead + (_N_PALM, 3)).reshape(-1, _N_PALM, 3)
-    n = palm.shape[0]
-    raw = np.broadcast_to(dofs, lead + dofs.shape[-1:]).reshape(n, -1)[:, : cv.N_DOF] * model.dof_signs[: cv.N_DOF]
     lengths = model.phalange_lengths if phalange_lengths is None else np.asarray(phalange_lengths, float)
-    lengths = np.broadcast_to(lengths, lead + (n_digits, 3)).reshape(n, n_digits, 3)
     perp = np.zeros((n_digits, 3)) if perpendicular is None else np.asarray(perpendicular, float)
-    perp = np.broadcast_to(perp, lead + (n_digits, 3)).reshape(n, n_digits, 3)
+    if palm_joints.ndim == 2 and dofs.ndim == 1 and lengths.shape == perp.shape == (n_digits, 3):
+        # One frame (a tick): the same arrays with a leading axis, without the broadcasting's cost.
+        lead, n = (), 1
+        palm, raw = palm_joints[None], (dofs[: cv.N_DOF] * model.dof_signs[: cv.N_DOF])[None]
+        lengths, perp = lengths[None], perp[None]
+    else:
+        lead = np.broadcast_shapes(palm_joints.shape[:-2], dofs.shape[:-1])
+        palm = np.broadcast_to(palm_joints, lead + (_N_PALM, 3)).reshape(-1, _N_PALM, 3)
+        n = palm.shape[0]
+        raw = np.broadcast_to(dofs, lead + dofs.shape[-1:]).reshape(n, -1)[:, : cv.N_DOF] * model.dof_signs[: cv.N_DOF]
+        lengths = np.broadcast_to(lengths, lead + (n_digits, 3)).reshape(n, n_digits, 3)
+        perp = np.broadcast_to(perp, lead + (n_digits, 3)).reshape(n, n_digits, 3)
     out = np.empty((n, cv.N_HD_JOINTS, 3))
     offset = palm_axes_offset(model)[0]
     base_rest, base_direction = _base_phalanges_at_rest(model)

@@ -94,9 +94,16 @@ class DriftTracker:
         if x.shape[1] != self.model.n_sensors:
             raise ValueError(f"glove readings must be (n, {self.model.n_sensors}) pF, got shape {np.shape(readings)}")
         ok = self.model.check(x).ok
+        step, start = self.settings.step_frames, 0
+        if single:  # a streamed frame: the loop below for one row, in a few operations
+            k = self._frames
+            if k % step == 0 and k > 0:
+                self._update_floor()
+            self._ring[k % len(self._ring)] = np.where(ok[0], x[0], np.nan)
+            self._frames = k + 1
+            return np.where(ok[0], x[0] - self._drift, x[0])
         usable = np.where(ok, x, np.nan)
         out = np.empty_like(x)
-        step, start = self.settings.step_frames, 0
         while start < len(x):  # runs between floor updates: a few per second of readings, not per frame
             k = self._frames
             if k % step == 0 and k > 0:
@@ -107,7 +114,7 @@ class DriftTracker:
             self._frames += stop - start
             out[start:stop] = np.where(ok[start:stop], x[start:stop] - self._drift, x[start:stop])
             start = stop
-        return out[0] if single else out
+        return out
 
     def _update_floor(self) -> None:
         if self._frames < len(self._ring):

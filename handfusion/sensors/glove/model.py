@@ -244,9 +244,8 @@ class GloveModel:
         """Flag unusable readings in ``readings (n, S)`` pF (raises ``GloveModelError`` on a wrong shape)."""
         x = self._as_readings(readings)
         code = np.zeros(x.shape, np.int8)
-        with np.errstate(invalid="ignore"):
-            code[x < self.reading_limits[:, 0]] = DEAD
-            code[x > self.reading_limits[:, 1]] = SATURATED
+        code[x < self.reading_limits[:, 0]] = DEAD  # comparisons with NaN are False, without a warning
+        code[x > self.reading_limits[:, 1]] = SATURATED
         code[~np.isfinite(x)] = MISSING
         return SensorCheck(code, self.sensor_names)
 
@@ -254,7 +253,7 @@ class GloveModel:
         """``z (n, S)`` standardised readings (0 where flagged) and the :class:`SensorCheck`."""
         x = self._as_readings(readings)
         check = self.check(x)
-        z = (np.where(check.ok, x, self.input_mean) - self.input_mean) / self.input_scale
+        z = ((x if check.all_ok else np.where(check.ok, x, self.input_mean)) - self.input_mean) / self.input_scale
         return z, check
 
     def _as_readings(self, readings) -> np.ndarray:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from types import MappingProxyType
 from typing import Mapping
 
@@ -185,9 +186,14 @@ class ArmCalibration:
         """``(3, 3)`` the AHRS-earth to camera rotation for ``segment``'s IMU."""
         return self.imu_corrections.get(segment, np.eye(3)) @ self.earth_to_camera
 
+    @cached_property
+    def _to_camera(self) -> dict:
+        """:meth:`imu_to_camera` of every segment, once (the chain reads it three times a tick)."""
+        return {s: self.imu_to_camera(s) for s in self.mountings}
+
     def segment_rotations(self, segment: str, sensor_to_earth) -> np.ndarray:
         """``(n, 3, 3)`` the segment's frame in the camera from its IMU's ``(n, 3, 3)`` sensor-to-earth rotations."""
-        return self.imu_to_camera(segment) @ np.asarray(sensor_to_earth, float) @ self.mountings[segment].T
+        return self._to_camera[segment] @ np.asarray(sensor_to_earth, float) @ self.mountings[segment].T
 
     def to_dict(self) -> dict:
         """JSON-able (rotations as nested lists)."""

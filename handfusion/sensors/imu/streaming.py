@@ -96,6 +96,13 @@ def _describe(spans, limit: int = 3) -> str:
     return text + (f" and {len(spans) - limit} more" if len(spans) > limit else "")
 
 
+def _steps(a: np.ndarray, before: float) -> np.ndarray:
+    """``np.diff(a, prepend=before)`` for ``a (k,)``, without its concatenation (a packet's path)."""
+    out = np.empty(len(a))
+    out[0], out[1:] = a[0] - before, a[1:] - a[:-1]
+    return out
+
+
 def _read_only(a: np.ndarray) -> np.ndarray:
     a = a.view()
     a.flags.writeable = False
@@ -416,7 +423,7 @@ class OrientationFilter:
                 np.where(mag_ok[:, None], mag - self._hard.offset, 0.0)
             )
             tv = t[idx]
-            dt = np.diff(tv, prepend=state.last_time)
+            dt = _steps(tv, state.last_time)
             restart = dt > config.max_gap_s
             if restart.any():
                 for i in np.flatnonzero(restart).tolist():
@@ -424,7 +431,7 @@ class OrientationFilter:
                     self._restarts.append((before, float(tv[i] - before)))
             dt = np.where(restart, period, dt)
             special = (
-                restart | (np.abs(np.diff(dt, prepend=state.last_dt)) > 1e-3 * period)
+                restart | (np.abs(_steps(dt, state.last_dt)) > 1e-3 * period)
             ).tolist()
             with_mag = (
                 mag_ok[idx].tolist() if config.use_magnetometer else [False] * len(idx)
@@ -481,6 +488,18 @@ class OrientationFilter:
             self._rot_n = self._n
 
     # ------------------------------------------------------------------ output
+
+    def last_at(self, t: float) -> tuple[float, np.ndarray, float] | None:
+        """The last processed sample at or before ``t`` s (the first one if all are later): its time
+        (s), ``(3, 3)`` sensor-to-earth rotation and confidence; None without samples.  One sample's
+        read, without the views :attr:`timestamps` and :attr:`rotations` make (a tick's path)."""
+        n = self._n
+        if n == 0:
+            return None
+        k = max(int(self._t[:n].searchsorted(t, side="right")) - 1, 0)
+        if self._rot_n <= k:
+            self._convert()
+        return float(self._t[k]), self._rot[k].copy(), float(self._conf[k])
 
     def at(self, timestamps) -> tuple[np.ndarray, np.ndarray]:
         """``(m, 3, 3)`` sensor-to-earth rotations and ``(m,)`` confidence at ``timestamps (m,)`` s.
