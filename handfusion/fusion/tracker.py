@@ -1036,8 +1036,13 @@ class Tracker:
             depth_rot, depth_joints, depth_wrist = self._depth_at(t, td, pose, depth, imu)
 
         nd = len(cv.ARTICULATION)
-        ang_d = depth["angles"][cv.ARTICULATION] if depth else np.full(nd, np.nan)
-        sig_d = sigma_from_confidence(depth["dof_conf"][cv.ARTICULATION], cfg.depth_angle_sigma_rad) if depth else np.full(nd, np.inf)
+        if depth is not None and "joint_conf" not in depth:  # a frame serves two ticks: its numbers once
+            depth["joint_conf"] = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
+            depth["art_angles"] = depth["angles"][cv.ARTICULATION]
+            depth["art_sigma"] = sigma_from_confidence(depth["dof_conf"][cv.ARTICULATION], cfg.depth_angle_sigma_rad)
+            depth["joint_sigma"] = np.repeat(sigma_from_confidence(depth["joint_conf"], cfg.depth_joint_sigma_mm)[:, None], 3, 1)
+        ang_d = depth["art_angles"] if depth else np.full(nd, np.nan)
+        sig_d = depth["art_sigma"] if depth else np.full(nd, np.inf)
         ang_g = glove.angles[0] if glove is not None else np.full(nd, np.nan)
         sig_g = np.where(glove.confidence[0] > 0, glove.sigma[0], np.inf) if glove is not None else np.full(nd, np.inf)
         if depth is not None and not depth["consistent"]:
@@ -1066,7 +1071,7 @@ class Tracker:
             sigma_rot = 1.0 / math.sqrt(w_r.sum())
             wrists, sig_w = [], []
             if use_depth:
-                palm_conf = np.clip(pose.confidence, 0.0, 1.0)[cv.PALM_JOINTS]
+                palm_conf = depth["joint_conf"][cv.PALM_JOINTS]
                 wrists.append(wrist_given_rotation(depth_joints[cv.PALM_JOINTS], self._base_joints, rot, palm_conf**2))
                 sig_w.append(cfg.depth_wrist_sigma_mm / max(depth["palm_conf"], 0.05))
             if imu is not None:
@@ -1169,10 +1174,8 @@ class Tracker:
             # (1.65 against 0.22 mm/frame^2 while visible), and it started and stopped with a jump.
             pull = np.zeros_like(joints)
             if depth is not None and depth["consistent"]:
-                conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
-                sig_depth = sigma_from_confidence(conf, cfg.depth_joint_sigma_mm)
                 merged, _, _ = inverse_variance_merge(np.stack([depth_joints, joints]),
-                                                      np.stack([np.repeat(sig_depth[:, None], 3, 1), np.full_like(joints, cfg.fused_joint_sigma_mm)]))  # fmt: skip
+                                                      np.stack([depth["joint_sigma"], np.full_like(joints, cfg.fused_joint_sigma_mm)]))  # fmt: skip
                 pull = np.where(np.isfinite(merged), merged - joints, 0.0)
             joints = joints + self._pull_filter(t, pull.reshape(-1)).reshape(joints.shape)
 
@@ -1199,7 +1202,7 @@ class Tracker:
         methods = {}
         if cfg.keep_modalities:
             methods = self._methods(t, depth, pose if depth else None, readings, glove, imu, dofs, joints)
-        depth_conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0) if depth else np.zeros(cv.N_HD_JOINTS)
+        depth_conf = depth["joint_conf"].copy() if depth else np.zeros(cv.N_HD_JOINTS)
         return FusedPose(t, dofs, joints, dof_conf, joint_conf, shares, depth_conf, methods)
 
     def _methods(self, t, depth, pose, readings, glove, imu, dofs, joints) -> dict:
@@ -1372,7 +1375,7 @@ def _numbers(value, what: str, dtype=float) -> np.ndarray:
         raw = None
     if raw is None or raw.dtype.kind not in "biuf":
         raise ValueError(f"{what} must be numbers, got {type(value).__name__} {_short(value)}")
-    if dtype is None:
+    if dtype is None or raw.dtype == dtype:
         return raw
     with np.errstate(invalid="ignore", over="ignore"):  # a signalling NaN (garbage) widened to float64
         return raw.astype(dtype, copy=False)

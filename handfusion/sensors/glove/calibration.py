@@ -252,6 +252,7 @@ class GloveCalibrator:
         self._coverage = np.zeros((d, settings.coverage_bins), np.int64)
         self._scale: np.ndarray | None = None  # robust residual sd per output (rad)
         self.adopted = 0  # refits adopted so far
+        self._heldout_seen = None  # ((mapping, held-out readings, scale), error): the last _heldout_error
 
     # ------------------------------------------------------------------ state
 
@@ -414,11 +415,18 @@ class GloveCalibrator:
         buf = self._heldout
         if len(buf) == 0:
             return float("nan")
+        # Asked at every update, while the held-out frames change at one in five (their arrays are
+        # replaced, never changed in place) and the mapping and scale at a refit.
+        key = (m, buf.z, self._scale)
+        if self._heldout_seen is not None and all(a is b for a, b in zip(self._heldout_seen[0], key)):
+            return self._heldout_seen[1]
         resid = np.abs(self._angles(m, buf.z, buf.ok) - buf.y)
         bound = self._outlier_bound(self._scale)
         w = buf.w
         per_output = (np.minimum(resid, bound) * w).sum(axis=0) / np.maximum(w.sum(axis=0), 1e-12)
-        return float(per_output[w.sum(axis=0) > 0].mean()) if (w.sum(axis=0) > 0).any() else float("nan")
+        error = float(per_output[w.sum(axis=0) > 0].mean()) if (w.sum(axis=0) > 0).any() else float("nan")
+        self._heldout_seen = (key, error)
+        return error
 
     # ------------------------------------------------------------------ the refit
 
