@@ -797,10 +797,12 @@ class Tracker:
             return True
         cfg = self.settings
         c = max(derived["palm_conf"], 0.05)
-        angle = float(np.linalg.norm(rotvec_from_matrix(derived["rot"] @ imu[0].T)))
+        turn = rotvec_from_matrix(derived["rot"] @ imu[0].T)
+        angle = math.sqrt(turn @ turn)  # np.linalg.norm's arithmetic, without its dispatch
         if angle > cfg.gate_sigmas * math.hypot(cfg.depth_rotation_sigma_rad / c, imu[2]):
             return False
-        distance = float(np.linalg.norm(derived["wrist"] - imu[1]))
+        gap = derived["wrist"] - imu[1]
+        distance = math.sqrt(gap @ gap)
         return not (math.isfinite(imu[3]) and distance > cfg.gate_sigmas * math.hypot(cfg.depth_wrist_sigma_mm / c, imu[3]))
 
     def _arm_ready(self, t: float) -> bool:
@@ -1049,7 +1051,7 @@ class Tracker:
             sig_d = sig_d * cfg.inconsistent_depth_factor  # its palm is doubtful, so are angles measured from it
         if cfg.dof_gate_sigmas > 0 and depth is not None and glove is not None:
             sig_d = gated_sigma(sig_d, ang_d - ang_g, sig_g, cfg.dof_gate_sigmas)
-        angles, sig_a, share_a = inverse_variance_merge(np.stack([ang_d, ang_g]), np.stack([sig_d, sig_g]))
+        angles, sig_a, share_a = inverse_variance_merge(np.array([ang_d, ang_g]), np.array([sig_d, sig_g]))
 
         # Rotation first (depth palm against the IMU chain), then the wrist: the depth's wrist is the
         # one its palm joints imply under the fused rotation (its poorly seen joints down-weighted).
@@ -1077,7 +1079,7 @@ class Tracker:
             if imu is not None:
                 wrists.append(imu[1])
                 sig_w.append(imu[3])
-            wrist, sigma_wrist, share_w = inverse_variance_merge(np.stack(wrists), np.repeat(np.array(sig_w)[:, None], 3, 1))
+            wrist, sigma_wrist, share_w = inverse_variance_merge(np.array(wrists), np.repeat(np.array(sig_w)[:, None], 3, 1))
             sigma_wrist = float(sigma_wrist[0])
             if not np.isfinite(wrist).all():  # only a rotation (the IMU before it was anchored)
                 wrist = self._last_out[1] if self._last_out is not None else np.zeros(3)
@@ -1145,7 +1147,7 @@ class Tracker:
         self._filter.beta[3 : len(vec)] = cfg.filter.beta + (cfg.glove_angle_beta - cfg.filter.beta) * share_a[1]
         filtered = self._filter(t, np.concatenate([vec, q]))
         filtered, q_f = filtered[: len(vec)], filtered[len(vec) :]
-        q_f = q_f / np.linalg.norm(q_f)
+        q_f = q_f / math.sqrt(q_f @ q_f)
         self._q_prev = q_f
         rot = matrix_from_quaternion(q_f)
         wrist, angles = filtered[:3], filtered[3:]
@@ -1160,7 +1162,7 @@ class Tracker:
         palm = palm_joints_in_frame(rot, wrist, self._base_joints)
         perpendicular = None
         if depth is not None and depth["perpendicular"] is not None:
-            digit_share = share_a[0].reshape(-1)[_DIGIT_DOFS].mean(axis=1)
+            digit_share = share_a[0].reshape(-1)[_DIGIT_DOFS].sum(axis=1) / _DIGIT_DOFS.shape[1]  # the mean
             perpendicular = depth["perpendicular"] * digit_share[:, None]
         joints = reconstruct_joints(palm, dofs, self.model.phalange_lengths, perpendicular, self.model)
         if not np.isfinite(joints).all():
@@ -1174,8 +1176,8 @@ class Tracker:
             # (1.65 against 0.22 mm/frame^2 while visible), and it started and stopped with a jump.
             pull = np.zeros_like(joints)
             if depth is not None and depth["consistent"]:
-                merged, _, _ = inverse_variance_merge(np.stack([depth_joints, joints]),
-                                                      np.stack([depth["joint_sigma"], np.full_like(joints, cfg.fused_joint_sigma_mm)]))  # fmt: skip
+                merged, _, _ = inverse_variance_merge(np.array([depth_joints, joints]),
+                                                      np.array([depth["joint_sigma"], np.full_like(joints, cfg.fused_joint_sigma_mm)]))  # fmt: skip
                 pull = np.where(np.isfinite(merged), merged - joints, 0.0)
             joints = joints + self._pull_filter(t, pull.reshape(-1)).reshape(joints.shape)
 
@@ -1187,15 +1189,16 @@ class Tracker:
         # until the offset has decayed; a glove coming back to the camera's angles is about right).
         before = self._last_sigmas or (np.full(len(sig_a), np.inf), math.inf, math.inf)
         sig_a = np.hypot(sig_a, np.minimum(np.abs(off_v[3:]), before[0]))
-        sigma_rot = math.hypot(sigma_rot, min(float(np.linalg.norm(off_r)), before[1]))
-        sigma_wrist = math.hypot(sigma_wrist, min(float(np.linalg.norm(off_v[:3])), before[2]))
+        off_w = off_v[:3]
+        sigma_rot = math.hypot(sigma_rot, min(math.sqrt(off_r @ off_r), before[1]))
+        sigma_wrist = math.hypot(sigma_wrist, min(math.sqrt(off_w @ off_w), before[2]))
         self._last_sigmas = (sig_a, sigma_rot, sigma_wrist)
         dof_conf[cv.ARTICULATION] = np.where(np.isfinite(sig_a), confidence_from_sigma(sig_a), 0.0)
         global_conf = float(confidence_from_sigma(sigma_rot)) * float(np.exp(-0.5 * (sigma_wrist / _WRIST_SCALE_MM) ** 2))
         dof_conf[:6] = global_conf
         joint_conf = _joint_confidence(dof_conf, global_conf)
         # Half the pose is its articulation (depth or glove), half its place in space (depth or IMU).
-        art = share_a.mean(axis=1) if np.isfinite(sig_a).any() else np.zeros(2)
+        art = share_a.sum(axis=1) / share_a.shape[1] if np.isfinite(sig_a).any() else np.zeros(2)  # the mean
         shares = 0.5 * np.array([art[0] + share_g[0], art[1], share_g[1]])
         shares = shares / shares.sum() if shares.sum() > 0 else shares
 
