@@ -122,11 +122,17 @@ class _Worker:
                 body = _read_exactly(self._proc.stdout, size)
                 if body is None:
                     break
-                ok, value = pickle.loads(body)
+                try:
+                    ok, value = pickle.loads(body)
+                except Exception as exc:  # noqa: BLE001 - e.g. a class this process cannot import
+                    ok, value = False, RuntimeError(f"the calibration worker's result could not be read: {exc!r}")
                 with self._lock:
                     fit = self._pending.pop(job)
-                fit._finish(value) if ok else fit._finish(error=value)
-        except (OSError, EOFError, pickle.UnpicklingError):
+                if ok:
+                    fit._finish(value)
+                else:
+                    fit._finish(error=value)
+        except (OSError, ValueError):
             pass
         self._lost()
 
@@ -136,9 +142,14 @@ class _Worker:
             self.alive = False
             orphans, self._pending = list(self._pending.values()), {}
         for fit in orphans:
-            fit._run_on_thread()
+            try:
+                fit._run_on_thread()
+            except RuntimeError as exc:  # no new threads: the interpreter is shutting down
+                fit._finish(error=exc)
 
     def close(self) -> None:
+        with self._lock:
+            self.alive = False  # no new jobs; the receiver ends at the worker's end of file
         self._outbox.put(None)
         try:
             self._proc.stdin.close()

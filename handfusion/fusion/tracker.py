@@ -926,16 +926,19 @@ class Tracker:
             labels = DepthLabels(*(np.array(lab[k])[pick] for k in ("t", "rot", "wrist", "conf")))
             # As the fit counts them: confident labels with a working hand IMU (none in its start-up
             # window).  With fewer, the fit would only be postponed, and known so a lag later.
-            if int(np.count_nonzero(self._held["hand"].at(labels.confident().timestamps)[1] > 0)) < _ARM_MIN_LABELS:
-                return
-            self._last_imu_fit = t
-            if cfg.background_calibration:
-                # The filters go on taking samples meanwhile: the fit gets their orientations at the labels now.
-                held = {seg: _FrozenOrientations(h, labels.timestamps) for seg, h in self._held.items()}
-                args = (held, labels, dict(self.nominal_mountings), self.prior, self.model, _ARM_MIN_LABELS)
-                self._arm_fit = (self._calibrations + _FIT_LAG_TICKS, background.start(calibrate_arm, *args))
-            else:
-                self._use_arm_fit(lambda: calibrate_arm(self._held, labels, self.nominal_mountings, self.prior, self.model, _ARM_MIN_LABELS))
+            usable = int(np.count_nonzero(self._held["hand"].at(labels.confident().timestamps)[1] > 0))
+            if usable >= _ARM_MIN_LABELS:
+                self._start_arm_fit(t, labels)
+
+    def _start_arm_fit(self, t: float, labels: DepthLabels) -> None:
+        self._last_imu_fit = t
+        if self.settings.background_calibration:
+            # The filters go on taking samples meanwhile: the fit gets their orientations at the labels now.
+            held = {seg: _FrozenOrientations(h, labels.timestamps) for seg, h in self._held.items()}
+            args = (held, labels, dict(self.nominal_mountings), self.prior, self.model, _ARM_MIN_LABELS)
+            self._arm_fit = (self._calibrations + _FIT_LAG_TICKS, background.start(calibrate_arm, *args))
+        else:
+            self._use_arm_fit(lambda: calibrate_arm(self._held, labels, self.nominal_mountings, self.prior, self.model, _ARM_MIN_LABELS))
 
     def _imu_time(self, t: float) -> float:
         """The latest IMU sample time at or before ``t`` (the earliest over the IMUs): what the chain is

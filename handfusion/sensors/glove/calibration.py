@@ -659,18 +659,6 @@ class GloveCalibrator:
             raise CalibrationError(f"{path}: {exc}") from None
 
 
-def model_fingerprint(model: GloveModel) -> str:
-    """A short hash naming a glove model (its kind, sensors, outputs and head)."""
-    h = hashlib.sha256()
-    h.update(json.dumps([model.kind, list(model.sensor_names), list(model.output_names)]).encode())
-    h.update(np.ascontiguousarray(model.head_weight, float).tobytes())
-    h.update(np.ascontiguousarray(model.input_mean, float).tobytes())
-    return f"{model.kind}-{h.hexdigest()[:16]}"
-
-
-__all__ = ["CalibrationError", "CalibrationReport", "CalibrationSettings", "GloveCalibrator", "GloveModelError", "model_fingerprint"]
-
-
 @dataclass(frozen=True)
 class Refit:
     """What :func:`run_refit` found: the candidate its guard took (None: none beat the mapping in use),
@@ -686,3 +674,16 @@ def run_refit(shadow: GloveCalibrator) -> Refit:
     :meth:`~GloveCalibrator.adopt` takes the result."""
     adopted, _ = shadow._refit(shadow._heldout_error(shadow._mapping))
     return Refit(adopted, shadow._mapping, shadow._scale)
+
+
+def model_fingerprint(model: GloveModel) -> str:
+    """A short hash naming a glove model (its kind, sensors, outputs and head)."""
+    h = hashlib.sha256()
+    h.update(json.dumps([model.kind, list(model.sensor_names), list(model.output_names)]).encode())
+    h.update(np.ascontiguousarray(model.head_weight, float).tobytes())
+    h.update(np.ascontiguousarray(model.input_mean, float).tobytes())
+    return f"{model.kind}-{h.hexdigest()[:16]}"
+
+
+__all__ = ["CalibrationError", "CalibrationReport", "CalibrationSettings", "GloveCalibrator", "GloveModelError", "Refit",
+           "model_fingerprint", "run_refit"]  # fmt: skip
