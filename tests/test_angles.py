@@ -95,3 +95,14 @@ def test_bad_arguments_are_named():
         angles_from_joints(np.zeros((21, 3)), "curved")
     with pytest.raises(ValueError, match="shape"):
         angles_from_joints(np.zeros((20, 3)))
+
+
+def test_a_degenerate_palm_gives_nan_angles_without_a_warning():
+    import warnings
+
+    joints = np.zeros((2, cv.N_HD_JOINTS, 3))  # every joint at one point: no palm plane
+    joints[1] = default_hand().rest_joints
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        angles = angles_from_joints(joints, "fixed")
+    assert np.isnan(angles[0]).any() and np.isfinite(angles[1]).all()

@@ -40,12 +40,13 @@ def _palm_axes(wrist, radial, middle, ulnar) -> tuple:
     b = [u - w for u, w in zip(ulnar, wrist)]
     m = [c - w for c, w in zip(middle, wrist)]
     z = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    inv = 1.0 / np.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2])
-    z = [c * inv for c in z]
-    dot = m[0] * z[0] + m[1] * z[1] + m[2] * z[2]
-    y = [mc - dot * zc for mc, zc in zip(m, z)]
-    inv = 1.0 / np.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
-    y = [c * inv for c in y]
+    with np.errstate(divide="ignore", invalid="ignore"):  # a degenerate palm (joints on a line) has NaN axes
+        inv = 1.0 / np.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2])
+        z = [c * inv for c in z]
+        dot = m[0] * z[0] + m[1] * z[1] + m[2] * z[2]
+        y = [mc - dot * zc for mc, zc in zip(m, z)]
+        inv = 1.0 / np.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
+        y = [c * inv for c in y]
     x = [y[1] * z[2] - y[2] * z[1], y[2] * z[0] - y[0] * z[2], y[0] * z[1] - y[1] * z[0]]
     return x, y, z
 
