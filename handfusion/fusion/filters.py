@@ -14,7 +14,8 @@ import numpy as np
 
 
 def _alpha(cutoff_hz, dt_s: float):
-    tau = 1.0 / (2.0 * math.pi * np.asarray(cutoff_hz, float))
+    """The smoothing factor for a cut-off (Hz, a float or an array) and a step (s)."""
+    tau = 1.0 / (2.0 * math.pi * cutoff_hz)
     return 1.0 / (1.0 + tau / dt_s)
 
 
@@ -68,8 +69,7 @@ class OneEuroFilter:
         restart = bool(fresh.any())
         prev = np.where(fresh, x, self._x) if restart else self._x
         dx = (x - prev) / dt
-        tau_d = 1.0 / (2.0 * math.pi * self.settings.derivative_cutoff_hz)
-        a_d = 1.0 / (1.0 + tau_d / dt)
+        a_d = _alpha(self.settings.derivative_cutoff_hz, dt)
         dx_hat = a_d * dx + (1.0 - a_d) * self._dx
         if restart:
             dx_hat = np.where(fresh, 0.0, dx_hat)

@@ -529,18 +529,12 @@ class Tracker:
             run = np.array([s.same + 1 if repeat else 1])
         else:
             before = np.concatenate([values[:1] if prev is None else prev[None], values[:-1]])
-            if np.isnan(values).any():
-                same = np.all(_same(values, before), axis=1) & ~np.all(_same(values, np.nan), axis=1)
-            else:  # the same without NaN to match (the usual packet)
-                same = (values == before).all(axis=1)
+            same = np.all(_same(values, before), axis=1) & ~np.all(np.isnan(values), axis=1)
             if prev is None:
                 same[0] = False
-            if same.any():
-                index = np.arange(len(values))
-                last_new = np.maximum.accumulate(np.where(same, -1, index))
-                run = np.where(last_new >= 0, index - last_new + 1, s.same + index + 1)
-            else:  # every sample differs from the one before
-                run = np.ones(len(values), int)
+            index = np.arange(len(values))
+            last_new = np.maximum.accumulate(np.where(same, -1, index))
+            run = np.where(last_new >= 0, index - last_new + 1, s.same + index + 1)
         s.same, s.last_values = int(run[-1]), values[-1].copy()
         frozen = run >= self.settings.frozen_samples
         if frozen.any():
@@ -608,9 +602,7 @@ class Tracker:
         with np.errstate(invalid="ignore", over="ignore"):
             over = np.any(np.abs(imu) >= np.array([cfg.imu_gyro_range_rad_s, cfg.imu_accel_range_m_s2, cfg.imu_mag_range_ut])[:, None], axis=2)  # fmt: skip
             gyro_before = np.concatenate([[s.last_gyro], imu[:-1, 0]])
-            steps = np.empty(len(t))  # np.diff(t, prepend=s.last_t), without its concatenation
-            steps[0], steps[1:] = t[0] - s.last_t, t[1:] - t[:-1]
-            dt = np.maximum(steps, s.period)
+            dt = np.maximum(np.diff(t, prepend=s.last_t), s.period)
             jump = np.linalg.norm(imu[:, 0] - gyro_before, axis=1) > cfg.imu_max_angular_accel_rad_s2 * dt
         flagged = over[:, 0] | over[:, 1] | jump | self._frozen(name, imu.reshape(len(t), 9))
         s.last_gyro, s.last_t = imu[-1, 0].copy(), float(t[-1])
@@ -741,9 +733,15 @@ class Tracker:
             self._note(f"depth: {self.depth_implausible} hand poses whose palm joints fit no rigid palm "
                        f"(RMS > {self.settings.depth_max_palm_rms_mm:g} mm) ignored", "depth implausible")  # fmt: skip
             return None
+        cfg = self.settings
         palm_conf = float(d["palm_conf"])
+        joint_conf = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
+        # What the (usually two) ticks that use this frame read of it, computed once.
         return {"angles": d["angles"], "dof_conf": d["dof_conf"], "rot": d["rot"], "wrist": d["wrist"], "palm_conf": palm_conf,
-                "perpendicular": d["perpendicular"], "label": bool(palm_conf >= self.settings.label_confidence)}  # fmt: skip
+                "perpendicular": d["perpendicular"], "label": bool(palm_conf >= cfg.label_confidence), "joint_conf": joint_conf,
+                "art_angles": d["angles"][cv.ARTICULATION],
+                "art_sigma": sigma_from_confidence(d["dof_conf"][cv.ARTICULATION], cfg.depth_angle_sigma_rad),
+                "joint_sigma": np.repeat(sigma_from_confidence(joint_conf, cfg.depth_joint_sigma_mm)[:, None], 3, 1)}  # fmt: skip
 
     def _announce_depth(self, timestamps, poses) -> None:
         """The depth poses to come (``timestamps (m,)`` s, a DepthPoseSequence): each is then derived
@@ -1041,11 +1039,6 @@ class Tracker:
             depth_rot, depth_joints, depth_wrist = self._depth_at(t, td, pose, depth, imu)
 
         nd = len(cv.ARTICULATION)
-        if depth is not None and "joint_conf" not in depth:  # a frame serves two ticks: its numbers once
-            depth["joint_conf"] = np.clip(np.asarray(pose.confidence, float), 0.0, 1.0)
-            depth["art_angles"] = depth["angles"][cv.ARTICULATION]
-            depth["art_sigma"] = sigma_from_confidence(depth["dof_conf"][cv.ARTICULATION], cfg.depth_angle_sigma_rad)
-            depth["joint_sigma"] = np.repeat(sigma_from_confidence(depth["joint_conf"], cfg.depth_joint_sigma_mm)[:, None], 3, 1)
         ang_d = depth["art_angles"] if depth else np.full(nd, np.nan)
         sig_d = depth["art_sigma"] if depth else np.full(nd, np.inf)
         ang_g = glove.angles[0] if glove is not None else np.full(nd, np.nan)
