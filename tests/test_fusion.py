@@ -279,6 +279,19 @@ def test_out_of_order_samples_are_dropped_and_named():
     assert math.isfinite(tracker.finish()[0].dofs[cv.ARTICULATION][0])
 
 
+def test_a_packet_with_infinite_times_is_dropped_without_a_numpy_warning():
+    import warnings
+
+    tracker = Tracker()
+    tracker.push_glove(0.0, np.full(44, 10.0))
+    zeros = np.zeros((2, 3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        tracker.push_imu("hand", [0.01, 0.02], zeros, zeros, zeros)
+        tracker.push_imu("hand", [np.inf, np.inf], zeros, zeros, zeros)  # inf - inf between them
+    assert tracker.late_samples == 2 and any("finite time" in i for i in tracker.issues)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_imu_samples_are_judged_alike_one_at_a_time_or_in_packets(seed):
     """Frozen runs, NaN, saturated and late samples: the same verdicts and the same orientations

@@ -436,7 +436,8 @@ class Tracker:
             prev = np.concatenate([[s.latest], u[:-1]])
             with np.errstate(invalid="ignore"):
                 in_order = bool(np.all(u > prev) and np.all(np.abs(u) < _MAX_TIME_S))  # False for any NaN
-            leap = u[-1] > lead and self._others(name) and bool(np.any((u - prev > cfg.max_lead_s) & (u > lead)))
+            # Only asked of samples in order (all finite): garbage times would make numpy warn here.
+            leap = in_order and u[-1] > lead and self._others(name) and bool(np.any((u - prev > cfg.max_lead_s) & (u > lead)))
         if in_order and s.run is None and not leap:
             self._note_gap(float(u[0]))
             s.latest, s.count = float(u[-1]), s.count + len(u)
