@@ -2,7 +2,7 @@
 
 Prints figures; it never asserts on time.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_tracker.py [--duration 60] [--session S.mcap]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_tracker.py [--duration 60] [--session S.mcap] [--one-core]
 
 Three runs over the same simulated session (mixed scenario; glove 60 Hz, IMUs 100 Hz, depth 30 Hz):
 
@@ -17,7 +17,8 @@ Three runs over the same simulated session (mixed scenario; glove 60 Hz, IMUs 10
   be faster than that); the ratio says what fusion and calibration add.
 
 In both tracker runs the heavy calibration fits (glove refit, arm chain) run in the tracker's worker
-process (:mod:`handfusion.fusion.background`), on the machine's second core.
+process (:mod:`handfusion.fusion.background`), on the machine's second core; ``--one-core`` pins this
+process and that worker to one CPU, so that the fits take their time from the ticks.
 
 Targets (issue "The fusion tracker"): live >= 2x real time, p99 latency <= 33 ms, batch >= 10x.
 """
@@ -91,7 +92,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="simulated session length, s (default 60)")
     parser.add_argument("--session", help="an existing recording instead of simulating one")
+    parser.add_argument("--one-core", action="store_true", help="pin everything, the fit worker included, to one CPU")
     args = parser.parse_args(argv)
+    if args.one_core:  # before anything starts the worker: it inherits the affinity
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    cpus = sorted(os.sched_getaffinity(0))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(args.session) if args.session else Path(tmp) / "bench.mcap"
         if not args.session:
@@ -100,7 +105,7 @@ def main(argv=None) -> int:
         span = float(rec["glove"].timestamps[-1] - rec["glove"].timestamps[0])
         estimator = DepthPoseEstimator.default()
         print(f"handfusion tracker benchmark: {span:.0f} s session ({path.name}), {platform.processor() or platform.machine()}, "
-              f"ticks on one thread, calibration fits in a worker process\n")  # fmt: skip
+              f"ticks on one thread, calibration fits in a worker process; CPUs {cpus}\n")  # fmt: skip
 
         start = time.perf_counter()
         intr = intrinsics_from_metadata(rec.metadata)
