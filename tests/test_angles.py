@@ -1,10 +1,12 @@
 import numpy as np
 import pytest
+import hypothesis.extra.numpy as hnp
 from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from handfusion import conventions as cv
-from handfusion.hand.angles import angles_from_joints, hand_frame_from_joints
+from handfusion.hand.angles import angles_from_joints, hand_frame_from_joints, wrist_angles
 from handfusion.hand.kinematics import forward_kinematics
 from handfusion.hand.model import default_hand
 from handfusion.hand.rotations import matrix_from_rotvec
@@ -106,3 +108,30 @@ def test_a_degenerate_palm_gives_nan_angles_without_a_warning():
         warnings.simplefilter("error", RuntimeWarning)
         angles = angles_from_joints(joints, "fixed")
     assert np.isnan(angles[0]).any() and np.isfinite(angles[1]).all()
+
+
+@settings(max_examples=200, deadline=None)
+@given(hnp.arrays(float, (4, 2), elements=st.floats(0.0, 1.0)), rotvecs, sides, hand_lengths, hand_breadths)
+def test_wrist_angles_invert_the_forearm_of_forward_kinematics(unit, rotvec, side, length, breadth):
+    hand = default_hand(side, length, breadth)
+    dofs = np.zeros((4, cv.N_DOF))
+    dofs[:, cv.GLOBAL_ROTATION] = rotvec
+    lo, hi = cv.DOF_LOWER[cv.WRIST_DOFS], cv.DOF_UPPER[cv.WRIST_DOFS]
+    dofs[:, cv.WRIST_DOFS] = lo + unit * (hi - lo)
+    forearm = forward_kinematics(dofs, hand).rotations[:, cv.FOREARM]
+    measured = wrist_angles(matrix_from_rotvec(dofs[:, cv.GLOBAL_ROTATION]), forearm, hand)
+    np.testing.assert_allclose(measured, dofs[:, cv.WRIST_DOFS], rtol=0, atol=1e-9)
+    # One pair of frames alone, and the hand turned with its forearm: the same angles.
+    np.testing.assert_allclose(wrist_angles(matrix_from_rotvec(rotvec), forearm[0], hand), measured[0], atol=1e-12)
+    turn = Rotation.from_rotvec([0.3, -1.1, 0.7]).as_matrix()
+    np.testing.assert_allclose(wrist_angles(turn @ matrix_from_rotvec(dofs[:, cv.GLOBAL_ROTATION]), turn @ forearm, hand),
+                               measured, atol=1e-9)  # fmt: skip
+
+
+def test_a_forearm_flexed_by_hand_gives_the_wrist_flexion():
+    hand = default_hand("right")
+    root = Rotation.from_rotvec([0.2, 0.4, -0.1]).as_matrix()
+    flexed = Rotation.from_rotvec([0.5, 0.0, 0.0]).as_matrix()  # Rx(0.5): the wrist's flexion axis
+    forearm = root @ hand.rest_rotations[cv.HAND] @ hand.rest_rotations[cv.FOREARM] @ flexed
+    sign = hand.dof_signs[cv.DOF_INDEX["wrist_flexion"]]
+    np.testing.assert_allclose(wrist_angles(root, forearm, hand), [0.5 * sign, 0.0], atol=1e-12)

@@ -20,12 +20,14 @@ def _result(n=120, seed=0) -> SessionResult:
     dofs = np.zeros((n, cv.N_DOF))
     dofs[:, 2] = 450.0
     dofs[:, cv.ARTICULATION] = rng.uniform(0.0, 0.6, (n, len(cv.ARTICULATION)))
+    dofs[:, cv.WRIST_DOFS] = rng.uniform(-0.3, 0.3, (n, 2))
     joints = forward_kinematics(dofs).joints
     period = np.where(np.arange(n) < n // 2, PERIOD_KINDS.index("visible"), PERIOD_KINDS.index("fully_occluded"))
     methods = {}
     for k, m in enumerate(METHODS):
         d, j = dofs.copy(), joints + np.array([k + 1.0, 0.0, 0.0])  # method k is off by k+1 mm in x
         d[:, cv.ARTICULATION] += 0.01 * (k + 1)
+        d[:, cv.WRIST_DOFS] -= 0.02 * (k + 1)
         methods[m] = (d, j)
     methods["depth"][0][n // 2 :] = np.nan
     methods["depth"][1][n // 2 :] = np.nan
@@ -44,11 +46,15 @@ def test_summary_scores_each_method_and_nulls_what_has_no_output():
             assert visible[m]["mpjpe_mm"] == pytest.approx(k + 1.0)
             assert visible[m]["mpjpe_pa_mm"] == pytest.approx(0.0, abs=1e-6)  # a pure shift aligns away
         assert visible[m]["angle_median_rad"] == pytest.approx(0.01 * (k + 1))
+        if m in ("glove_imu", "fused"):  # the methods with the forearm IMU
+            assert visible[m]["wrist_angle_median_rad"] == pytest.approx(0.02 * (k + 1))
+        else:
+            assert visible[m]["wrist_angle_median_rad"] is None
     assert occluded["depth"] is None and occluded["fused"]["frames"] == 60
     assert summary["frames"] == {"visible": 60, "fully_occluded": 60, "all": 120}
     json.dumps(summary)  # JSON-able as it is
     table = format_summary(summary)
-    assert "(no output)" in table and "fused" in table
+    assert "(no output)" in table and "fused" in table and "wrist" in table
 
 
 def test_fused_is_compared_with_each_modality_on_that_modalitys_frames():

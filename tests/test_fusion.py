@@ -354,6 +354,29 @@ def test_imus_lost_mid_session_hand_over_to_the_camera(session):
     assert step[(track.timestamps[1:] > 8.9) & (track.timestamps[1:] < 9.5)].max() < 20.0  # no jump at the hand-over
 
 
+def test_wrist_angles_come_from_the_forearm_imu_against_the_hand(session, batch):
+    truth = session["truth/glove"]
+    idx = np.clip(np.searchsorted(truth.timestamps, batch.timestamps), 0, len(truth) - 1)
+    true_w, wrist = truth["dofs"][idx][:, cv.WRIST_DOFS], batch.dofs[:, cv.WRIST_DOFS]
+    measured = batch.dof_confidence[:, cv.WRIST_DOFS[0]] > 0
+    # Not before the IMU chain has started (FAST: 3 s); then every tick (the forearm IMU never drops out).
+    assert np.all(measured == (batch.timestamps >= FAST.imu_init_s))
+    assert np.all(wrist[~measured] == 0.0) and np.all(batch.dof_confidence[~measured][:, cv.WRIST_DOFS] == 0.0)
+    for k in range(2):  # flexion, abduction: they follow the truth, off by the nominal mountings' error at most
+        assert np.corrcoef(wrist[measured, k], true_w[measured, k])[0, 1] > 0.9
+        assert np.median(np.abs(wrist[measured, k] - true_w[measured, k])) < 0.06
+
+
+def test_wrist_angles_are_held_without_confidence_once_the_imus_are_lost(session):
+    _, track = _track(session, imu_until_s=9.0)
+    after = track.timestamps > 9.3  # beyond the AHRS's bridged gap
+    wrist = track.dofs[:, cv.WRIST_DOFS]
+    assert np.all(track.dof_confidence[after][:, cv.WRIST_DOFS] == 0.0)
+    np.testing.assert_array_equal(wrist[after], np.broadcast_to(wrist[after][0], wrist[after].shape))
+    lost = np.flatnonzero(after)[0]
+    assert np.all(track.dof_confidence[lost - 30 : lost - 18][:, cv.WRIST_DOFS] > 0)  # measured until the cable came out
+
+
 def test_the_cameras_pull_on_the_joints_is_smoothed(session, batch):
     # The stand-in depth joints carry 6 mm of noise per axis, new every frame.  Merged into the
     # rebuilt joints raw, that noise reaches the output; low-passed (joint_merge_cutoff_hz), the

@@ -70,6 +70,7 @@ SUMMARY = {
                 "mpjpe_pa_mm": 7.5,
                 "pck_auc": 0.812,
                 "angle_median_rad": 0.123,
+                "wrist_angle_median_rad": None,  # no wrist angles from the camera
                 "jitter_mm": 1.83,
             },
             "fused": {
@@ -78,6 +79,7 @@ SUMMARY = {
                 "mpjpe_pa_mm": 6.2,
                 "pck_auc": 0.874,
                 "angle_median_rad": 0.061,
+                "wrist_angle_median_rad": 0.038,
                 "jitter_mm": 0.49,
             },
         },
@@ -89,6 +91,7 @@ SUMMARY = {
                 "mpjpe_pa_mm": None,
                 "pck_auc": float("nan"),
                 "angle_median_rad": 0.205,
+                "wrist_angle_median_rad": 0.041,
                 "jitter_mm": 0.32,
             },
         },
@@ -136,15 +139,15 @@ def test_page_lists_sessions_and_summary(written):
     assert "desk &amp; chair" in page and "desk & chair" not in page
     assert "glove only" in page
     visible = _row(page, "visible")
-    expected = "12.3 10.7 7.5 0.812 0.123 1.83 9.1 8.4 6.2 0.874 0.061 0.49"
+    expected = "12.3 10.7 7.5 0.812 0.123 1.83 9.1 8.4 6.2 0.874 0.061 0.038 0.49"
     for value in expected.split():
         assert f"<td>{value}</td>" in visible
-    assert r.MISSING not in visible
+    assert visible.count(r.MISSING) == 1  # depth's wrist angles
     occluded = _row(page, "fully_occluded")
     # depth is None there: one dash spanning its columns; fused has a missing PA value and a NaN AUC.
     assert re.search(rf'<td colspan="\d+"[^>]*>{r.MISSING}</td>', occluded)
     assert occluded.count(f"<td>{r.MISSING}</td>") == 2
-    for value in ("21.6", "19.9", "0.205"):
+    for value in ("21.6", "19.9", "0.205", "0.041"):
         assert f"<td>{value}</td>" in occluded
 
 

@@ -60,6 +60,7 @@ SUMMARY_METRICS = (  # (key, column heading, format)
     ("mpjpe_pa_mm", "PA mm", "{:.1f}"),
     ("pck_auc", "PCK AUC", "{:.3f}"),
     ("angle_median_rad", "angle med. rad", "{:.3f}"),
+    ("wrist_angle_median_rad", "wrist med. rad", "{:.3f}"),
     ("jitter_mm", "jitter mm/frame\u00b2", "{:.2f}"),
 )
 MISSING = "\u2014"  # em dash: a method with no result in a scenario

@@ -34,6 +34,8 @@ from .metrics import TABLE2_JOINTS, angle_error_table, joint_errors, mpjpe, pck,
 
 #: Methods without a position in space (their position metrics are null).
 ANGLES_ONLY = ("glove", "glove_calibrated")
+#: Methods that measure the wrist angles (the forearm IMU against the hand); the others leave them 0.
+WRIST_MEASURED = ("glove_imu", "fused")
 #: The default benchmark: (user, seed) per session, and its periods (kind, seconds).
 BENCHMARK_SESSIONS = ((0, 101), (3, 102), (7, 103))
 BENCHMARK_PERIODS = (("visible", 60.0), ("partly_occluded", 15.0), ("fully_occluded", 15.0), ("out_of_view", 12.0),
@@ -105,7 +107,7 @@ def _calibration_errors(state: dict, metadata: dict) -> dict:
     return out
 
 
-def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool) -> dict | None:
+def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool, wrist: bool = False) -> dict | None:
     has = _has_output(dofs, joints, positions)
     if not has.any():
         return None
@@ -123,6 +125,8 @@ def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool) -> 
                angle_worst_median_rad=_worst_median(table, FLEXION_LABELS),
                table2_worst_median_rad=_worst_median(table, TABLE2_JOINTS),
                table2={j: table[j] for j in TABLE2_JOINTS}, joints=table)  # fmt: skip
+    w_err = np.abs(dofs[has][:, cv.WRIST_DOFS] - truth_dofs[has][:, cv.WRIST_DOFS])
+    out["wrist_angle_median_rad"] = float(np.median(w_err)) if wrist else None
     return out
 
 
@@ -194,7 +198,7 @@ def summarise(results) -> dict:
         truth_d = np.concatenate([r.truth_dofs[s] for r, s in sel])
         truth_j = np.concatenate([r.truth_joints[s] for r, s in sel])
         outputs = {m: tuple(np.concatenate([r.outputs(m)[i][s] for r, s in sel]) for i in (0, 1)) for m in METHODS}
-        out["scenarios"][kind] = {m: _method_metrics(*outputs[m], truth_d, truth_j, m not in ANGLES_ONLY) for m in METHODS}
+        out["scenarios"][kind] = {m: _method_metrics(*outputs[m], truth_d, truth_j, m not in ANGLES_ONLY, m in WRIST_MEASURED) for m in METHODS}
         masks = [m for _, m in sel]
         for method, per_session in jitter.items():
             if out["scenarios"][kind][method] is not None:
@@ -206,10 +210,11 @@ def summarise(results) -> dict:
 
 def format_summary(summary: dict) -> str:
     """The comparison table: MPJPE (absolute / root-relative / Procrustes-aligned, mm), PCK AUC (0-50 mm),
-    the median angle error over all digit DOFs, the worst median of the supplement's Table 2 joints (rad)
-    and the joints' jitter (mm/frame^2, :func:`joint_jitter`; the truth's on its own line)."""
+    the median angle error over all digit DOFs, the worst median of the supplement's Table 2 joints and
+    the median wrist angle error (rad), and the joints' jitter (mm/frame^2, :func:`joint_jitter`; the
+    truth's on its own line)."""
     lines = [f"{'scenario':<16}{'method':<18}{'frames':>7}{'MPJPE':>8}{'root':>7}{'PA':>7}{'AUC':>6}{'ang med':>9}{'T2 worst':>9}"
-             f"{'jitter':>8}"]
+             f"{'wrist':>7}{'jitter':>8}"]
     fmt = lambda v, w, p: f"{v:>{w}.{p}f}" if isinstance(v, (int, float)) and math.isfinite(v) else f"{'-':>{w}}"  # noqa: E731
     for kind, row in summary["scenarios"].items():
         for method in METHODS:
@@ -219,10 +224,10 @@ def format_summary(summary: dict) -> str:
                 continue
             lines.append(f"{kind:<16}{method:<18}{m['frames']:>7}{fmt(m['mpjpe_mm'], 8, 1)}{fmt(m['mpjpe_root_mm'], 7, 1)}"
                          f"{fmt(m['mpjpe_pa_mm'], 7, 1)}{fmt(m['pck_auc'], 6, 2)}{fmt(m['angle_median_rad'], 9, 3)}"
-                         f"{fmt(m['table2_worst_median_rad'], 9, 3)}{fmt(m.get('jitter_mm'), 8, 2)}")  # fmt: skip
+                         f"{fmt(m['table2_worst_median_rad'], 9, 3)}{fmt(m.get('wrist_angle_median_rad'), 7, 3)}{fmt(m.get('jitter_mm'), 8, 2)}")  # fmt: skip
         truth_jitter = summary.get("truth_jitter_mm", {}).get(kind)
         if truth_jitter is not None:
-            lines.append(f"{kind:<16}{'(truth)':<18}{'':>7}{'':>8}{'':>7}{'':>7}{'':>6}{'':>9}{'':>9}{fmt(truth_jitter, 8, 2)}")
+            lines.append(f"{kind:<16}{'(truth)':<18}{'':>7}{'':>8}{'':>7}{'':>7}{'':>6}{'':>9}{'':>9}{'':>7}{fmt(truth_jitter, 8, 2)}")
         lines.append("")
     lines.append("fused against each modality on the frames that modality has output (fused / modality):")
     lines.append(f"{'scenario':<16}{'method':<18}{'frames':>7}{'MPJPE mm':>16}{'T2 worst rad':>16}")

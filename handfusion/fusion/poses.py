@@ -20,7 +20,8 @@ class FusedPose:
 
     Attributes:
         timestamp: s.
-        dofs: ``(N_DOF,)`` mm and rad (the wrist angles are 0: no modality measures them yet).
+        dofs: ``(N_DOF,)`` mm and rad (the wrist angles from the forearm IMU against the hand; held, at
+            confidence 0, while it is not there).
         joints: ``(21, 3)`` mm, H_D joints in the camera frame.
         dof_confidence: ``(N_DOF,)`` in [0, 1].  joint_confidence: ``(21,)`` in [0, 1].
         shares: ``(3,)`` how much depth, glove and IMU contributed (:data:`MODALITIES`; sum 1, or 0 if

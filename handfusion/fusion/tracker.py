@@ -39,7 +39,7 @@ import numpy as np
 
 from .. import conventions as cv
 from ..calibration.hand_shape import HandShapeEstimator
-from ..hand.angles import angles_from_joints
+from ..hand.angles import angles_from_joints, wrist_angles
 from ..hand.kinematics import forward_kinematics
 from ..hand.model import HandModel, default_hand
 from ..hand.reconstruction import merge_perpendicular, perpendicular_components, reconstruct_joints
@@ -358,6 +358,7 @@ class Tracker:
         if settings.background_calibration:
             background.prestart()  # ready by the first fit, seconds of session later
         self._last_label_t = -math.inf
+        self._wrist_angles = None  # (last output (2,) rad, hand-over offset (2,) rad, id of the arm measured with or None); None before any
         self._next_tick = None
         self._newest = -math.inf
         self._last_calibration = -math.inf
@@ -815,7 +816,7 @@ class Tracker:
             self._pending.append((td, pose, derived, self._glove_at(td)))
         self._last_label_t = td
         if self._arm_ready(td):
-            rot, wrist, c_h, c_w = self._chain_at(td)
+            rot, wrist, c_h, c_w, *_ = self._chain_at(td)
             if c_h > 0:
                 self._anchors.append((td, derived["rot"] @ rot.T, derived["wrist"] - wrist if c_w > 0 else None,
                                       derived["rot"], derived["wrist"]))  # fmt: skip
@@ -827,7 +828,7 @@ class Tracker:
         """After a new arm calibration, the anchors' offsets are measured against the new chain."""
         fresh = deque()
         for t, _, _, rot, wrist in self._anchors:
-            chain_rot, chain_wrist, c_h, c_w = self._chain_at(t)
+            chain_rot, chain_wrist, c_h, c_w, *_ = self._chain_at(t)
             if c_h > 0:
                 fresh.append((t, rot @ chain_rot.T, wrist - chain_wrist if c_w > 0 else None, rot, wrist))
         self._anchors = fresh
@@ -950,8 +951,9 @@ class Tracker:
         return min(times)
 
     def _chain_at(self, t: float):
-        """The un-anchored arm chain at ``t``: hand rotation, wrist, their confidences (cached per time
-        and calibration: a depth frame's time is asked for by the gate, the anchor and the tick).
+        """The un-anchored arm chain at ``t``: hand rotation, wrist, their confidences, the forearm's
+        rotation and its confidence (cached per time and calibration: a depth frame's time is asked
+        for by the gate, the anchor and the tick).
 
         The chain of :func:`~handfusion.sensors.imu.estimate_arm` for one time, without its reports."""
         # Keyed by the time asked for: all IMU samples up to it are in when it is first asked (a tick
@@ -965,7 +967,7 @@ class Tracker:
                 r, conf[segment] = held.at_one(t_imu)
                 rot[segment] = arm.segment_rotations(segment, r)
             wrist = arm.shoulder_mm + arm.upper_arm_mm * rot["upper_arm"][:, 1] + arm.forearm_mm * rot["forearm"][:, 1]
-            cached = (rot["hand"], wrist, conf["hand"], min(conf["forearm"], conf["upper_arm"]))
+            cached = (rot["hand"], wrist, conf["hand"], min(conf["forearm"], conf["upper_arm"]), rot["forearm"], conf["forearm"])
             if len(self._chain_cache) >= _CHAIN_CACHE_SIZE:
                 self._chain_cache.pop(next(iter(self._chain_cache)))
             self._chain_cache[key] = cached
@@ -975,7 +977,7 @@ class Tracker:
         """The anchored IMU hand frame at ``t`` with its predicted errors, or None."""
         if not self._arm_ready(t):
             return None
-        rot, wrist, c_h, c_w = self._chain_at(t)
+        rot, wrist, c_h, c_w, *_ = self._chain_at(t)
         if c_h <= 0:
             return None
         cfg = self.settings
@@ -1112,7 +1114,7 @@ class Tracker:
         # by its 17 mm a tick, as if it were the modalities' disagreement).
         imu_ref = None
         if imu is not None:  # the un-anchored chain moves with the arm; anchoring it anew is no motion
-            chain_rot, chain_wrist, _, c_w = self._chain_at(t)
+            chain_rot, chain_wrist, _, c_w, *_ = self._chain_at(t)
             imu_ref = (id(self.arm), chain_rot, chain_wrist if c_w > 0 else None, imu[0] @ chain_rot.T)
         refs = {"imu": imu_ref, "depth": (depth_rot, depth_wrist) if use_depth else None,
                 "glove": ang_g if glove is not None else None, "depth_angles": ang_d if depth is not None else None}
@@ -1193,6 +1195,8 @@ class Tracker:
         dof_conf[cv.ARTICULATION] = np.where(np.isfinite(sig_a), confidence_from_sigma(sig_a), 0.0)
         global_conf = float(confidence_from_sigma(sigma_rot)) * float(np.exp(-0.5 * (sigma_wrist / _WRIST_SCALE_MM) ** 2))
         dof_conf[:6] = global_conf
+        dofs[cv.WRIST_DOFS], sigma_wrist_angles = self._wrist_angles_at(t, rot, sigma_rot)
+        dof_conf[cv.WRIST_DOFS] = confidence_from_sigma(sigma_wrist_angles) if math.isfinite(sigma_wrist_angles) else 0.0
         joint_conf = _joint_confidence(dof_conf, global_conf)
         # Half the pose is its articulation (depth or glove), half its place in space (depth or IMU).
         art = share_a.sum(axis=1) / share_a.shape[1] if np.isfinite(sig_a).any() else np.zeros(2)  # the mean
@@ -1204,6 +1208,33 @@ class Tracker:
             methods = self._methods(t, depth, pose if depth else None, readings, glove, imu, dofs, joints)
         depth_conf = depth["joint_conf"].copy() if depth else np.zeros(cv.N_HD_JOINTS)
         return FusedPose(t, dofs, joints, dof_conf, joint_conf, shares, depth_conf, methods)
+
+    def _wrist_angles_at(self, t: float, root: np.ndarray, sigma_rot: float) -> tuple[np.ndarray, float]:
+        """Wrist flexion and abduction ``(2,)`` rad of the output hand ``root (3, 3)`` against the IMU
+        chain's forearm, and their predicted error (rad; inf where the forearm IMU is not there: the
+        last angles are held, 0 before any)."""
+        cfg = self.settings
+        measured, sigma = None, math.inf
+        if self._arm_ready(t) and math.isfinite(sigma_rot):
+            *_, forearm, c_f = self._chain_at(t)
+            if c_f > 0:
+                factor = 1.0 if self.arm.calibrated else cfg.uncalibrated_imu_factor
+                sigma = math.hypot(sigma_rot, factor * cfg.imu_rotation_sigma_rad / c_f)
+                measured = np.minimum(np.maximum(wrist_angles(root, forearm, self.model), _WRIST_LOWER), _WRIST_UPPER)
+        state = self._wrist_angles
+        if measured is None:
+            if state is None:
+                return np.zeros(2), math.inf
+            self._wrist_angles = (state[0], state[1], None)
+            return state[0].copy(), math.inf
+        if state is None:  # the first measurement is taken as it is
+            offset = np.zeros(2)
+        else:  # the forearm IMU back after a gap, or a new arm calibration: the angles glide from the last ones
+            last, offset, arm_id = state
+            offset = offset * math.exp(-1.0 / (cfg.output_hz * cfg.handover_s)) if arm_id == id(self.arm) else last - measured
+        out = measured + offset
+        self._wrist_angles = (out, offset, id(self.arm))
+        return out.copy(), math.hypot(sigma, float(np.abs(offset).max()))
 
     def _methods(self, t, depth, pose, readings, glove, imu, dofs, joints) -> dict:
         nan_d, nan_j = np.full(cv.N_DOF, np.nan), np.full((cv.N_HD_JOINTS, 3), np.nan)
@@ -1223,6 +1254,9 @@ class Tracker:
                 d = np.zeros(cv.N_DOF)
                 d[:6] = global_dofs(imu[0], imu[1])
                 d[cv.ARTICULATION] = glove.angles[0]
+                *_, forearm, c_f = self._chain_at(t)
+                if c_f > 0:  # the chain's own hand against its forearm
+                    d[cv.WRIST_DOFS] = np.clip(wrist_angles(imu[0], forearm, self.model), _WRIST_LOWER, _WRIST_UPPER)
                 out["glove_imu"] = (d, forward_kinematics(d, self.model).joints)
         return out
 
@@ -1237,6 +1271,8 @@ _ARM_MIN_LABELS = 90
 
 #: Chain readings kept: a tick, its depth frame's time, and the next frame's (gate, anchor).
 _CHAIN_CACHE_SIZE = 4
+
+_WRIST_LOWER, _WRIST_UPPER = cv.DOF_LOWER[cv.WRIST_DOFS], cv.DOF_UPPER[cv.WRIST_DOFS]
 
 _DIGIT_DOFS = np.array([[list(cv.ARTICULATION).index(i) for i in list(cv.FLEXION[f]) + [cv.ABDUCTION[f]]] for f in range(len(cv.FINGERS))])
 

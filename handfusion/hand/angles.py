@@ -12,11 +12,13 @@ plane the two vectors span.  It has no abduction of its own: both methods report
 fixed-plane abduction.
 
 Twists are not observable from joint positions alone and come back as zero; so do the wrist
-angles, which move only the forearm (they need the forearm IMU).
+angles, which move only the forearm: :func:`wrist_angles` measures them from the hand's and the
+forearm's orientations (the forearm IMU's).
 """
 
 from __future__ import annotations
 
+import math
 import weakref
 
 import numpy as np
@@ -229,3 +231,26 @@ def angles_from_joints(joints, method: str = "fixed", model: HandModel | None = 
         block = slice(start, start + BLOCK_FRAMES)
         _angles_block(flat[block], method, model, dofs[block])
     return dofs.reshape(lead + (cv.N_DOF,))
+
+
+def wrist_angles(root_rotation, forearm_rotation, model: HandModel | None = None) -> np.ndarray:
+    """``(..., 2)`` wrist flexion and abduction (rad) between the hand and the forearm.
+
+    ``root_rotation (..., 3, 3)``: the global rotation DOFs as a matrix (``matrix_from_rotvec(dofs[3:6])``);
+    ``forearm_rotation (..., 3, 3)``: the forearm phalange's frame in the same space (what
+    :func:`~handfusion.hand.kinematics.forward_kinematics` gives it, an IMU chain's forearm segment).
+    The inverse of forward kinematics' wrist joint ``Rx(flexion) @ Rz(abduction)``; a measured pair of
+    frames that also twists the forearm is projected onto those two axes.
+    """
+    model = default_hand() if model is None else model
+    root = np.asarray(root_rotation, float)
+    forearm = np.asarray(forearm_rotation, float)
+    signs = model.dof_signs[cv.WRIST_DOFS]
+    # forearm = root @ rest_hand @ rest_forearm @ J(wrist): J is what is left of the two frames.
+    rest = model.rest_rotations[cv.HAND] @ model.rest_rotations[cv.FOREARM]
+    joint = rest.T @ np.swapaxes(root, -1, -2) @ forearm
+    if joint.shape == (3, 3):  # one frame, a tick's: its two angles without numpy's per-call cost
+        return np.array([math.atan2(-joint[1, 2], joint[2, 2]) * signs[0], math.atan2(-joint[0, 1], joint[0, 0]) * signs[1]])
+    flexion = np.arctan2(-joint[..., 1, 2], joint[..., 2, 2])
+    abduction = np.arctan2(-joint[..., 0, 1], joint[..., 0, 0])
+    return np.stack([flexion, abduction], axis=-1) * signs

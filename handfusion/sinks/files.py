@@ -128,7 +128,7 @@ def read_csv(path) -> FusedTrack:
 
 # --------------------------------------------------------------------------- BVH
 
-#: The phalanges a BVH file holds, parents first (the forearm is left out: the wrist DOFs are 0).
+#: The phalanges a BVH file holds, parents first (the forearm is left out: the file is of the hand).
 BVH_PHALANGES = np.concatenate([[cv.HAND], cv.FINGER_PHALANGES.reshape(-1)])
 #: The BVH joint name of each of :data:`BVH_PHALANGES`: the H_D joint at its pivot.
 BVH_NAMES: tuple[str, ...] = ("wrist",) + tuple(j for f in cv.FINGERS for j in cv.FINGER_JOINTS[f][:3])
