@@ -191,9 +191,10 @@ def _samples(rec, depth):
     return out
 
 
-def _track(rec, depth_pose=lambda t, pose: pose, imu_until_s=np.inf) -> tuple[Tracker, FusedTrack]:
+def _track(rec, depth_pose=lambda t, pose: pose, imu_until_s=np.inf, imu_gap_s=(np.inf, np.inf)) -> tuple[Tracker, FusedTrack]:
     """Stream a session through a tracker as the devices deliver it (:func:`_samples`); ``depth_pose``
-    may alter each depth pose, IMU packets starting at or after ``imu_until_s`` never arrive."""
+    may alter each depth pose, IMU packets starting at or after ``imu_until_s``, or within ``imu_gap_s``
+    (start, stop), never arrive."""
     tracker = Tracker.for_recording(rec, settings=FAST)
     poses = []
     for _, kind, payload in _samples(rec, stand_in_depth(rec)):
@@ -201,7 +202,7 @@ def _track(rec, depth_pose=lambda t, pose: pose, imu_until_s=np.inf) -> tuple[Tr
             poses += tracker.push_glove(*payload)
         elif kind == "depth":
             poses += tracker.push_depth(payload[0], pose=depth_pose(*payload))
-        elif payload[0][0] < imu_until_s:
+        elif payload[0][0] < imu_until_s and not imu_gap_s[0] <= payload[0][0] < imu_gap_s[1]:
             poses += tracker.push_imu(kind, *payload)
     return tracker, FusedTrack.from_poses(poses + tracker.finish())
 
@@ -375,6 +376,18 @@ def test_wrist_angles_are_held_without_confidence_once_the_imus_are_lost(session
     np.testing.assert_array_equal(wrist[after], np.broadcast_to(wrist[after][0], wrist[after].shape))
     lost = np.flatnonzero(after)[0]
     assert np.all(track.dof_confidence[lost - 30 : lost - 18][:, cv.WRIST_DOFS] > 0)  # measured until the cable came out
+
+
+def test_wrist_angles_glide_back_when_the_imus_return(session):
+    _, track = _track(session, imu_gap_s=(7.0, 8.0))  # the AHRS restarts after the gap (a start-up of 3 s)
+    measured = track.dof_confidence[:, cv.WRIST_DOFS[0]] > 0
+    back = np.flatnonzero(measured & (track.timestamps > 8.0))[0]
+    assert not measured[back - 1] and track.timestamps[back] > 10.0
+    wrist = track.dofs[:, cv.WRIST_DOFS]
+    np.testing.assert_allclose(wrist[back], wrist[back - 1], atol=1e-12)  # from the held angles ...
+    assert np.abs(wrist[back + 30] - wrist[back - 1]).max() > 0.1  # (the new ones are far from them here)
+    glide = np.abs(np.diff(wrist[back - 1 : back + 30], axis=0)).max(axis=1)
+    assert glide.max() < 0.05  # ... by steps a wrist makes in a tick
 
 
 def test_the_cameras_pull_on_the_joints_is_smoothed(session, batch):
