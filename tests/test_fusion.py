@@ -379,15 +379,16 @@ def test_wrist_angles_are_held_without_confidence_once_the_imus_are_lost(session
 
 
 def test_wrist_angles_glide_back_when_the_imus_return(session):
-    _, track = _track(session, imu_gap_s=(7.0, 8.0))  # the AHRS restarts after the gap (a start-up of 3 s)
+    _, track = _track(session, imu_gap_s=(7.0, 8.0))  # the AHRS restarts after the gap and settles
     measured = track.dof_confidence[:, cv.WRIST_DOFS[0]] > 0
     back = np.flatnonzero(measured & (track.timestamps > 8.0))[0]
-    assert not measured[back - 1] and track.timestamps[back] > 10.0
+    assert not measured[back - 1] and track.timestamps[back] > 8.5
     wrist = track.dofs[:, cv.WRIST_DOFS]
     np.testing.assert_allclose(wrist[back], wrist[back - 1], atol=1e-12)  # from the held angles ...
-    assert np.abs(wrist[back + 30] - wrist[back - 1]).max() > 0.1  # (the new ones are far from them here)
+    apart = np.abs(wrist[back + 30] - wrist[back - 1]).max()
+    assert apart > 0.1  # (the new ones are far from them here)
     glide = np.abs(np.diff(wrist[back - 1 : back + 30], axis=0)).max(axis=1)
-    assert glide.max() < 0.05  # ... by steps a wrist makes in a tick
+    assert glide.max() < 0.3 * apart  # ... in steps, not at once (handover_s is 6 ticks: 15 % in the first)
 
 
 def test_the_cameras_pull_on_the_joints_is_smoothed(session, batch):

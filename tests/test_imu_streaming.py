@@ -44,11 +44,8 @@ FLAT = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
 INIT_S = 2.0  # the synthetic IMU's start-up window
 
 
-@lru_cache(maxsize=1)
-def damaged_imu():
-    """12 s of a turning IMU at 100 Hz with every kind of trouble: NaN accelerometer in the start-up
-    window, NaN gyro and inf after it, a missing magnetometer, a 0.4 s gap, and a disturbance."""
-    t = np.arange(1200) / 100.0
+def turning_imu(t) -> np.ndarray:
+    """``(n, 3, 3)`` the damaged IMU's true sensor-to-world rotations at ``t (n,)`` s."""
     rv = np.stack(
         [
             a * np.sin(2 * np.pi * f * t + p)
@@ -56,10 +53,18 @@ def damaged_imu():
         ],
         axis=1,
     )
+    return matrix_from_rotvec(rv) @ FLAT
+
+
+@lru_cache(maxsize=1)
+def damaged_imu():
+    """12 s of a turning IMU at 100 Hz with every kind of trouble: NaN accelerometer in the start-up
+    window, NaN gyro and inf after it, a missing magnetometer, a 0.4 s gap, and a disturbance."""
+    t = np.arange(1200) / 100.0
     disturbance = MagneticDisturbance(6.0, 10.0, (25.0, -15.0, 10.0))
     s = simulate_imu(
         t,
-        matrix_from_rotvec(rv) @ FLAT,
+        turning_imu(t),
         np.zeros((len(t), 3)),
         np.random.default_rng(5),
         disturbance=disturbance,
@@ -219,8 +224,9 @@ def assert_offline_pass_going_on(
         initial_offset_deg=window.seed_deg,
     )
     assert np.array_equal(f.rotations, matrix_from_quaternion(quats))
+    settled = ahrs_module._settled_after_restart(t, startup, restarts, config)
     assert np.array_equal(
-        f.confidence, ahrs_module._confidence(valid, startup, mag_ok, config)
+        f.confidence, ahrs_module._confidence(valid, startup, mag_ok, config, settled)
     )
     assert np.array_equal(f.magnetometer_ignored, ignored)
     assert np.array_equal(f.gyro_offset, np.radians(offset_deg))
@@ -249,6 +255,21 @@ def test_after_the_window_it_is_the_offline_pass_going_on(session):
         assert_offline_pass_going_on(
             session.filters[segment], samples, 10.0, second_pass=True
         )
+
+
+def test_after_a_restart_the_orientation_counts_again_once_settled(reference):
+    # The damaged IMU's 0.4 s gap restarts its filter at 4.4 s; its field is clean from then to 6 s.
+    t, conf = reference.timestamps, reference.confidence
+    settle = AhrsConfig().restart_settle_s
+    assert np.all(conf[(t >= 4.4) & (t < 4.4 + settle - 0.005)] == 0.0)
+    settled = (t > 4.4 + settle + 0.005) & (t < 6.0)
+    assert np.all(conf[settled] == 0.5)  # half: the start-up's high gain is still on
+    # By then it has turned back to the earth frame it started in (before its magnetometer went missing).
+    offset = reference.rotations @ transpose(turning_imu(t))
+    start = (t > 2.0) & (t < 2.45)
+    earth = nearest_rotation(offset[start].mean(axis=0))
+    assert rotation_angle(transpose(earth) @ offset[start]).max() < np.radians(1.0)
+    assert rotation_angle(transpose(earth) @ offset[settled]).max() < np.radians(5.0)
 
 
 def test_what_is_processed_never_changes():

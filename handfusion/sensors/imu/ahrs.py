@@ -20,7 +20,8 @@ Per IMU, in this order:
 
 Invalid samples (NaN / inf gyro or accelerometer) are skipped and get confidence 0; a missing
 magnetometer sample falls back to gyro + accelerometer; a gap longer than ``max_gap_s``
-restarts the filter, whose start-up (3 s of high gain) also has confidence 0.  Each of these is
+restarts the filter: its start-up (3 s of high gain) has confidence 0, after a restart only for its
+first ``restart_settle_s``, then half.  Each of these is
 named in :attr:`OrientationTrack.issues`.  The filter is sequential, so the update is a Python loop
 over samples (about 3 us per sample and pass); everything around it is vectorised.
 
@@ -55,7 +56,10 @@ class AhrsConfig:
     ``refine_gyro_offset`` filter twice (module docstring), which keeps the heading while the
     magnetometer is rejected.
     ``fit_hard_iron``: estimate the magnetometer's hard iron from the samples themselves.
-    ``max_gap_s``: a longer gap between valid samples restarts the filter.
+    ``max_gap_s``: a longer gap between valid samples restarts the filter; ``restart_settle_s``
+    after a restart its orientation counts again, at half confidence until its start-up (3 s of
+    high gain) ends: the high gain has turned it to gravity and the field by then (within 1-6 deg
+    on a simulated session, 0.5 s after).
     """
 
     gain: float = 0.5
@@ -71,9 +75,10 @@ class AhrsConfig:
     fit_hard_iron: bool = True
     hard_iron_lag_s: float = 0.5
     max_gap_s: float = 0.25
+    restart_settle_s: float = 0.75
 
     def __post_init__(self):
-        for name in ("gain", "rejection_timeout_s", "stationary_period_s", "hard_iron_lag_s", "max_gap_s",
+        for name in ("gain", "rejection_timeout_s", "stationary_period_s", "hard_iron_lag_s", "max_gap_s", "restart_settle_s",
                      "stationary_threshold_rad_s", "gyro_range_rad_s"):  # fmt: skip
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -175,8 +180,9 @@ class OrientationTrack:
         name: which IMU (e.g. ``"forearm"``), used in messages.
         timestamps: ``(n,)`` s.
         rotations: ``(n, 3, 3)`` sensor-to-earth (NWU, :mod:`.frames`); held values where confidence is 0.
-        confidence: ``(n,)`` in [0, 1]: 0 for invalid samples and filter start-up, 0.5 where the
-            magnetometer sample was missing (heading from the gyro), 1 otherwise.
+        confidence: ``(n,)`` in [0, 1]: 0 for invalid samples and filter start-up (after a restart
+            its first ``restart_settle_s``, then half), 0.5 where the magnetometer sample was missing
+            (heading from the gyro), 1 otherwise.
         magnetometer_ignored: ``(n,)`` bool, the filter rejected the magnetometer (disturbance).
         gyro_offset: ``(3,)`` rad/s, the offset learnt by the end.
         hard_iron: :class:`HardIronFit` (zero offset when not fitted).
@@ -363,7 +369,8 @@ def _issue_messages(name: str, config: AhrsConfig, n_invalid: int, invalid_at: s
         issues.append(f"{name} IMU: too little rotation to estimate the magnetometer's hard iron; "
                       "heading may be off by a constant (calibration absorbs it)")  # fmt: skip
     for at, gap in restarts:
-        issues.append(f"{name} IMU: gap of {gap:.2f} s after {at:.2f} s; filter restarted (confidence 0 during its start-up)")
+        issues.append(f"{name} IMU: gap of {gap:.2f} s after {at:.2f} s; filter restarted (confidence 0 for "
+                      f"{config.restart_settle_s:g} s, then half until its start-up ends)")  # fmt: skip
     if rejected_at:
         issues.append(f"{name} IMU: magnetometer rejected (disturbed field) at {rejected_at}; heading from the gyro there")
     return issues
@@ -383,9 +390,21 @@ def _issues(name: str, config: AhrsConfig, t, valid, mag_ok, hard: HardIronFit, 
                            describe_runs(t, long_rejections) if long_rejections.any() else "")  # fmt: skip
 
 
-def _confidence(valid, startup, mag_ok, config: AhrsConfig) -> np.ndarray:
-    """``(n,)`` :attr:`OrientationTrack.confidence` from the per-sample flags."""
-    return np.where(valid & ~startup, np.where(mag_ok | (not config.use_magnetometer), 1.0, 0.5), 0.0)
+def _confidence(valid, startup, mag_ok, config: AhrsConfig, settled=False) -> np.ndarray:
+    """``(n,)`` :attr:`OrientationTrack.confidence` from the per-sample flags (``settled``:
+    :func:`_settled_after_restart`)."""
+    full = np.where(mag_ok | (not config.use_magnetometer), 1.0, 0.5)
+    return np.where(valid & ~startup, full, np.where(valid & settled, 0.5 * full, 0.0))
+
+
+def _settled_after_restart(t, startup, restarts, config: AhrsConfig) -> np.ndarray:
+    """``(n,)`` bool: samples at ``t (n,)`` s in the start-up of a restart (not the first start)
+    at least ``restart_settle_s`` after it; ``restarts`` ``[(after_s, gap_s)]`` in time order."""
+    if not restarts or not np.any(startup):
+        return np.zeros(len(t), bool)
+    at = np.array([after + gap for after, gap in restarts])
+    k = np.searchsorted(at, t, side="right") - 1
+    return startup & (k >= 0) & (t - at[np.maximum(k, 0)] >= config.restart_settle_s)
 
 
 @dataclass(eq=False)
@@ -427,7 +446,7 @@ def _track(gyro, accel, mag, t, finite_t, valid, mag_ok, config: AhrsConfig, nam
             seed_used = seed
     issues = _issues(name, config, np.where(finite_t, t, np.nan), valid, mag_ok, hard, restarts, ignored, rate)
 
-    confidence = _confidence(valid, startup, mag_ok, config)
+    confidence = _confidence(valid, startup, mag_ok, config, _settled_after_restart(t, startup, restarts, config))
     offset = np.radians(offset_deg)
     rotations = matrix_from_quaternion(quats)
     track = OrientationTrack(name, t, rotations, confidence, ignored, offset, hard, config.max_gap_s, tuple(issues))

@@ -57,6 +57,7 @@ from .ahrs import (
     _issues,
     _min_rejection_run,
     _PassState,
+    _settled_after_restart,
     _track,
 )
 from .calibration import SEGMENTS
@@ -397,7 +398,10 @@ class OrientationFilter:
         else:
             self._q[n] = self._q[n - 1]
         self._t[n] = t
-        self._conf[n] = self._conf_table[valid][startup][mag_ok]
+        conf = self._conf_table[valid][startup][mag_ok]
+        if startup and valid and self._restarts and t - sum(self._restarts[-1]) >= config.restart_settle_s:
+            conf = 0.5 * self._conf_table[valid][False][mag_ok]  # settled after a restart (_settled_after_restart)
+        self._conf[n] = conf
         self._ignored[n] = ignored
         self._valid[n] = valid
         self._mag_ok[n] = mag_ok
@@ -454,7 +458,7 @@ class OrientationFilter:
             q = np.where(held[:, None] >= 0, quats[np.maximum(held, 0)], held_q)
         else:
             q = np.broadcast_to(held_q, (k, 4))
-        conf = _confidence(valid, startup, mag_ok, config)
+        conf = _confidence(valid, startup, mag_ok, config, _settled_after_restart(t, startup, self._restarts, config))
         self._append(t, q, conf, ignored, valid, mag_ok)
 
     def _append(self, t, q, conf, ignored, valid, mag_ok) -> None:
