@@ -1220,7 +1220,7 @@ class Tracker:
             if c_f > 0:
                 factor = 1.0 if self.arm.calibrated else cfg.uncalibrated_imu_factor
                 sigma = math.hypot(sigma_rot, factor * cfg.imu_rotation_sigma_rad / c_f)
-                measured = np.minimum(np.maximum(wrist_angles(root, forearm, self.model), _WRIST_LOWER), _WRIST_UPPER)
+                measured = _within_wrist_limits(wrist_angles(root, forearm, self.model))
         state = self._wrist_angles
         if measured is None:
             if state is None:
@@ -1256,7 +1256,7 @@ class Tracker:
                 d[cv.ARTICULATION] = glove.angles[0]
                 *_, forearm, c_f = self._chain_at(t)
                 if c_f > 0:  # the chain's own hand against its forearm
-                    d[cv.WRIST_DOFS] = np.clip(wrist_angles(imu[0], forearm, self.model), _WRIST_LOWER, _WRIST_UPPER)
+                    d[cv.WRIST_DOFS] = _within_wrist_limits(wrist_angles(imu[0], forearm, self.model))
                 out["glove_imu"] = (d, forward_kinematics(d, self.model).joints)
         return out
 
@@ -1273,6 +1273,11 @@ _ARM_MIN_LABELS = 90
 _CHAIN_CACHE_SIZE = 4
 
 _WRIST_LOWER, _WRIST_UPPER = cv.DOF_LOWER[cv.WRIST_DOFS], cv.DOF_UPPER[cv.WRIST_DOFS]
+
+
+def _within_wrist_limits(angles: np.ndarray) -> np.ndarray:
+    """Wrist flexion and abduction ``(2,)`` rad clipped to the DOF table's limits (np.clip costs twice as much)."""
+    return np.minimum(np.maximum(angles, _WRIST_LOWER), _WRIST_UPPER)
 
 _DIGIT_DOFS = np.array([[list(cv.ARTICULATION).index(i) for i in list(cv.FLEXION[f]) + [cv.ABDUCTION[f]]] for f in range(len(cv.FINGERS))])
 
