@@ -125,8 +125,9 @@ def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool, wri
                angle_worst_median_rad=_worst_median(table, FLEXION_LABELS),
                table2_worst_median_rad=_worst_median(table, TABLE2_JOINTS),
                table2={j: table[j] for j in TABLE2_JOINTS}, joints=table)  # fmt: skip
-    w_err = np.abs(dofs[has][:, cv.WRIST_DOFS] - truth_dofs[has][:, cv.WRIST_DOFS])
-    out["wrist_angle_median_rad"] = float(np.median(w_err)) if wrist else None
+    out["wrist_angle_median_rad"] = None
+    if wrist:
+        out["wrist_angle_median_rad"] = float(np.median(np.abs(dofs[has][:, cv.WRIST_DOFS] - truth_dofs[has][:, cv.WRIST_DOFS])))
     return out
 
 

@@ -1195,8 +1195,8 @@ class Tracker:
         dof_conf[cv.ARTICULATION] = np.where(np.isfinite(sig_a), confidence_from_sigma(sig_a), 0.0)
         global_conf = float(confidence_from_sigma(sigma_rot)) * float(np.exp(-0.5 * (sigma_wrist / _WRIST_SCALE_MM) ** 2))
         dof_conf[:6] = global_conf
-        dofs[cv.WRIST_DOFS], sigma_wrist_angles = self._wrist_angles_at(t, rot, sigma_rot)
-        dof_conf[cv.WRIST_DOFS] = confidence_from_sigma(sigma_wrist_angles) if math.isfinite(sigma_wrist_angles) else 0.0
+        dofs[cv.WRIST_DOFS], sigma_wrist_angles = self._wrist_angles_at(t, rot, sigma_rot, decay)
+        dof_conf[cv.WRIST_DOFS] = confidence_from_sigma(sigma_wrist_angles)  # 0 at an infinite sigma
         joint_conf = _joint_confidence(dof_conf, global_conf)
         # Half the pose is its articulation (depth or glove), half its place in space (depth or IMU).
         art = share_a.sum(axis=1) / share_a.shape[1] if np.isfinite(sig_a).any() else np.zeros(2)  # the mean
@@ -1209,10 +1209,10 @@ class Tracker:
         depth_conf = depth["joint_conf"].copy() if depth else np.zeros(cv.N_HD_JOINTS)
         return FusedPose(t, dofs, joints, dof_conf, joint_conf, shares, depth_conf, methods)
 
-    def _wrist_angles_at(self, t: float, root: np.ndarray, sigma_rot: float) -> tuple[np.ndarray, float]:
+    def _wrist_angles_at(self, t: float, root: np.ndarray, sigma_rot: float, decay: float) -> tuple[np.ndarray, float]:
         """Wrist flexion and abduction ``(2,)`` rad of the output hand ``root (3, 3)`` against the IMU
         chain's forearm, and their predicted error (rad; inf where the forearm IMU is not there: the
-        last angles are held, 0 before any)."""
+        last angles are held, 0 before any).  ``decay``: the tick's factor on a hand-over offset."""
         cfg = self.settings
         measured, sigma = None, math.inf
         if self._arm_ready(t) and math.isfinite(sigma_rot):
@@ -1231,7 +1231,7 @@ class Tracker:
             offset = np.zeros(2)
         else:  # the forearm IMU back after a gap, or a new arm calibration: the angles glide from the last ones
             last, offset, arm_id = state
-            offset = offset * math.exp(-1.0 / (cfg.output_hz * cfg.handover_s)) if arm_id == id(self.arm) else last - measured
+            offset = offset * decay if arm_id == id(self.arm) else last - measured
         out = measured + offset
         self._wrist_angles = (out, offset, id(self.arm))
         return out.copy(), math.hypot(sigma, float(np.abs(offset).max()))
@@ -1278,6 +1278,7 @@ _WRIST_LOWER, _WRIST_UPPER = cv.DOF_LOWER[cv.WRIST_DOFS], cv.DOF_UPPER[cv.WRIST_
 def _within_wrist_limits(angles: np.ndarray) -> np.ndarray:
     """Wrist flexion and abduction ``(2,)`` rad clipped to the DOF table's limits (np.clip costs twice as much)."""
     return np.minimum(np.maximum(angles, _WRIST_LOWER), _WRIST_UPPER)
+
 
 _DIGIT_DOFS = np.array([[list(cv.ARTICULATION).index(i) for i in list(cv.FLEXION[f]) + [cv.ABDUCTION[f]]] for f in range(len(cv.FINGERS))])
 

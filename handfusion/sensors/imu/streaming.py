@@ -160,12 +160,13 @@ class OrientationFilter:
         self._rate = math.nan
         self._period = math.nan
         self._restarts: list[tuple[float, float]] = []
-        # Confidence by (valid, startup, magnetometer ok), as the offline code gives it.
+        # Confidence by (valid, startup, magnetometer ok, settled after a restart), as the offline
+        # code gives it.
         flags = np.array(
-            np.meshgrid([False, True], [False, True], [False, True], indexing="ij")
-        ).reshape(3, 8)
+            np.meshgrid(*[[False, True]] * 4, indexing="ij")
+        ).reshape(4, 16)
         self._conf_table = (
-            _confidence(flags[0], flags[1], flags[2], config).reshape(2, 2, 2).tolist()
+            _confidence(flags[0], flags[1], flags[2], config, flags[3]).reshape(2, 2, 2, 2).tolist()
         )
         # Runs of invalid samples, of a missing magnetometer and of a rejected one.
         self._runs = (_Runs(), _Runs(), _Runs())
@@ -398,10 +399,9 @@ class OrientationFilter:
         else:
             self._q[n] = self._q[n - 1]
         self._t[n] = t
-        conf = self._conf_table[valid][startup][mag_ok]
-        if startup and valid and self._restarts and t - sum(self._restarts[-1]) >= config.restart_settle_s:
-            conf = 0.5 * self._conf_table[valid][False][mag_ok]  # settled after a restart (_settled_after_restart)
-        self._conf[n] = conf
+        # _settled_after_restart for one sample: the latest restart is the one before it.
+        settled = startup and bool(self._restarts) and t - sum(self._restarts[-1]) >= config.restart_settle_s
+        self._conf[n] = self._conf_table[valid][startup][mag_ok][settled]
         self._ignored[n] = ignored
         self._valid[n] = valid
         self._mag_ok[n] = mag_ok
