@@ -52,11 +52,14 @@ def test_a_killed_run_resumed_from_its_checkpoint_ends_where_the_uninterrupted_r
         torch.testing.assert_close(resumed[name], straight[name], rtol=1e-5, atol=1e-6)
 
 
-def test_a_network_too_thin_for_channels_last_trains_in_the_plain_layout(tmp_path):
-    thin = dataclasses.replace(TINY, steps=2, net=NetConfig(stem=4, width=8, levels=(8,)))  # 4 channels: see train()
-    train(thin, tmp_path, tmp_path / "w.pt", progress=False, calibrate_frames=0, log=lambda _: None, workers=0, threads=1,
+def test_a_network_with_narrow_strided_shortcuts_trains_them_in_the_plain_layout(tmp_path):
+    thin = dataclasses.replace(TINY, steps=2, net=NetConfig(stem=4, width=8, levels=(8,)))  # 4 and 8 channels: see cpu_layout
+    lines = []
+    train(thin, tmp_path, tmp_path / "w.pt", progress=False, calibrate_frames=0, log=lines.append, workers=0, threads=1,
           refiner_frames=0)  # fmt: skip
     assert torch.load(tmp_path / "w.pt", weights_only=True)["training"]["steps"] == 2
+    layout = next(line for line in lines if line.startswith("layout:"))
+    assert "stem.1.skip.0" in layout  # 4 input channels: under the channel block of every CPU
 
 
 def test_train_depth_trains_the_network_shape_it_is_given(tmp_path):

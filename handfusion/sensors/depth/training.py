@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .cpu_layout import training_layout
 from .crop import Crop, CropConfig, crop_hand
 from .network import N_JOINTS, DenseRegressionNet, NetConfig, count_parameters, export_onnx, split_maps
 from .refine import DEFAULT_FRAMES as REFINER_FRAMES
@@ -153,10 +154,6 @@ def _generated_batches(config: "TrainConfig", scene: SceneConfig, first_step: in
     return iter(loader)
 
 
-def _channels_last_trains(model: torch.nn.Module) -> bool:
-    return all(not 1 < m.out_channels < 8 for m in model.modules() if isinstance(m, torch.nn.Conv2d))
-
-
 def _lr_factor(progress: float, step: int, warmup: int) -> float:
     warm = min(1.0, (step + 1) / max(1, warmup))
     return warm * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
@@ -248,11 +245,6 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
         opt.load_state_dict(ckpt["optimizer"])
         step, elapsed, history = int(ckpt["step"]), float(ckpt["elapsed_s"]), json.loads(ckpt["history"])
         log(f"resumed at step {step} ({elapsed / 60:.1f} min trained)")
-    # Channels-last convolutions take 12 % less time a step on a CPU (oneDNN; 0.30 against 0.34 s on
-    # a fixed batch, 2 threads); the weights saved are the same.  Not for a network with a convolution of 2-7 output channels: its backward pass crashes
-    # the process there (torch 2.13, AVX2).
-    layout = torch.channels_last if _channels_last_trains(model) else torch.contiguous_format
-    model = model.to(memory_format=layout)
     log(f"network: {count_parameters(model)} parameters, {config.net}")
     if frames is not None:
         frames.check(config)
@@ -264,46 +256,49 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
         _save_atomic({"config": json.dumps(config.to_dict()), "model": model.state_dict(), "optimizer": opt.state_dict(),
                       "step": step, "elapsed_s": elapsed, "history": json.dumps(history)}, ckpt_path)  # fmt: skip
 
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    # Channels-last trains faster on a CPU (oneDNN), but for the 1x1 strided convolutions that
+    # would crash it on this CPU (see cpu_layout); the weights saved are the same in any layout.
+    with training_layout(model) as plain:
+        log("layout: channels-last" + (f", plain for {', '.join(plain)}" if plain else ""))
+        bar = None
+        if progress:
+            from tqdm import tqdm
 
-        bar = tqdm(total=config.steps, initial=step, desc="train-depth", unit="step", mininterval=5.0)
-    model.train()
-    last_ckpt = time.perf_counter()
-    t_start = time.perf_counter() - elapsed
-    losses = []
-    source = None if frames is not None else _generated_batches(config, scene, step, workers)
-    while step < config.steps and elapsed < budget_s:
-        progress_frac = max(step / config.steps, elapsed / budget_s)
-        for g in opt.param_groups:
-            g["lr"] = config.lr * _lr_factor(progress_frac, step, config.warmup_steps)
-        base = step * config.batch
-        if frames is not None:
-            batch = frames.batch(np.arange(base, base + config.batch))
-        else:
-            batch = next(source)
-        image = batch["image"].contiguous(memory_format=layout)
-        loss = dense_loss(model(image), batch, config.offset_radius_mm, config.heatmap_radius_px)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        step += 1
-        elapsed = time.perf_counter() - t_start
-        losses.append(float(loss.detach()))
+            bar = tqdm(total=config.steps, initial=step, desc="train-depth", unit="step", mininterval=5.0)
+        model.train()
+        last_ckpt = time.perf_counter()
+        t_start = time.perf_counter() - elapsed
+        losses = []
+        source = None if frames is not None else _generated_batches(config, scene, step, workers)
+        while step < config.steps and elapsed < budget_s:
+            progress_frac = max(step / config.steps, elapsed / budget_s)
+            for g in opt.param_groups:
+                g["lr"] = config.lr * _lr_factor(progress_frac, step, config.warmup_steps)
+            base = step * config.batch
+            if frames is not None:
+                batch = frames.batch(np.arange(base, base + config.batch))
+            else:
+                batch = next(source)
+            image = batch["image"].contiguous(memory_format=torch.channels_last)
+            loss = dense_loss(model(image), batch, config.offset_radius_mm, config.heatmap_radius_px)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            elapsed = time.perf_counter() - t_start
+            losses.append(float(loss.detach()))
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{np.mean(losses[-50:]):.3f}", min=f"{elapsed / 60:.1f}")
+            if step % 100 == 0:
+                history.append({"step": step, "minutes": elapsed / 60.0, "loss": float(np.mean(losses[-100:]))})
+                log(f"step {step}  {elapsed / 60:.1f} min  loss {history[-1]['loss']:.4f}  lr {opt.param_groups[0]['lr']:.2e}")
+            if time.perf_counter() - last_ckpt > config.checkpoint_minutes * 60.0:
+                save()
+                last_ckpt = time.perf_counter()
         if bar is not None:
-            bar.update(1)
-            bar.set_postfix(loss=f"{np.mean(losses[-50:]):.3f}", min=f"{elapsed / 60:.1f}")
-        if step % 100 == 0:
-            history.append({"step": step, "minutes": elapsed / 60.0, "loss": float(np.mean(losses[-100:]))})
-            log(f"step {step}  {elapsed / 60:.1f} min  loss {history[-1]['loss']:.4f}  lr {opt.param_groups[0]['lr']:.2e}")
-        if time.perf_counter() - last_ckpt > config.checkpoint_minutes * 60.0:
-            save()
-            last_ckpt = time.perf_counter()
-    if bar is not None:
-        bar.close()
-    del source  # stops the loader's processes
-    model = model.to(memory_format=torch.contiguous_format)
+            bar.close()
+        del source  # stops the loader's processes
     save()
     training = {"steps": step, "frames": step * config.batch, "minutes": elapsed / 60.0,
                 "final_loss": history[-1]["loss"] if history else None, "config": json.dumps(config.to_dict()),
