@@ -2,24 +2,30 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
+CORE := $(VENV)/.installed-core
+TEST := $(VENV)/.installed-test
 
 .PHONY: demo test bench clean
 
-# (Re)install whenever the project's metadata changes.
-$(STAMP): pyproject.toml
+# (Re)install whenever the project's metadata changes.  The demo needs the core only (no torch);
+# the tests install the extras too, training (torch) included.
+$(CORE): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
-	touch $(STAMP)
+	$(BIN)/python -m pip install --quiet -e .
+	touch $(CORE)
 
-demo: $(STAMP)
+$(TEST): $(CORE)
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(TEST)
+
+demo: $(CORE)
 	$(BIN)/handfusion demo
 
-test: $(STAMP)
+test: $(TEST)
 	$(BIN)/python -m pytest -q
 
-bench: $(STAMP)
+bench: $(TEST)
 	$(BIN)/python benchmarks/bench_geometry.py
 
 clean:

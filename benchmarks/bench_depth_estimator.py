@@ -55,12 +55,15 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(1)
     from handfusion.sensors.depth.crop import crop_hand, palm_centre_from_joints
-    from handfusion.sensors.depth.estimator import DepthPoseEstimator
-    from handfusion.sensors.depth.network import DenseRegressionNet, NetConfig, count_parameters, for_inference
+    from handfusion.sensors.depth.estimator import DEFAULT_WEIGHTS, DepthPoseEstimator
+    from handfusion.sensors.depth.network import DenseRegressionNet, count_parameters, for_inference
+    from handfusion.sensors.depth.runtime import NetConfig
     from handfusion.sensors.depth.synth import SceneConfig, frame_rng, synth_frame
     from handfusion.sensors.depth.voting import mean_shift, mean_shift_loops, pixel_votes
 
-    est = DepthPoseEstimator.load(args.weights) if args.weights else DepthPoseEstimator.default()
+    # The torch weights file (the torch baselines below need its network); ONNX Runtime runs it as
+    # it runs the shipped runtime file in tracking.
+    est = DepthPoseEstimator.load(args.weights or DEFAULT_WEIGHTS)
     frames = [synth_frame(frame_rng(4242, i), SceneConfig.test()) for i in range(args.frames)]
     depth_mm = [f.depth.astype(np.float32) * np.float32(f.intrinsics.depth_unit_mm) for f in frames]
     print(f"handfusion depth estimator benchmark: {args.frames} frames 320x240, one thread "

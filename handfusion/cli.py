@@ -168,6 +168,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Modules of the ``train`` extra: training, calibrating and exporting networks need them, tracking does not.
+TRAINING_MODULES = ("torch", "onnx", "onnxscript")
+
+
 def main(argv=None) -> int:
     from .devices.samples import SourceError
     from .io.recording import RecordingError
@@ -178,6 +182,12 @@ def main(argv=None) -> int:
         return args.run(args)
     except (InputError, RecordingError, ScenarioError, SourceError) as exc:
         print(f"handfusion {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+    except ModuleNotFoundError as exc:
+        if exc.name not in TRAINING_MODULES:
+            raise
+        print(f"handfusion {args.command}: error: this command needs {exc.name}, which is not installed "
+              f"(pip install 'handfusion[train]')", file=sys.stderr)  # fmt: skip
         return EXIT_INPUT_ERROR
     except BrokenPipeError:  # the reader of our output went away (e.g. `| head`)
         sys.stderr.close()

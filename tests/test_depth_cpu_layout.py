@@ -17,7 +17,8 @@ from torch import nn
 
 from handfusion.sensors.depth import cpu_layout
 from handfusion.sensors.depth.cpu_layout import plain_layout_convolutions, training_layout
-from handfusion.sensors.depth.network import DenseRegressionNet, NetConfig
+from handfusion.sensors.depth.network import DenseRegressionNet
+from handfusion.sensors.depth.runtime import NetConfig
 
 
 def _convs(*shapes) -> nn.ModuleDict:
@@ -83,7 +84,8 @@ _AT_RISK_SCRIPT = textwrap.dedent(
     import sys, tempfile, pathlib, torch
     from torch import nn
     from handfusion.sensors.depth.cpu_layout import training_layout
-    from handfusion.sensors.depth.network import DenseRegressionNet, NetConfig, export_onnx, for_inference, OnnxMaps, weights_fingerprint
+    from handfusion.sensors.depth.network import DenseRegressionNet, export_onnx, for_inference, weights_fingerprint
+    from handfusion.sensors.depth.runtime import NetConfig, OnnxMaps
     torch.set_num_threads(1)
 
     def say(what):

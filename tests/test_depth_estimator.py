@@ -108,7 +108,8 @@ def test_voting_with_ideal_maps_recovers_the_joints(test_frames):
 
 
 def test_folded_network_computes_what_the_trained_one_does():
-    from handfusion.sensors.depth.network import DenseRegressionNet, NetConfig, for_inference
+    from handfusion.sensors.depth.network import DenseRegressionNet, for_inference
+    from handfusion.sensors.depth.runtime import NetConfig
 
     torch.manual_seed(0)
     net = DenseRegressionNet(NetConfig(stem=8, width=16, levels=(16, 24), stacks=2))
@@ -145,7 +146,8 @@ def test_onnx_runtime_runs_the_shipped_network_as_torch_does(estimator, test_fra
 def test_an_export_of_other_weights_is_not_run(tmp_path):
     pytest.importorskip("onnxruntime")
     pytest.importorskip("onnxscript")
-    from handfusion.sensors.depth.network import DenseRegressionNet, NetConfig, OnnxMaps, export_onnx, weights_fingerprint
+    from handfusion.sensors.depth.network import DenseRegressionNet, export_onnx, weights_fingerprint
+    from handfusion.sensors.depth.runtime import NetConfig, OnnxMaps
     from handfusion.sensors.depth.training import TrainConfig, weights_payload
 
     config = TrainConfig(net=NetConfig(stem=8, width=16, levels=(16, 24)))

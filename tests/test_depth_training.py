@@ -10,7 +10,7 @@ import torch
 
 from handfusion.cli import main
 from handfusion.sensors.depth import training
-from handfusion.sensors.depth.network import NetConfig
+from handfusion.sensors.depth.runtime import NetConfig
 from handfusion.sensors.depth.training import TrainConfig, train
 
 #: A network and run small enough for a test; a checkpoint after every step.

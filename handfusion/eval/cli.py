@@ -13,12 +13,9 @@ from ..scale.cli import add_cluster_arguments
 def evaluate_piece(path: str, progress: bool = False, depth_cache: str | None = None) -> tuple:
     """One recording evaluated (a worker's task): ``(SessionResult, seconds)``; ``depth_cache`` a
     :class:`~.depth_cache.DepthPoseCache` folder, or None for none."""
-    import torch
-
     from .depth_cache import DepthPoseCache
     from .sessions import evaluate_recording
 
-    torch.set_num_threads(1)  # the tracker's own setting, here before anything runs
     start = time.perf_counter()
     cache = DepthPoseCache(depth_cache) if depth_cache is not None else None
     result = evaluate_recording(path, progress=progress, depth_cache=cache)

@@ -660,13 +660,8 @@ class Tracker:
 
     def _estimate_depth(self, depth):
         if self.depth_estimator is None:
-            import torch
-
             from ..sensors.depth.estimator import DepthPoseEstimator
 
-            # Batch-1 convolutions run best on one thread here; a second one only fights the
-            # glove and IMU work for the other core.
-            torch.set_num_threads(1)
             self.depth_estimator = DepthPoseEstimator.default()
         if self.intrinsics is None:
             raise ValueError("depth frames need the camera's intrinsics (Tracker(intrinsics=...))")

@@ -28,9 +28,11 @@ from ... import conventions as cv
 from ...sim.depth import CameraIntrinsics
 from .crop import CropConfig, LocaliserConfig, crop_hand, locate_hand, palm_centre_from_joints
 from .refine import PoseRefiner
+from .runtime import RUNTIME_FORMAT, TRAIN_EXTRA_HINT, WEIGHTS_FORMAT, NetConfig, OnnxMaps, read_runtime_file, runtime_path
 from .voting import mean_shift, pixel_votes
 
-#: The weights that ship with the package (and beside them, the same network exported to ONNX).
+#: The weights that ship with the package; beside them the network exported to ONNX and the
+#: runtime file (:mod:`.runtime`), which are what tracking loads.
 DEFAULT_WEIGHTS = Path(__file__).with_name("default_depth_model.pt")
 #: Joint error (mm) below which the confidence is calibrated to say "right".
 CORRECT_MM = 20.0
@@ -160,35 +162,50 @@ class DepthPoseEstimator:
     """Dense 3D regression hand pose with a per-joint confidence (see the module docstring)."""
 
     def __init__(self, payload: dict, source: str = "", onnx=None):
-        """``payload``: a weights file's contents; ``onnx``: the same network exported by
-        :func:`~.network.export_onnx`, run by ONNX Runtime when it is installed and the export
-        matches the weights (else the torch model runs; :attr:`backend` says which)."""
-        import torch
-
-        from .network import DenseRegressionNet, NetConfig, OnnxMaps, for_inference, weights_fingerprint
-        from .training import WEIGHTS_FORMAT
-
-        if payload.get("format") != WEIGHTS_FORMAT:
+        """``payload``: a weights file's contents (:func:`read_weights`, needs torch) or a runtime
+        file's (:func:`~.runtime.read_runtime_file`, torch-free); ``onnx``: the network exported by
+        :func:`~.network.export_onnx`, run by ONNX Runtime when it matches the weights.  With a
+        weights file the torch model runs where ONNX Runtime cannot (:attr:`backend` says which);
+        a runtime file needs the export."""
+        if payload.get("format") not in (WEIGHTS_FORMAT, RUNTIME_FORMAT):
             raise ValueError(f"{source or 'weights'}: not a handfusion depth model (format {payload.get('format')!r})")
         self.net_config = NetConfig.from_dict(payload["net"])
         self.crop_config = CropConfig(**payload["crop"])
         self.offset_radius_mm = float(payload["offset_radius_mm"])
-        self.model = DenseRegressionNet(self.net_config)
-        self.model.load_state_dict(payload["state_dict"])
-        self.model.eval()
+        #: The torch network (None when loaded from a runtime file: nothing of torch is loaded then).
+        self.model = None
+        if "state_dict" in payload:
+            from .network import DenseRegressionNet, weights_fingerprint
+
+            self.model = DenseRegressionNet(self.net_config)
+            self.model.load_state_dict(payload["state_dict"])
+            self.model.eval()
+            fingerprint = weights_fingerprint(self.model.state_dict())
+        else:
+            fingerprint = str(payload.get("fingerprint", ""))
         self._onnx = None
         #: ``"onnxruntime"`` or ``"torch"``: what runs the network; ``backend_note`` says why not ONNX Runtime.
         self.backend, self.backend_note = "torch", "no ONNX export given"
         if onnx is not None and Path(onnx).exists():
             try:
-                self._onnx = OnnxMaps(onnx, weights_fingerprint(self.model.state_dict()))
+                self._onnx = OnnxMaps(onnx, fingerprint)
                 self.backend, self.backend_note = "onnxruntime", ""
             except ImportError:
                 self.backend_note = "onnxruntime is not installed"
             except Exception as exc:  # noqa: BLE001 - a stale or damaged export: the torch model still runs
                 self.backend_note = str(exc) if isinstance(exc, ValueError) else f"{onnx}: unreadable ({type(exc).__name__})"
-        # The torch fallback's folded copy is made only when it is what runs.
-        self._inference_model = for_inference(self.model) if self._onnx is None else None
+        self._inference_model = None
+        if self._onnx is None:
+            if self.model is None:
+                raise ValueError(f"{source or 'the runtime file'}: its network cannot run ({self.backend_note})")
+            import torch
+
+            from .network import for_inference
+
+            # The fallback's folded copy, made only when it is what runs; batch-1 convolutions run
+            # best on one thread (a second one fights the glove and IMU work for the other core).
+            torch.set_num_threads(1)
+            self._inference_model = for_inference(self.model)
         self.calibration = payload.get("calibration")
         #: The learnt correction of the voted joints (:mod:`.refine`); None: the votes as they are.
         self.refiner = PoseRefiner.from_dict(payload["refiner"]) if payload.get("refiner") else None
@@ -204,7 +221,6 @@ class DepthPoseEstimator:
         # While tracking, a frame whose mean confidence falls below this is localised afresh too.
         self.retrack_threshold = max(self.found_threshold, 0.5 * float(cal.get("median_confidence", 0.0)))
         self.source = source
-        self._torch = torch
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -223,9 +239,12 @@ class DepthPoseEstimator:
 
     @classmethod
     def load(cls, path) -> "DepthPoseEstimator":
-        """Load a weights file written by ``handfusion train-depth`` (and its ONNX export beside it,
-        ``path`` with the suffix ``.onnx``, if there is one)."""
+        """Load a model written by ``handfusion train-depth``: ``W.pt`` (its torch weights; needs
+        ``handfusion[train]``) or ``W.npz`` / ``W.onnx`` (its runtime file and ONNX export, torch-free);
+        the ONNX export beside the file runs when it matches the weights."""
         path = Path(path)
+        if path.suffix in (".npz", ".onnx"):
+            return cls(read_runtime_file(path), str(runtime_path(path)), onnx=path.with_suffix(".onnx"))
         return cls(read_weights(path), str(path), onnx=path.with_suffix(".onnx"))
 
     @classmethod
@@ -239,7 +258,8 @@ class DepthPoseEstimator:
         if self._onnx is not None:
             out = self._onnx(image[None, None])[0]
         else:
-            torch = self._torch
+            import torch
+
             x = torch.from_numpy(image)[None, None].contiguous(memory_format=torch.channels_last)
             with torch.inference_mode():
                 out = self._inference_model(x)[-1][0].contiguous().numpy()
@@ -454,10 +474,11 @@ def intrinsics_from_metadata(metadata: dict) -> CameraIntrinsics:
 def read_weights(path) -> dict:
     """A weights file's contents (``FileNotFoundError`` or ``ValueError`` naming the file if it is
     missing, unreadable or not a handfusion depth model)."""
-    import torch
-
-    from .training import WEIGHTS_FORMAT
-
+    try:
+        import torch
+    except ImportError:
+        raise ValueError(f"{path}: a torch weights file needs torch ({TRAIN_EXTRA_HINT}); "
+                         f"{runtime_path(path).name} beside it runs without") from None  # fmt: skip
     path = Path(path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
@@ -472,9 +493,9 @@ def read_weights(path) -> dict:
 
 
 def _default_estimator() -> DepthPoseEstimator:
-    if not DEFAULT_WEIGHTS.exists():
-        raise FileNotFoundError(f"{DEFAULT_WEIGHTS}: the shipped depth model is missing (run handfusion train-depth)")
-    return DepthPoseEstimator.load(DEFAULT_WEIGHTS)
+    if not runtime_path(DEFAULT_WEIGHTS).exists():
+        raise FileNotFoundError(f"{runtime_path(DEFAULT_WEIGHTS)}: the shipped depth model is missing (run handfusion train-depth)")
+    return DepthPoseEstimator.load(runtime_path(DEFAULT_WEIGHTS))
 
 
 # --------------------------------------------------------------------------- confidence calibration
@@ -604,11 +625,8 @@ def run_estimate_command(args) -> int:
     """``handfusion estimate-depth``: see :func:`~.cli.add_commands`."""
     import sys
 
-    import torch
-
     from .files import DepthFileError, load_inputs, overlay_image
 
-    torch.set_num_threads(1)
     try:
         inputs = load_inputs(args.inputs, args.intrinsics, args.depth_unit)
     except DepthFileError as exc:

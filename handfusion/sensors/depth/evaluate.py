@@ -96,11 +96,8 @@ def format_report(r: EvalResult, correct_mm: float = 20.0) -> str:
 
 
 def run_eval_command(args) -> int:
-    import torch
-
     from .estimator import DepthPoseEstimator
 
-    torch.set_num_threads(1)
     try:
         est = DepthPoseEstimator.load(args.weights) if args.weights else DepthPoseEstimator.default()
     except (FileNotFoundError, ValueError) as exc:

@@ -11,56 +11,15 @@ from __future__ import annotations
 import hashlib
 import logging
 import warnings
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch import nn
 
 from ... import conventions as cv
+from .runtime import ONNX_FINGERPRINT_KEY, NetConfig
 
 N_JOINTS = cv.N_HD_JOINTS
-#: Metadata key of an exported ONNX network: the fingerprint of the weights it was exported from.
-ONNX_FINGERPRINT_KEY = "handfusion_weights_sha256"
-
-
-@dataclass(frozen=True)
-class NetConfig:
-    """Network shape.
-
-    Attributes:
-        input_size: crop side in pixels (128); the maps come out at ``input_size // 4``.
-        stem: features after the stem; width: features at the output resolution.
-        levels: features of the hourglass levels below the output resolution (one per level).
-        stacks: hourglasses in sequence (intermediate supervision on each).
-    """
-
-    input_size: int = 128
-    stem: int = 16
-    width: int = 32
-    levels: tuple[int, ...] = (48, 64, 64)
-    stacks: int = 1
-
-    def __post_init__(self):
-        object.__setattr__(self, "levels", tuple(int(c) for c in self.levels))
-        if self.input_size % 32 or self.input_size < 32:
-            raise ValueError(f"input_size must be a multiple of 32, got {self.input_size}")
-        if self.stacks < 1 or not self.levels:
-            raise ValueError("the network needs at least one stack and one hourglass level")
-
-    @property
-    def output_size(self) -> int:
-        return self.input_size // 4
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["levels"] = list(self.levels)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "NetConfig":
-        return cls(**{**d, "levels": tuple(d["levels"])})
 
 
 def _conv_bn(c_in: int, c_out: int, k: int = 3, stride: int = 1) -> nn.Sequential:
@@ -202,28 +161,3 @@ def export_onnx(model: DenseRegressionNet, path) -> Path:
     program.save(tmp, external_data=False)
     tmp.replace(path)
     return path
-
-
-class OnnxMaps:
-    """The exported network run by ONNX Runtime on one thread: ``images (B, 1, S, S)`` float32 ->
-    maps ``(B, 105, S/4, S/4)`` float32 (the torch model's to float rounding, and faster on a CPU).
-
-    Raises ``ValueError`` when the file was exported from other weights than ``fingerprint``'s
-    (a stale export) and ``ImportError`` without onnxruntime.
-    """
-
-    def __init__(self, path, fingerprint: str):
-        import onnxruntime as ort
-
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = 1  # one frame at a time: threads cost more than they give
-        options.inter_op_num_threads = 1
-        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        self.path = Path(path)
-        self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
-        exported = self.session.get_modelmeta().custom_metadata_map.get(ONNX_FINGERPRINT_KEY)
-        if exported != fingerprint:
-            raise ValueError(f"{self.path}: exported from other weights than these (re-export it with train-depth)")
-
-    def __call__(self, images: np.ndarray) -> np.ndarray:
-        return self.session.run(None, {"depth": np.ascontiguousarray(images, np.float32)})[0]

@@ -9,7 +9,8 @@ to the joint (supervised where ``d < r``).  L2 loss on all maps of every stack.
 
 The learning rate follows a cosine from ``lr`` to 0 over ``max(step / steps, elapsed / budget)``,
 so a wall-clock budget ends the run on a decayed rate.  At the end the weights file is written,
-the network exported beside it for ONNX Runtime (``.onnx``), the pose refiner fitted
+the network exported beside it for ONNX Runtime (``.onnx``) with its runtime file (``.npz``,
+:mod:`.runtime`), the pose refiner fitted
 (:mod:`.refine`), the vote-based confidence calibrated on the refined joints
 (:func:`~.estimator.calibrate_confidence`) and the weights file rewritten with both.
 """
@@ -28,11 +29,11 @@ import torch
 
 from .cpu_layout import training_layout
 from .crop import Crop, CropConfig, crop_hand
-from .network import N_JOINTS, DenseRegressionNet, NetConfig, count_parameters, export_onnx, split_maps
+from .network import N_JOINTS, DenseRegressionNet, count_parameters, export_onnx, split_maps, weights_fingerprint
 from .refine import DEFAULT_FRAMES as REFINER_FRAMES
+from .runtime import WEIGHTS_FORMAT, NetConfig, write_runtime_file
 from .synth import SceneConfig, frame_rng, synth_frame
 
-WEIGHTS_FORMAT = "handfusion-depth-dense-v1"
 
 
 @dataclass(frozen=True)
@@ -165,6 +166,13 @@ def _save_atomic(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def save_weights(payload: dict, path) -> None:
+    """Write a weights file (atomically) and its torch-free runtime file beside it (:mod:`.runtime`)."""
+    path = Path(path)
+    _save_atomic(payload, path)
+    write_runtime_file(payload, weights_fingerprint(payload["state_dict"]), path)
+
+
 def weights_payload(model: DenseRegressionNet, config: TrainConfig, training: dict, calibration: dict | None) -> dict:
     """What a weights file holds (plain types and tensors: loads with ``weights_only=True``); the
     pose refiner is added by :func:`fit_refiner_and_confidence`."""
@@ -197,12 +205,12 @@ def fit_refiner_and_confidence(weights_path, refiner_frames: int = REFINER_FRAME
         refiner = fit_pose_refiner(joints, features, truth, log=log)
         payload["refiner"] = refiner.to_dict()
         log(f"pose refiner {refiner.report} ({(time.perf_counter() - t0) / 60:.1f} min, {refiner_frames} frames simulated)")
-    _save_atomic(payload, weights_path)
+    save_weights(payload, weights_path)
     if calibrate_frames > 0:
         est = DepthPoseEstimator.load(weights_path)
         calibration, report = calibrate_confidence(est, calibrate_frames, progress=progress)
         payload["calibration"] = calibration
-        _save_atomic(payload, weights_path)
+        save_weights(payload, weights_path)
         log(f"confidence calibrated on {calibrate_frames} frames: {report}")
 
 
@@ -304,7 +312,7 @@ def train(config: TrainConfig, workdir, weights_path, resume: bool = False, prog
                 "final_loss": history[-1]["loss"] if history else None, "config": json.dumps(config.to_dict()),
                 "data": str(frames.folder) if frames is not None else "generated"}  # fmt: skip
     weights_path = Path(weights_path)
-    _save_atomic(weights_payload(model, config, training, None), weights_path)
+    save_weights(weights_payload(model, config, training, None), weights_path)
     log(f"trained {step} steps ({step * config.batch} frames) in {elapsed / 60:.1f} min -> {weights_path}")
     onnx_path = weights_path.with_suffix(".onnx")
     try:
