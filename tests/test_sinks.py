@@ -244,6 +244,61 @@ def test_browser_pages_are_served_only_from_this_machine_or_an_allowed_origin(or
             assert server.refused == 1 and server.clients == 0
 
 
+@pytest.mark.parametrize(
+    "path, headers, served",
+    [("/?token=s3cret", {}, True), ("/", {"Authorization": "Bearer s3cret"}, True), ("/", {}, False),
+     ("/?token=s3cre", {}, False), ("/?token=", {}, False), ("/", {"Authorization": "Bearer wrong"}, False),
+     ("/?other=s3cret", {}, False)],
+)  # fmt: skip
+def test_with_a_token_only_clients_that_present_it_are_served(path, headers, served):
+    pose = synthetic_pose(np.random.default_rng(6))
+    with WebSocketPoseServer(port=0, token="s3cret") as server:
+        url = f"ws://127.0.0.1:{server.port}{path}"
+        if served:
+            with connect(url, additional_headers=headers, open_timeout=5) as ws:
+                _wait(lambda: server.clients == 1)
+                server.send(pose)
+                assert pose_from_message(ws.recv(timeout=10))[0].timestamp == pose.timestamp
+            assert server.refused == 0
+        else:
+            with pytest.raises(InvalidStatus, match="401"):
+                connect(url, additional_headers=headers, open_timeout=5)
+            assert server.refused == 1 and server.clients == 0
+    with pytest.raises(ValueError, match="empty token"):
+        WebSocketPoseServer(port=0, token="")
+
+
+def test_clients_beyond_the_bound_are_refused_until_one_leaves():
+    with WebSocketPoseServer(port=0, max_clients=2) as server:
+        url = f"ws://127.0.0.1:{server.port}/"
+        with connect(url, open_timeout=5), connect(url, open_timeout=5) as leaving:
+            _wait(lambda: server.clients == 2)
+            with pytest.raises(InvalidStatus, match="503"):
+                connect(url, open_timeout=5)
+            assert server.refused == 1
+            leaving.close()
+            _wait(lambda: server.clients == 1)
+            with connect(url, open_timeout=5):
+                _wait(lambda: server.clients == 2)
+
+
+def test_a_client_message_over_the_bound_closes_its_connection_only():
+    pose = synthetic_pose(np.random.default_rng(7))
+    with WebSocketPoseServer(port=0, max_message_bytes=1000) as server:
+        url = f"ws://127.0.0.1:{server.port}/"
+        with connect(url, open_timeout=5) as noisy, connect(url, open_timeout=5) as quiet:
+            _wait(lambda: server.clients == 2)
+            noisy.send("x" * 500)  # within the bound: ignored
+            noisy.send("x" * 5000)
+            with pytest.raises(ConnectionClosed) as closed:
+                while True:
+                    noisy.recv(timeout=10)
+            assert closed.value.rcvd.code == CloseCode.MESSAGE_TOO_BIG
+            _wait(lambda: server.clients == 1)
+            server.send(pose)
+            assert pose_from_message(quiet.recv(timeout=10))[0].timestamp == pose.timestamp
+
+
 def _stalled_client(port: int) -> socket.socket:
     """A client that completes the handshake and then never reads (a tiny receive buffer)."""
     raw = socket.socket()

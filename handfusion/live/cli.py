@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
-from ..arguments import EXIT_INPUT_ERROR, host_port, positive_float
+from ..arguments import EXIT_INPUT_ERROR, host_port, positive_float, positive_int
 
 _OUTPUT_HELP = {
     "osc": "send each fused pose over OSC/UDP to HOST:PORT (PORT alone: 127.0.0.1)",
@@ -32,7 +33,8 @@ def _open_sinks(args) -> tuple[list, list]:
     if args.websocket:
         from ..sinks.websocket import WebSocketPoseServer
 
-        server = WebSocketPoseServer(*args.websocket, side=args.hand, origins=args.websocket_origin or ())
+        server = WebSocketPoseServer(*args.websocket, side=args.hand, origins=args.websocket_origin or (), token=args.websocket_token,
+                                     max_clients=args.websocket_max_clients)  # fmt: skip
         print(f"serving fused poses on ws://{server.host}:{server.port}", flush=True)
         sinks.append(server)
     if args.csv:
@@ -100,13 +102,10 @@ def _run(sources, args, make_tracker, record_path=None) -> int:
 
 
 def _tracker_factory(args):
-    import torch
-
     from ..fusion.tracker import Tracker
     from ..sensors.depth.estimator import DepthPoseEstimator
 
     # Loaded before the devices start: loading on the first frame stalls the stream for a second or two.
-    torch.set_num_threads(1)
     estimator = DepthPoseEstimator.default()
     return lambda metadata, rates: Tracker.from_metadata(metadata, rates_hz=rates, depth_estimator=estimator)
 
@@ -145,9 +144,14 @@ def _cmd_replay(args) -> int:
 def _add_outputs(p) -> None:
     p.add_argument("--osc", type=host_port, metavar="HOST:PORT", help=_OUTPUT_HELP["osc"])
     p.add_argument("--websocket", type=host_port, metavar="HOST:PORT", help=_OUTPUT_HELP["websocket"])
-    p.add_argument("--websocket-origin", action="append", metavar="ORIGIN",
+    p.add_argument("--websocket-origin", "--allow-origin", action="append", metavar="ORIGIN",
                    help="also serve browser pages of this origin (e.g. https://app.example.org, or null for file:// "
                         "pages; repeatable); pages on this machine and clients that are not browsers always are")
+    p.add_argument("--websocket-token", metavar="TOKEN", default=os.environ.get("HANDFUSION_WEBSOCKET_TOKEN") or None,
+                   help="serve only clients that present this token (ws://HOST:PORT/?token=TOKEN or Authorization: Bearer "
+                        "TOKEN; default: $HANDFUSION_WEBSOCKET_TOKEN, else none)")
+    p.add_argument("--websocket-max-clients", type=positive_int, default=16, metavar="N",
+                   help="serve at most N clients at once (default 16)")
     p.add_argument("--csv", metavar="OUT.csv", help=_OUTPUT_HELP["csv"])
     p.add_argument("--bvh", metavar="OUT.bvh", help=_OUTPUT_HELP["bvh"])
     p.add_argument("--rerun", metavar="OUT.rrd|spawn", help=_OUTPUT_HELP["rerun"])

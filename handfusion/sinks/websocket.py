@@ -11,15 +11,20 @@ A browser sends every page's origin when it opens a WebSocket, and any site the 
 try ``ws://127.0.0.1:8765``: so a connection whose ``Origin`` is a web page's is served only when
 the page is on this machine (``http(s)://localhost``, ``127.0.0.1`` or ``[::1]``, any port) or
 its origin is allowed (``origins``; ``"null"`` is what ``file://`` pages and sandboxed frames
-send).  Clients that are not browsers send no ``Origin`` and are always served.
+send).  Clients that are not browsers send no ``Origin`` and are served.  With a ``token`` every
+client must also present it, as ``?token=...`` in the URL (what a browser page can do) or as
+``Authorization: Bearer ...``; at most ``max_clients`` are served at once, and a client's
+messages (the server expects none) may not exceed ``max_message_bytes``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hmac
 import http
 import re
 import threading
+from urllib.parse import parse_qs, urlsplit
 
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
@@ -46,16 +51,26 @@ class WebSocketPoseServer(ClosingSink):
             (the server thread starved of CPU must not hoard memory).
         close_timeout_s: how long :meth:`close` waits for each client's closing handshake.
         origins: web origins served besides this machine's pages (``"https://app.example.org"``, ``"null"``).
+        token: a shared secret every client must present (None: none asked).
+        max_clients: clients served at once; more are refused (HTTP 503) until one leaves.
+        max_message_bytes: the largest message a client may send (larger: the connection closes, 1009).
 
     Raises ``OSError`` if the address cannot be bound (the port is in use, not this machine's address).
     """
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = 8765, side: str = "right", max_queue: int = 8,
-                 max_pending: int = 256, close_timeout_s: float = 1.0, start_timeout_s: float = 10.0, origins=()):  # fmt: skip
-        if max_queue < 1 or max_pending < 1:
-            raise ValueError(f"max_queue and max_pending must be at least 1, got {max_queue}, {max_pending}")
+                 max_pending: int = 256, close_timeout_s: float = 1.0, start_timeout_s: float = 10.0, origins=(),
+                 token: str | None = None, max_clients: int = 16, max_message_bytes: int = 4096):  # fmt: skip
+        if min(max_queue, max_pending, max_clients, max_message_bytes) < 1:
+            raise ValueError(f"max_queue, max_pending, max_clients and max_message_bytes must be at least 1, got "
+                             f"{max_queue}, {max_pending}, {max_clients}, {max_message_bytes}")  # fmt: skip
+        if token is not None and not token:
+            raise ValueError("an empty token would admit everyone: give none or a non-empty one")
         self.origins = frozenset(str(o).rstrip("/").lower() for o in origins)
-        self.refused = 0  # connections refused for their web origin
+        self._token = token
+        self.max_clients = max_clients
+        self._max_message_bytes = max_message_bytes
+        self.refused = 0  # connections refused: web origin, token or too many clients
         self.side = cv.check_side(side)
         self.max_queue = max_queue
         self.max_pending = max_pending
@@ -100,7 +115,8 @@ class WebSocketPoseServer(ClosingSink):
         try:
             # No compression: pose messages are small and the tracker shares the CPU.
             server = await serve(self._client, host, port, compression=None, close_timeout=self._close_timeout_s,
-                                 ping_interval=5.0, ping_timeout=5.0, process_request=self._check_origin)  # fmt: skip
+                                 ping_interval=5.0, ping_timeout=5.0, process_request=self._admit,
+                                 max_size=self._max_message_bytes)  # fmt: skip
         except OSError as exc:
             self._error = exc
             self._ready.set()
@@ -124,19 +140,41 @@ class WebSocketPoseServer(ClosingSink):
             except TimeoutError:
                 pass
 
-    def _check_origin(self, connection: ServerConnection, request):
-        """None (go on with the handshake) or a 403 for a web page neither local nor allowed."""
+    def _admit(self, connection: ServerConnection, request):
+        """None (go on with the handshake) or the refusal: 403 for a web page neither local nor
+        allowed, 401 without the token, 503 when ``max_clients`` are served."""
         origin = request.headers.get("Origin")
-        if origin is None or _LOCAL_ORIGIN.fullmatch(origin) or origin.rstrip("/").lower() in self.origins:
-            return None
+        if not (origin is None or _LOCAL_ORIGIN.fullmatch(origin) or origin.rstrip("/").lower() in self.origins):
+            return self._refuse(connection, http.HTTPStatus.FORBIDDEN,
+                                f"origin {origin} is not allowed: start the server with --websocket-origin {origin} to serve it")  # fmt: skip
+        if self._token is not None and not self._has_token(request):
+            return self._refuse(connection, http.HTTPStatus.UNAUTHORIZED,
+                                "this server asks for a token: ws://HOST:PORT/?token=... or Authorization: Bearer ...")  # fmt: skip
+        if len(self._connections) >= self.max_clients:
+            return self._refuse(connection, http.HTTPStatus.SERVICE_UNAVAILABLE, f"{self.max_clients} clients are served already")
+        return None
+
+    def _has_token(self, request) -> bool:
+        offered = parse_qs(urlsplit(request.path).query).get("token", [])
+        bearer = request.headers.get("Authorization", "")
+        if bearer.lower().startswith("bearer "):
+            offered.append(bearer[7:].strip())
+        expected = self._token.encode()
+        return any(hmac.compare_digest(t.encode(), expected) for t in offered)
+
+    def _refuse(self, connection: ServerConnection, status: http.HTTPStatus, why: str):
         self.refused += 1
-        return connection.respond(http.HTTPStatus.FORBIDDEN, f"origin {origin} is not allowed: start the server with "
-                                  f"--websocket-origin {origin} to serve it\n")  # fmt: skip
+        return connection.respond(status, why + "\n")
 
     async def _client(self, connection: ServerConnection) -> None:
+        if len(self._connections) >= self.max_clients:  # handshakes that were admitted together
+            self.refused += 1
+            await connection.close(CloseCode.TRY_AGAIN_LATER, f"{self.max_clients} clients are served already")
+            return
         queue: asyncio.Queue = asyncio.Queue(self.max_queue)
         self._connections[queue] = connection
         self.connections += 1
+        reader = asyncio.create_task(self._read_until_gone(connection, queue))
         try:
             while (text := await queue.get()) is not None:
                 await connection.send(text)
@@ -145,6 +183,20 @@ class WebSocketPoseServer(ClosingSink):
             pass
         finally:
             self._connections.pop(queue, None)
+            reader.cancel()
+
+    async def _read_until_gone(self, connection: ServerConnection, queue: asyncio.Queue) -> None:
+        """Read (and ignore) what a client sends until it leaves, then free its place at once
+        (not at the next pose) and wake its sender."""
+        try:
+            async for _ in connection:
+                pass
+        except ConnectionClosed:
+            pass
+        if self._connections.pop(queue, None) is not None:
+            while not queue.empty():
+                queue.get_nowait()
+            queue.put_nowait(None)
 
     def _broadcast(self, text: str) -> None:
         self._taken += 1
