@@ -28,7 +28,8 @@ from ... import conventions as cv
 from ...sim.depth import CameraIntrinsics
 from .crop import CropConfig, LocaliserConfig, crop_hand, locate_hand, palm_centre_from_joints
 from .refine import PoseRefiner
-from .runtime import RUNTIME_FORMAT, TRAIN_EXTRA_HINT, WEIGHTS_FORMAT, NetConfig, OnnxMaps, read_runtime_file, runtime_path
+from .runtime import (RUNTIME_FORMAT, TRAIN_EXTRA_HINT, WEIGHTS_FORMAT, NetConfig, OnnxMaps, read_model_file, read_runtime_file,
+                      runtime_path)
 from .voting import mean_shift, pixel_votes
 
 #: The weights that ship with the package; beside them the network exported to ONNX and the
@@ -479,17 +480,8 @@ def read_weights(path) -> dict:
     except ImportError:
         raise ValueError(f"{path}: a torch weights file needs torch ({TRAIN_EXTRA_HINT}); "
                          f"{runtime_path(path).name} beside it runs without") from None  # fmt: skip
-    path = Path(path)
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such weights file") from None
-    except Exception as exc:  # a damaged or foreign file
-        raise ValueError(f"{path}: not a readable weights file ({type(exc).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise ValueError(f"{path}: not a handfusion depth model (format {found!r})")
-    return payload
+    return read_model_file(Path(path), lambda p: torch.load(p, map_location="cpu", weights_only=True), "depth model weights file",
+                           WEIGHTS_FORMAT)  # fmt: skip
 
 
 def _default_estimator() -> DepthPoseEstimator:

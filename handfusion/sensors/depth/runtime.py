@@ -121,17 +121,13 @@ def read_runtime_file(path) -> dict:
     """A runtime file's contents as a weights payload without ``state_dict`` but with the
     ``fingerprint`` of the weights; ``FileNotFoundError`` or ``ValueError`` naming the file."""
     path = runtime_path(path)
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            arrays = {k: data[k] for k in data.files if k != "meta"}
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such depth model runtime file") from None
-    except Exception as exc:  # a damaged or foreign file
-        raise ValueError(f"{path}: not a readable depth model runtime file ({type(exc).__name__})") from None
-    if not isinstance(meta, dict) or meta.get("format") != RUNTIME_FORMAT:
-        found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-        raise ValueError(f"{path}: not a handfusion depth model runtime file (format {found!r})")
+
+    def load(p):
+        with np.load(p, allow_pickle=False) as data:
+            return {**json.loads(str(data["meta"])), "arrays": {k: data[k] for k in data.files if k != "meta"}}
+
+    meta = read_model_file(path, load, "depth model runtime file", RUNTIME_FORMAT)
+    arrays = meta.pop("arrays")
     refiner = meta.get("refiner")
     if refiner:
         try:
@@ -142,6 +138,21 @@ def read_runtime_file(path) -> dict:
         except KeyError as exc:
             raise ValueError(f"{path}: the pose refiner lacks {exc.args[0]}") from None
     return meta
+
+
+def read_model_file(path, load, what: str, expected_format: str) -> dict:
+    """``load(path)``, a dict of format ``expected_format``; else ``FileNotFoundError`` or
+    ``ValueError`` naming the file and saying what it is not (``what``: the kind of file)."""
+    try:
+        contents = load(path)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such {what}") from None
+    except Exception as exc:  # a damaged or foreign file
+        raise ValueError(f"{path}: not a readable {what} ({type(exc).__name__})") from None
+    if not isinstance(contents, dict) or contents.get("format") != expected_format:
+        found = contents.get("format") if isinstance(contents, dict) else type(contents).__name__
+        raise ValueError(f"{path}: not a handfusion {what} (format {found!r})")
+    return contents
 
 
 def _array(value) -> np.ndarray:
