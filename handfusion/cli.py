@@ -6,6 +6,7 @@ Errors in what the user gave (files, values) end in a one-line message and exit 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -189,8 +190,10 @@ def main(argv=None) -> int:
         print(f"handfusion {args.command}: error: this command needs {exc.name}, which is not installed "
               f"(pip install 'handfusion[train]')", file=sys.stderr)  # fmt: skip
         return EXIT_INPUT_ERROR
-    except BrokenPipeError:  # the reader of our output went away (e.g. `| head`)
-        sys.stderr.close()
+    except BrokenPipeError:  # the reader of our output went away (e.g. `| head`): not an error
+        # Nothing more can be said; what is still buffered must not fail again at exit.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
         return 0
 
 

@@ -117,3 +117,17 @@ def test_evaluate_command_on_a_short_session(tmp_path):
     assert json.loads((tmp_path / "again.json").read_text())["scenarios"] == summary["scenarios"]
     bad = run("evaluate", str(tmp_path / "missing.mcap"))
     assert bad.returncode == 2 and "missing.mcap" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_reader_that_stops_early_costs_neither_the_files_nor_the_exit_code(tmp_path):
+    session = tmp_path / "s.mcap"
+    cmd = [sys.executable, "-m", "handfusion.cli"]
+    assert subprocess.run([*cmd, "simulate", "-o", str(session), "--duration", "3", "--quiet"]).returncode == 0
+    evaluate = subprocess.Popen([*cmd, "evaluate", str(session), "--json", str(tmp_path / "e.json"), "--quiet", "--no-depth-cache"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    evaluate.stdout.readline()  # `| head -1`: one line, then the pipe closes
+    evaluate.stdout.close()
+    assert evaluate.wait(timeout=300) == 0
+    stderr = evaluate.stderr.read().decode()
+    assert "Traceback" not in stderr and "BrokenPipe" not in stderr, stderr
+    assert "fused" in json.loads((tmp_path / "e.json").read_text())["scenarios"]["all"]

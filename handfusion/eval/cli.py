@@ -70,18 +70,22 @@ def _cmd_evaluate(args) -> int:
     summary = summarise(results)
     if failed:
         summary["failed"] = run.failed
-    print()
-    print(format_summary(summary))
-    print("self-calibration against the simulated users:")
-    print(format_calibration(summary))
+    # The files first: a reader that stops reading (`| head`) must not cost them.
+    written = []
     if args.json:
-        print(f"wrote {write_json(summary, args.json)}")
+        written.append(f"wrote {write_json(summary, args.json)}")
     if args.report:
         from .report import write_report
         from .sessions import report_sessions
 
         index = write_report(args.report, report_sessions(results), summary)
-        print(f"report: open {Path(index).resolve()} in a browser")
+        written.append(f"report: open {Path(index).resolve()} in a browser")
+    print()
+    print(format_summary(summary))
+    print("self-calibration against the simulated users:")
+    print(format_calibration(summary))
+    for line in written:
+        print(line)
     if failed:
         print(f"{len(failed)} of {len(paths)} recordings failed (named above); the summary is of the other {len(results)}",
               file=sys.stderr)  # fmt: skip
