@@ -541,7 +541,10 @@ def test_emulated_session_records_what_the_recording_holds(tmp_path):
     for name, key in (("glove", "readings"), ("imu/hand", "gyro"), ("imu/forearm", "gyro"), ("depth", "depth")):
         a, b = original.streams[name], copy.streams[name]
         rows = (b[key][:, 0] if name != "depth" else b[key][:, 0, 0]).astype(int)
-        assert len(rows) >= 0.8 * len(a), name
+        if name == "depth":  # a camera's frames may be dropped while the reader is behind
+            assert len(rows) >= 0.8 * len(a), name
+        else:  # a serial device's lines wait for the reader to open the port: none lost
+            np.testing.assert_array_equal(rows, np.arange(len(a)), err_msg=name)
         for field in a.spec.fields:
             np.testing.assert_array_equal(b[field], a[field][rows])
         delay = b.timestamps - a.timestamps[rows]  # the recording's time 0 is the session clock's

@@ -73,10 +73,11 @@ class _Player:
             now = time.monotonic()
             with self._lock:
                 self._service()
-                due = int(np.searchsorted(self.times_s, (now - self._t0) * self.speed, side="right"))
-                for i in range(self._next, due):
-                    (self.sent if self._send(i) else self.lost).append(i)
-                self._next = max(self._next, due)
+                if not self._holding():
+                    due = int(np.searchsorted(self.times_s, (now - self._t0) * self.speed, side="right"))
+                    for i in range(self._next, due):
+                        (self.sent if self._send(i) else self.lost).append(i)
+                    self._next = max(self._next, due)
             if self._next >= n and self.finished_at is None:
                 self.finished_at = time.monotonic()
             wait = 0.005 if self._next >= n else self._t0 + self.times_s[self._next] / self.speed - time.monotonic()
@@ -84,6 +85,10 @@ class _Player:
 
     def _service(self) -> None:
         """Called under the lock each turn of the playback loop (e.g. to answer the host)."""
+
+    def _holding(self) -> bool:
+        """True while due items are kept back (neither sent nor lost)."""
+        return False
 
     def _send(self, i: int) -> bool:
         raise NotImplementedError
@@ -113,11 +118,15 @@ class SerialDeviceEmulator(_Player):
     device swapped).  ``lines`` is a sequence of
     bytes or a function of the index.  While disconnected, due lines are lost, as they would be.
     Bytes the host does not read in time are lost when the pty's buffer is full (a UART's overrun).
+    With ``hold_until_query`` the lines wait for the host's first header query (the host opens
+    the port, flushes what it held and asks): a recording played whole, none of its first lines
+    lost to the port's opening; those due before it then follow the header at once.
     """
 
     def __init__(self, header: Header | None, times_s, lines: Sequence[bytes] | Callable[[int], bytes], *,
-                 link: str | os.PathLike | None = None, speed: float = 1.0):  # fmt: skip
+                 link: str | os.PathLike | None = None, speed: float = 1.0, hold_until_query: bool = False):  # fmt: skip
         super().__init__(times_s, speed)
+        self.hold_until_query = hold_until_query
         if not callable(lines) and len(lines) != len(self.times_s):
             raise ValueError(f"{len(lines)} lines for {len(self.times_s)} times")
         self.header = header
@@ -251,6 +260,9 @@ class SerialDeviceEmulator(_Player):
                         self._write(self.header.to_line())
             except ProtocolError:
                 pass  # a device ignores what it does not understand
+
+    def _holding(self) -> bool:
+        return self.hold_until_query and self.queries == 0
 
     def _send(self, i: int) -> bool:
         line = self._line(i)

@@ -171,7 +171,7 @@ def _emulated(spec: SourceSpec, recording) -> list:
             source = RealSenseSource(None, w, h, round(device.fps), backend=device, name=label,
                                      min_depth_mm=recorded.get("min_depth_mm"), max_depth_mm=recorded.get("max_depth_mm"))  # fmt: skip
         else:
-            device = SerialDeviceEmulator.from_recording(recording, kind)
+            device = SerialDeviceEmulator.from_recording(recording, kind, hold_until_query=True)
             if kind == "glove":
                 source = SerialGloveSource(device.path, name=label)
             else:
