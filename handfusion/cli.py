@@ -35,10 +35,11 @@ def _cmd_angles(args) -> int:
 
 
 def _cmd_table1(args) -> int:
-    from .eval.angle_table import SUPPLEMENT_JOINTS, reproduce_table1
+    from .eval.angle_table import SUPPLEMENT_JOINTS, Table1Run, reproduce_table1
 
     start = time.perf_counter()
-    off_plane, isotropic = reproduce_table1(args.sequences, args.frames, args.seed)
+    run = Table1Run.simulate(args.sequences, args.frames, args.seed)
+    off_plane, isotropic = reproduce_table1(run=run)
     print(off_plane.format())
     print()
     print(isotropic.format())
@@ -51,6 +52,10 @@ def _cmd_table1(args) -> int:
     print()
     print("Supplement Table 1 joints under off-plane noise:")
     print(off_plane.format(SUPPLEMENT_JOINTS))
+    if args.figure:
+        from .eval.figure1 import write_figure1
+
+        print(f"\nthe supplement's Fig. 1 from these frames -> {write_figure1(run, args.figure)}")
     print(f"\n({time.perf_counter() - start:.1f} s; seed {args.seed})")
     return 0
 
@@ -98,10 +103,16 @@ def _cmd_glove_benchmark(args) -> int:
     return 0
 
 
+#: The demo report's caption of the supplement's Fig. 1.
+FIGURE1_CAPTION = ("The supplement's Fig. 1 from part 1's frames: true poses (grey) rebuilt from dynamic-plane (yellow) and "
+                   "fixed-plane (orange) angles measured on joints off the finger planes.")
+
+
 def _cmd_demo(args) -> int:
     from .demo import run_demo
 
-    return run_demo(args.output, args.duration, args.seed, lambda: _cmd_table1(args))
+    args.figure = Path(args.output) / "report" / "figure1.png"
+    return run_demo(args.output, args.duration, args.seed, lambda: _cmd_table1(args), figures=[(args.figure.name, FIGURE1_CAPTION)])
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -162,6 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--sequences", type=positive_int, default=8, help="number of seeded sequences (default 8)")
         p.add_argument("--frames", type=positive_int, default=900, help="frames per sequence at 30 Hz (default 900)")
         p.add_argument("--seed", type=non_negative_int, default=0)
+        if name == "table1":
+            p.add_argument("--figure", metavar="OUT.png", help="also draw the supplement's Fig. 1 from the same frames here")
         if name == "demo":
             p.add_argument("--duration", type=positive_float, default=90.0, help="simulated session, s (default 90)")
             p.add_argument("-o", "--output", default="out", help="folder for the demo's files (default ./out)")

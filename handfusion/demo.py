@@ -18,8 +18,9 @@ from .sim.scenarios import PERIOD_KINDS
 from .sim.session import SessionConfig, simulate_session
 
 
-def run_demo(output, duration_s: float, seed: int, table1) -> int:
-    """Print the three parts of ``handfusion demo``; ``table1`` prints part 1."""
+def run_demo(output, duration_s: float, seed: int, table1, figures=()) -> int:
+    """Print the three parts of ``handfusion demo``; ``table1`` prints part 1; ``figures``:
+    ``(file name, caption)`` of figures it drew into the report folder, listed in the report."""
     print("handfusion demo, part 1: the supplement's Table 1 reproduced on simulated hands")
     print("(fixed-plane vs dynamic-plane angle extraction from joints regressed off the finger planes)\n")
     table1()
@@ -48,11 +49,11 @@ def run_demo(output, duration_s: float, seed: int, table1) -> int:
     print(f"\n  glove: {glove.shape[1]} sensors, {glove.min():.1f}-{glove.max():.1f} pF; "
           f"hand IMU gyro RMS {np.degrees(np.sqrt((gyro ** 2).mean())):.1f} deg/s")
     print(f"  inspect it with: handfusion info {path}")
-    tracker_on_session(path, out)
+    tracker_on_session(path, out, figures)
     return 0
 
 
-def tracker_on_session(path, output: Path) -> None:
+def tracker_on_session(path, output: Path, figures=()) -> None:
     """Part 3: the fusion tracker on the demo session, scored per period and written up as a report."""
     from .eval.report import write_report
     from .eval.sessions import (
@@ -78,6 +79,6 @@ def tracker_on_session(path, output: Path) -> None:
     print("  " + format_summary(summary).replace("\n", "\n  "))
     print("  self-calibration against the simulated user: " + format_calibration(summary).split(": ", 1)[-1])
     write_json(summary, output / "demo_evaluation.json")
-    index = write_report(output / "report", report_sessions([result]), summary)
+    index = write_report(output / "report", report_sessions([result]), summary, figures)
     print(f"  wrote {output / 'demo_evaluation.json'}")
     print(f"  report: open {Path(index).resolve()} in a browser")

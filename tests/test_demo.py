@@ -16,3 +16,5 @@ def test_demo_runs_all_three_parts(tmp_path, capsys):
     fused = summary["scenarios"]["all"]["fused"]
     assert fused["frames"] > 0.9 * 8 * 60 and 0 < fused["mpjpe_mm"] < 100
     assert (tmp_path / "report" / "index.html").exists()
+    assert (tmp_path / "report" / "figure1.png").stat().st_size > 0
+    assert 'src="figure1.png"' in (tmp_path / "report" / "index.html").read_text()

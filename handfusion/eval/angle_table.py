@@ -84,26 +84,40 @@ def angle_error_table(true_dofs, joints, title: str, model=None) -> AngleErrorTa
     return AngleErrorTable(title=title, n_frames=len(joints), stats=stats)
 
 
-def reproduce_table1(n_sequences: int = 8, n_frames: int = 900, seed: int = 0) -> tuple[AngleErrorTable, AngleErrorTable]:
-    """Table 1 on seeded sequences of unseen hand sizes: off-plane noise, and isotropic noise only.
+@dataclass(frozen=True)
+class Table1Run:
+    """The frames Table 1 is computed on: true ``dofs (N, N_DOF)`` (mm, rad) and the regressed-like
+    joints made from them, ``off_plane`` and ``isotropic`` ``(N, 21, 3)`` mm."""
 
-    Each sequence is a hand of random adult size (length 170–205 mm, breadth 75–95 mm) moving
-    naturally for ``n_frames`` frames at 30 Hz.  Angles are measured with the default hand (the
-    project's hands share their rest frames across sizes).
-    """
-    rng = np.random.default_rng(seed)
-    dofs, off_plane, isotropic = [], [], []
-    for _ in range(n_sequences):  # a handful of sequences, each vectorised over its frames
-        hand = default_hand("right", rng.uniform(170.0, 205.0), rng.uniform(75.0, 95.0))
-        seq = random_motion(n_frames, rng)
-        kin = forward_kinematics(seq, hand)
-        normals = kin.rotations[:, cv.FINGER_PHALANGES[:, 0]][..., 0]  # flexion axes
-        dofs.append(seq)
-        off_plane.append(off_plane_noise(kin.joints, normals, rng))
-        isotropic.append(off_plane_noise(kin.joints, normals, rng, sigma_mm=None, isotropic_mm=4.0))
-    dofs = np.concatenate(dofs)
-    total = len(dofs)
+    dofs: np.ndarray
+    off_plane: np.ndarray
+    isotropic: np.ndarray
+
+    @classmethod
+    def simulate(cls, n_sequences: int = 8, n_frames: int = 900, seed: int = 0) -> "Table1Run":
+        """Seeded sequences of unseen hand sizes: each a hand of random adult size (length
+        170–205 mm, breadth 75–95 mm) moving naturally for ``n_frames`` frames at 30 Hz."""
+        rng = np.random.default_rng(seed)
+        dofs, off_plane, isotropic = [], [], []
+        for _ in range(n_sequences):  # a handful of sequences, each vectorised over its frames
+            hand = default_hand("right", rng.uniform(170.0, 205.0), rng.uniform(75.0, 95.0))
+            seq = random_motion(n_frames, rng)
+            kin = forward_kinematics(seq, hand)
+            normals = kin.rotations[:, cv.FINGER_PHALANGES[:, 0]][..., 0]  # flexion axes
+            dofs.append(seq)
+            off_plane.append(off_plane_noise(kin.joints, normals, rng))
+            isotropic.append(off_plane_noise(kin.joints, normals, rng, sigma_mm=None, isotropic_mm=4.0))
+        return cls(np.concatenate(dofs), np.concatenate(off_plane), np.concatenate(isotropic))
+
+
+def reproduce_table1(n_sequences: int = 8, n_frames: int = 900, seed: int = 0, run: Table1Run | None = None,
+                     ) -> tuple[AngleErrorTable, AngleErrorTable]:  # fmt: skip
+    """Table 1 on seeded sequences of unseen hand sizes (:meth:`Table1Run.simulate`, or ``run``):
+    off-plane noise, and isotropic noise only.  Angles are measured with the default hand (the
+    project's hands share their rest frames across sizes)."""
+    run = Table1Run.simulate(n_sequences, n_frames, seed) if run is None else run
+    total = len(run.dofs)
     return (
-        angle_error_table(dofs, np.concatenate(off_plane), f"Off-plane noise (per-digit sigma 4-8 mm) + 2 mm isotropic, {total} frames"),
-        angle_error_table(dofs, np.concatenate(isotropic), f"Isotropic noise only (4 mm per axis), {total} frames"),
+        angle_error_table(run.dofs, run.off_plane, f"Off-plane noise (per-digit sigma 4-8 mm) + 2 mm isotropic, {total} frames"),
+        angle_error_table(run.dofs, run.isotropic, f"Isotropic noise only (4 mm per axis), {total} frames"),
     )

@@ -546,11 +546,12 @@ def _slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_.") or "session"
 
 
-def write_report(out_dir, sessions: Sequence[ReportSession], summary: Mapping) -> Path:
+def write_report(out_dir, sessions: Sequence[ReportSession], summary: Mapping, extra_figures=()) -> Path:
     """Write every session's figures (PNG) and ``index.html`` into ``out_dir``; return the page's path.
 
     ``summary``: ``{"scenarios": {kind: {method: {metric: value} or None}}}`` with the metrics of
-    :data:`SUMMARY_METRICS`.
+    :data:`SUMMARY_METRICS`; ``extra_figures``: ``(file name, caption)`` of figures already in ``out_dir``,
+    shown after the summary.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -582,13 +583,15 @@ def write_report(out_dir, sessions: Sequence[ReportSession], summary: Mapping) -
             + "\n".join(blocks)
             + "\n</section>"
         )
+    extra = "".join(f'<figure><img src="{html.escape(name)}" alt="{html.escape(name)}"><figcaption>{html.escape(caption)}'
+                    "</figcaption></figure>\n" for name, caption in extra_figures)  # fmt: skip
     page = (
         '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
         f"<title>handfusion report</title>\n<style>{_STYLE}</style>\n</head>\n<body>\n"
         "<h1>handfusion evaluation report</h1>\n<h2>Summary</h2>\n"
         "<p>MPJPE in the camera frame, wrist-relative and after Procrustes alignment (PA), mm; "
         f"PCK AUC over 0\u201350 mm; median absolute joint-angle error, rad. {MISSING}: no result.</p>\n"
-        f"{summary_table(summary)}\n<h2>Sessions</h2>\n<ul>\n"
+        f"{summary_table(summary)}\n{extra}<h2>Sessions</h2>\n<ul>\n"
         + "\n".join(listing)
         + "\n</ul>\n"
         + "\n".join(sections)
