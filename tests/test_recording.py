@@ -127,6 +127,51 @@ def test_round_trip_is_exact(tmp_path, compression):
         glove["nope"]
 
 
+def test_a_stream_left_on_disk_reads_back_the_same_samples_a_chunk_at_a_time(tmp_path):
+    session = _session(6.0)
+    path = tmp_path / "s.mcap"
+    _write_interleaved(path, session, flush_interval_s=0.2, compression="zstd")  # many chunks
+    whole, lazy = read_recording(path), read_recording(path, on_disk=("depth",))
+    frames, expected = lazy["depth"]["depth"], session["depth"][1]["depth"]
+    assert isinstance(frames, rec.FrameField) and len(frames._parts) > 5  # spread over chunks
+    assert (frames.shape, frames.dtype, len(frames), frames.ndim) == (expected.shape, expected.dtype, len(expected), 3)
+    assert frames.nbytes == expected.nbytes
+    for i in (0, 1, len(expected) // 2, len(expected) - 1, -1):
+        _assert_bitwise(frames[i], expected[i])
+        assert not frames[i].flags.writeable
+    _assert_bitwise(np.asarray(frames), expected)
+    _assert_bitwise(frames[5:40:3], expected[5:40:3])
+    mask = np.arange(len(expected)) % 7 == 0
+    _assert_bitwise(frames[mask], expected[mask])
+    _assert_bitwise(frames[[3, 1, 2]], expected[[3, 1, 2]])
+    with pytest.raises(IndexError, match="out of range"):
+        frames[len(expected)]
+    # The other streams and the timestamps are loaded as ever.
+    _assert_bitwise(lazy["depth"].timestamps, whole["depth"].timestamps)
+    _assert_bitwise(lazy["glove"]["readings"], whole["glove"]["readings"])
+    # In order, each chunk is read once and only one is held.
+    reads, frames._cached = [], None
+    for i in range(len(frames)):
+        before = frames._cached
+        frames[i]
+        if frames._cached is not before:
+            reads.append(frames._cached[0])
+    assert reads == sorted(set(reads)) == sorted({offset for offset, _, _ in frames._parts})
+
+
+def test_a_damaged_file_asked_for_a_stream_on_disk_loads_its_prefix_whole(tmp_path):
+    data, session, _ = _small_file()
+    with open(_write_small_copy(tmp_path, data), "rb") as f:
+        middle = make_reader(f).get_summary().chunk_indexes[1]
+    damaged = bytearray(data)
+    damaged[middle.chunk_start_offset + middle.chunk_length - 20] ^= 0xFF
+    path = tmp_path / "damaged.mcap"
+    path.write_bytes(bytes(damaged))
+    r = read_recording(path, on_disk=("depth",))
+    assert not r.complete and isinstance(r["depth"]["depth"], np.ndarray)
+    _assert_prefix(r, session)
+
+
 def test_one_big_batch_is_split_into_chunks_that_survive_a_cut(tmp_path):
     spec = StreamSpec("depth", {"depth": ("uint16", (240, 320))}, 30.0)
     frames = np.random.default_rng(2).integers(0, 4000, (90, 240, 320), dtype=np.uint16)

@@ -69,7 +69,7 @@ def evaluate_recording(path, settings: TrackerSettings = TrackerSettings(), dept
 
     ``depth_cache``: where the tracker's depth estimates of the recording are kept for the next
     evaluation (and taken from, when ``depth_poses`` is not given)."""
-    rec = read_recording(path)
+    rec = read_recording(path, on_disk=("depth",))  # frames read as the tracker takes them
     if "truth/glove" not in rec.streams:
         raise ValueError(f"{path}: no truth/glove stream (only simulated sessions carry the truth to evaluate against)")
     if depth_poses is None and depth_cache is not None and "depth" in rec.streams:

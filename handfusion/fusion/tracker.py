@@ -1326,7 +1326,7 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
     """
     from ..io.recording import Recording, read_recording
 
-    rec = recording if isinstance(recording, Recording) else read_recording(recording)
+    rec = recording if isinstance(recording, Recording) else read_recording(recording, on_disk=("depth",))
     tracker = Tracker.for_recording(rec, settings=settings, **kwargs)
     depth = rec.streams.get("depth")
     if depth_poses is not None and depth is not None:

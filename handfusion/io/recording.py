@@ -364,9 +364,69 @@ class _WrapOSError:
 # --------------------------------------------------------------------------- the loaded recording
 
 
+class FrameField:
+    """A stream field left on disk (``read_recording(path, on_disk=...)``): ``(n, *shape)`` samples
+    decoded one chunk at a time as they are indexed, so a long depth stream never sits in memory.
+
+    ``field[i]`` is one read-only sample; any other index (a slice, indices, a mask) and
+    ``np.asarray(field)`` read the samples it names into one array.  The chunks are read again
+    from the file, their CRCs checked; the one read last is kept (in-order access reads each once).
+    """
+
+    def __init__(self, path: Path, spec: StreamSpec, field_name: str, channel_id: int, parts: list[tuple[int, int, int]]):
+        """``parts``: ``(chunk offset, ordinal of the message among this channel's in the chunk, samples)``."""
+        dtype, shape = spec.fields[field_name]
+        self._path, self._spec, self._channel, self._parts = path, spec, channel_id, parts
+        self._k = list(spec.fields).index(field_name)
+        self._starts = np.cumsum([0] + [n for _, _, n in parts])
+        self.dtype = np.dtype(dtype)
+        self.shape = (int(self._starts[-1]), *shape)
+        self._cached: tuple[int, list] | None = None
+
+    ndim = property(lambda self: len(self.shape))
+    size = property(lambda self: math.prod(self.shape))
+    nbytes = property(lambda self: self.size * self.dtype.itemsize)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def _chunk(self, offset: int) -> list:
+        """This field of each of the channel's messages in the chunk at ``offset``."""
+        if self._cached is None or self._cached[0] != offset:
+            self._cached = None  # the old chunk's arrays go before the next is read
+            with open(self._path, "rb") as f:
+                f.seek(offset)
+                opcode, _ = struct.unpack("<BQ", f.read(9))
+                if opcode != Opcode.CHUNK:
+                    raise RecordingError(f"{self._path}: no chunk at offset {offset} any more (the file changed?)")
+                chunk = Chunk.read(ReadDataStream(f))
+            messages = [r for r in breakup_chunk(chunk, validate_crc=True) if isinstance(r, Message) and r.channel_id == self._channel]
+            self._cached = (offset, [_readonly(_decode_batch(self._spec, m.data)[1][self._k], self.dtype) for m in messages])
+        return self._cached[1]
+
+    def __getitem__(self, index):
+        if isinstance(index, (int, np.integer)):
+            i = int(index) + (len(self) if index < 0 else 0)
+            if not 0 <= i < len(self):
+                raise IndexError(f"index {index} is out of range for {len(self)} samples")
+            k = int(np.searchsorted(self._starts, i, side="right")) - 1
+            offset, ordinal, _ = self._parts[k]
+            return self._chunk(offset)[ordinal][i - self._starts[k]]
+        rows = np.arange(len(self))[index]
+        out = np.empty((len(rows), *self.shape[1:]), self.dtype)
+        for j, i in enumerate(rows.reshape(-1)):
+            out[j] = self[int(i)]
+        return out.reshape(rows.shape + self.shape[1:])
+
+    def __array__(self, dtype=None, copy=None):
+        a = self[:]
+        return a if dtype is None else a.astype(dtype)
+
+
 @dataclass(frozen=True, eq=False)
 class Stream:
-    """One stream, loaded: ``timestamps (n,)`` float64 s and ``fields[name] (n, *shape)``, read-only."""
+    """One stream, loaded: ``timestamps (n,)`` float64 s and ``fields[name] (n, *shape)``, read-only
+    (a :class:`FrameField` for a field left on disk)."""
 
     spec: StreamSpec
     timestamps: np.ndarray
@@ -408,9 +468,12 @@ class Recording:
     streams: Mapping[str, Stream]
 
     @classmethod
-    def open(cls, path) -> "Recording":
-        """Load ``path``; raise :class:`RecordingError` if it is not a readable handfusion recording."""
-        return _read(Path(path))
+    def open(cls, path, on_disk: Sequence[str] = ()) -> "Recording":
+        """Load ``path``; raise :class:`RecordingError` if it is not a readable handfusion recording.
+
+        The fields of the streams named in ``on_disk`` stay on disk (:class:`FrameField`) where the
+        file is whole; a damaged file is loaded whole, what of it is readable."""
+        return _read(Path(path), frozenset(on_disk))
 
     def __getitem__(self, stream: str) -> Stream:
         try:
@@ -424,9 +487,9 @@ class Recording:
         return sum(len(s) for s in self.streams.values())
 
 
-def read_recording(path) -> Recording:
+def read_recording(path, on_disk: Sequence[str] = ()) -> Recording:
     """Load a recording (see :meth:`Recording.open`)."""
-    return Recording.open(path)
+    return Recording.open(path, on_disk)
 
 
 # --------------------------------------------------------------------------- reading
@@ -448,8 +511,12 @@ _PARSE_ERRORS = (McapError, _Corrupt, _ZstdError, ValueError, struct.error, EOFE
 class _Collector:
     """Gathers metadata and decoded batches from records in file order."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, on_disk: frozenset = frozenset()):
         self.path = path
+        self.on_disk = on_disk
+        self.chunk_offset: int | None = None  # of the chunk whose messages come now (indexed reads)
+        self._in_chunk: dict[str, int] = {}  # messages of each stream seen in that chunk
+        self.channels: dict[str, int] = {}
         self.version = None
         self.session = None
         self.specs: dict[str, StreamSpec] = {}
@@ -492,6 +559,10 @@ class _Collector:
 
     def channel(self, record: Channel) -> None:
         self.topics.setdefault(record.id, record.topic)
+        self.channels.setdefault(record.topic, record.id)
+
+    def start_chunk(self, offset: int) -> None:
+        self.chunk_offset, self._in_chunk = offset, {}
 
     def message(self, record: Message) -> None:
         topic = self.topics.get(record.channel_id)
@@ -514,7 +585,13 @@ class _Collector:
             if record.sequence != expected:
                 raise _Corrupt(f"stream {topic!r}: message {record.sequence} where {expected} was next")
             self.next_sequence[topic] = (expected + 1) & 0xFFFFFFFF
-            self.parts[topic].append(_decode_batch(spec, record.data))
+            ts, fields = _decode_batch(spec, record.data)
+            if topic in self.on_disk and self.chunk_offset is not None:
+                ordinal = self._in_chunk.get(topic, 0)
+                self._in_chunk[topic] = ordinal + 1
+                fields = (self.chunk_offset, ordinal, len(ts))  # where the samples are, not the samples
+                ts = ts.copy()  # the message's bytes can go
+            self.parts[topic].append((ts, fields))
 
     def result(self, complete: bool, stopped_at: str = "") -> Recording:
         """The loaded recording; ``stopped_at`` says what ended a prefix read early, if anything did."""
@@ -526,7 +603,11 @@ class _Collector:
             parts = self.parts[name]
             ts = _readonly(np.concatenate([p[0] for p in parts]) if parts else np.empty(0), np.float64)
             fields = {}
+            on_disk = bool(parts) and isinstance(parts[0][1], tuple)
             for k, (fname, (dtype, shape)) in enumerate(spec.fields.items()):
+                if on_disk:
+                    fields[fname] = FrameField(self.path, spec, fname, self.channels[name], [p[1] for p in parts])
+                    continue
                 a = np.concatenate([p[1][k] for p in parts]) if parts else np.empty((0, *shape))
                 fields[fname] = _readonly(a, np.dtype(dtype))
             streams[name] = Stream(spec, ts, MappingProxyType(fields))
@@ -560,7 +641,7 @@ def _decode_batch(spec: StreamSpec, data: bytes):
     return ts, arrays
 
 
-def _read(path: Path) -> Recording:
+def _read(path: Path, on_disk: frozenset = frozenset()) -> Recording:
     try:
         f = open(path, "rb")
     except FileNotFoundError:
@@ -576,7 +657,7 @@ def _read(path: Path) -> Recording:
             raise RecordingError(f"{path}: not a handfusion recording (not an MCAP file: wrong magic bytes)")
         if _summary_ok(f, size):
             try:
-                return _read_indexed(f, path, size)
+                return _read_indexed(f, path, size, on_disk)
             except RecordingError:
                 raise
             except _PARSE_ERRORS:
@@ -601,14 +682,14 @@ def _summary_ok(f, size: int) -> bool:
     return True
 
 
-def _read_indexed(f, path: Path, size: int) -> Recording:
+def _read_indexed(f, path: Path, size: int, on_disk: frozenset = frozenset()) -> Recording:
     """The normal path: metadata and chunks found through the summary's indexes, CRCs checked."""
     f.seek(0)
     reader = SeekingReader(f, validate_crcs=True, record_size_limit=size)
     summary = reader.get_summary()
     if summary is None or not summary.chunk_indexes:
         raise _Corrupt("no chunk index")
-    collector = _Collector(path)
+    collector = _Collector(path, on_disk)
     for record in reader.iter_metadata():
         collector.metadata_record(record)
     for channel in summary.channels.values():
@@ -619,6 +700,7 @@ def _read_indexed(f, path: Path, size: int) -> Recording:
         if opcode != Opcode.CHUNK or index.chunk_start_offset + 9 + length > size:
             raise _Corrupt(f"no chunk at offset {index.chunk_start_offset}")
         chunk = Chunk.read(ReadDataStream(f))
+        collector.start_chunk(index.chunk_start_offset)
         for record in breakup_chunk(chunk, validate_crc=True):
             if isinstance(record, Message):
                 collector.message(record)

@@ -455,7 +455,7 @@ class DepthPoseEstimator:
         """Estimate every frame of a recording's ``depth`` stream (a path or a loaded Recording)."""
         from ...io.recording import Recording, read_recording
 
-        rec = recording if isinstance(recording, Recording) else read_recording(recording)
+        rec = recording if isinstance(recording, Recording) else read_recording(recording, on_disk=("depth",))
         intr = intrinsics_from_metadata(rec.metadata)
         side = (rec.metadata.get("hand") or {}).get("side", "right")
         return self.estimate_batch(rec["depth"]["depth"], intr, intr.depth_unit_mm, tracking, progress, side=side)
