@@ -82,3 +82,20 @@ class FusedTrack:
             stack(lambda p: p.shares, (len(MODALITIES),)), stack(lambda p: p.depth_confidence, (cv.N_HD_JOINTS,)), methods,
             tuple(issues), dict(calibration or {}), depth_poses,
         )  # fmt: skip
+
+    @classmethod
+    def concatenate(cls, tracks, issues=(), calibration=None, depth_poses=None) -> "FusedTrack":
+        """The ticks of ``tracks`` one after another (each with the same methods)."""
+        tracks = [t for t in tracks if len(t)] or list(tracks)[:1]
+        if not tracks:
+            return cls.from_poses([], issues, calibration, depth_poses)
+
+        def cat(get):
+            return np.concatenate([get(t) for t in tracks])
+
+        methods = {name: (cat(lambda t: t.methods[name][0]), cat(lambda t: t.methods[name][1])) for name in tracks[0].methods}
+        return cls(
+            cat(lambda t: t.timestamps), cat(lambda t: t.dofs), cat(lambda t: t.joints), cat(lambda t: t.dof_confidence),
+            cat(lambda t: t.joint_confidence), cat(lambda t: t.shares), cat(lambda t: t.depth_confidence), methods,
+            tuple(issues), dict(calibration or {}), depth_poses,
+        )  # fmt: skip

@@ -1338,7 +1338,7 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
         from tqdm import tqdm
 
         events = tqdm(events, desc="track", unit="sample", leave=False, mininterval=0.5)
-    poses, estimated = [], []
+    poses, estimated, blocks = [], [], []
     # The IMUs' samples go in as chunks reaching 0.9 of a stale time past the event (the AHRS and
     # the checks run faster on arrays: nine samples a push).  A tick never reads IMU samples after
     # it (nor takes a filter as started before its start-up window was complete), and a lead under
@@ -1368,6 +1368,9 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
             last = tracker._last_depth_pose
             estimated.append(last if last is not None else DepthPose.not_found("dropped as late"))
         lead_s = 0.9 * settings.stale_s
+        if len(poses) >= _BLOCK_TICKS:  # stacked as they come: a pose object weighs ten times its numbers
+            blocks.append(FusedTrack.from_poses(poses))
+            poses = []
     for segment, stream in imu.items():
         sl = slice(imu_done[segment], None)
         if len(stream.timestamps[sl]):
@@ -1375,7 +1378,11 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
     poses += tracker.finish()
     issues = list(dict.fromkeys(tracker.issues + [i for f in tracker.filters.values() for i in f.issues]))
     depth_estimates = DepthPoseSequence.from_poses(estimated) if depth_poses is None and depth is not None else None
-    return FusedTrack.from_poses(poses, issues, tracker.calibration_state(), depth_estimates)
+    return FusedTrack.concatenate([*blocks, FusedTrack.from_poses(poses)], issues, tracker.calibration_state(), depth_estimates)
+
+
+#: Fused poses of a recording stacked into arrays this many at a time (10 s at 60 Hz).
+_BLOCK_TICKS = 600
 
 
 def _events(rec) -> list:
