@@ -103,6 +103,51 @@ def test_hard_iron_fit_recovers_the_offset_of_a_turning_imu():
     assert fit.observable and np.linalg.norm(fit.offset - errors.hard_iron) < 1.5
 
 
+def _clean_errors(hard_iron=(0.0, 0.0, 0.0)) -> ImuErrors:
+    """Power-on errors with nothing but the magnetometer's hard iron (uT)."""
+    return ImuErrors(np.zeros(3), np.eye(3), np.zeros(3), np.eye(3), np.asarray(hard_iron, float), np.eye(3))
+
+
+def test_a_filter_started_in_a_disturbed_field_is_pulled_back_after_the_rejection_timeout():
+    # A field 58 deg off in heading during the start-up (a magnet beside the desk), gone at 6 s: the
+    # filter's heading then disagrees with the magnetometer by more than the rejection angle, so it is
+    # ignored, until rejection_timeout_s (10 s) has passed and the filter is pulled back to it.
+    start = MagneticDisturbance(0.0, 6.0, (40.0, 0.0, 0.0), ramp_s=0.0)
+    t, truth, samples = moving_imu(seed=2, n=4000, noise=ImuNoise(), errors=_clean_errors(), disturbance=start)
+    track = track_orientations(samples, t, AhrsConfig(fit_hard_iron=False), "hand")
+    heading = np.abs(heading_deg(track.rotations, truth))
+    assert heading[(t > 2.0) & (t < 6.0)].mean() > 30.0  # it did start with the disturbed heading
+    assert heading[t > 25.0].max() < 5.0  # 6 s + 10 s timeout + the pull: back well before 25 s
+
+
+def test_the_hard_iron_fit_leaves_a_calibrated_magnetometer_as_it_is():
+    t, truth, samples = moving_imu(seed=4, noise=ImuNoise(), errors=_clean_errors())
+    fit = fit_hard_iron(samples.gyro, samples.mag, t)
+    assert fit.observable and not fit.accepted and "no more constant" in fit.reason
+    assert np.array_equal(fit.correction, np.zeros(3))
+    with_fit = track_orientations(samples, t, AhrsConfig(), "hand")
+    without = track_orientations(samples, t, AhrsConfig(fit_hard_iron=False), "hand")
+    assert np.array_equal(with_fit.rotations, without.rotations)
+    assert any("not applied" in m for m in with_fit.issues)
+
+
+def test_the_hard_iron_fit_refuses_a_magnet_that_comes_and_goes():
+    # A magnet clipped to the sensor for 12 of 30 s: a sensor-frame offset the lagged pairs see,
+    # but no constant one, so the field is no consistent sphere with any single offset.
+    t, truth, samples = moving_imu(seed=5, noise=ImuNoise(), errors=_clean_errors())
+    on = ((t > 8.0) & (t < 20.0))[:, None]
+    mag = samples.mag + on * np.array([0.0, 10.0, 45.0])
+    fit = fit_hard_iron(samples.gyro, mag, t)
+    assert not fit.accepted and np.array_equal(fit.correction, np.zeros(3))
+
+
+def test_the_hard_iron_fit_must_agree_with_a_known_field_magnitude():
+    t, _, samples = moving_imu(seed=0, noise=ImuNoise(), errors=_clean_errors((20.0, -12.0, 7.0)))
+    assert fit_hard_iron(samples.gyro, samples.mag, t).accepted  # the simulator's field: 50 uT
+    wrong = fit_hard_iron(samples.gyro, samples.mag, t, field_ut=30.0)
+    assert not wrong.accepted and "outside 24-36 uT" in wrong.reason
+
+
 def test_a_static_gyro_offset_does_not_make_the_heading_drift():
     n = 3000  # 30 s at 100 Hz
     t = np.arange(n) / 100.0

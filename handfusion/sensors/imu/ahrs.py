@@ -33,7 +33,7 @@ part that varies with time is under 1 deg.  Calibration absorbs the constant par
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import imufusion
 import numpy as np
@@ -92,15 +92,67 @@ class AhrsConfig:
 @dataclass(frozen=True, eq=False)
 class HardIronFit:
     """The magnetometer's hard iron: ``offset (3,)`` uT in the sensor frame, from ``n_pairs`` lagged
-    pairs with ``rms_ut`` residual; ``observable`` is False where the motion was too small to tell."""
+    pairs with ``rms_ut`` residual; ``observable`` is False where the motion was too small to tell.
+
+    ``accepted``: whether the offset is subtracted (:attr:`correction`); the gate of
+    :func:`fit_hard_iron` refuses a fit that would not make the field a consistent sphere of the
+    Earth's magnitude, so an already calibrated magnetometer is left as it is.  ``field_ut``: the
+    median field magnitude after the offset; ``spread_before`` / ``spread_after``: the magnitude's
+    median absolute deviation relative to its median, without / with the offset; ``reason``: why
+    the fit was refused (empty when accepted).
+    """
 
     offset: np.ndarray
     rms_ut: float
     n_pairs: int
     observable: bool
+    accepted: bool = False
+    field_ut: float = math.nan
+    spread_before: float = math.nan
+    spread_after: float = math.nan
+    reason: str = ""
+
+    @property
+    def correction(self) -> np.ndarray:
+        """``(3,)`` uT subtracted from the magnetometer: the offset if accepted, else zero."""
+        return self.offset if self.accepted else np.zeros(3)
 
 
-def fit_hard_iron(gyro, mag, timestamps, lag_s: float = 0.5, min_rotation_deg: float = 0.5, valid=None) -> HardIronFit:
+#: The geomagnetic field's magnitude at the Earth's surface, uT (about 22 in the South Atlantic
+#: anomaly to 67 near the magnetic poles): a hard-iron fit that leaves another magnitude is refused.
+EARTH_FIELD_RANGE_UT = (22.0, 67.0)
+
+
+def _relative_spread(norms: np.ndarray) -> tuple[float, float]:
+    """Median of ``norms (n,)`` and their median absolute deviation relative to it."""
+    median = float(np.median(norms))
+    return median, float(np.median(np.abs(norms - median))) / max(median, 1e-12)
+
+
+def _gate_hard_iron(fit: HardIronFit, mag: np.ndarray, field_ut: float | None, max_spread: float = 0.05,
+                    min_gain: float = 0.7) -> HardIronFit:  # fmt: skip
+    """``fit`` with ``accepted`` set: the offset must make the magnitude of ``mag (n, 3)`` uT markedly
+    more constant (spread at most ``min_gain`` of the raw one), leave it consistent (spread at most
+    ``max_spread``) and of the Earth's magnitude (within 20 % of ``field_ut`` when known, else in
+    :data:`EARTH_FIELD_RANGE_UT`).  A field that comes and goes (a magnet near the sensor) passes
+    for a large offset in the lagged pairs, but it leaves no consistent sphere."""
+    _, before = _relative_spread(np.linalg.norm(mag, axis=1))
+    magnitude, after = _relative_spread(np.linalg.norm(mag - fit.offset, axis=1))
+    low, high = EARTH_FIELD_RANGE_UT if field_ut is None else (0.8 * field_ut, 1.2 * field_ut)
+    reason = ""
+    if not fit.observable:
+        reason = "too little rotation"
+    elif after > min_gain * before:
+        reason = f"the field's magnitude is no more constant with it (spread {100 * before:.1f} % -> {100 * after:.1f} %)"
+    elif after > max_spread:
+        reason = f"no consistent sphere (magnitude spread {100 * after:.1f} % with it)"
+    elif not low <= magnitude <= high:
+        reason = f"it leaves a field of {magnitude:.1f} uT, outside {low:.0f}-{high:.0f} uT"
+    return replace(fit, accepted=not reason, field_ut=magnitude, spread_before=before, spread_after=after, reason=reason)
+
+
+def fit_hard_iron(gyro, mag, timestamps, lag_s: float = 0.5, min_rotation_deg: float = 0.5, valid=None,
+                  field_ut: float | None = None) -> HardIronFit:  # fmt: skip
     """Estimate the magnetometer's hard iron from the motion (see the module docstring).
 
     Args:
@@ -111,9 +163,13 @@ def fit_hard_iron(gyro, mag, timestamps, lag_s: float = 0.5, min_rotation_deg: f
             shrunk towards zero (ridge ``n_pairs * min_rotation^2``): there the gyro's own offset
             (0.5 deg/s is 0.25 deg per lag) would pass for rotation and the fit would be noise.
         valid: ``(n,)`` bool, samples to use (default: all finite ones).
+        field_ut: the local field's known magnitude, uT (None: anything the Earth's field can be).
 
     With less than 3 deg of rotation on average about two axes the offset is left at zero
-    (``observable`` False): a still IMU's hard iron cannot be told from the Earth's field.
+    (``observable`` False): a still IMU's hard iron cannot be told from the Earth's field.  The
+    fit is then gated (:attr:`HardIronFit.accepted`, :func:`_gate_hard_iron`): on an already
+    calibrated magnetometer the lagged pairs fit 1-2 uT of noise, and a magnet that comes and goes
+    passes for tens of uT, which would make the heading worse.
     """
     gyro, mag, t = np.asarray(gyro, float), np.asarray(mag, float), np.asarray(timestamps, float)
     ok = np.isfinite(gyro).all(1) & np.isfinite(mag).all(1) & np.isfinite(t)
@@ -152,7 +208,8 @@ def fit_hard_iron(gyro, mag, timestamps, lag_s: float = 0.5, min_rotation_deg: f
         r = np.linalg.norm(y - np.einsum("mij,j->mi", a, h), axis=1)
         scale = max(1.4826 * float(np.median(r)), 1e-6)
         weights = np.minimum(1.0, 2.0 * scale / np.maximum(r, 1e-12))
-    return HardIronFit(h, float(np.sqrt(np.mean(r**2))), int(len(k)), True)
+    fit = HardIronFit(h, float(np.sqrt(np.mean(r**2))), int(len(k)), True)
+    return _gate_hard_iron(fit, mag[ok], field_ut)
 
 
 def _as_arrays(samples) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -237,7 +294,7 @@ def _ahrs(config: AhrsConfig, rate_hz: float) -> imufusion.Ahrs:
             gyroscope_range=math.degrees(config.gyro_range_rad_s),
             acceleration_rejection=config.acceleration_rejection_deg,
             magnetic_rejection=config.magnetic_rejection_deg,
-            rejection_timeout=round(config.rejection_timeout_s * rate_hz),  # imufusion counts samples
+            rejection_timeout=config.rejection_timeout_s,  # seconds since imufusion 1.3.1 (Fusion counted samples before)
         )
     )
     return ahrs
@@ -368,6 +425,9 @@ def _issue_messages(name: str, config: AhrsConfig, n_invalid: int, invalid_at: s
     if config.use_magnetometer and config.fit_hard_iron and not hard.observable:
         issues.append(f"{name} IMU: too little rotation to estimate the magnetometer's hard iron; "
                       "heading may be off by a constant (calibration absorbs it)")  # fmt: skip
+    elif config.use_magnetometer and config.fit_hard_iron and not hard.accepted:
+        issues.append(f"{name} IMU: hard-iron fit of {np.linalg.norm(hard.offset):.1f} uT not applied ({hard.reason}); "
+                      "the magnetometer is used as it reads")  # fmt: skip
     for at, gap in restarts:
         issues.append(f"{name} IMU: gap of {gap:.2f} s after {at:.2f} s; filter restarted (confidence 0 for "
                       f"{config.restart_settle_s:g} s, then half until its start-up ends)")  # fmt: skip
@@ -434,7 +494,7 @@ def _track(gyro, accel, mag, t, finite_t, valid, mag_ok, config: AhrsConfig, nam
     if config.use_magnetometer and config.fit_hard_iron:
         hard = fit_hard_iron(gyro, mag, t, config.hard_iron_lag_s, valid=mag_ok)
     gyro_deg, accel_g = frames.to_imufusion_units(np.where(valid[:, None], gyro, 0.0), np.where(valid[:, None], accel, 0.0))
-    mag_c = np.ascontiguousarray(np.where(mag_ok[:, None], mag - hard.offset, 0.0))
+    mag_c = np.ascontiguousarray(np.where(mag_ok[:, None], mag - hard.correction, 0.0))
 
     inputs = (t, valid, mag_ok if config.use_magnetometer else np.zeros(n, bool), gyro_deg, accel_g, mag_c)
     quats, startup, ignored, restarts, offset_deg, state = _run_filter(config, rate, period, *inputs)

@@ -386,7 +386,7 @@ class OrientationFilter:
                 gyro_deg = state.bias.update(gyro_deg)
             if mag_ok and config.use_magnetometer:
                 ahrs.update(
-                    gyro_deg, accel / frames.STANDARD_GRAVITY, mag - self._hard.offset
+                    gyro_deg, accel / frames.STANDARD_GRAVITY, mag - self._hard.correction
                 )
                 ignored = ahrs.get_internal_states().magnetometer_ignored
             else:
@@ -424,7 +424,7 @@ class OrientationFilter:
                 np.where(valid[:, None], accel, 0.0),
             )
             mag_c = np.ascontiguousarray(
-                np.where(mag_ok[:, None], mag - self._hard.offset, 0.0)
+                np.where(mag_ok[:, None], mag - self._hard.correction, 0.0)
             )
             tv = t[idx]
             dt = _steps(tv, state.last_time)
