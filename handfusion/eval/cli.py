@@ -1,4 +1,4 @@
-"""``handfusion evaluate``: register with :func:`add_commands`."""
+"""``handfusion evaluate`` and ``handfusion imu-benchmark``: register with :func:`add_commands`."""
 
 from __future__ import annotations
 
@@ -91,6 +91,34 @@ def _cmd_evaluate(args) -> int:
     return code
 
 
+def _cmd_imu_benchmark(args) -> int:
+    import json
+
+    from ..io.broad import load_trial, trial_paths
+    from ..io.joint_files import InputError
+    from .imu_benchmark import BENCHMARK_METHODS, DEFAULT_BENCHMARK_METHOD, format_results, results_json, score_trial
+
+    trials = []
+    for path in trial_paths(args.data_dir):
+        try:
+            trials.append(load_trial(path))
+        except InputError as exc:  # one bad trial is named and left out; the others are scored
+            print(f"handfusion imu-benchmark: skipped: {exc}", file=sys.stderr)
+    if not trials:
+        raise InputError(f"{args.data_dir}: no usable BROAD trial")
+    named = args.method or DEFAULT_BENCHMARK_METHOD
+    methods = [named] + [m for m in BENCHMARK_METHODS if m != named and not args.method]
+    results = {m: [score_trial(trial, m) for trial in trials] for m in methods}
+    print(format_results(results))
+    if args.json:
+        try:
+            Path(args.json).write_text(json.dumps(results_json(named, results[named]), indent=1))
+        except OSError as exc:
+            raise InputError(f"{args.json}: cannot write ({exc.strerror})") from None
+        print(f"-> {args.json}")
+    return 0
+
+
 def _write(text: str) -> None:
     """A line that does not break a progress bar."""
     from tqdm import tqdm
@@ -112,3 +140,12 @@ def add_commands(subparsers) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_cluster_arguments(p)
     p.set_defaults(run=_cmd_evaluate)
+
+    from .imu_benchmark import BENCHMARK_METHODS
+
+    p = subparsers.add_parser("imu-benchmark", help="every AHRS side by side on BROAD-format real IMU trials (HDF5)")
+    p.add_argument("data_dir", help="folder of BROAD-format trials (*.hdf5)")
+    p.add_argument("--method", choices=tuple(BENCHMARK_METHODS), help="run this one only (default: all; the JSON is "
+                   "the tracker's AHRS, 'handfusion')")
+    p.add_argument("--json", help="write the per-trial and per-group errors of the method (the default or the one named) here")
+    p.set_defaults(run=_cmd_imu_benchmark)

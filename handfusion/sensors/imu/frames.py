@@ -1,7 +1,9 @@
 """The one place that pins the IMU estimator's frames and units.  Nothing else in
 :mod:`handfusion.sensors.imu` re-declares them.
 
-AHRS earth frame: imufusion's **NWU** convention, x magnetic north (horizontal), y west, z up.
+AHRS earth frame: **NWU**, x magnetic north (horizontal), y west, z up (imufusion's convention).
+A filter that works in ENU (x east, y north, z up: VQF, and BROAD's optical reference) is turned
+into it by :func:`nwu_from_enu`, nowhere else.
 The filter's quaternions are sensor-to-earth (they rotate sensor-frame vectors into NWU), (w, x, y, z)
 as :func:`~handfusion.hand.rotations.matrix_from_quaternion` takes them.
 
@@ -37,6 +39,24 @@ def to_imufusion_units(gyro, accel) -> tuple[np.ndarray, np.ndarray]:
     """``gyro (n, 3)`` rad/s -> deg/s and ``accel (n, 3)`` m/s^2 -> g, float64 C-contiguous."""
     return (np.ascontiguousarray(np.asarray(gyro, float) * _DEG_PER_RAD),
             np.ascontiguousarray(np.asarray(accel, float) / STANDARD_GRAVITY))  # fmt: skip
+
+
+def _turn_about_up(quaternions, angle: float) -> np.ndarray:
+    """``(..., 4)`` wxyz: ``Rz(angle) * q`` for sensor-to-earth ``quaternions (..., 4)`` wxyz."""
+    q = np.asarray(quaternions, float)
+    c, s = math.cos(0.5 * angle), math.sin(0.5 * angle)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w], axis=-1)
+
+
+def nwu_from_enu(quaternions) -> np.ndarray:
+    """``(..., 4)`` wxyz sensor-to-NWU from sensor-to-ENU quaternions: -90 deg about up (north, ENU's y, becomes x)."""
+    return _turn_about_up(quaternions, -0.5 * math.pi)
+
+
+def enu_from_nwu(quaternions) -> np.ndarray:
+    """``(..., 4)`` wxyz sensor-to-ENU from sensor-to-NWU quaternions (the inverse of :func:`nwu_from_enu`)."""
+    return _turn_about_up(quaternions, 0.5 * math.pi)
 
 
 def earth_to_camera(rotations, earth_to_camera_rotation=NWU_TO_CAMERA) -> np.ndarray:

@@ -1,0 +1,256 @@
+"""The AHRS methods behind one small interface: sample by sample or in batches, restarts, a confidence
+and the magnetometer's disturbance state.
+
+    ahrs = make_ahrs("vqf", rate_hz=100.0)          # or "imufusion"
+    ahrs.update(gyro, accel, mag)                   # one sample: (3,) rad/s, m/s^2, uT (mag None: 6D)
+    ahrs.quaternion, ahrs.confidence, ahrs.magnetometer_disturbed
+    out = ahrs.update_batch(gyro, accel, mag)       # (n, 3) each, the same as n updates, bit for bit
+    ahrs.restart()                                  # a gap: orientation starts afresh, the gyro bias is kept
+
+Every method takes SI units and gives sensor-to-earth quaternions wxyz in the estimator's NWU earth
+frame (:mod:`.frames`); each converts to its library's own units and frame inside, nowhere else.
+
+* ``vqf``: VQF (Laidig & Seel, Information Fusion 2023; the ``vqf`` package, C++ core), 9D with
+  its own gyro-bias estimation at rest and in motion and its magnetic disturbance rejection, default
+  parameters.  It is the default: on BROAD's 12 local trials it is 2.65 / 2.53 / 0.59 deg total /
+  heading / inclination RMSE where imufusion is 7.0 / 5.2 / 4.0 with its recommended settings
+  (``handfusion imu-benchmark``, README).  VQF runs at a fixed sample period; a sample whose period
+  differs has its gyro scaled by ``dt / period`` so the integrated rotation is right.
+* ``imufusion``: x-io's Fusion AHRS (gain, acceleration and magnetic rejection, the rejection
+  timeout in seconds as imufusion >= 1.3.1 takes it) with its ``Bias`` learning the gyro's zero-rate
+  offset at rest.
+
+Confidence, the same rule for every method (:func:`confidence_of`): 0 while the filter starts up
+(``startup_s`` after a start or restart: VQF's accelerometer low-pass has a 3 s time constant,
+imufusion's start-up ramp 3 s), 0.5 where the heading rests on the gyro alone (the magnetometer
+missing or rejected as disturbed), 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import imufusion
+import numpy as np
+
+from . import frames
+
+#: The methods by name; the first is the default.
+METHODS = ("vqf", "imufusion")
+DEFAULT_METHOD = METHODS[0]
+
+
+def confidence_of(starting, heading_from_gyro):
+    """Confidence in [0, 1] from the flags (scalars or ``(n,)`` arrays): 0 starting, 0.5 heading from the gyro, else 1."""
+    return np.where(starting, 0.0, np.where(heading_from_gyro, 0.5, 1.0))
+
+
+@dataclass(frozen=True, eq=False)
+class AhrsBatch:
+    """One batch's output: ``quaternions (n, 4)`` wxyz sensor-to-earth (NWU), ``confidence (n,)``,
+    ``magnetometer_disturbed (n,)`` bool (rejected by the filter), ``starting (n,)`` bool."""
+
+    quaternions: np.ndarray
+    confidence: np.ndarray
+    magnetometer_disturbed: np.ndarray
+    starting: np.ndarray
+
+
+class _Method:
+    """What every method shares: the period, the start-up count and the batch loop."""
+
+    name = ""
+
+    def __init__(self, rate_hz: float, startup_s: float):
+        rate_hz = float(rate_hz)
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"AHRS rate must be a positive number of Hz, got {rate_hz!r}")
+        self.period_s = 1.0 / rate_hz
+        self._startup_samples = max(1, round(float(startup_s) * rate_hz))
+        self._since_start = 0
+        self._use_mag = True
+        self._mag_used = False  # the latest sample had a magnetometer reading the filter used
+
+    @property
+    def starting(self) -> bool:
+        """Whether the filter is in its start-up after a start or restart."""
+        return self._since_start < self._startup_samples
+
+    @property
+    def confidence(self) -> float:
+        """The latest sample's confidence (:func:`confidence_of`)."""
+        return float(confidence_of(self.starting, self._heading_from_gyro(self._mag_used, self.magnetometer_disturbed)))
+
+    def _heading_from_gyro(self, mag_used, disturbed):
+        """Where the heading rests on the gyro alone: no magnetometer reading used, or it was rejected (a
+        filter configured without the magnetometer is 6D by choice and keeps full confidence)."""
+        return (~np.asarray(mag_used) | disturbed) if self._use_mag else np.zeros_like(disturbed)
+
+    def restart(self) -> None:
+        """Start the orientation afresh (after a gap); the gyro bias learnt so far is kept."""
+        self._since_start = 0
+
+    def update(self, gyro, accel, mag=None, dt: float | None = None) -> None:
+        """One sample: ``gyro (3,)`` rad/s, ``accel (3,)`` m/s^2, ``mag (3,)`` uT or None (6D), ``dt`` s since the last one."""
+        raise NotImplementedError
+
+    def update_batch(self, gyro, accel, mag=None) -> AhrsBatch:
+        """``n`` samples at the nominal period: ``gyro``, ``accel`` ``(n, 3)``, ``mag (n, 3)`` (a NaN row: no
+        magnetometer there) or None; the same as ``n`` :meth:`update` calls, bit for bit."""
+        gyro, accel = (np.ascontiguousarray(a, dtype=float) for a in (gyro, accel))
+        n = len(gyro)
+        mag_ok = np.zeros(n, bool) if mag is None else np.isfinite(mag).all(axis=1)
+        mag = None if mag is None else np.ascontiguousarray(mag, dtype=float)
+        quats, disturbed, starting, used = np.empty((n, 4)), np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+        for i in range(n):
+            m = mag[i] if mag_ok[i] else None
+            self.update(gyro[i], accel[i], m)
+            quats[i], disturbed[i], starting[i] = self.quaternion, self.magnetometer_disturbed, self.starting
+            used[i] = self._mag_used
+        return AhrsBatch(quats, confidence_of(starting, self._heading_from_gyro(used, disturbed)), disturbed, starting)
+
+
+class VqfAhrs(_Method):
+    """VQF, 9D (module docstring).  ``params``: VQF's own parameters (``tauAcc``, ``tauMag``, ...)."""
+
+    name = "vqf"
+
+    def __init__(self, rate_hz: float, startup_s: float = 3.0, use_magnetometer: bool = True, **params):
+        super().__init__(rate_hz, startup_s)
+        from vqf import VQF
+
+        self._vqf = VQF(self.period_s, **params)
+        self._use_mag = bool(use_magnetometer)
+
+    def restart(self) -> None:
+        bias, sigma = self._vqf.getBiasEstimate()
+        self._vqf.resetState()
+        self._vqf.setBiasEstimate(bias, sigma)
+        super().restart()
+
+    def update(self, gyro, accel, mag=None, dt: float | None = None) -> None:
+        if dt is not None and abs(dt - self.period_s) > 1e-3 * self.period_s:
+            gyro = np.asarray(gyro, float) * (dt / self.period_s)  # the rotation over dt, at VQF's fixed period
+        self._mag_used = mag is not None and self._use_mag
+        if self._mag_used:
+            self._vqf.update(gyro, accel, mag)
+        else:
+            self._vqf.update(gyro, accel)
+        self._since_start += 1
+
+    def update_batch(self, gyro, accel, mag=None) -> AhrsBatch:
+        if mag is None or not self._use_mag or not np.isfinite(mag).all():
+            return super().update_batch(gyro, accel, mag if self._use_mag else None)
+        gyro, accel, mag = (np.ascontiguousarray(a, dtype=float) for a in (gyro, accel, mag))
+        out = self._vqf.updateBatch(gyro, accel, mag)  # VQF's own loop in C++: the same updates
+        n = len(gyro)
+        starting = np.arange(self._since_start + 1, self._since_start + n + 1) < self._startup_samples  # as after each update
+        self._since_start += n
+        self._mag_used = n > 0 or self._mag_used
+        disturbed = np.asarray(out["magDistDetected"], bool)
+        return AhrsBatch(frames.nwu_from_enu(out["quat9D"]), confidence_of(starting, disturbed), disturbed, starting)
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        """``(4,)`` wxyz sensor-to-earth (NWU)."""
+        return frames.nwu_from_enu(self._vqf.getQuat9D())
+
+    @property
+    def magnetometer_disturbed(self) -> bool:
+        return bool(self._vqf.getMagDistDetected())
+
+    @property
+    def gyro_bias(self) -> np.ndarray:
+        """``(3,)`` rad/s, the gyro bias estimated so far."""
+        return np.asarray(self._vqf.getBiasEstimate()[0], float)
+
+    def seed_gyro_bias(self, bias) -> None:
+        """Start from ``bias (3,)`` rad/s (e.g. a first pass's)."""
+        self._vqf.setBiasEstimate(np.asarray(bias, float), -1.0)
+
+
+_CONVENTIONS = {"NWU": imufusion.CONVENTION_NWU, "ENU": imufusion.CONVENTION_ENU, "NED": imufusion.CONVENTION_NED}
+
+
+class ImufusionAhrs(_Method):
+    """imufusion's ``Ahrs`` in NWU with its ``Bias`` (module docstring).  Angles in degrees where
+    imufusion thinks in them; ``rejection_timeout_s`` and ``stationary_period_s`` in seconds."""
+
+    name = "imufusion"
+
+    def __init__(self, rate_hz: float, startup_s: float = 3.0, use_magnetometer: bool = True, gain: float = 0.5,
+                 acceleration_rejection_deg: float = 10.0, magnetic_rejection_deg: float = 10.0,
+                 rejection_timeout_s: float = 10.0, gyro_range_rad_s: float = math.radians(2000.0), gyro_offset: bool = True,
+                 stationary_threshold_rad_s: float = math.radians(3.0), stationary_period_s: float = 3.0):  # fmt: skip
+        super().__init__(rate_hz, startup_s)
+        self._ahrs = imufusion.Ahrs()
+        self._ahrs.set_settings(imufusion.AhrsSettings(
+            sample_rate=1.0 / self.period_s, convention=_CONVENTIONS[frames.AHRS_CONVENTION], gain=gain,
+            gyroscope_range=math.degrees(gyro_range_rad_s), acceleration_rejection=acceleration_rejection_deg,
+            magnetic_rejection=magnetic_rejection_deg, rejection_timeout=rejection_timeout_s,  # seconds since imufusion 1.3.1
+        ))  # fmt: skip
+        self._bias = None
+        if gyro_offset:
+            self._bias = imufusion.Bias()
+            self._bias.set_settings(imufusion.BiasSettings(sample_rate=1.0 / self.period_s, stationary_period=stationary_period_s,
+                                                           stationary_threshold=math.degrees(stationary_threshold_rad_s)))  # fmt: skip
+        self._use_mag = bool(use_magnetometer)
+        self._dt = self.period_s
+        self._disturbed = False
+        self._imufusion_starting = True
+
+    def restart(self) -> None:
+        self._ahrs.restart()
+        self._imufusion_starting = True
+        super().restart()
+
+    @property
+    def starting(self) -> bool:
+        return self._imufusion_starting or super().starting
+
+    def update(self, gyro, accel, mag=None, dt: float | None = None) -> None:
+        dt = self.period_s if dt is None else dt
+        if abs(dt - self._dt) > 1e-3 * self.period_s:  # imufusion keeps the last period set
+            self._ahrs.set_sample_period(float(dt))
+            self._dt = dt
+        gyro_deg, accel_g = frames.to_imufusion_units(gyro, accel)
+        if self._bias is not None:
+            gyro_deg = self._bias.update(gyro_deg)
+        self._mag_used = mag is not None and self._use_mag
+        if self._mag_used:
+            self._ahrs.update(gyro_deg, accel_g, np.ascontiguousarray(mag, dtype=float))
+            self._disturbed = self._ahrs.get_internal_states().magnetometer_ignored
+        else:
+            self._ahrs.update_no_magnetometer(gyro_deg, accel_g)
+            self._disturbed = False
+        if self._imufusion_starting:
+            self._imufusion_starting = self._ahrs.get_flags().startup
+        self._since_start += 1
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        """``(4,)`` wxyz sensor-to-earth (NWU)."""
+        return np.asarray(self._ahrs.get_quaternion(), float)
+
+    @property
+    def magnetometer_disturbed(self) -> bool:
+        return bool(self._disturbed)
+
+    @property
+    def gyro_bias(self) -> np.ndarray:
+        """``(3,)`` rad/s, the zero-rate offset learnt so far (zero without ``gyro_offset``)."""
+        return np.radians(np.asarray(self._bias.get_offset(), float)) if self._bias is not None else np.zeros(3)
+
+    def seed_gyro_bias(self, bias) -> None:
+        """Start from ``bias (3,)`` rad/s (e.g. a first pass's)."""
+        if self._bias is not None:
+            self._bias.set_offset(np.degrees(np.asarray(bias, float)))
+
+
+def make_ahrs(method: str, rate_hz: float, **settings) -> VqfAhrs | ImufusionAhrs:
+    """A fresh AHRS ``method`` (:data:`METHODS`) at ``rate_hz`` with its ``settings`` (the classes' keywords)."""
+    classes = {"vqf": VqfAhrs, "imufusion": ImufusionAhrs}
+    if method not in classes:
+        raise ValueError(f"unknown AHRS method {method!r}; choose one of {', '.join(METHODS)}")
+    return classes[method](rate_hz, **settings)
