@@ -65,7 +65,9 @@ def test_perfect_imu_gives_the_true_orientation_after_the_frame_conversion():
     rotations = estimate_orientations(samples, t)
     assert rotations.shape == (len(t), 3, 3)
     err = np.degrees(rotation_angle(truth, NWU_TO_CAMERA @ rotations))[400:]
-    assert err.mean() < 0.5 and err.max() < 1.5
+    # VQF trusts the gyro (3 s and 9 s time constants for the accelerometer and magnetometer), so
+    # integrating the sampled rates leaves 0.5 deg here where imufusion's high gain leaves 0.3.
+    assert err.mean() < 1.0 and err.max() < 1.5
 
 
 def test_ahrs_on_a_simulated_session_is_within_a_few_degrees(session):
@@ -114,7 +116,7 @@ def test_a_filter_started_in_a_disturbed_field_is_pulled_back_after_the_rejectio
     # ignored, until rejection_timeout_s (10 s) has passed and the filter is pulled back to it.
     start = MagneticDisturbance(0.0, 6.0, (40.0, 0.0, 0.0), ramp_s=0.0)
     t, truth, samples = moving_imu(seed=2, n=4000, noise=ImuNoise(), errors=_clean_errors(), disturbance=start)
-    track = track_orientations(samples, t, AhrsConfig(fit_hard_iron=False), "hand")
+    track = track_orientations(samples, t, AhrsConfig(method="imufusion", fit_hard_iron=False), "hand")
     heading = np.abs(heading_deg(track.rotations, truth))
     assert heading[(t > 2.0) & (t < 6.0)].mean() > 30.0  # it did start with the disturbed heading
     assert heading[t > 25.0].max() < 5.0  # 6 s + 10 s timeout + the pull: back well before 25 s
@@ -169,15 +171,19 @@ def test_a_magnetic_disturbance_barely_turns_the_heading():
     disturbance = MagneticDisturbance(12.0, 20.0, (25.0, -15.0, 10.0))  # a phone held for 8 s
     for seed in range(4):
         t, truth, samples = moving_imu(seed=seed, noise=ImuNoise(), disturbance=disturbance)
+        _, _, clean = moving_imu(seed=seed, noise=ImuNoise())  # the same noise draws without the phone
         during = (t > 12.0) & (t < 20.0)
         for config in (AhrsConfig(), AhrsConfig(magnetic_rejection_deg=0.0)):
             track = track_orientations(samples, t, config, "hand")
             heading = heading_deg(track.rotations, truth)
-            change = np.abs(heading[during] - heading[700:1200].mean()).max()
+            # Against the same filter without the phone, so that only the disturbance's effect counts.
+            change = np.abs(heading - heading_deg(track_orientations(clean, t, config, "hand").rotations, truth))[during].max()
             if config.magnetic_rejection_deg == 0:
                 assert change > 10.0  # rejection off: the disturbance swings the heading
             else:
-                assert change < 4.0, seed  # the gyro holds it (its offset estimated from the session)
+                # The gyro holds it: 1.9-4.0 deg at most over these seeds (imufusion: 1.4-6.2), part of it
+                # the hard-iron fit's, which sees the disturbance too.
+                assert change < 5.0, seed
                 assert any("magnetometer rejected" in m for m in track.issues)
 
 

@@ -13,7 +13,8 @@ before it:
 * ``handfusion``: the tracker's causal AHRS (:class:`~handfusion.sensors.imu.streaming.OrientationFilter`
   with its default configuration and 10 s start-up window), the default;
 * ``handfusion-offline``: :func:`~handfusion.sensors.imu.track_orientations`, which sees the whole trial;
-* ``vqf``, ``imufusion``: the bare filters of :mod:`handfusion.sensors.imu.methods` with their defaults.
+* ``vqf``, ``imufusion``: the bare filters of :mod:`handfusion.sensors.imu.methods` with their
+  libraries' defaults (VQF's own magnetic reference, as the BROAD README's figures have it).
 """
 
 from __future__ import annotations
@@ -58,15 +59,15 @@ def _offline(trial: BroadTrial) -> np.ndarray:
     return quaternion_from_matrix(track.rotations)
 
 
-def _bare(method: str):
+def _bare(method: str, **settings):
     def run(trial: BroadTrial) -> np.ndarray:
-        return make_ahrs(method, trial.rate_hz).update_batch(trial.gyro, trial.accel, trial.mag).quaternions
+        return make_ahrs(method, trial.rate_hz, **settings).update_batch(trial.gyro, trial.accel, trial.mag).quaternions
 
     return run
 
 
 #: ``{name: function(trial) -> (n, 4) wxyz sensor-to-NWU}``, the default first.
-BENCHMARK_METHODS = {"handfusion": _tracker_filter, "handfusion-offline": _offline, "vqf": _bare("vqf"),
+BENCHMARK_METHODS = {"handfusion": _tracker_filter, "handfusion-offline": _offline, "vqf": _bare("vqf", reference_from_start=False),
                      "imufusion": _bare("imufusion")}  # fmt: skip
 
 

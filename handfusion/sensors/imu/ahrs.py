@@ -1,4 +1,4 @@
-"""Orientation of one IMU from its gyroscope, accelerometer and magnetometer: imufusion's AHRS.
+"""Orientation of one IMU from its gyroscope, accelerometer and magnetometer.
 
 Per IMU, in this order:
 
@@ -8,22 +8,25 @@ Per IMU, in this order:
    in the world obeys ``m_{k+L} - h = R_rel (m_k - h)`` with ``R_rel`` the gyro-integrated
    rotation over the lag, which is linear in ``h``: least squares over the session, Huber
    weights against disturbances, shrunk towards zero in directions the motion hardly turned
-   about, left at zero for an IMU that never turned (soft iron is not modelled).
-2. **Gyro offset**: imufusion's ``Bias`` (the former ``Offset``) learns the gyro's zero-rate offset
-   whenever the IMU is still for ``stationary_period_s``, so a static IMU does not drift.  It
-   learns slowly and never while moving, so by default the session is filtered a second time
-   from the start with the offset learnt, or, for an IMU that never kept still, with the gyro's
-   mean excess over the first pass's own rates.
-3. **AHRS**: imufusion's ``Ahrs`` (NWU, :mod:`.frames`) with its acceleration and magnetic
-   rejection: a magnetometer that disagrees by more than ``magnetic_rejection_deg`` (a phone, a
-   metal table) is ignored, up to ``rejection_timeout_s``, and the gyro holds the heading.
+   about, left at zero for an IMU that never turned (soft iron is not modelled).  The fit is
+   applied only where it makes the field a consistent sphere of the Earth's magnitude
+   (:attr:`HardIronFit.accepted`), so an already calibrated magnetometer is left as it reads.
+2. **AHRS** (``AhrsConfig.method``, :mod:`.methods`): VQF by default, with its own gyro-bias
+   estimation and magnetic disturbance rejection; or imufusion's ``Ahrs`` with its acceleration and
+   magnetic rejection and its ``Bias`` learning the gyro's zero-rate offset at rest.  On BROAD's
+   real trials VQF is the more accurate by far (``handfusion imu-benchmark``, README).
+3. **Gyro offset, second pass** (``refine_gyro_offset``): the session is filtered a second time
+   from the start with the gyro bias the first pass ended with (or, for an imufusion filter that
+   never kept still, the gyro's mean excess over the first pass's own rates), so the start is not
+   left to drift while the bias is learnt.
 
 Invalid samples (NaN / inf gyro or accelerometer) are skipped and get confidence 0; a missing
-magnetometer sample falls back to gyro + accelerometer; a gap longer than ``max_gap_s``
-restarts the filter: its start-up (3 s of high gain) has confidence 0, after a restart only for its
-first ``restart_settle_s``, then half.  Each of these is
-named in :attr:`OrientationTrack.issues`.  The filter is sequential, so the update is a Python loop
-over samples (about 3 us per sample and pass); everything around it is vectorised.
+magnetometer sample falls back to gyro + accelerometer (6D; confidence half, the heading from the
+gyro), as does a magnetometer the filter rejects as disturbed; a gap longer than ``max_gap_s``
+restarts the filter: its start-up (3 s) has confidence 0, after a restart only for its first
+``restart_settle_s``, then half.  Each of these is named in :attr:`OrientationTrack.issues`.
+The filter is sequential; VQF's batch loop runs in C++, imufusion's is a Python loop over samples
+(about 3 us per sample and pass); everything around it is vectorised.
 
 Accuracy in the simulator: the accelerometer's offsets (20 mg) and the gyro's tilt each filter by
 a degree or two, which the 60 deg inclination turns into 1-7 deg of constant heading error; the
@@ -35,26 +38,25 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-import imufusion
 import numpy as np
 
 from ...hand.rotations import matrix_from_quaternion, rotvec_from_matrix
 from . import frames
+from .methods import DEFAULT_METHOD, METHODS, make_ahrs
 from ._geometry import describe_runs, prefix_products, relative_step_rotations, runs, slerp_at
-
-_CONVENTIONS = {"NWU": imufusion.CONVENTION_NWU, "ENU": imufusion.CONVENTION_ENU, "NED": imufusion.CONVENTION_NED}
-
 
 @dataclass(frozen=True)
 class AhrsConfig:
     """Settings of one IMU's orientation filter (SI units; degrees where imufusion thinks in them).
 
+    ``method``: the AHRS (:data:`.methods.METHODS`: ``"vqf"``, the default, or ``"imufusion"``);
+    ``gain``, ``*_rejection*``, ``stationary_*``: imufusion's settings (VQF runs with its defaults;
+    ``magnetic_rejection_deg`` 0 turns its disturbance rejection off).
     ``gain``: imufusion's complementary-filter gain (0.5: its recommended default).
     ``*_rejection_deg``: how far the accelerometer's / magnetometer's vector may disagree with the
     filter before it is ignored; ``rejection_timeout_s``: how long before it is trusted again.
-    ``gyro_offset``: learn the zero-rate offset while still (``stationary_*``); with
-    ``refine_gyro_offset`` filter twice (module docstring), which keeps the heading while the
-    magnetometer is rejected.
+    ``gyro_offset``: learn the gyro's bias (VQF: at rest and in motion; imufusion: while still,
+    ``stationary_*``); with ``refine_gyro_offset`` filter twice (module docstring).
     ``fit_hard_iron``: estimate the magnetometer's hard iron from the samples themselves.
     ``max_gap_s``: a longer gap between valid samples restarts the filter; ``restart_settle_s``
     after a restart its orientation counts again, at half confidence until its start-up (3 s of
@@ -62,6 +64,7 @@ class AhrsConfig:
     on a simulated session, 0.5 s after).
     """
 
+    method: str = DEFAULT_METHOD
     gain: float = 0.5
     acceleration_rejection_deg: float = 10.0
     magnetic_rejection_deg: float = 10.0
@@ -78,6 +81,8 @@ class AhrsConfig:
     restart_settle_s: float = 0.75
 
     def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"AhrsConfig.method must be one of {', '.join(METHODS)}, got {self.method!r}")
         for name in ("gain", "rejection_timeout_s", "stationary_period_s", "hard_iron_lag_s", "max_gap_s", "restart_settle_s",
                      "stationary_threshold_rad_s", "gyro_range_rad_s"):  # fmt: skip
             value = getattr(self, name)
@@ -284,32 +289,17 @@ class OrientationTrack:
         return rot, np.where(inside, conf, 0.0)
 
 
-def _ahrs(config: AhrsConfig, rate_hz: float) -> imufusion.Ahrs:
-    ahrs = imufusion.Ahrs()
-    ahrs.set_settings(
-        imufusion.AhrsSettings(
-            sample_rate=rate_hz,
-            convention=_CONVENTIONS[frames.AHRS_CONVENTION],
-            gain=config.gain,
-            gyroscope_range=math.degrees(config.gyro_range_rad_s),
-            acceleration_rejection=config.acceleration_rejection_deg,
-            magnetic_rejection=config.magnetic_rejection_deg,
-            rejection_timeout=config.rejection_timeout_s,  # seconds since imufusion 1.3.1 (Fusion counted samples before)
-        )
-    )
-    return ahrs
-
-
-def _bias(config: AhrsConfig, rate_hz: float) -> imufusion.Bias:
-    bias = imufusion.Bias()
-    bias.set_settings(
-        imufusion.BiasSettings(
-            sample_rate=rate_hz,
-            stationary_threshold=math.degrees(config.stationary_threshold_rad_s),
-            stationary_period=config.stationary_period_s,
-        )
-    )
-    return bias
+def _method(config: AhrsConfig, rate_hz: float):
+    """A fresh AHRS of ``config.method`` at ``rate_hz`` (:mod:`.methods`)."""
+    if config.method == "vqf":
+        return make_ahrs("vqf", rate_hz, use_magnetometer=config.use_magnetometer, motionBiasEstEnabled=config.gyro_offset,
+                         restBiasEstEnabled=config.gyro_offset, magDistRejectionEnabled=config.magnetic_rejection_deg > 0)  # fmt: skip
+    return make_ahrs("imufusion", rate_hz, use_magnetometer=config.use_magnetometer, gain=config.gain,
+                     acceleration_rejection_deg=config.acceleration_rejection_deg,
+                     magnetic_rejection_deg=config.magnetic_rejection_deg, rejection_timeout_s=config.rejection_timeout_s,
+                     gyro_range_rad_s=config.gyro_range_rad_s, gyro_offset=config.gyro_offset,
+                     stationary_threshold_rad_s=config.stationary_threshold_rad_s,
+                     stationary_period_s=config.stationary_period_s)  # fmt: skip
 
 
 def _drop_short_runs(mask: np.ndarray, min_length: int) -> np.ndarray:
@@ -320,8 +310,8 @@ def _drop_short_runs(mask: np.ndarray, min_length: int) -> np.ndarray:
     return out
 
 
-def _offset_from_rates(quats, t, gyro_deg, usable, min_samples: int = 500) -> np.ndarray:
-    """``(3,)`` deg/s: the gyro's mean excess over the filter's own body rates on ``usable`` samples.
+def _offset_from_rates(quats, t, gyro, usable, min_samples: int = 500) -> np.ndarray:
+    """``(3,)`` rad/s: the gyro's mean excess over the filter's own body rates on ``usable`` samples.
 
     The filter stays within a few degrees of the truth, so over a session its rates average to the
     true ones and the excess is the offset (its error is the change in the filter's error over the
@@ -331,74 +321,48 @@ def _offset_from_rates(quats, t, gyro_deg, usable, min_samples: int = 500) -> np
     if pair.sum() < min_samples:
         return np.zeros(3)
     r = matrix_from_quaternion(quats)
-    rates = np.degrees(rotvec_from_matrix(np.swapaxes(r[:-1], -1, -2) @ r[1:])) / np.diff(t)[:, None]
-    return (gyro_deg[1:] - rates)[pair].mean(axis=0)
+    rates = rotvec_from_matrix(np.swapaxes(r[:-1], -1, -2) @ r[1:]) / np.diff(t)[:, None]
+    return (gyro[1:] - rates)[pair].mean(axis=0)
 
 
 @dataclass(eq=False)
 class _PassState:
-    """imufusion's filter at the end of a pass and what its next update needs, to continue the pass
-    sample by sample (:mod:`.streaming`) exactly as :func:`_run_filter` would have gone on."""
+    """The AHRS (:mod:`.methods`) at the end of a pass and what its next update needs, to continue the
+    pass sample by sample (:mod:`.streaming`) exactly as :func:`_run_filter` would have gone on."""
 
-    ahrs: imufusion.Ahrs
-    bias: imufusion.Bias | None
+    ahrs: object
     last_time: float  # s, the last valid sample's
-    last_dt: float  # s, the last sample's period as the loop saw it (``period`` after a restart)
-    starting: bool  # imufusion still in its start-up
 
 
-def _filter_loop(ahrs, bias, rows, with_mag, special, restart, dt, gyro_deg, accel_g, mag_c, starting=True):
-    """imufusion's updates on the samples ``rows`` (a list of indices into ``gyro_deg``, ``accel_g``,
-    ``mag_c``): ``(len(rows), 4)`` quaternions wxyz, start-up and magnetometer-ignored flags, and whether
-    it is still starting up.  ``with_mag``, ``special``, ``restart``, ``dt``: per row (see :func:`_run_filter`).
-    """
-    update, update_no_mag, get_q = ahrs.update, ahrs.update_no_magnetometer, ahrs.get_quaternion
-    get_flags, get_states = ahrs.get_flags, ahrs.get_internal_states
-    correct = bias.update if bias is not None else (lambda g: g)
-    quats = np.empty((len(rows), 4))
-    startup = np.zeros(len(rows), bool)
-    ignored = np.zeros(len(rows), bool)
-    for i, (k, use_mag) in enumerate(zip(rows, with_mag)):  # one update per sample
-        if special[i]:
-            if restart[i]:
-                ahrs.restart()
-                starting = True
-            ahrs.set_sample_period(float(dt[i]))
-        if use_mag:
-            update(correct(gyro_deg[k]), accel_g[k], mag_c[k])
-            ignored[i] = get_states().magnetometer_ignored
-        else:
-            update_no_mag(correct(gyro_deg[k]), accel_g[k])
-        quats[i] = get_q()
-        if starting:
-            starting = startup[i] = get_flags().startup
-    return quats, startup, ignored, starting
+def _filter_rows(ahrs, rows, with_mag, restart, dt, gyro, accel, mag_c):
+    """The AHRS's updates on the samples ``rows`` (indices into ``gyro``, ``accel``, ``mag_c``, SI units):
+    ``(len(rows), 4)`` quaternions wxyz (NWU), start-up and magnetometer-disturbed flags.  ``with_mag``,
+    ``restart`` (before the sample), ``dt`` (s): per row.  One batch: the method's own loop, the same
+    updates as sample by sample (:meth:`.methods.VqfAhrs.update_batch`)."""
+    with_mag = np.asarray(with_mag, bool)
+    mag = np.where(with_mag[:, None], mag_c[rows], np.nan) if with_mag.any() else None
+    out = ahrs.update_batch(gyro[rows], accel[rows], mag, dt, restart)
+    return out.quaternions, out.starting, out.magnetometer_disturbed
 
 
-def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_mag, gyro_deg, accel_g, mag_c,
-                initial_offset_deg=None):  # fmt: skip
-    """One pass of imufusion over the samples: quaternions ``(n, 4)`` wxyz, start-up and
-    magnetometer-ignored flags ``(n,)``, the restarts ``[(after_s, gap_s)]``, the gyro offset (deg/s)
+def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_mag, gyro, accel, mag_c, initial_bias=None):
+    """One pass of the AHRS over the samples: quaternions ``(n, 4)`` wxyz, start-up and
+    magnetometer-disturbed flags ``(n,)``, the restarts ``[(after_s, gap_s)]``, the gyro bias (rad/s)
     and the filter's :class:`_PassState` at the end.
 
-    Everything that can be is decided before the loop (gaps, period changes); inside it
-    (:func:`_filter_loop`), one imufusion update, its quaternion, and its flags while it is starting up.
+    Everything that can be is decided before the filter runs (gaps, sample periods), then it runs
+    over the valid samples in one batch (:func:`_filter_rows`).
     """
     n = len(t)
-    ahrs = _ahrs(config, rate)
-    bias = _bias(config, rate) if config.gyro_offset else None
-    if bias is not None and initial_offset_deg is not None:
-        bias.set_offset(np.asarray(initial_offset_deg, float))
+    ahrs = _method(config, rate)
+    if initial_bias is not None:
+        ahrs.seed_gyro_bias(initial_bias)
     idx = np.flatnonzero(valid)
     dt = np.diff(t[idx], prepend=t[idx[0]] - period)
     restart = dt > config.max_gap_s
     dt = np.where(restart, period, dt)
     restarts = [(float(t[idx[i - 1]]), float(t[idx[i]] - t[idx[i - 1]])) for i in np.flatnonzero(restart)]
-    # imufusion keeps the last period set: only the samples where it changes need a call.
-    changed = np.abs(np.diff(dt, prepend=period)) > 1e-3 * period
-    special = (restart | changed).tolist()
-    quats, startup, ignored, starting = _filter_loop(ahrs, bias, idx.tolist(), use_mag[idx].tolist(), special, restart, dt,
-                                                     gyro_deg, accel_g, mag_c)  # fmt: skip
+    quats, startup, ignored = _filter_rows(ahrs, idx, use_mag[idx], restart, dt, gyro, accel, mag_c)
     # Invalid samples hold the last valid orientation (identity before the first one).
     held = np.maximum.accumulate(np.where(valid, np.cumsum(valid) - 1, -1))
     full_q = np.where(held[:, None] >= 0, quats[np.maximum(held, 0)], [1.0, 0.0, 0.0, 0.0])
@@ -406,9 +370,8 @@ def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_ma
     full_startup[idx] = startup
     full_ignored = np.zeros(n, bool)
     full_ignored[idx] = ignored
-    offset = np.asarray(bias.get_offset(), float) if bias is not None else np.zeros(3)
-    state = _PassState(ahrs, bias, float(t[idx[-1]]), float(dt[-1]), bool(starting))
-    return full_q, full_startup, full_ignored, restarts, offset, state
+    state = _PassState(ahrs, float(t[idx[-1]]))
+    return full_q, full_startup, full_ignored, restarts, ahrs.gyro_bias, state
 
 
 def _issue_messages(name: str, config: AhrsConfig, n_invalid: int, invalid_at: str, n_mag_missing: int, mag_missing_at: str,
@@ -450,10 +413,11 @@ def _issues(name: str, config: AhrsConfig, t, valid, mag_ok, hard: HardIronFit, 
                            describe_runs(t, long_rejections) if long_rejections.any() else "")  # fmt: skip
 
 
-def _confidence(valid, startup, mag_ok, config: AhrsConfig, settled=False) -> np.ndarray:
-    """``(n,)`` :attr:`OrientationTrack.confidence` from the per-sample flags (``settled``:
-    :func:`_settled_after_restart`)."""
-    full = np.where(mag_ok | (not config.use_magnetometer), 1.0, 0.5)
+def _confidence(valid, startup, mag_ok, ignored, config: AhrsConfig, settled=False) -> np.ndarray:
+    """``(n,)`` :attr:`OrientationTrack.confidence` from the per-sample flags (``ignored``: the filter
+    rejected the magnetometer; ``settled``: :func:`_settled_after_restart`): the rule of
+    :func:`.methods.confidence_of`, with the project's half confidence while a restart settles."""
+    full = np.where((mag_ok & ~ignored) | (not config.use_magnetometer), 1.0, 0.5)
     return np.where(valid & ~startup, full, np.where(valid & settled, 0.5 * full, 0.0))
 
 
@@ -470,8 +434,8 @@ def _settled_after_restart(t, startup, restarts, config: AhrsConfig) -> np.ndarr
 @dataclass(eq=False)
 class _Offline:
     """What :func:`track_orientations` computes, with what :mod:`.streaming` continues from: the last
-    pass's quaternions ``(n, 4)``, the rate it ran at, the offset it started from (deg/s; None for the
-    first pass) and its :class:`_PassState`."""
+    pass's quaternions ``(n, 4)``, the rate it ran at, the gyro bias it started from (rad/s; None for
+    the first pass) and its :class:`_PassState`."""
 
     track: OrientationTrack
     quats: np.ndarray
@@ -480,7 +444,7 @@ class _Offline:
     rate: float
     period: float
     restarts: list
-    seed_deg: np.ndarray | None
+    seed: np.ndarray | None
     state: _PassState
 
 
@@ -493,23 +457,22 @@ def _track(gyro, accel, mag, t, finite_t, valid, mag_ok, config: AhrsConfig, nam
     hard = HardIronFit(np.zeros(3), math.nan, 0, False)
     if config.use_magnetometer and config.fit_hard_iron:
         hard = fit_hard_iron(gyro, mag, t, config.hard_iron_lag_s, valid=mag_ok)
-    gyro_deg, accel_g = frames.to_imufusion_units(np.where(valid[:, None], gyro, 0.0), np.where(valid[:, None], accel, 0.0))
+    gyro_v, accel_v = (np.ascontiguousarray(np.where(valid[:, None], a, 0.0)) for a in (gyro, accel))
     mag_c = np.ascontiguousarray(np.where(mag_ok[:, None], mag - hard.correction, 0.0))
 
-    inputs = (t, valid, mag_ok if config.use_magnetometer else np.zeros(n, bool), gyro_deg, accel_g, mag_c)
-    quats, startup, ignored, restarts, offset_deg, state = _run_filter(config, rate, period, *inputs)
+    inputs = (t, valid, mag_ok if config.use_magnetometer else np.zeros(n, bool), gyro_v, accel_v, mag_c)
+    quats, startup, ignored, restarts, bias, state = _run_filter(config, rate, period, *inputs)
     seed_used = None
     if config.gyro_offset and config.refine_gyro_offset:
-        seed = offset_deg if np.linalg.norm(offset_deg) > 0 else _offset_from_rates(quats, t, gyro_deg, valid & ~startup & ~ignored)
-        if np.linalg.norm(seed) > 0.05:  # deg/s; rerun from the start with it
-            quats, startup, ignored, restarts, offset_deg, state = _run_filter(config, rate, period, *inputs, initial_offset_deg=seed)
+        seed = bias if np.linalg.norm(bias) > 0 else _offset_from_rates(quats, t, gyro_v, valid & ~startup & ~ignored)
+        if np.linalg.norm(seed) > math.radians(0.05):  # rerun from the start with it
+            quats, startup, ignored, restarts, bias, state = _run_filter(config, rate, period, *inputs, initial_bias=seed)
             seed_used = seed
     issues = _issues(name, config, np.where(finite_t, t, np.nan), valid, mag_ok, hard, restarts, ignored, rate)
 
-    confidence = _confidence(valid, startup, mag_ok, config, _settled_after_restart(t, startup, restarts, config))
-    offset = np.radians(offset_deg)
+    confidence = _confidence(valid, startup, mag_ok, ignored, config, _settled_after_restart(t, startup, restarts, config))
     rotations = matrix_from_quaternion(quats)
-    track = OrientationTrack(name, t, rotations, confidence, ignored, offset, hard, config.max_gap_s, tuple(issues))
+    track = OrientationTrack(name, t, rotations, confidence, ignored, bias, hard, config.max_gap_s, tuple(issues))
     return _Offline(track, quats, valid, mag_ok, rate, period, restarts, seed_used, state)
 
 

@@ -12,9 +12,10 @@ frame (:mod:`.frames`); each converts to its library's own units and frame insid
 
 * ``vqf``: VQF (Laidig & Seel, Information Fusion 2023; the ``vqf`` package, C++ core), 9D with
   its own gyro-bias estimation at rest and in motion and its magnetic disturbance rejection, default
-  parameters.  It is the default: on BROAD's 12 local trials it is 2.65 / 2.53 / 0.59 deg total /
-  heading / inclination RMSE where imufusion is 7.0 / 5.2 / 4.0 with its recommended settings
-  (``handfusion imu-benchmark``, README).  VQF runs at a fixed sample period; a sample whose period
+  parameters, and its magnetic reference taken from the start (:class:`VqfAhrs`).  It is the
+  default: on BROAD's 12 local trials it is 1.99 / 1.85 / 0.59 deg total / heading / inclination
+  RMSE (VQF's own defaults 2.65 / 2.53 / 0.59) where imufusion is 8.5 / 6.4 / 4.0 with its
+  recommended settings (``handfusion imu-benchmark``, README).  VQF runs at a fixed sample period; a sample whose period
   differs has its gyro scaled by ``dt / period`` so the integrated rotation is right.
 * ``imufusion``: x-io's Fusion AHRS (gain, acceleration and magnetic rejection, the rejection
   timeout in seconds as imufusion >= 1.3.1 takes it) with its ``Bias`` learning the gyro's zero-rate
@@ -95,70 +96,141 @@ class _Method:
         """One sample: ``gyro (3,)`` rad/s, ``accel (3,)`` m/s^2, ``mag (3,)`` uT or None (6D), ``dt`` s since the last one."""
         raise NotImplementedError
 
-    def update_batch(self, gyro, accel, mag=None) -> AhrsBatch:
-        """``n`` samples at the nominal period: ``gyro``, ``accel`` ``(n, 3)``, ``mag (n, 3)`` (a NaN row: no
-        magnetometer there) or None; the same as ``n`` :meth:`update` calls, bit for bit."""
+    @property
+    def quaternion(self) -> np.ndarray:
+        """``(4,)`` wxyz sensor-to-earth (NWU), the latest sample's."""
+        return self._to_nwu(self._native()[None])[0]
+
+    def _native(self) -> np.ndarray:
+        """``(4,)`` the library's own quaternion (its frame)."""
+        raise NotImplementedError
+
+    @staticmethod
+    def _to_nwu(quaternions: np.ndarray) -> np.ndarray:
+        """``(n, 4)`` NWU from the library's own ``(n, 4)``."""
+        return quaternions
+
+    def update_batch(self, gyro, accel, mag=None, dt=None, restart=None) -> AhrsBatch:
+        """``n`` samples: ``gyro``, ``accel`` ``(n, 3)``, ``mag (n, 3)`` (a NaN row: no magnetometer there) or
+        None, ``dt (n,)`` s since each one's predecessor (None: the nominal period), ``restart (n,)`` bool
+        (restart before the sample); the same as ``n`` :meth:`restart` / :meth:`update` calls, bit for bit."""
         gyro, accel = (np.ascontiguousarray(a, dtype=float) for a in (gyro, accel))
         n = len(gyro)
         mag_ok = np.zeros(n, bool) if mag is None else np.isfinite(mag).all(axis=1)
         mag = None if mag is None else np.ascontiguousarray(mag, dtype=float)
-        quats, disturbed, starting, used = np.empty((n, 4)), np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
-        for i in range(n):
-            m = mag[i] if mag_ok[i] else None
-            self.update(gyro[i], accel[i], m)
-            quats[i], disturbed[i], starting[i] = self.quaternion, self.magnetometer_disturbed, self.starting
-            used[i] = self._mag_used
-        return AhrsBatch(quats, confidence_of(starting, self._heading_from_gyro(used, disturbed)), disturbed, starting)
+        dt = [None] * n if dt is None else np.asarray(dt, float).tolist()
+        restart = np.zeros(n, bool) if restart is None else np.asarray(restart, bool)
+        native, disturbed, starting, used = np.empty((n, 4)), np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+        for i, (again, ok) in enumerate(zip(restart.tolist(), mag_ok.tolist())):
+            if again:
+                self.restart()
+            self.update(gyro[i], accel[i], mag[i] if ok else None, dt[i])
+            native[i], disturbed[i], starting[i], used[i] = self._native(), self.magnetometer_disturbed, self.starting, self._mag_used
+        confidence = confidence_of(starting, self._heading_from_gyro(used, disturbed))
+        return AhrsBatch(self._to_nwu(native), confidence, disturbed, starting)
 
 
 class VqfAhrs(_Method):
-    """VQF, 9D (module docstring).  ``params``: VQF's own parameters (``tauAcc``, ``tauMag``, ...)."""
+    """VQF, 9D (module docstring).  ``params``: VQF's own parameters (``tauAcc``, ``tauMag``, ...).
+
+    ``reference_from_start``: take the magnetic reference VQF tells disturbances by (the field's
+    magnitude and dip) from the first sample with a magnetometer, instead of waiting, as VQF does,
+    until it has seen a steady field while turning faster than 20 deg/s for 5 s; until then VQF
+    reports the field as disturbed and holds the heading on the gyro for up to a minute.  On BROAD's
+    12 local trials (each starts at rest, undisturbed) this takes the total RMSE from 2.65 to 1.99
+    deg (the magnet trials from 4.53 to 1.82).  A restart keeps the reference and the gyro bias, so a
+    field that is disturbed when the filter restarts is told from the one it started in.
+    """
 
     name = "vqf"
 
-    def __init__(self, rate_hz: float, startup_s: float = 3.0, use_magnetometer: bool = True, **params):
+    def __init__(self, rate_hz: float, startup_s: float = 3.0, use_magnetometer: bool = True,
+                 reference_from_start: bool = True, **params):  # fmt: skip
         super().__init__(rate_hz, startup_s)
         from vqf import VQF
 
         self._vqf = VQF(self.period_s, **params)
         self._use_mag = bool(use_magnetometer)
+        self._needs_reference = bool(reference_from_start) and self._use_mag
+        # VQF flags the field as disturbed until it has agreed with a new reference for
+        # magMinUndisturbedTime (0.5 s); a reference taken from the first sample is the field itself.
+        self._fresh_until = 0
+        self._fresh_samples = round(float(params.get("magMinUndisturbedTime", 0.5)) * rate_hz)
 
     def restart(self) -> None:
         bias, sigma = self._vqf.getBiasEstimate()
+        norm, dip = self._vqf.getMagRefNorm(), self._vqf.getMagRefDip()
         self._vqf.resetState()
         self._vqf.setBiasEstimate(bias, sigma)
+        if norm > 0:
+            self._vqf.setMagRef(norm, dip)
+        self._fresh_until = 0  # the reference kept is the start's, not this field's
         super().restart()
 
+    def _set_reference(self, accel, mag) -> None:
+        """The magnetic reference from one sample: magnitude (uT) and dip (rad, positive downwards, VQF's
+        sign), the dip from the accelerometer's up (the filter starts at rest or near it)."""
+        accel, mag = np.asarray(accel, float), np.asarray(mag, float)
+        norm = float(np.linalg.norm(mag))
+        up = float(np.dot(accel, mag)) / max(float(np.linalg.norm(accel)) * norm, 1e-12)
+        if norm > 0:
+            self._vqf.setMagRef(norm, -math.asin(min(1.0, max(-1.0, up))))
+            self._needs_reference = False
+            self._fresh_until = self._since_start + self._fresh_samples
+
+    def _scale(self, dt: float) -> float:
+        """The gyro's factor for a sample ``dt`` s after its predecessor: 1 at the nominal period."""
+        return 1.0 if abs(dt - self.period_s) <= 1e-3 * self.period_s else dt / self.period_s
+
     def update(self, gyro, accel, mag=None, dt: float | None = None) -> None:
-        if dt is not None and abs(dt - self.period_s) > 1e-3 * self.period_s:
-            gyro = np.asarray(gyro, float) * (dt / self.period_s)  # the rotation over dt, at VQF's fixed period
+        if dt is not None and self._scale(dt) != 1.0:
+            gyro = np.asarray(gyro, float) * self._scale(dt)  # the rotation over dt, at VQF's fixed period
         self._mag_used = mag is not None and self._use_mag
         if self._mag_used:
+            if self._needs_reference:
+                self._set_reference(accel, mag)
             self._vqf.update(gyro, accel, mag)
         else:
             self._vqf.update(gyro, accel)
         self._since_start += 1
 
-    def update_batch(self, gyro, accel, mag=None) -> AhrsBatch:
-        if mag is None or not self._use_mag or not np.isfinite(mag).all():
-            return super().update_batch(gyro, accel, mag if self._use_mag else None)
-        gyro, accel, mag = (np.ascontiguousarray(a, dtype=float) for a in (gyro, accel, mag))
-        out = self._vqf.updateBatch(gyro, accel, mag)  # VQF's own loop in C++: the same updates
+    def update_batch(self, gyro, accel, mag=None, dt=None, restart=None) -> AhrsBatch:
         n = len(gyro)
+        if restart is not None and np.any(restart[1:]):  # one batch per restart-free run
+            cuts = np.flatnonzero(restart).tolist()
+            cuts = ([0] if cuts[0] else []) + cuts + [n]
+            parts = [self.update_batch(*(None if a is None else a[i:j] for a in (gyro, accel, mag, dt, restart)))
+                     for i, j in zip(cuts[:-1], cuts[1:])]  # fmt: skip
+            return AhrsBatch(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                               ("quaternions", "confidence", "magnetometer_disturbed", "starting")))  # fmt: skip
+        if mag is None or not self._use_mag or not np.isfinite(mag).all():
+            return super().update_batch(gyro, accel, mag if self._use_mag else None, dt, restart)
+        if restart is not None and restart[0]:
+            self.restart()
+        gyro, accel, mag = (np.ascontiguousarray(a, dtype=float) for a in (gyro, accel, mag))
+        if self._needs_reference and n:
+            self._set_reference(accel[0], mag[0])
+        if dt is not None:
+            scale = np.array([self._scale(d) for d in np.asarray(dt, float).tolist()])
+            gyro = np.where((scale != 1.0)[:, None], gyro * scale[:, None], gyro)  # as update's, sample by sample
+        out = self._vqf.updateBatch(np.ascontiguousarray(gyro), accel, mag)  # VQF's own loop in C++: the same updates
         starting = np.arange(self._since_start + 1, self._since_start + n + 1) < self._startup_samples  # as after each update
         self._since_start += n
         self._mag_used = n > 0 or self._mag_used
-        disturbed = np.asarray(out["magDistDetected"], bool)
-        return AhrsBatch(frames.nwu_from_enu(out["quat9D"]), confidence_of(starting, disturbed), disturbed, starting)
+        fresh = np.arange(self._since_start - n + 1, self._since_start + 1) <= self._fresh_until  # as after each update
+        disturbed = np.asarray(out["magDistDetected"], bool) & ~fresh
+        return AhrsBatch(self._to_nwu(out["quat9D"]), confidence_of(starting, disturbed), disturbed, starting)
 
-    @property
-    def quaternion(self) -> np.ndarray:
-        """``(4,)`` wxyz sensor-to-earth (NWU)."""
-        return frames.nwu_from_enu(self._vqf.getQuat9D())
+    def _native(self) -> np.ndarray:
+        return self._vqf.getQuat9D()
+
+    @staticmethod
+    def _to_nwu(quaternions: np.ndarray) -> np.ndarray:
+        return frames.nwu_from_enu(quaternions)
 
     @property
     def magnetometer_disturbed(self) -> bool:
-        return bool(self._vqf.getMagDistDetected())
+        return bool(self._vqf.getMagDistDetected()) and self._since_start > self._fresh_until
 
     @property
     def gyro_bias(self) -> np.ndarray:
@@ -228,10 +300,8 @@ class ImufusionAhrs(_Method):
             self._imufusion_starting = self._ahrs.get_flags().startup
         self._since_start += 1
 
-    @property
-    def quaternion(self) -> np.ndarray:
-        """``(4,)`` wxyz sensor-to-earth (NWU)."""
-        return np.asarray(self._ahrs.get_quaternion(), float)
+    def _native(self) -> np.ndarray:
+        return self._ahrs.get_quaternion()
 
     @property
     def magnetometer_disturbed(self) -> bool:

@@ -45,14 +45,13 @@ from collections.abc import Iterable, Mapping
 import numpy as np
 
 from ...hand.rotations import matrix_from_quaternion
-from . import frames
 from ._geometry import runs, slerp_at
 from .ahrs import (
     AhrsConfig,
     HardIronFit,
     OrientationTrack,
     _confidence,
-    _filter_loop,
+    _filter_rows,
     _issue_messages,
     _issues,
     _min_rejection_run,
@@ -160,14 +159,10 @@ class OrientationFilter:
         self._rate = math.nan
         self._period = math.nan
         self._restarts: list[tuple[float, float]] = []
-        # Confidence by (valid, startup, magnetometer ok, settled after a restart), as the offline
-        # code gives it.
-        flags = np.array(
-            np.meshgrid(*[[False, True]] * 4, indexing="ij")
-        ).reshape(4, 16)
-        self._conf_table = (
-            _confidence(flags[0], flags[1], flags[2], config, flags[3]).reshape(2, 2, 2, 2).tolist()
-        )
+        # Confidence by (valid, startup, magnetometer ok, magnetometer rejected, settled after a
+        # restart), as the offline code gives it.
+        flags = np.array(np.meshgrid(*[[False, True]] * 5, indexing="ij")).reshape(5, 32)
+        self._conf_table = _confidence(flags[0], flags[1], flags[2], flags[3], config, flags[4]).reshape((2,) * 5).tolist()
         # Runs of invalid samples, of a missing magnetometer and of a rejected one.
         self._runs = (_Runs(), _Runs(), _Runs())
         self._forgotten = 0  # processed samples dropped by forget_before
@@ -228,13 +223,8 @@ class OrientationFilter:
 
     @property
     def gyro_offset(self) -> np.ndarray:
-        """``(3,)`` rad/s, the gyro offset learnt so far."""
-        bias = self._state.bias if self._state is not None else None
-        return (
-            np.radians(np.asarray(bias.get_offset(), float))
-            if bias is not None
-            else np.zeros(3)
-        )
+        """``(3,)`` rad/s, the gyro bias learnt so far."""
+        return self._state.ahrs.gyro_bias if self._state is not None else np.zeros(3)
 
     @property
     def hard_iron(self) -> HardIronFit:
@@ -360,7 +350,7 @@ class OrientationFilter:
         self._rot_n = n
 
     def _advance_one(self, t: float, sample: np.ndarray) -> None:
-        """:meth:`_advance` for one sample (``sample (3, 3)``: gyro, accel, mag), in plain Python."""
+        """:meth:`_advance` for one sample (``sample (3, 3)``: gyro, accel, mag), with less numpy."""
         config, state, n = self.config, self._state, self._n
         gyro, accel, mag = sample
         finite = np.isfinite(sample).all(axis=1).tolist()
@@ -376,32 +366,17 @@ class OrientationFilter:
             if dt > config.max_gap_s:
                 self._restarts.append((state.last_time, dt))
                 ahrs.restart()
-                state.starting = True
                 dt = self._period
-                ahrs.set_sample_period(dt)
-            elif abs(dt - state.last_dt) > 1e-3 * self._period:
-                ahrs.set_sample_period(dt)
-            gyro_deg = gyro * frames._DEG_PER_RAD  # as frames.to_imufusion_units
-            if state.bias is not None:
-                gyro_deg = state.bias.update(gyro_deg)
-            if mag_ok and config.use_magnetometer:
-                ahrs.update(
-                    gyro_deg, accel / frames.STANDARD_GRAVITY, mag - self._hard.correction
-                )
-                ignored = ahrs.get_internal_states().magnetometer_ignored
-            else:
-                ahrs.update_no_magnetometer(gyro_deg, accel / frames.STANDARD_GRAVITY)
-            self._q[n] = ahrs.get_quaternion()
-            startup = False
-            if state.starting:
-                state.starting = startup = ahrs.get_flags().startup
-            state.last_time, state.last_dt = t, dt
+            ahrs.update(gyro, accel, mag - self._hard.correction if mag_ok and config.use_magnetometer else None, dt)
+            self._q[n] = ahrs.quaternion
+            startup, ignored = ahrs.starting, ahrs.magnetometer_disturbed
+            state.last_time = t
         else:
             self._q[n] = self._q[n - 1]
         self._t[n] = t
         # _settled_after_restart for one sample: the latest restart is the one before it.
         settled = startup and bool(self._restarts) and t - sum(self._restarts[-1]) >= config.restart_settle_s
-        self._conf[n] = self._conf_table[valid][startup][mag_ok][settled]
+        self._conf[n] = self._conf_table[valid][startup][mag_ok][ignored][settled]
         self._ignored[n] = ignored
         self._valid[n] = valid
         self._mag_ok[n] = mag_ok
@@ -419,13 +394,7 @@ class OrientationFilter:
         ignored = np.zeros(k, bool)
         idx = np.flatnonzero(valid)
         if len(idx):
-            gyro_deg, accel_g = frames.to_imufusion_units(
-                np.where(valid[:, None], gyro, 0.0),
-                np.where(valid[:, None], accel, 0.0),
-            )
-            mag_c = np.ascontiguousarray(
-                np.where(mag_ok[:, None], mag - self._hard.correction, 0.0)
-            )
+            mag_c = np.ascontiguousarray(np.where(mag_ok[:, None], mag - self._hard.correction, 0.0))
             tv = t[idx]
             dt = _steps(tv, state.last_time)
             restart = dt > config.max_gap_s
@@ -434,31 +403,15 @@ class OrientationFilter:
                     before = float(tv[i - 1]) if i else state.last_time
                     self._restarts.append((before, float(tv[i] - before)))
             dt = np.where(restart, period, dt)
-            special = (
-                restart | (np.abs(_steps(dt, state.last_dt)) > 1e-3 * period)
-            ).tolist()
-            with_mag = (
-                mag_ok[idx].tolist() if config.use_magnetometer else [False] * len(idx)
-            )
-            quats, startup[idx], ignored[idx], state.starting = _filter_loop(
-                state.ahrs,
-                state.bias,
-                idx.tolist(),
-                with_mag,
-                special,
-                restart,
-                dt,
-                gyro_deg,
-                accel_g,
-                mag_c,
-                state.starting,
-            )
-            state.last_time, state.last_dt = float(tv[-1]), float(dt[-1])
+            with_mag = mag_ok[idx] if config.use_magnetometer else np.zeros(len(idx), bool)
+            quats, startup[idx], ignored[idx] = _filter_rows(state.ahrs, idx, with_mag, restart, dt,
+                                                             np.ascontiguousarray(gyro), np.ascontiguousarray(accel), mag_c)  # fmt: skip
+            state.last_time = float(tv[-1])
             held = np.maximum.accumulate(np.where(valid, np.cumsum(valid) - 1, -1))
             q = np.where(held[:, None] >= 0, quats[np.maximum(held, 0)], held_q)
         else:
             q = np.broadcast_to(held_q, (k, 4))
-        conf = _confidence(valid, startup, mag_ok, config, _settled_after_restart(t, startup, self._restarts, config))
+        conf = _confidence(valid, startup, mag_ok, ignored, config, _settled_after_restart(t, startup, self._restarts, config))
         self._append(t, q, conf, ignored, valid, mag_ok)
 
     def _append(self, t, q, conf, ignored, valid, mag_ok) -> None:
