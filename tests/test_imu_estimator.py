@@ -150,6 +150,38 @@ def test_the_hard_iron_fit_must_agree_with_a_known_field_magnitude():
     assert not wrong.accepted and "outside 24-36 uT" in wrong.reason
 
 
+def test_a_restart_in_a_disturbed_field_never_holds_a_wrong_heading_at_full_confidence():
+    # A magnet near the arm from 12 to 35 s, and a 0.5 s gap at 20 s: the filter restarts inside the
+    # disturbed field and takes its heading afresh from it (34 deg off).  It tells the field from the
+    # one it started in (magnitude and dip), so the heading is doubtful, and stays so after the magnet
+    # has gone until it has turned back to the magnetometer's.
+    magnet = MagneticDisturbance(12.0, 35.0, (30.0, 0.0, 20.0))
+    t, truth, samples = moving_imu(seed=6, n=4000, noise=ImuNoise(), errors=_clean_errors(), disturbance=magnet)
+    keep = (t < 20.0) | (t > 20.5)
+    cut = {k: getattr(samples, k)[keep] for k in ("gyro", "accel", "mag")}
+    for config in (AhrsConfig(fit_hard_iron=False), AhrsConfig()):
+        track = track_orientations(cut, t[keep], config, "forearm")
+        heading = np.abs(heading_deg(track.rotations, truth[keep]))
+        after = t[keep] > 20.5
+        assert heading[after & (t[keep] < 35.0)].mean() > 20.0  # the restart did take the magnet's heading
+        assert track.confidence[after].max() <= 0.5
+        assert np.all(heading[track.confidence == 1.0] < 5.0)
+        assert any("restarted" in m for m in track.issues) and any("magnetometer rejected" in m for m in track.issues)
+
+
+def test_a_missing_magnetometer_degrades_to_6d_at_half_confidence():
+    t, truth, samples = moving_imu(seed=7, noise=ImuNoise(), errors=_clean_errors())
+    no_mag = {"gyro": samples.gyro, "accel": samples.accel, "mag": np.full_like(samples.mag, np.nan)}
+    for method in ("vqf", "imufusion"):
+        track = track_orientations(no_mag, t, AhrsConfig(method=method), "hand")
+        settled = t > 5.0
+        assert np.all(track.confidence[settled] == 0.5) and np.isfinite(track.rotations).all()
+        assert any("magnetometer missing on 3000 samples" in m for m in track.issues)
+        # Inclination is still right: the direction down (camera y) in the sensor's axes is the truth's.
+        up = (NWU_TO_CAMERA @ track.rotations)[settled][:, 1]
+        assert np.degrees(np.arccos(np.clip(np.einsum("ni,ni->n", up, truth[settled][:, 1]), -1, 1))).max() < 3.0
+
+
 def test_a_static_gyro_offset_does_not_make_the_heading_drift():
     n = 3000  # 30 s at 100 Hz
     t = np.arange(n) / 100.0

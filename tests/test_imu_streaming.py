@@ -209,7 +209,7 @@ def assert_offline_pass_going_on(
     mag_c = np.ascontiguousarray(
         np.where(mag_ok[:, None], mag - window.track.hard_iron.correction, 0.0)
     )
-    quats, startup, ignored, restarts, bias, _ = ahrs_module._run_filter(
+    quats, startup, ignored, doubtful, restarts, bias, _ = ahrs_module._run_filter(
         config,
         window.rate,
         window.period,
@@ -224,7 +224,7 @@ def assert_offline_pass_going_on(
     assert np.array_equal(f.rotations, matrix_from_quaternion(quats))
     settled = ahrs_module._settled_after_restart(t, startup, restarts, config)
     assert np.array_equal(
-        f.confidence, ahrs_module._confidence(valid, startup, mag_ok, ignored, config, settled)
+        f.confidence, ahrs_module._confidence(valid, startup, mag_ok, doubtful, config, settled)
     )
     assert np.array_equal(f.magnetometer_ignored, ignored)
     assert np.array_equal(f.gyro_offset, bias)
@@ -536,3 +536,51 @@ def test_filters_before_start_up_give_nothing_to_the_arm_chain(session):
         and np.all(np.isfinite(arm.wrist_mm))
     )
     assert any("hand IMU: no samples yet" in m for m in arm.issues)
+
+
+# --------------------------------------------------------------------------- in the tracker
+
+
+def _three_imus(seconds=20.0, gap_at=None, mag=True):
+    """``{segment: (t, gyro, accel, mag)}``: a still, level IMU per segment at 100 Hz, the hand's with a
+    0.5 s gap at ``gap_at`` s; ``mag`` False: the magnetometer reads NaN throughout."""
+    rng = np.random.default_rng(0)
+    t = np.arange(int(seconds * 100)) / 100.0
+    out = {}
+    for segment in SEGMENTS:
+        keep = np.ones(len(t), bool) if gap_at is None or segment != "hand" else (t < gap_at) | (t > gap_at + 0.5)
+        n = int(keep.sum())
+        field = np.array([20.0, 0.0, -40.0]) if mag else np.full(3, np.nan)
+        out[segment] = (t[keep], rng.normal(0.0, 0.01, (n, 3)), np.array([0.0, 0.0, 9.81]) + rng.normal(0.0, 0.05, (n, 3)),
+                        field + rng.normal(0.0, 0.3, (n, 3)))  # fmt: skip
+    return out
+
+
+def test_a_tracker_without_magnetometers_runs_on_6d_at_lower_confidence():
+    from handfusion.fusion.tracker import Tracker
+
+    tracker = Tracker()
+    for segment, (t, gyro, accel, mag) in _three_imus(mag=False).items():
+        tracker.push_imu(segment, t, gyro, accel, mag)
+    for f in tracker.filters.values():
+        assert f.ready and np.all(f.confidence[f.timestamps > 14.0] == 0.5)
+        assert any("magnetometer missing" in m for m in f.issues)
+
+
+def test_after_an_ahrs_restart_the_arm_chain_is_uncalibrated_in_rotation_until_a_new_anchor():
+    import dataclasses
+
+    from handfusion.fusion.tracker import Tracker
+
+    tracker = Tracker(nominal_mountings={s: np.eye(3) for s in SEGMENTS})
+    tracker.arm = dataclasses.replace(tracker.arm, calibrated=True)  # as if fitted before the session
+    for segment, (t, gyro, accel, mag) in _three_imus(gap_at=15.0).items():
+        tracker.push_imu(segment, t, gyro, accel, mag)
+    assert not tracker._restarted_since_calibration(14.9)
+    assert tracker._restarted_since_calibration(16.0) and tracker._restarted_since_calibration(19.9)
+    before, after = tracker._imu_pose(14.9), tracker._imu_pose(17.0)  # after: settled, at half confidence
+    factor = tracker.settings.uncalibrated_imu_factor
+    assert after[2] == pytest.approx(before[2] * factor / 0.5)
+    # A camera anchor after the restart (a confident depth frame's) makes it count as calibrated again.
+    tracker._anchors.append((17.5, np.eye(3), None, np.eye(3), np.zeros(3)))
+    assert not tracker._restarted_since_calibration(18.0)

@@ -363,6 +363,8 @@ class Tracker:
         self._newest = -math.inf
         self._last_calibration = -math.inf
         self._last_imu_fit = -math.inf
+        self._arm_fit_t = -math.inf  # s, when the arm calibration in use was started (its labels end there)
+        self._fit_started_t = -math.inf
         self._chain_cache = {}  # (time, arm) -> chain; the oldest entry goes first
         self._imu_interval = settings.imu_refit_s
         # One filter for the wrist, the angles and the rotation's quaternion (same settings, per-channel betas).
@@ -883,6 +885,7 @@ class Tracker:
         except Exception as exc:  # noqa: BLE001 - a fit that broke leaves the calibration in use; the tracker goes on
             self._note(f"IMU arm calibration failed ({type(exc).__name__}: {exc}); tried again later", "imu calibration")
             return
+        self._arm_fit_t = self._fit_started_t
         self._recompute_anchors()
         self._imu_interval = min(2.0 * self._imu_interval, self.settings.imu_refit_max_s)  # only a fit that worked waits longer
 
@@ -931,7 +934,7 @@ class Tracker:
                 self._start_arm_fit(t, labels)
 
     def _start_arm_fit(self, t: float, labels: DepthLabels) -> None:
-        self._last_imu_fit = t
+        self._last_imu_fit = self._fit_started_t = t
         if self.settings.background_calibration:
             # The filters go on taking samples meanwhile: the fit gets their orientations at the labels now.
             held = {seg: _FrozenOrientations(h, labels.timestamps) for seg, h in self._held.items()}
@@ -973,6 +976,14 @@ class Tracker:
             self._chain_cache[key] = cached
         return cached
 
+    def _restarted_since_calibration(self, t: float) -> bool:
+        """Whether an IMU's AHRS restarted (after a gap) later than the arm calibration in use was started
+        and than the newest camera anchor, by ``t`` s: its heading is then a new filter's (taken afresh
+        from a field that may be disturbed), so the chain counts as uncalibrated in rotation."""
+        t_imu = self._imu_time(t)
+        restart = max(f.last_restart_at(t_imu) for f in self.filters.values())
+        return restart > max(self._arm_fit_t, self._anchors[-1][0] if self._anchors else -math.inf)
+
     def _imu_pose(self, t: float):
         """The anchored IMU hand frame at ``t`` with its predicted errors, or None."""
         if not self._arm_ready(t):
@@ -990,7 +1001,7 @@ class Tracker:
         if offset is not None:
             wrist = wrist + offset
         age = max(0.0, t - self._last_label_t) if anchored else 0.0
-        factor = 1.0 if self.arm.calibrated else cfg.uncalibrated_imu_factor
+        factor = 1.0 if self.arm.calibrated and not self._restarted_since_calibration(t) else cfg.uncalibrated_imu_factor
         sigma_rot = factor * (cfg.imu_rotation_sigma_rad + cfg.imu_drift_rad_per_s * age) / c_h
         anchored_wrist = offset is not None
         if c_w <= 0 or not (anchored_wrist or self.arm.calibrated):

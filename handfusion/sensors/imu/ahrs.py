@@ -336,18 +336,19 @@ class _PassState:
 
 def _filter_rows(ahrs, rows, with_mag, restart, dt, gyro, accel, mag_c):
     """The AHRS's updates on the samples ``rows`` (indices into ``gyro``, ``accel``, ``mag_c``, SI units):
-    ``(len(rows), 4)`` quaternions wxyz (NWU), start-up and magnetometer-disturbed flags.  ``with_mag``,
+    ``(len(rows), 4)`` quaternions wxyz (NWU), start-up, magnetometer-disturbed and heading-doubtful
+    flags (:attr:`.methods.AhrsBatch.heading_doubtful`).  ``with_mag``,
     ``restart`` (before the sample), ``dt`` (s): per row.  One batch: the method's own loop, the same
     updates as sample by sample (:meth:`.methods.VqfAhrs.update_batch`)."""
     with_mag = np.asarray(with_mag, bool)
     mag = np.where(with_mag[:, None], mag_c[rows], np.nan) if with_mag.any() else None
     out = ahrs.update_batch(gyro[rows], accel[rows], mag, dt, restart)
-    return out.quaternions, out.starting, out.magnetometer_disturbed
+    return out.quaternions, out.starting, out.magnetometer_disturbed, out.heading_doubtful
 
 
 def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_mag, gyro, accel, mag_c, initial_bias=None):
-    """One pass of the AHRS over the samples: quaternions ``(n, 4)`` wxyz, start-up and
-    magnetometer-disturbed flags ``(n,)``, the restarts ``[(after_s, gap_s)]``, the gyro bias (rad/s)
+    """One pass of the AHRS over the samples: quaternions ``(n, 4)`` wxyz, start-up,
+    magnetometer-disturbed and heading-doubtful flags ``(n,)``, the restarts ``[(after_s, gap_s)]``, the gyro bias (rad/s)
     and the filter's :class:`_PassState` at the end.
 
     Everything that can be is decided before the filter runs (gaps, sample periods), then it runs
@@ -362,7 +363,7 @@ def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_ma
     restart = dt > config.max_gap_s
     dt = np.where(restart, period, dt)
     restarts = [(float(t[idx[i - 1]]), float(t[idx[i]] - t[idx[i - 1]])) for i in np.flatnonzero(restart)]
-    quats, startup, ignored = _filter_rows(ahrs, idx, use_mag[idx], restart, dt, gyro, accel, mag_c)
+    quats, startup, ignored, doubtful = _filter_rows(ahrs, idx, use_mag[idx], restart, dt, gyro, accel, mag_c)
     # Invalid samples hold the last valid orientation (identity before the first one).
     held = np.maximum.accumulate(np.where(valid, np.cumsum(valid) - 1, -1))
     full_q = np.where(held[:, None] >= 0, quats[np.maximum(held, 0)], [1.0, 0.0, 0.0, 0.0])
@@ -370,8 +371,10 @@ def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_ma
     full_startup[idx] = startup
     full_ignored = np.zeros(n, bool)
     full_ignored[idx] = ignored
+    full_doubtful = np.zeros(n, bool)
+    full_doubtful[idx] = doubtful
     state = _PassState(ahrs, float(t[idx[-1]]))
-    return full_q, full_startup, full_ignored, restarts, ahrs.gyro_bias, state
+    return full_q, full_startup, full_ignored, full_doubtful, restarts, ahrs.gyro_bias, state
 
 
 def _issue_messages(name: str, config: AhrsConfig, n_invalid: int, invalid_at: str, n_mag_missing: int, mag_missing_at: str,
@@ -413,11 +416,12 @@ def _issues(name: str, config: AhrsConfig, t, valid, mag_ok, hard: HardIronFit, 
                            describe_runs(t, long_rejections) if long_rejections.any() else "")  # fmt: skip
 
 
-def _confidence(valid, startup, mag_ok, ignored, config: AhrsConfig, settled=False) -> np.ndarray:
-    """``(n,)`` :attr:`OrientationTrack.confidence` from the per-sample flags (``ignored``: the filter
-    rejected the magnetometer; ``settled``: :func:`_settled_after_restart`): the rule of
-    :func:`.methods.confidence_of`, with the project's half confidence while a restart settles."""
-    full = np.where((mag_ok & ~ignored) | (not config.use_magnetometer), 1.0, 0.5)
+def _confidence(valid, startup, mag_ok, doubtful, config: AhrsConfig, settled=False) -> np.ndarray:
+    """``(n,)`` :attr:`OrientationTrack.confidence` from the per-sample flags (``doubtful``: the heading
+    rests on the gyro or disagrees with the magnetometer, :attr:`.methods.AhrsBatch.heading_doubtful`;
+    ``settled``: :func:`_settled_after_restart`): the rule of :func:`.methods.confidence_of`, with the
+    project's half confidence while a restart settles."""
+    full = np.where((mag_ok & ~doubtful) | (not config.use_magnetometer), 1.0, 0.5)
     return np.where(valid & ~startup, full, np.where(valid & settled, 0.5 * full, 0.0))
 
 
@@ -461,16 +465,16 @@ def _track(gyro, accel, mag, t, finite_t, valid, mag_ok, config: AhrsConfig, nam
     mag_c = np.ascontiguousarray(np.where(mag_ok[:, None], mag - hard.correction, 0.0))
 
     inputs = (t, valid, mag_ok if config.use_magnetometer else np.zeros(n, bool), gyro_v, accel_v, mag_c)
-    quats, startup, ignored, restarts, bias, state = _run_filter(config, rate, period, *inputs)
+    quats, startup, ignored, doubtful, restarts, bias, state = _run_filter(config, rate, period, *inputs)
     seed_used = None
     if config.gyro_offset and config.refine_gyro_offset:
         seed = bias if np.linalg.norm(bias) > 0 else _offset_from_rates(quats, t, gyro_v, valid & ~startup & ~ignored)
         if np.linalg.norm(seed) > math.radians(0.05):  # rerun from the start with it
-            quats, startup, ignored, restarts, bias, state = _run_filter(config, rate, period, *inputs, initial_bias=seed)
+            quats, startup, ignored, doubtful, restarts, bias, state = _run_filter(config, rate, period, *inputs, initial_bias=seed)
             seed_used = seed
     issues = _issues(name, config, np.where(finite_t, t, np.nan), valid, mag_ok, hard, restarts, ignored, rate)
 
-    confidence = _confidence(valid, startup, mag_ok, ignored, config, _settled_after_restart(t, startup, restarts, config))
+    confidence = _confidence(valid, startup, mag_ok, doubtful, config, _settled_after_restart(t, startup, restarts, config))
     rotations = matrix_from_quaternion(quats)
     track = OrientationTrack(name, t, rotations, confidence, ignored, bias, hard, config.max_gap_s, tuple(issues))
     return _Offline(track, quats, valid, mag_ok, rate, period, restarts, seed_used, state)

@@ -23,8 +23,9 @@ frame (:mod:`.frames`); each converts to its library's own units and frame insid
 
 Confidence, the same rule for every method (:func:`confidence_of`): 0 while the filter starts up
 (``startup_s`` after a start or restart: VQF's accelerometer low-pass has a 3 s time constant,
-imufusion's start-up ramp 3 s), 0.5 where the heading rests on the gyro alone (the magnetometer
-missing or rejected as disturbed), 1 otherwise.
+imufusion's start-up ramp 3 s), 0.5 where the heading is doubtful (it rests on the gyro alone, the
+magnetometer missing or rejected as disturbed, or it disagrees with the magnetometer's by more than
+:data:`HEADING_DISAGREEMENT_DEG`), 1 otherwise.
 """
 
 from __future__ import annotations
@@ -42,20 +43,55 @@ METHODS = ("vqf", "imufusion")
 DEFAULT_METHOD = METHODS[0]
 
 
-def confidence_of(starting, heading_from_gyro):
-    """Confidence in [0, 1] from the flags (scalars or ``(n,)`` arrays): 0 starting, 0.5 heading from the gyro, else 1."""
-    return np.where(starting, 0.0, np.where(heading_from_gyro, 0.5, 1.0))
+def confidence_of(starting, heading_doubtful):
+    """Confidence in [0, 1] from the flags (scalars or ``(n,)`` arrays): 0 starting, 0.5 where the heading
+    is doubtful (:meth:`_Method.heading_doubtful`), else 1."""
+    return np.where(starting, 0.0, np.where(heading_doubtful, 0.5, 1.0))
+
+
+#: The magnetometer's heading may disagree with the filter's by this much (deg) before the filter's
+#: heading counts as unsettled: converging after a restart or a disturbance, or held by the gyro.
+HEADING_DISAGREEMENT_DEG = 10.0
+_COS_DISAGREEMENT = math.cos(math.radians(HEADING_DISAGREEMENT_DEG))
+
+
+def heading_disagrees(quaternions, mag) -> np.ndarray:
+    """``(n,)`` bool: where the field ``mag (n, 3)`` (sensor frame; a NaN row: none, False), turned into the
+    earth frame by the sensor-to-NWU ``quaternions (n, 4)`` wxyz, points more than
+    :data:`HEADING_DISAGREEMENT_DEG` away from north in the horizontal plane.  Products and a square
+    root only, so one sample and a batch give the same bits."""
+    w, x, y, z = np.asarray(quaternions, float).T
+    vx, vy, vz = np.asarray(mag, float).T
+    north = (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz
+    west = 2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz
+    return north < _COS_DISAGREEMENT * np.sqrt(north * north + west * west)
 
 
 @dataclass(frozen=True, eq=False)
 class AhrsBatch:
     """One batch's output: ``quaternions (n, 4)`` wxyz sensor-to-earth (NWU), ``confidence (n,)``,
-    ``magnetometer_disturbed (n,)`` bool (rejected by the filter), ``starting (n,)`` bool."""
+    ``magnetometer_disturbed (n,)`` bool (rejected by the filter), ``starting (n,)`` bool and
+    ``heading_doubtful (n,)`` bool (:meth:`_Method.heading_doubtful`)."""
 
     quaternions: np.ndarray
     confidence: np.ndarray
     magnetometer_disturbed: np.ndarray
     starting: np.ndarray
+    heading_doubtful: np.ndarray
+
+    @classmethod
+    def of(cls, quaternions, mag_used, disturbed, starting, use_mag: bool) -> "AhrsBatch":
+        """From the quaternions, the magnetometer readings used ``(n, 3)`` (NaN rows: none) and the flags."""
+        doubtful = _doubtful(quaternions, mag_used, disturbed, use_mag)
+        return cls(quaternions, confidence_of(starting, doubtful), disturbed, starting, doubtful)
+
+
+def _doubtful(quaternions, mag_used, disturbed, use_mag: bool) -> np.ndarray:
+    """``(n,)``: the heading rests on the gyro alone (no magnetometer reading used, or it was rejected) or
+    disagrees with the magnetometer's; never for a filter configured without it (6D by choice)."""
+    if not use_mag:
+        return np.zeros(len(disturbed), bool)
+    return ~np.isfinite(mag_used).all(axis=1) | disturbed | heading_disagrees(quaternions, mag_used)
 
 
 class _Method:
@@ -72,6 +108,7 @@ class _Method:
         self._since_start = 0
         self._use_mag = True
         self._mag_used = False  # the latest sample had a magnetometer reading the filter used
+        self._last_mag = np.full(3, np.nan)  # that reading, uT (NaN: none)
 
     @property
     def starting(self) -> bool:
@@ -81,12 +118,16 @@ class _Method:
     @property
     def confidence(self) -> float:
         """The latest sample's confidence (:func:`confidence_of`)."""
-        return float(confidence_of(self.starting, self._heading_from_gyro(self._mag_used, self.magnetometer_disturbed)))
+        return float(confidence_of(self.starting, self.heading_doubtful))
 
-    def _heading_from_gyro(self, mag_used, disturbed):
-        """Where the heading rests on the gyro alone: no magnetometer reading used, or it was rejected (a
-        filter configured without the magnetometer is 6D by choice and keeps full confidence)."""
-        return (~np.asarray(mag_used) | disturbed) if self._use_mag else np.zeros_like(disturbed)
+    @property
+    def heading_doubtful(self) -> bool:
+        """Whether the latest heading rests on the gyro alone (the magnetometer missing or rejected as
+        disturbed) or disagrees with the magnetometer's by more than :data:`HEADING_DISAGREEMENT_DEG`
+        (still converging: after a restart in a disturbed field, once the field is back, the
+        filter's heading is tens of degrees off while the magnetometer is trusted again)."""
+        mag = self._last_mag if self._mag_used else np.full(3, np.nan)
+        return bool(_doubtful(self.quaternion[None], mag[None], np.array([self.magnetometer_disturbed]), self._use_mag)[0])
 
     def restart(self) -> None:
         """Start the orientation afresh (after a gap); the gyro bias learnt so far is kept."""
@@ -120,14 +161,15 @@ class _Method:
         mag = None if mag is None else np.ascontiguousarray(mag, dtype=float)
         dt = [None] * n if dt is None else np.asarray(dt, float).tolist()
         restart = np.zeros(n, bool) if restart is None else np.asarray(restart, bool)
-        native, disturbed, starting, used = np.empty((n, 4)), np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+        native, disturbed, starting, used = np.empty((n, 4)), np.zeros(n, bool), np.zeros(n, bool), np.full((n, 3), np.nan)
         for i, (again, ok) in enumerate(zip(restart.tolist(), mag_ok.tolist())):
             if again:
                 self.restart()
             self.update(gyro[i], accel[i], mag[i] if ok else None, dt[i])
-            native[i], disturbed[i], starting[i], used[i] = self._native(), self.magnetometer_disturbed, self.starting, self._mag_used
-        confidence = confidence_of(starting, self._heading_from_gyro(used, disturbed))
-        return AhrsBatch(self._to_nwu(native), confidence, disturbed, starting)
+            native[i], disturbed[i], starting[i] = self._native(), self.magnetometer_disturbed, self.starting
+            if self._mag_used:
+                used[i] = mag[i]
+        return AhrsBatch.of(self._to_nwu(native), used, disturbed, starting, self._use_mag)
 
 
 class VqfAhrs(_Method):
@@ -187,6 +229,7 @@ class VqfAhrs(_Method):
             gyro = np.asarray(gyro, float) * self._scale(dt)  # the rotation over dt, at VQF's fixed period
         self._mag_used = mag is not None and self._use_mag
         if self._mag_used:
+            self._last_mag = mag
             if self._needs_reference:
                 self._set_reference(accel, mag)
             self._vqf.update(gyro, accel, mag)
@@ -202,7 +245,7 @@ class VqfAhrs(_Method):
             parts = [self.update_batch(*(None if a is None else a[i:j] for a in (gyro, accel, mag, dt, restart)))
                      for i, j in zip(cuts[:-1], cuts[1:])]  # fmt: skip
             return AhrsBatch(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                               ("quaternions", "confidence", "magnetometer_disturbed", "starting")))  # fmt: skip
+                               ("quaternions", "confidence", "magnetometer_disturbed", "starting", "heading_doubtful")))  # fmt: skip
         if mag is None or not self._use_mag or not np.isfinite(mag).all():
             return super().update_batch(gyro, accel, mag if self._use_mag else None, dt, restart)
         if restart is not None and restart[0]:
@@ -219,7 +262,9 @@ class VqfAhrs(_Method):
         self._mag_used = n > 0 or self._mag_used
         fresh = np.arange(self._since_start - n + 1, self._since_start + 1) <= self._fresh_until  # as after each update
         disturbed = np.asarray(out["magDistDetected"], bool) & ~fresh
-        return AhrsBatch(self._to_nwu(out["quat9D"]), confidence_of(starting, disturbed), disturbed, starting)
+        if n:
+            self._last_mag = mag[-1]
+        return AhrsBatch.of(self._to_nwu(out["quat9D"]), mag, disturbed, starting, True)
 
     def _native(self) -> np.ndarray:
         return self._vqf.getQuat9D()
@@ -291,6 +336,7 @@ class ImufusionAhrs(_Method):
             gyro_deg = self._bias.update(gyro_deg)
         self._mag_used = mag is not None and self._use_mag
         if self._mag_used:
+            self._last_mag = mag
             self._ahrs.update(gyro_deg, accel_g, np.ascontiguousarray(mag, dtype=float))
             self._disturbed = self._ahrs.get_internal_states().magnetometer_ignored
         else:
@@ -301,7 +347,7 @@ class ImufusionAhrs(_Method):
         self._since_start += 1
 
     def _native(self) -> np.ndarray:
-        return self._ahrs.get_quaternion()
+        return np.asarray(self._ahrs.get_quaternion(), float)
 
     @property
     def magnetometer_disturbed(self) -> bool:

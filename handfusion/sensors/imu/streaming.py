@@ -159,8 +159,8 @@ class OrientationFilter:
         self._rate = math.nan
         self._period = math.nan
         self._restarts: list[tuple[float, float]] = []
-        # Confidence by (valid, startup, magnetometer ok, magnetometer rejected, settled after a
-        # restart), as the offline code gives it.
+        # Confidence by (valid, startup, magnetometer ok, heading doubtful, settled after a restart),
+        # as the offline code gives it.
         flags = np.array(np.meshgrid(*[[False, True]] * 5, indexing="ij")).reshape(5, 32)
         self._conf_table = _confidence(flags[0], flags[1], flags[2], flags[3], config, flags[4]).reshape((2,) * 5).tolist()
         # Runs of invalid samples, of a missing magnetometer and of a rejected one.
@@ -357,7 +357,7 @@ class OrientationFilter:
         valid = finite[0] and finite[1]
         mag_ok = valid and finite[2]
         startup = True
-        ignored = False
+        ignored = doubtful = False
         if n == len(self._t):
             self._reserve(1)
         if valid:
@@ -369,14 +369,14 @@ class OrientationFilter:
                 dt = self._period
             ahrs.update(gyro, accel, mag - self._hard.correction if mag_ok and config.use_magnetometer else None, dt)
             self._q[n] = ahrs.quaternion
-            startup, ignored = ahrs.starting, ahrs.magnetometer_disturbed
+            startup, ignored, doubtful = ahrs.starting, ahrs.magnetometer_disturbed, ahrs.heading_doubtful
             state.last_time = t
         else:
             self._q[n] = self._q[n - 1]
         self._t[n] = t
         # _settled_after_restart for one sample: the latest restart is the one before it.
         settled = startup and bool(self._restarts) and t - sum(self._restarts[-1]) >= config.restart_settle_s
-        self._conf[n] = self._conf_table[valid][startup][mag_ok][ignored][settled]
+        self._conf[n] = self._conf_table[valid][startup][mag_ok][doubtful][settled]
         self._ignored[n] = ignored
         self._valid[n] = valid
         self._mag_ok[n] = mag_ok
@@ -392,6 +392,7 @@ class OrientationFilter:
         held_q = self._q[self._n - 1]
         startup = np.ones(k, bool)
         ignored = np.zeros(k, bool)
+        doubtful = np.zeros(k, bool)
         idx = np.flatnonzero(valid)
         if len(idx):
             mag_c = np.ascontiguousarray(np.where(mag_ok[:, None], mag - self._hard.correction, 0.0))
@@ -404,14 +405,14 @@ class OrientationFilter:
                     self._restarts.append((before, float(tv[i] - before)))
             dt = np.where(restart, period, dt)
             with_mag = mag_ok[idx] if config.use_magnetometer else np.zeros(len(idx), bool)
-            quats, startup[idx], ignored[idx] = _filter_rows(state.ahrs, idx, with_mag, restart, dt,
+            quats, startup[idx], ignored[idx], doubtful[idx] = _filter_rows(state.ahrs, idx, with_mag, restart, dt,
                                                              np.ascontiguousarray(gyro), np.ascontiguousarray(accel), mag_c)  # fmt: skip
             state.last_time = float(tv[-1])
             held = np.maximum.accumulate(np.where(valid, np.cumsum(valid) - 1, -1))
             q = np.where(held[:, None] >= 0, quats[np.maximum(held, 0)], held_q)
         else:
             q = np.broadcast_to(held_q, (k, 4))
-        conf = _confidence(valid, startup, mag_ok, ignored, config, _settled_after_restart(t, startup, self._restarts, config))
+        conf = _confidence(valid, startup, mag_ok, doubtful, config, _settled_after_restart(t, startup, self._restarts, config))
         self._append(t, q, conf, ignored, valid, mag_ok)
 
     def _append(self, t, q, conf, ignored, valid, mag_ok) -> None:
@@ -443,6 +444,13 @@ class OrientationFilter:
                 self._q[self._rot_n : self._n]
             )
             self._rot_n = self._n
+
+    def last_restart_at(self, t: float) -> float:
+        """s, the time the filter last restarted (after a gap) at or before ``t`` s; -inf if it never did."""
+        for before, gap in reversed(self._restarts):
+            if before + gap <= t:
+                return before + gap
+        return -math.inf
 
     # ------------------------------------------------------------------ output
 
