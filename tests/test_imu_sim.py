@@ -59,7 +59,7 @@ def test_the_prefix_scan_matches_the_sequential_product():
     r0 = matrix_from_rotvec(rng.normal(size=3))
     expected = [r0]
     for k in range(len(t) - 1):  # the reference: one step at a time
-        expected.append(expected[-1] @ matrix_from_rotvec(gyro[k] * (t[k + 1] - t[k])))
+        expected.append(expected[-1] @ matrix_from_rotvec(gyro[k + 1] * (t[k + 1] - t[k])))
     got = integrate_gyro(gyro, t, r0)
     assert got.shape == (777, 3, 3)
     assert angle_between(np.array(expected), got).max() < 1e-12

@@ -2,9 +2,12 @@
 
 Ground truth in, sensor-frame readings out, vectorised over samples:
 
-* gyro: the constant body rate over each sample interval, ``w_k = log(R_k^T R_{k+1}) / dt_k`` in
-  the sensor frame (the last sample repeats the previous rate), so integrating the noise-free
-  gyro with the exponential map (:func:`integrate_gyro`) returns the true orientation exactly.
+* gyro: the constant body rate over the interval that ends at each sample,
+  ``w_k = log(R_{k-1}^T R_k) / (t_k - t_{k-1})`` in the sensor frame (the first sample repeats the
+  next rate): a reading describes the motion up to it, as an AHRS integrates it
+  (``R_k = R_{k-1} exp(w_k dt)``), so integrating the noise-free gyro with the exponential map
+  (:func:`integrate_gyro`) returns the true orientation exactly.  (With the interval after each
+  sample instead, every AHRS ran one sample ahead of the truth: 0.4-0.5 deg on a perfect IMU.)
   It assumes less than pi rad of rotation per sample (hands: < 30 rad/s at 100 Hz is 0.3 rad).
 * accelerometer: the specific force ``R_k^T (a_k - g)``, ``a_k`` the second difference of the
   position (mm to m) at sample ``k`` (non-uniform steps allowed; the end samples repeat their
@@ -233,15 +236,16 @@ def _check_times(timestamps) -> np.ndarray:
 
 
 def body_rates(timestamps, orientation) -> np.ndarray:
-    """``(n, 3)`` rad/s: the constant body-frame rate over each interval, ``log(R_k^T R_{k+1}) / dt_k``.
+    """``(n, 3)`` rad/s: the constant body-frame rate over the interval ending at each sample,
+    ``log(R_{k-1}^T R_k) / (t_k - t_{k-1})``.
 
-    ``orientation (n, 3, 3)`` body-to-world; the last sample repeats the previous rate.
+    ``orientation (n, 3, 3)`` body-to-world; the first sample repeats the next rate.
     """
     t = _check_times(timestamps)
     r = np.asarray(orientation, float)
     rel = np.swapaxes(r[:-1], -1, -2) @ r[1:]
     w = rotvec_from_matrix(rel) / np.diff(t)[:, None]
-    return np.concatenate([w, w[-1:]], axis=0)
+    return np.concatenate([w[:1], w], axis=0)
 
 
 def second_difference(timestamps, position_mm) -> np.ndarray:
@@ -299,7 +303,7 @@ def simulate_imu(
             raise ValueError(f"mounting must be a (3, 3) rotation, got shape {m.shape}")
         r = r @ m
     errors = ImuErrors.sample(rng, noise) if errors is None else errors
-    dt = np.diff(t, append=2.0 * t[-1] - t[-2])  # each sample's interval; the last repeats
+    dt = np.diff(t, prepend=2.0 * t[0] - t[1])  # the interval ending at each sample; the first repeats
 
     gyro_true = body_rates(t, r)
     accel_true = _apply_transposed(r, second_difference(t, p) - np.asarray(world_gravity, float))
@@ -325,9 +329,9 @@ def simulate_imu(
 
 
 def integrate_gyro(gyro, timestamps, initial_orientation) -> np.ndarray:
-    """``(n, 3, 3)``: orientations from body rates, ``R_{k+1} = R_k exp(w_k dt_k)``, ``R_0`` given.
+    """``(n, 3, 3)``: orientations from body rates, ``R_k = R_{k-1} exp(w_k (t_k - t_{k-1}))``, ``R_0`` given.
 
-    ``gyro (n, 3)`` rad/s (the last sample is not used), ``initial_orientation (3, 3)``.
+    ``gyro (n, 3)`` rad/s (the first sample is not used), ``initial_orientation (3, 3)``.
     The cumulative product is an inclusive prefix scan (Hillis-Steele): log2(n) vectorised rounds
     of stacked 3x3 products, associative so exact up to rounding, no loop over samples.
     """
@@ -335,7 +339,7 @@ def integrate_gyro(gyro, timestamps, initial_orientation) -> np.ndarray:
     w = np.asarray(gyro, float)
     if w.shape != (len(t), 3):
         raise ValueError(f"gyro must be (n, 3) for n = {len(t)} timestamps, got {w.shape}")
-    steps = matrix_from_rotvec(w[:-1] * np.diff(t)[:, None])
+    steps = matrix_from_rotvec(w[1:] * np.diff(t)[:, None])
     shift = 1
     while shift < len(steps):  # log2(n) rounds, each over all samples at once
         steps = np.concatenate([steps[:shift], steps[:-shift] @ steps[shift:]], axis=0)

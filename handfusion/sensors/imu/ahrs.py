@@ -188,9 +188,12 @@ def fit_hard_iron(gyro, mag, timestamps, lag_s: float = 0.5, min_rotation_deg: f
     if n <= lag:
         return HardIronFit(np.zeros(3), math.nan, 0, False)
     dt = np.diff(t, append=t[-1])
-    bad_step = ~ok | ~np.isfinite(dt) | (dt <= 0)
+    # The step from sample k to k + 1 turns by the reading at k + 1 (a gyro reading describes the
+    # interval that ends at it, as the AHRS integrates it).
+    gyro_next = np.concatenate([gyro[1:], gyro[-1:]])
+    bad_step = ~ok | ~np.concatenate([ok[1:], [False]]) | ~np.isfinite(dt) | (dt <= 0)
     bad_step[-1] = True
-    steps = relative_step_rotations(np.where(bad_step[:, None], 0.0, gyro), np.where(bad_step, 0.0, dt))
+    steps = relative_step_rotations(np.where(bad_step[:, None], 0.0, gyro_next), np.where(bad_step, 0.0, dt))
     p = prefix_products(steps)  # p[k] = R_0^T R_k (sensor at 0 <- sensor at k)
     bad_before = np.concatenate([[0], np.cumsum(bad_step)])  # bad steps among 0..k-1
     k = np.arange(0, n - lag, max(1, lag // 10))  # pairs 0.05 s apart: they overlap, more add little

@@ -67,6 +67,16 @@ def heading_disagrees(quaternions, mag) -> np.ndarray:
     return north < _COS_DISAGREEMENT * np.sqrt(north * north + west * west)
 
 
+def _disagrees_one(q, mag) -> bool:
+    """:func:`heading_disagrees` for one sample in plain floats: the same operations in the same order,
+    so the same bits (a NaN field: False)."""
+    w, x, y, z = q
+    vx, vy, vz = mag
+    north = (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz
+    west = 2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz
+    return north < _COS_DISAGREEMENT * math.sqrt(north * north + west * west)
+
+
 @dataclass(frozen=True, eq=False)
 class AhrsBatch:
     """One batch's output: ``quaternions (n, 4)`` wxyz sensor-to-earth (NWU), ``confidence (n,)``,
@@ -126,8 +136,9 @@ class _Method:
         disturbed) or disagrees with the magnetometer's by more than :data:`HEADING_DISAGREEMENT_DEG`
         (still converging: after a restart in a disturbed field, once the field is back, the
         filter's heading is tens of degrees off while the magnetometer is trusted again)."""
-        mag = self._last_mag if self._mag_used else np.full(3, np.nan)
-        return bool(_doubtful(self.quaternion[None], mag[None], np.array([self.magnetometer_disturbed]), self._use_mag)[0])
+        q = self._nwu_one(self._native())
+        disturbed = self.magnetometer_disturbed
+        return bool(self._use_mag and (not self._mag_used or disturbed or _disagrees_one(q, self._last_mag)))
 
     def restart(self) -> None:
         """Start the orientation afresh (after a gap); the gyro bias learnt so far is kept."""
@@ -140,7 +151,20 @@ class _Method:
     @property
     def quaternion(self) -> np.ndarray:
         """``(4,)`` wxyz sensor-to-earth (NWU), the latest sample's."""
-        return self._to_nwu(self._native()[None])[0]
+        return np.array(self._nwu_one(self._native()))
+
+    def _nwu_one(self, native) -> tuple:
+        """:meth:`_to_nwu` of one quaternion in plain floats (the same bits)."""
+        return tuple(float(v) for v in native)
+
+    def step(self, gyro, accel, mag=None, dt: float | None = None) -> tuple:
+        """:meth:`update`, then the sample's quaternion (a tuple, wxyz NWU), start-up, disturbance and
+        doubtful-heading flags in plain Python: the one-sample path, the same bits as :meth:`update_batch`."""
+        self.update(gyro, accel, mag, dt)
+        q = self._nwu_one(self._native())
+        disturbed = self.magnetometer_disturbed
+        doubtful = self._use_mag and (not self._mag_used or disturbed or _disagrees_one(q, self._last_mag))
+        return q, self.starting, disturbed, bool(doubtful)
 
     def _native(self) -> np.ndarray:
         """``(4,)`` the library's own quaternion (its frame)."""
@@ -273,6 +297,11 @@ class VqfAhrs(_Method):
     def _to_nwu(quaternions: np.ndarray) -> np.ndarray:
         return frames.nwu_from_enu(quaternions)
 
+    def _nwu_one(self, native) -> tuple:
+        w, x, y, z = (float(v) for v in native)
+        c, s = _ENU_TURN
+        return (c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w)  # as frames.nwu_from_enu, term by term
+
     @property
     def magnetometer_disturbed(self) -> bool:
         return bool(self._vqf.getMagDistDetected()) and self._since_start > self._fresh_until
@@ -286,6 +315,9 @@ class VqfAhrs(_Method):
         """Start from ``bias (3,)`` rad/s (e.g. a first pass's)."""
         self._vqf.setBiasEstimate(np.asarray(bias, float), -1.0)
 
+
+#: cos and sin of half of frames.nwu_from_enu's turn (-90 deg about up), as it computes them.
+_ENU_TURN = (math.cos(-0.25 * math.pi), math.sin(-0.25 * math.pi))
 
 _CONVENTIONS = {"NWU": imufusion.CONVENTION_NWU, "ENU": imufusion.CONVENTION_ENU, "NED": imufusion.CONVENTION_NED}
 

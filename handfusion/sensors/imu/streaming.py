@@ -367,9 +367,8 @@ class OrientationFilter:
                 self._restarts.append((state.last_time, dt))
                 ahrs.restart()
                 dt = self._period
-            ahrs.update(gyro, accel, mag - self._hard.correction if mag_ok and config.use_magnetometer else None, dt)
-            self._q[n] = ahrs.quaternion
-            startup, ignored, doubtful = ahrs.starting, ahrs.magnetometer_disturbed, ahrs.heading_doubtful
+            self._q[n], startup, ignored, doubtful = ahrs.step(
+                gyro, accel, mag - self._hard.correction if mag_ok and config.use_magnetometer else None, dt)
             state.last_time = t
         else:
             self._q[n] = self._q[n - 1]
