@@ -106,3 +106,17 @@ def test_a_vqf_restart_keeps_the_gyro_bias_and_the_magnetic_reference():
 def test_an_unknown_method_is_refused_by_name():
     with pytest.raises(ValueError, match="unknown AHRS method 'madgwick'"):
         make_ahrs("madgwick", RATE)
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("chunk", [1, 7, 333])
+def test_batches_of_any_size_continue_one_another(method, chunk):
+    """The state a batch leaves (the filter's, and the history its flags look back on) is what the
+    next one needs: chunked batches give the one batch's result."""
+    gyro, accel, mag, dt, restart = samples(3)
+    whole = make_ahrs(method, RATE).update_batch(gyro, accel, mag, dt, restart)
+    ahrs, parts = make_ahrs(method, RATE), []
+    for s in range(0, len(gyro), chunk):
+        parts.append(ahrs.update_batch(*(a[s : s + chunk] for a in (gyro, accel, mag, dt, restart))))
+    for field in ("quaternions", "confidence", "magnetometer_disturbed", "heading_doubtful"):
+        assert np.array_equal(np.concatenate([getattr(p, field) for p in parts]), getattr(whole, field)), field

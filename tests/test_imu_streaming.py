@@ -435,11 +435,11 @@ def test_causal_orientations_agree_with_the_offline_ones(session):
         ok = (f.confidence > 0) & (off.confidence > 0) & after_window
         assert ok.mean() > 0.6
         mean, varying = _split(f.rotations, off.rotations, ok)
-        # The window's hard iron (10 s of motion, not 30) differs from the session's by 1-3 uT:
-        # mostly a constant heading offset, 2.4, 2.5 and 3.9 deg mean difference here (0.3-7.8 deg
-        # over seeds 1-5); what varies with time is 0.3, 0.1 and 1.3 deg (95th percentile 0.6,
-        # 0.3 and 4.1 deg: the upper arm's heading error changes with its orientation).
-        assert mean < 5.0, segment
+        # The window's hard iron (10 s of motion, not 30) differs from the session's by 1-3 uT, and
+        # its gyro-bias seed comes from 10 s: mostly a constant heading offset (the upper arm's 5.5
+        # deg here with VQF; 0.3-7.8 deg over seeds 1-5 with imufusion); what varies with time is
+        # smaller (the upper arm's heading error changes with its orientation).
+        assert mean < 6.5, segment
         assert varying.mean() < 2.0 and np.percentile(varying, 95) < 5.0, segment
 
 
@@ -454,9 +454,9 @@ def test_causal_orientations_are_as_accurate_as_the_offline_ones(session):
             NWU_TO_CAMERA @ off.rotations, true_rot, ok
         )
         # The upper arm moves least in the first 10 s, so its window's hard iron is the worst: with
-        # VQF 10.5 deg absolute offline, 14.8 causal (imufusion 6.8 and 10.4); the constant part is
+        # VQF 7.5 deg absolute offline, 12.5 causal (imufusion 6.8 and 9.9); the constant part is
         # what calibration absorbs, what varies is below.
-        assert stream_mean < offline_mean + 5.0 and stream_mean < 16.0, segment
+        assert stream_mean < offline_mean + 6.0 and stream_mean < 14.0, segment
         assert (
             stream_varying.mean() < offline_varying.mean() + 1.5
             and stream_varying.mean() < 2.5

@@ -16,9 +16,9 @@ Per IMU, in this order:
    magnetic rejection and its ``Bias`` learning the gyro's zero-rate offset at rest.  On BROAD's
    real trials VQF is the more accurate by far (``handfusion imu-benchmark``, README).
 3. **Gyro offset, second pass** (``refine_gyro_offset``): the session is filtered a second time
-   from the start with the gyro bias the first pass ended with (or, for an imufusion filter that
-   never kept still, the gyro's mean excess over the first pass's own rates), so the start is not
-   left to drift while the bias is learnt.
+   from the start with the gyro's mean excess over the first pass's own rates (imufusion: the
+   offset it learnt while still, where it kept still), so the start is not left to drift while
+   the bias is learnt.
 
 Invalid samples (NaN / inf gyro or accelerometer) are skipped and get confidence 0; a missing
 magnetometer sample falls back to gyro + accelerometer (6D; confidence half, the heading from the
@@ -471,7 +471,12 @@ def _track(gyro, accel, mag, t, finite_t, valid, mag_ok, config: AhrsConfig, nam
     quats, startup, ignored, doubtful, restarts, bias, state = _run_filter(config, rate, period, *inputs)
     seed_used = None
     if config.gyro_offset and config.refine_gyro_offset:
-        seed = bias if np.linalg.norm(bias) > 0 else _offset_from_rates(quats, t, gyro_v, valid & ~startup & ~ignored)
+        # VQF's own estimate at the end of a pass is what it learnt while the arm moved, slowly; the
+        # gyro's excess over its rates is the better seed (simulated arms that never rest: 5.2 / 1.1 deg
+        # absolute / varying error with its own, 3.7 / 0.9 with this; BROAD, whose trials start at
+        # rest, the same to 0.01 deg).  imufusion's offset, learnt while still, is kept when it has one.
+        own = bias if config.method == "imufusion" else np.zeros(3)
+        seed = own if np.linalg.norm(own) > 0 else _offset_from_rates(quats, t, gyro_v, valid & ~startup & ~ignored)
         if np.linalg.norm(seed) > math.radians(0.05):  # rerun from the start with it
             quats, startup, ignored, doubtful, restarts, bias, state = _run_filter(config, rate, period, *inputs, initial_bias=seed)
             seed_used = seed

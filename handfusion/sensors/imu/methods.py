@@ -31,6 +31,7 @@ magnetometer missing or rejected as disturbed, or it disagrees with the magnetom
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import imufusion
@@ -67,6 +68,13 @@ def heading_disagrees(quaternions, mag) -> np.ndarray:
     return north < _COS_DISAGREEMENT * np.sqrt(north * north + west * west)
 
 
+def _turn(angle: float) -> float:
+    """rad: how far a difference of two headings in (-pi, pi] turns, in [0, pi] (abs and a subtraction,
+    as the batch computes it)."""
+    a = abs(angle)
+    return min(a, 2 * math.pi - a)
+
+
 def _disagrees_one(q, mag) -> bool:
     """:func:`heading_disagrees` for one sample in plain floats: the same operations in the same order,
     so the same bits (a NaN field: False)."""
@@ -90,18 +98,19 @@ class AhrsBatch:
     heading_doubtful: np.ndarray
 
     @classmethod
-    def of(cls, quaternions, mag_used, disturbed, starting, use_mag: bool) -> "AhrsBatch":
+    def of(cls, quaternions, mag_used, disturbed, starting, use_mag: bool, pulled) -> "AhrsBatch":
         """From the quaternions, the magnetometer readings used ``(n, 3)`` (NaN rows: none) and the flags."""
-        doubtful = _doubtful(quaternions, mag_used, disturbed, use_mag)
+        doubtful = _doubtful(quaternions, mag_used, disturbed, use_mag, pulled)
         return cls(quaternions, confidence_of(starting, doubtful), disturbed, starting, doubtful)
 
 
-def _doubtful(quaternions, mag_used, disturbed, use_mag: bool) -> np.ndarray:
-    """``(n,)``: the heading rests on the gyro alone (no magnetometer reading used, or it was rejected) or
-    disagrees with the magnetometer's; never for a filter configured without it (6D by choice)."""
+def _doubtful(quaternions, mag_used, disturbed, use_mag: bool, pulled) -> np.ndarray:
+    """``(n,)``: the heading rests on the gyro alone (no magnetometer reading used, or it was rejected),
+    disagrees with the magnetometer's, or is being pulled round by it (``pulled``); never for a filter
+    configured without it (6D by choice)."""
     if not use_mag:
         return np.zeros(len(disturbed), bool)
-    return ~np.isfinite(mag_used).all(axis=1) | disturbed | heading_disagrees(quaternions, mag_used)
+    return ~np.isfinite(mag_used).all(axis=1) | disturbed | pulled | heading_disagrees(quaternions, mag_used)
 
 
 class _Method:
@@ -119,6 +128,7 @@ class _Method:
         self._use_mag = True
         self._mag_used = False  # the latest sample had a magnetometer reading the filter used
         self._last_mag = np.full(3, np.nan)  # that reading, uT (NaN: none)
+        self._pulled = False  # the magnetometer is turning the heading faster than a settled filter's
 
     @property
     def starting(self) -> bool:
@@ -138,7 +148,7 @@ class _Method:
         filter's heading is tens of degrees off while the magnetometer is trusted again)."""
         q = self._nwu_one(self._native())
         disturbed = self.magnetometer_disturbed
-        return bool(self._use_mag and (not self._mag_used or disturbed or _disagrees_one(q, self._last_mag)))
+        return bool(self._use_mag and (not self._mag_used or disturbed or self._pulled or _disagrees_one(q, self._last_mag)))
 
     def restart(self) -> None:
         """Start the orientation afresh (after a gap); the gyro bias learnt so far is kept."""
@@ -163,7 +173,7 @@ class _Method:
         self.update(gyro, accel, mag, dt)
         q = self._nwu_one(self._native())
         disturbed = self.magnetometer_disturbed
-        doubtful = self._use_mag and (not self._mag_used or disturbed or _disagrees_one(q, self._last_mag))
+        doubtful = self._use_mag and (not self._mag_used or disturbed or self._pulled or _disagrees_one(q, self._last_mag))
         return q, self.starting, disturbed, bool(doubtful)
 
     def _native(self) -> np.ndarray:
@@ -185,15 +195,16 @@ class _Method:
         mag = None if mag is None else np.ascontiguousarray(mag, dtype=float)
         dt = [None] * n if dt is None else np.asarray(dt, float).tolist()
         restart = np.zeros(n, bool) if restart is None else np.asarray(restart, bool)
-        native, disturbed, starting, used = np.empty((n, 4)), np.zeros(n, bool), np.zeros(n, bool), np.full((n, 3), np.nan)
+        native, used = np.empty((n, 4)), np.full((n, 3), np.nan)
+        disturbed, starting, pulled = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
         for i, (again, ok) in enumerate(zip(restart.tolist(), mag_ok.tolist())):
             if again:
                 self.restart()
             self.update(gyro[i], accel[i], mag[i] if ok else None, dt[i])
-            native[i], disturbed[i], starting[i] = self._native(), self.magnetometer_disturbed, self.starting
+            native[i], disturbed[i], starting[i], pulled[i] = self._native(), self.magnetometer_disturbed, self.starting, self._pulled
             if self._mag_used:
                 used[i] = mag[i]
-        return AhrsBatch.of(self._to_nwu(native), used, disturbed, starting, self._use_mag)
+        return AhrsBatch.of(self._to_nwu(native), used, disturbed, starting, self._use_mag, pulled)
 
 
 class VqfAhrs(_Method):
@@ -211,7 +222,7 @@ class VqfAhrs(_Method):
     name = "vqf"
 
     def __init__(self, rate_hz: float, startup_s: float = 3.0, use_magnetometer: bool = True,
-                 reference_from_start: bool = True, **params):  # fmt: skip
+                 reference_from_start: bool = True, pull_window_s: float = 2.0, pull_deg: float = 3.0, **params):  # fmt: skip
         super().__init__(rate_hz, startup_s)
         from vqf import VQF
 
@@ -222,6 +233,13 @@ class VqfAhrs(_Method):
         # magMinUndisturbedTime (0.5 s); a reference taken from the first sample is the field itself.
         self._fresh_until = 0
         self._fresh_samples = round(float(params.get("magMinUndisturbedTime", 0.5)) * rate_hz)
+        # The heading offset VQF's magnetometer correction has applied (its delta) over the last
+        # pull_window_s: a settled filter moves it by a fraction of a degree there, one converging
+        # onto a field that differs from its heading (after a restart in a disturbed field, or a
+        # disturbance VQF did not tell by magnitude and dip) by degrees.
+        self._pull_samples = max(1, round(pull_window_s * rate_hz))
+        self._pull_limit = math.radians(pull_deg)
+        self._deltas: deque = deque(maxlen=self._pull_samples + 1)
 
     def restart(self) -> None:
         bias, sigma = self._vqf.getBiasEstimate()
@@ -231,6 +249,8 @@ class VqfAhrs(_Method):
         if norm > 0:
             self._vqf.setMagRef(norm, dip)
         self._fresh_until = 0  # the reference kept is the start's, not this field's
+        self._deltas.clear()
+        self._pulled = False
         super().restart()
 
     def _set_reference(self, accel, mag) -> None:
@@ -260,6 +280,9 @@ class VqfAhrs(_Method):
         else:
             self._vqf.update(gyro, accel)
         self._since_start += 1
+        delta = self._vqf.getDelta()
+        self._deltas.append(delta)
+        self._pulled = len(self._deltas) > self._pull_samples and _turn(delta - self._deltas[0]) > self._pull_limit
 
     def update_batch(self, gyro, accel, mag=None, dt=None, restart=None) -> AhrsBatch:
         n = len(gyro)
@@ -286,9 +309,19 @@ class VqfAhrs(_Method):
         self._mag_used = n > 0 or self._mag_used
         fresh = np.arange(self._since_start - n + 1, self._since_start + 1) <= self._fresh_until  # as after each update
         disturbed = np.asarray(out["magDistDetected"], bool) & ~fresh
+        pulled = np.zeros(n, bool)
         if n:
             self._last_mag = mag[-1]
-        return AhrsBatch.of(self._to_nwu(out["quat9D"]), mag, disturbed, starting, True)
+            # As update's test, sample by sample: each delta against the one pull_samples before it.
+            h, w = len(self._deltas), self._pull_samples
+            full = np.concatenate([np.array(self._deltas, float), np.asarray(out["delta"], float)])
+            k = np.arange(h, h + n)
+            has = k - w >= 0
+            diff = np.abs(full[k] - full[np.maximum(k - w, 0)])
+            pulled = has & (np.minimum(diff, 2 * math.pi - diff) > self._pull_limit)
+            self._pulled = bool(pulled[-1])
+            self._deltas.extend(full[h:][-(w + 1) :].tolist())  # the new ones: the deque keeps the last w + 1
+        return AhrsBatch.of(self._to_nwu(out["quat9D"]), mag, disturbed, starting, True, pulled)
 
     def _native(self) -> np.ndarray:
         return self._vqf.getQuat9D()
