@@ -140,3 +140,37 @@ def test_vqf_reproduces_the_reference_figures_of_the_twelve_local_trials(broad_t
         pytest.skip(f"the reference figures are for the 12 local trials; found {len(broad_trials)}")
     means = group_means([score_trial(t, "vqf") for t in broad_trials])["all"]
     assert [round(means[m], 2) for m in ("total_rmse_deg", "heading_rmse_deg", "inclination_rmse_deg")] == [2.65, 2.53, 0.59]
+
+
+def test_the_hard_iron_fit_leaves_broad_s_calibrated_magnetometers_alone(broad_trials):
+    # Fitted as it is, it took 1-2 uT on the undisturbed trials and up to 46 uT where a magnet comes and goes.
+    from handfusion.sensors.imu import fit_hard_iron
+
+    for trial in broad_trials:
+        fit = fit_hard_iron(trial.gyro, trial.mag, trial.timestamps)
+        assert fit.observable and not fit.accepted, trial.name
+
+
+@pytest.mark.parametrize("name", ["32_disturbed_attached_magnet_1cm", "34_disturbed_attached_magnet_3cm"])
+def test_a_restart_inside_a_magnet_trial_never_holds_a_wrong_heading_at_full_confidence(name):
+    # A 0.5 s gap 20, 40 and 60 s into the movement restarts the AHRS, with the magnet on the sensor:
+    # the restarted heading is off by tens of degrees (90 deg mean after the first gap of trial 32),
+    # and that must not come at confidence 1 (it had: 27-83 deg off at 1.0).
+    from handfusion.hand.rotations import quaternion_from_matrix
+    from handfusion.sensors.imu import track_orientations
+    from handfusion.sensors.imu.frames import enu_from_nwu
+
+    trial = load_trial(shared_data("broad") / f"{name}.hdf5")
+    t, start = trial.timestamps, trial.timestamps[np.argmax(trial.movement)]
+    worst = []
+    for gap_s in (20.0, 40.0, 60.0):
+        keep = (t < start + gap_s) | (t > start + gap_s + 0.5)
+        samples = {"gyro": trial.gyro[keep], "accel": trial.accel[keep], "mag": trial.mag[keep]}
+        track = track_orientations(samples, t[keep])
+        scored = trial.scored[keep] & (t[keep] > start + gap_s)
+        reference = np.where(scored[:, None], trial.reference[keep], [1.0, 0.0, 0.0, 0.0])
+        heading = orientation_errors_deg(enu_from_nwu(quaternion_from_matrix(track.rotations)), reference)[:, 1]
+        assert any("restarted" in m for m in track.issues)
+        worst.append(np.percentile(heading[scored], 95))
+        assert np.all(heading[scored & (track.confidence == 1.0)] < 20.0), gap_s  # 15 deg at most, measured
+    assert max(worst) > 20.0  # the restarts did go wrong somewhere
