@@ -125,7 +125,7 @@ def test_a_filter_started_in_a_disturbed_field_is_pulled_back_after_the_rejectio
 def test_the_hard_iron_fit_leaves_a_calibrated_magnetometer_as_it_is():
     t, truth, samples = moving_imu(seed=4, noise=ImuNoise(), errors=_clean_errors())
     fit = fit_hard_iron(samples.gyro, samples.mag, t)
-    assert fit.observable and not fit.accepted and "no more constant" in fit.reason
+    assert fit.observable and not fit.accepted and "within what the fit finds" in fit.reason
     assert np.array_equal(fit.correction, np.zeros(3))
     with_fit = track_orientations(samples, t, AhrsConfig(), "hand")
     without = track_orientations(samples, t, AhrsConfig(fit_hard_iron=False), "hand")
@@ -353,3 +353,17 @@ def test_a_missing_imu_stream_is_named_and_nothing_crashes(session):
 def test_depth_labels_check_their_shapes():
     with pytest.raises(ValueError, match="wrist_mm"):
         DepthLabels(np.zeros(3), np.tile(np.eye(3), (3, 1, 1)), np.zeros((2, 3)), np.ones(3))
+
+
+def test_a_real_hard_iron_is_kept_where_the_motion_hardly_changes_the_field_s_magnitude():
+    # The sensor turns about the offset's own axis: |B + h| stays as constant as |B| (the magnetometer's
+    # noise), so the raw magnitude cannot tell the 17 uT offset; the gate must not refuse it for that.
+    from handfusion.sensors.imu.ahrs import HardIronFit, _gate_hard_iron
+
+    rng = np.random.default_rng(0)
+    angle = np.linspace(0.0, 6.0, 1000)
+    field = np.stack([np.full(1000, 25.0), 43.3 * np.cos(angle), 43.3 * np.sin(angle)], axis=1)  # 50 uT, turning about x
+    offset = np.array([17.0, 0.0, 0.0])
+    mag = field + offset + rng.normal(0.0, 0.4, (1000, 3))
+    gated = _gate_hard_iron(HardIronFit(offset, 0.5, 500, True), mag, None)
+    assert gated.accepted and abs(gated.spread_after - gated.spread_before) < 0.002

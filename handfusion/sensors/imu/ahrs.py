@@ -135,20 +135,26 @@ def _relative_spread(norms: np.ndarray) -> tuple[float, float]:
 
 
 def _gate_hard_iron(fit: HardIronFit, mag: np.ndarray, field_ut: float | None, max_spread: float = 0.05,
-                    min_gain: float = 0.7) -> HardIronFit:  # fmt: skip
-    """``fit`` with ``accepted`` set: the offset must make the magnitude of ``mag (n, 3)`` uT markedly
-    more constant (spread at most ``min_gain`` of the raw one), leave it consistent (spread at most
-    ``max_spread``) and of the Earth's magnitude (within 20 % of ``field_ut`` when known, else in
-    :data:`EARTH_FIELD_RANGE_UT`).  A field that comes and goes (a magnet near the sensor) passes
-    for a large offset in the lagged pairs, but it leaves no consistent sphere."""
+                    min_offset_ut: float = 3.0, spread_tolerance: float = 0.002) -> HardIronFit:  # fmt: skip
+    """``fit`` with ``accepted`` set.  The offset must be larger than ``min_offset_ut`` (on BROAD's
+    calibrated magnetometers the lagged pairs fit 0.2-2.3 uT of noise and gyro error, which only
+    turns the heading), must not make the magnitude of ``mag (n, 3)`` uT less constant (its spread
+    at most ``spread_tolerance`` above the raw one; a magnet that comes and goes passes for a large
+    offset in the lagged pairs, but no single offset makes it a sphere), must leave it consistent
+    (spread at most ``max_spread``) and of the Earth's magnitude (within 20 % of ``field_ut`` when
+    known, else in :data:`EARTH_FIELD_RANGE_UT`).  The raw spread alone cannot tell: an IMU that
+    turns little in the fit's window shows a 17 uT offset as 0.7 % of spread."""
     _, before = _relative_spread(np.linalg.norm(mag, axis=1))
     magnitude, after = _relative_spread(np.linalg.norm(mag - fit.offset, axis=1))
     low, high = EARTH_FIELD_RANGE_UT if field_ut is None else (0.8 * field_ut, 1.2 * field_ut)
+    size = float(np.linalg.norm(fit.offset))
     reason = ""
     if not fit.observable:
         reason = "too little rotation"
-    elif after > min_gain * before:
-        reason = f"the field's magnitude is no more constant with it (spread {100 * before:.1f} % -> {100 * after:.1f} %)"
+    elif size < min_offset_ut:
+        reason = f"{size:.1f} uT is within what the fit finds on a calibrated magnetometer"
+    elif after > before + spread_tolerance:
+        reason = f"the field's magnitude is less constant with it (spread {100 * before:.1f} % -> {100 * after:.1f} %)"
     elif after > max_spread:
         reason = f"no consistent sphere (magnitude spread {100 * after:.1f} % with it)"
     elif not low <= magnitude <= high:
