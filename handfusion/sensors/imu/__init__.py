@@ -1,5 +1,6 @@
-"""IMU half of the tracker: per-IMU orientation (imufusion AHRS), the arm chain, and its
-self-calibration from confident depth frames.  Frames and units: :mod:`.frames`.
+"""IMU half of the tracker: per-IMU orientation (an AHRS of :mod:`.methods`: VQF by default, or
+imufusion), the arm chain, and its self-calibration from confident depth frames.  Frames and
+units: :mod:`.frames`.
 
     tracks = track_recording(recording)                       # {segment: OrientationTrack}
     calib = calibrate_arm(tracks, labels, nominal_mountings(recording.metadata))
@@ -12,9 +13,10 @@ from .calibration import (
     SEGMENTS, ArmCalibration, ArmPrior, CalibrationError, DepthLabels, calibrate_arm, calibrate_hand, nominal_mountings,
 )  # fmt: skip
 from .frames import NWU_TO_CAMERA, earth_to_camera
+from .methods import DEFAULT_METHOD, METHODS, AhrsBatch, make_ahrs
 
 __all__ = [
-    "AhrsConfig", "ArmCalibration", "ArmEstimate", "ArmPrior", "CalibrationError", "DepthLabels", "HardIronFit",
+    "AhrsBatch", "AhrsConfig", "ArmCalibration", "DEFAULT_METHOD", "METHODS", "make_ahrs", "ArmEstimate", "ArmPrior", "CalibrationError", "DepthLabels", "HardIronFit",
     "NWU_TO_CAMERA", "OrientationTrack", "SEGMENTS", "calibrate_arm", "calibrate_hand", "earth_to_camera",
     "estimate_arm", "estimate_orientations", "fit_hard_iron", "nominal_mountings", "track_orientations", "track_recording",
 ]  # fmt: skip

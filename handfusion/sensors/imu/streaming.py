@@ -9,7 +9,7 @@ start-up window and then goes on sample by sample:
 2. The first sample at or after ``first valid time + init_s`` triggers the offline processing of
    the window (the samples before it): hard iron fitted on the window, first pass, gyro-offset
    seed, second pass from the window's start.  The window's orientations become the history.
-3. That pass's imufusion ``Ahrs`` and ``Bias`` are kept and updated with every later sample,
+3. That pass's AHRS (:mod:`.methods`, with its learnt gyro bias) is kept and updated with every later sample,
    exactly as the offline pass would have gone on over a longer session (same gaps, restarts and
    sample periods); the hard iron and the sample rate stay those of the window.
 
@@ -25,8 +25,8 @@ sessions, seeds 1-5) the causal orientations differ from the offline ones by 0.3
 average, of which 0.1-1.3 deg varies with time; an IMU that hardly turns in its window (an upper
 arm) is the worst.  A longer ``init_s`` gets closer to the offline fit.
 
-Cost (one 2-core machine shared with other jobs): about 8 us per :meth:`~OrientationFilter.push`
-of one sample, 2-4 us per sample in chunks; the window's processing (two passes and the hard-iron
+Cost (one 2-core machine shared with other jobs), VQF: about 8 us per :meth:`~OrientationFilter.push`
+of one sample (125,000 samples/s), about 1 us per sample in chunks; the window's processing (two passes and the hard-iron
 fit, about 6 ms for 10 s at 100 Hz) happens in the push that completes it.  :meth:`at` costs
 about 0.1 ms for a few times, whatever the length of the history.
 
