@@ -65,7 +65,9 @@ def test_perfect_imu_gives_the_true_orientation_after_the_frame_conversion():
     rotations = estimate_orientations(samples, t)
     assert rotations.shape == (len(t), 3, 3)
     err = np.degrees(rotation_angle(truth, NWU_TO_CAMERA @ rotations))[400:]
-    assert err.mean() < 0.5 and err.max() < 1.5
+    # VQF trusts the gyro (3 s and 9 s time constants for the accelerometer and magnetometer), so
+    # integrating the sampled rates leaves 0.5 deg here where imufusion's high gain leaves 0.3.
+    assert err.mean() < 1.0 and err.max() < 1.5
 
 
 def test_ahrs_on_a_simulated_session_is_within_a_few_degrees(session):
@@ -103,6 +105,83 @@ def test_hard_iron_fit_recovers_the_offset_of_a_turning_imu():
     assert fit.observable and np.linalg.norm(fit.offset - errors.hard_iron) < 1.5
 
 
+def _clean_errors(hard_iron=(0.0, 0.0, 0.0)) -> ImuErrors:
+    """Power-on errors with nothing but the magnetometer's hard iron (uT)."""
+    return ImuErrors(np.zeros(3), np.eye(3), np.zeros(3), np.eye(3), np.asarray(hard_iron, float), np.eye(3))
+
+
+def test_a_filter_started_in_a_disturbed_field_is_pulled_back_after_the_rejection_timeout():
+    # A field 58 deg off in heading during the start-up (a magnet beside the desk), gone at 6 s: the
+    # filter's heading then disagrees with the magnetometer by more than the rejection angle, so it is
+    # ignored, until rejection_timeout_s (10 s) has passed and the filter is pulled back to it.
+    start = MagneticDisturbance(0.0, 6.0, (40.0, 0.0, 0.0), ramp_s=0.0)
+    t, truth, samples = moving_imu(seed=2, n=4000, noise=ImuNoise(), errors=_clean_errors(), disturbance=start)
+    track = track_orientations(samples, t, AhrsConfig(method="imufusion", fit_hard_iron=False), "hand")
+    heading = np.abs(heading_deg(track.rotations, truth))
+    assert heading[(t > 2.0) & (t < 6.0)].mean() > 30.0  # it did start with the disturbed heading
+    assert heading[t > 25.0].max() < 5.0  # 6 s + 10 s timeout + the pull: back well before 25 s
+
+
+def test_the_hard_iron_fit_leaves_a_calibrated_magnetometer_as_it_is():
+    t, truth, samples = moving_imu(seed=4, noise=ImuNoise(), errors=_clean_errors())
+    fit = fit_hard_iron(samples.gyro, samples.mag, t)
+    assert fit.observable and not fit.accepted and "within what the fit finds" in fit.reason
+    assert np.array_equal(fit.correction, np.zeros(3))
+    with_fit = track_orientations(samples, t, AhrsConfig(), "hand")
+    without = track_orientations(samples, t, AhrsConfig(fit_hard_iron=False), "hand")
+    assert np.array_equal(with_fit.rotations, without.rotations)
+    assert any("not applied" in m for m in with_fit.issues)
+
+
+def test_the_hard_iron_fit_refuses_a_magnet_that_comes_and_goes():
+    # A magnet clipped to the sensor for 12 of 30 s: a sensor-frame offset the lagged pairs see,
+    # but no constant one, so the field is no consistent sphere with any single offset.
+    t, truth, samples = moving_imu(seed=5, noise=ImuNoise(), errors=_clean_errors())
+    on = ((t > 8.0) & (t < 20.0))[:, None]
+    mag = samples.mag + on * np.array([0.0, 10.0, 45.0])
+    fit = fit_hard_iron(samples.gyro, mag, t)
+    assert not fit.accepted and np.array_equal(fit.correction, np.zeros(3))
+
+
+def test_the_hard_iron_fit_must_agree_with_a_known_field_magnitude():
+    t, _, samples = moving_imu(seed=0, noise=ImuNoise(), errors=_clean_errors((20.0, -12.0, 7.0)))
+    assert fit_hard_iron(samples.gyro, samples.mag, t).accepted  # the simulator's field: 50 uT
+    wrong = fit_hard_iron(samples.gyro, samples.mag, t, field_ut=30.0)
+    assert not wrong.accepted and "outside 24-36 uT" in wrong.reason
+
+
+def test_a_restart_in_a_disturbed_field_never_holds_a_wrong_heading_at_full_confidence():
+    # A magnet near the arm from 12 to 35 s, and a 0.5 s gap at 20 s: the filter restarts inside the
+    # disturbed field and takes its heading afresh from it (34 deg off).  It tells the field from the
+    # one it started in (magnitude and dip), so the heading is doubtful, and stays so after the magnet
+    # has gone until it has turned back to the magnetometer's.
+    magnet = MagneticDisturbance(12.0, 35.0, (30.0, 0.0, 20.0))
+    t, truth, samples = moving_imu(seed=6, n=4000, noise=ImuNoise(), errors=_clean_errors(), disturbance=magnet)
+    keep = (t < 20.0) | (t > 20.5)
+    cut = {k: getattr(samples, k)[keep] for k in ("gyro", "accel", "mag")}
+    for config in (AhrsConfig(fit_hard_iron=False), AhrsConfig()):
+        track = track_orientations(cut, t[keep], config, "forearm")
+        heading = np.abs(heading_deg(track.rotations, truth[keep]))
+        after = t[keep] > 20.5
+        assert heading[after & (t[keep] < 35.0)].mean() > 20.0  # the restart did take the magnet's heading
+        assert track.confidence[after].max() <= 0.5
+        assert np.all(heading[track.confidence == 1.0] < 5.0)
+        assert any("restarted" in m for m in track.issues) and any("magnetometer rejected" in m for m in track.issues)
+
+
+def test_a_missing_magnetometer_degrades_to_6d_at_half_confidence():
+    t, truth, samples = moving_imu(seed=7, noise=ImuNoise(), errors=_clean_errors())
+    no_mag = {"gyro": samples.gyro, "accel": samples.accel, "mag": np.full_like(samples.mag, np.nan)}
+    for method in ("vqf", "imufusion"):
+        track = track_orientations(no_mag, t, AhrsConfig(method=method), "hand")
+        settled = t > 5.0
+        assert np.all(track.confidence[settled] == 0.5) and np.isfinite(track.rotations).all()
+        assert any("magnetometer missing on 3000 samples" in m for m in track.issues)
+        # Inclination is still right: the direction down (camera y) in the sensor's axes is the truth's.
+        up = (NWU_TO_CAMERA @ track.rotations)[settled][:, 1]
+        assert np.degrees(np.arccos(np.clip(np.einsum("ni,ni->n", up, truth[settled][:, 1]), -1, 1))).max() < 3.0
+
+
 def test_a_static_gyro_offset_does_not_make_the_heading_drift():
     n = 3000  # 30 s at 100 Hz
     t = np.arange(n) / 100.0
@@ -124,15 +203,19 @@ def test_a_magnetic_disturbance_barely_turns_the_heading():
     disturbance = MagneticDisturbance(12.0, 20.0, (25.0, -15.0, 10.0))  # a phone held for 8 s
     for seed in range(4):
         t, truth, samples = moving_imu(seed=seed, noise=ImuNoise(), disturbance=disturbance)
+        _, _, clean = moving_imu(seed=seed, noise=ImuNoise())  # the same noise draws without the phone
         during = (t > 12.0) & (t < 20.0)
         for config in (AhrsConfig(), AhrsConfig(magnetic_rejection_deg=0.0)):
             track = track_orientations(samples, t, config, "hand")
             heading = heading_deg(track.rotations, truth)
-            change = np.abs(heading[during] - heading[700:1200].mean()).max()
+            # Against the same filter without the phone, so that only the disturbance's effect counts.
+            change = np.abs(heading - heading_deg(track_orientations(clean, t, config, "hand").rotations, truth))[during].max()
             if config.magnetic_rejection_deg == 0:
                 assert change > 10.0  # rejection off: the disturbance swings the heading
             else:
-                assert change < 4.0, seed  # the gyro holds it (its offset estimated from the session)
+                # The gyro holds it: 1.9-4.0 deg at most over these seeds (imufusion: 1.4-6.2), part of it
+                # the hard-iron fit's, which sees the disturbance too.
+                assert change < 5.0, seed
                 assert any("magnetometer rejected" in m for m in track.issues)
 
 
@@ -270,3 +353,17 @@ def test_a_missing_imu_stream_is_named_and_nothing_crashes(session):
 def test_depth_labels_check_their_shapes():
     with pytest.raises(ValueError, match="wrist_mm"):
         DepthLabels(np.zeros(3), np.tile(np.eye(3), (3, 1, 1)), np.zeros((2, 3)), np.ones(3))
+
+
+def test_a_real_hard_iron_is_kept_where_the_motion_hardly_changes_the_field_s_magnitude():
+    # The sensor turns about the offset's own axis: |B + h| stays as constant as |B| (the magnetometer's
+    # noise), so the raw magnitude cannot tell the 17 uT offset; the gate must not refuse it for that.
+    from handfusion.sensors.imu.ahrs import HardIronFit, _gate_hard_iron
+
+    rng = np.random.default_rng(0)
+    angle = np.linspace(0.0, 6.0, 1000)
+    field = np.stack([np.full(1000, 25.0), 43.3 * np.cos(angle), 43.3 * np.sin(angle)], axis=1)  # 50 uT, turning about x
+    offset = np.array([17.0, 0.0, 0.0])
+    mag = field + offset + rng.normal(0.0, 0.4, (1000, 3))
+    gated = _gate_hard_iron(HardIronFit(offset, 0.5, 500, True), mag, None)
+    assert gated.accepted and abs(gated.spread_after - gated.spread_before) < 0.002

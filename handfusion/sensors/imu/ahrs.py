@@ -1,4 +1,4 @@
-"""Orientation of one IMU from its gyroscope, accelerometer and magnetometer: imufusion's AHRS.
+"""Orientation of one IMU from its gyroscope, accelerometer and magnetometer.
 
 Per IMU, in this order:
 
@@ -8,22 +8,25 @@ Per IMU, in this order:
    in the world obeys ``m_{k+L} - h = R_rel (m_k - h)`` with ``R_rel`` the gyro-integrated
    rotation over the lag, which is linear in ``h``: least squares over the session, Huber
    weights against disturbances, shrunk towards zero in directions the motion hardly turned
-   about, left at zero for an IMU that never turned (soft iron is not modelled).
-2. **Gyro offset**: imufusion's ``Bias`` (the former ``Offset``) learns the gyro's zero-rate offset
-   whenever the IMU is still for ``stationary_period_s``, so a static IMU does not drift.  It
-   learns slowly and never while moving, so by default the session is filtered a second time
-   from the start with the offset learnt, or, for an IMU that never kept still, with the gyro's
-   mean excess over the first pass's own rates.
-3. **AHRS**: imufusion's ``Ahrs`` (NWU, :mod:`.frames`) with its acceleration and magnetic
-   rejection: a magnetometer that disagrees by more than ``magnetic_rejection_deg`` (a phone, a
-   metal table) is ignored, up to ``rejection_timeout_s``, and the gyro holds the heading.
+   about, left at zero for an IMU that never turned (soft iron is not modelled).  The fit is
+   applied only where it makes the field a consistent sphere of the Earth's magnitude
+   (:attr:`HardIronFit.accepted`), so an already calibrated magnetometer is left as it reads.
+2. **AHRS** (``AhrsConfig.method``, :mod:`.methods`): VQF by default, with its own gyro-bias
+   estimation and magnetic disturbance rejection; or imufusion's ``Ahrs`` with its acceleration and
+   magnetic rejection and its ``Bias`` learning the gyro's zero-rate offset at rest.  On BROAD's
+   real trials VQF is the more accurate by far (``handfusion imu-benchmark``, README).
+3. **Gyro offset, second pass** (``refine_gyro_offset``): the session is filtered a second time
+   from the start with the gyro's mean excess over the first pass's own rates (imufusion: the
+   offset it learnt while still, where it kept still), so the start is not left to drift while
+   the bias is learnt.
 
 Invalid samples (NaN / inf gyro or accelerometer) are skipped and get confidence 0; a missing
-magnetometer sample falls back to gyro + accelerometer; a gap longer than ``max_gap_s``
-restarts the filter: its start-up (3 s of high gain) has confidence 0, after a restart only for its
-first ``restart_settle_s``, then half.  Each of these is
-named in :attr:`OrientationTrack.issues`.  The filter is sequential, so the update is a Python loop
-over samples (about 3 us per sample and pass); everything around it is vectorised.
+magnetometer sample falls back to gyro + accelerometer (6D; confidence half, the heading from the
+gyro), as does a magnetometer the filter rejects as disturbed; a gap longer than ``max_gap_s``
+restarts the filter: its start-up (3 s) has confidence 0, after a restart only for its first
+``restart_settle_s``, then half.  Each of these is named in :attr:`OrientationTrack.issues`.
+The filter is sequential; VQF's batch loop runs in C++, imufusion's is a Python loop over samples
+(about 3 us per sample and pass); everything around it is vectorised.
 
 Accuracy in the simulator: the accelerometer's offsets (20 mg) and the gyro's tilt each filter by
 a degree or two, which the 60 deg inclination turns into 1-7 deg of constant heading error; the
@@ -33,28 +36,27 @@ part that varies with time is under 1 deg.  Calibration absorbs the constant par
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
-import imufusion
 import numpy as np
 
 from ...hand.rotations import matrix_from_quaternion, rotvec_from_matrix
 from . import frames
+from .methods import DEFAULT_METHOD, METHODS, make_ahrs
 from ._geometry import describe_runs, prefix_products, relative_step_rotations, runs, slerp_at
-
-_CONVENTIONS = {"NWU": imufusion.CONVENTION_NWU, "ENU": imufusion.CONVENTION_ENU, "NED": imufusion.CONVENTION_NED}
-
 
 @dataclass(frozen=True)
 class AhrsConfig:
     """Settings of one IMU's orientation filter (SI units; degrees where imufusion thinks in them).
 
+    ``method``: the AHRS (:data:`.methods.METHODS`: ``"vqf"``, the default, or ``"imufusion"``);
+    ``gain``, ``*_rejection*``, ``stationary_*``: imufusion's settings (VQF runs with its defaults;
+    ``magnetic_rejection_deg`` 0 turns its disturbance rejection off).
     ``gain``: imufusion's complementary-filter gain (0.5: its recommended default).
     ``*_rejection_deg``: how far the accelerometer's / magnetometer's vector may disagree with the
     filter before it is ignored; ``rejection_timeout_s``: how long before it is trusted again.
-    ``gyro_offset``: learn the zero-rate offset while still (``stationary_*``); with
-    ``refine_gyro_offset`` filter twice (module docstring), which keeps the heading while the
-    magnetometer is rejected.
+    ``gyro_offset``: learn the gyro's bias (VQF: at rest and in motion; imufusion: while still,
+    ``stationary_*``); with ``refine_gyro_offset`` filter twice (module docstring).
     ``fit_hard_iron``: estimate the magnetometer's hard iron from the samples themselves.
     ``max_gap_s``: a longer gap between valid samples restarts the filter; ``restart_settle_s``
     after a restart its orientation counts again, at half confidence until its start-up (3 s of
@@ -62,6 +64,7 @@ class AhrsConfig:
     on a simulated session, 0.5 s after).
     """
 
+    method: str = DEFAULT_METHOD
     gain: float = 0.5
     acceleration_rejection_deg: float = 10.0
     magnetic_rejection_deg: float = 10.0
@@ -78,6 +81,8 @@ class AhrsConfig:
     restart_settle_s: float = 0.75
 
     def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"AhrsConfig.method must be one of {', '.join(METHODS)}, got {self.method!r}")
         for name in ("gain", "rejection_timeout_s", "stationary_period_s", "hard_iron_lag_s", "max_gap_s", "restart_settle_s",
                      "stationary_threshold_rad_s", "gyro_range_rad_s"):  # fmt: skip
             value = getattr(self, name)
@@ -92,15 +97,73 @@ class AhrsConfig:
 @dataclass(frozen=True, eq=False)
 class HardIronFit:
     """The magnetometer's hard iron: ``offset (3,)`` uT in the sensor frame, from ``n_pairs`` lagged
-    pairs with ``rms_ut`` residual; ``observable`` is False where the motion was too small to tell."""
+    pairs with ``rms_ut`` residual; ``observable`` is False where the motion was too small to tell.
+
+    ``accepted``: whether the offset is subtracted (:attr:`correction`); the gate of
+    :func:`fit_hard_iron` refuses a fit that would not make the field a consistent sphere of the
+    Earth's magnitude, so an already calibrated magnetometer is left as it is.  ``field_ut``: the
+    median field magnitude after the offset; ``spread_before`` / ``spread_after``: the magnitude's
+    median absolute deviation relative to its median, without / with the offset; ``reason``: why
+    the fit was refused (empty when accepted).
+    """
 
     offset: np.ndarray
     rms_ut: float
     n_pairs: int
     observable: bool
+    accepted: bool = False
+    field_ut: float = math.nan
+    spread_before: float = math.nan
+    spread_after: float = math.nan
+    reason: str = ""
+
+    @property
+    def correction(self) -> np.ndarray:
+        """``(3,)`` uT subtracted from the magnetometer: the offset if accepted, else zero."""
+        return self.offset if self.accepted else np.zeros(3)
 
 
-def fit_hard_iron(gyro, mag, timestamps, lag_s: float = 0.5, min_rotation_deg: float = 0.5, valid=None) -> HardIronFit:
+#: The geomagnetic field's magnitude at the Earth's surface, uT (about 22 in the South Atlantic
+#: anomaly to 67 near the magnetic poles): a hard-iron fit that leaves another magnitude is refused.
+EARTH_FIELD_RANGE_UT = (22.0, 67.0)
+
+
+def _relative_spread(norms: np.ndarray) -> tuple[float, float]:
+    """Median of ``norms (n,)`` and their median absolute deviation relative to it."""
+    median = float(np.median(norms))
+    return median, float(np.median(np.abs(norms - median))) / max(median, 1e-12)
+
+
+def _gate_hard_iron(fit: HardIronFit, mag: np.ndarray, field_ut: float | None, max_spread: float = 0.05,
+                    min_offset_ut: float = 3.0, spread_tolerance: float = 0.002) -> HardIronFit:  # fmt: skip
+    """``fit`` with ``accepted`` set.  The offset must be larger than ``min_offset_ut`` (on BROAD's
+    calibrated magnetometers the lagged pairs fit 0.2-2.3 uT of noise and gyro error, which only
+    turns the heading), must not make the magnitude of ``mag (n, 3)`` uT less constant (its spread
+    at most ``spread_tolerance`` above the raw one; a magnet that comes and goes passes for a large
+    offset in the lagged pairs, but no single offset makes it a sphere), must leave it consistent
+    (spread at most ``max_spread``) and of the Earth's magnitude (within 20 % of ``field_ut`` when
+    known, else in :data:`EARTH_FIELD_RANGE_UT`).  The raw spread alone cannot tell: an IMU that
+    turns little in the fit's window shows a 17 uT offset as 0.7 % of spread."""
+    _, before = _relative_spread(np.linalg.norm(mag, axis=1))
+    magnitude, after = _relative_spread(np.linalg.norm(mag - fit.offset, axis=1))
+    low, high = EARTH_FIELD_RANGE_UT if field_ut is None else (0.8 * field_ut, 1.2 * field_ut)
+    size = float(np.linalg.norm(fit.offset))
+    reason = ""
+    if not fit.observable:
+        reason = "too little rotation"
+    elif size < min_offset_ut:
+        reason = f"{size:.1f} uT is within what the fit finds on a calibrated magnetometer"
+    elif after > before + spread_tolerance:
+        reason = f"the field's magnitude is less constant with it (spread {100 * before:.1f} % -> {100 * after:.1f} %)"
+    elif after > max_spread:
+        reason = f"no consistent sphere (magnitude spread {100 * after:.1f} % with it)"
+    elif not low <= magnitude <= high:
+        reason = f"it leaves a field of {magnitude:.1f} uT, outside {low:.0f}-{high:.0f} uT"
+    return replace(fit, accepted=not reason, field_ut=magnitude, spread_before=before, spread_after=after, reason=reason)
+
+
+def fit_hard_iron(gyro, mag, timestamps, lag_s: float = 0.5, min_rotation_deg: float = 0.5, valid=None,
+                  field_ut: float | None = None) -> HardIronFit:  # fmt: skip
     """Estimate the magnetometer's hard iron from the motion (see the module docstring).
 
     Args:
@@ -111,9 +174,13 @@ def fit_hard_iron(gyro, mag, timestamps, lag_s: float = 0.5, min_rotation_deg: f
             shrunk towards zero (ridge ``n_pairs * min_rotation^2``): there the gyro's own offset
             (0.5 deg/s is 0.25 deg per lag) would pass for rotation and the fit would be noise.
         valid: ``(n,)`` bool, samples to use (default: all finite ones).
+        field_ut: the local field's known magnitude, uT (None: anything the Earth's field can be).
 
     With less than 3 deg of rotation on average about two axes the offset is left at zero
-    (``observable`` False): a still IMU's hard iron cannot be told from the Earth's field.
+    (``observable`` False): a still IMU's hard iron cannot be told from the Earth's field.  The
+    fit is then gated (:attr:`HardIronFit.accepted`, :func:`_gate_hard_iron`): on an already
+    calibrated magnetometer the lagged pairs fit 1-2 uT of noise, and a magnet that comes and goes
+    passes for tens of uT, which would make the heading worse.
     """
     gyro, mag, t = np.asarray(gyro, float), np.asarray(mag, float), np.asarray(timestamps, float)
     ok = np.isfinite(gyro).all(1) & np.isfinite(mag).all(1) & np.isfinite(t)
@@ -127,9 +194,12 @@ def fit_hard_iron(gyro, mag, timestamps, lag_s: float = 0.5, min_rotation_deg: f
     if n <= lag:
         return HardIronFit(np.zeros(3), math.nan, 0, False)
     dt = np.diff(t, append=t[-1])
-    bad_step = ~ok | ~np.isfinite(dt) | (dt <= 0)
+    # The step from sample k to k + 1 turns by the reading at k + 1 (a gyro reading describes the
+    # interval that ends at it, as the AHRS integrates it).
+    gyro_next = np.concatenate([gyro[1:], gyro[-1:]])
+    bad_step = ~ok | ~np.concatenate([ok[1:], [False]]) | ~np.isfinite(dt) | (dt <= 0)
     bad_step[-1] = True
-    steps = relative_step_rotations(np.where(bad_step[:, None], 0.0, gyro), np.where(bad_step, 0.0, dt))
+    steps = relative_step_rotations(np.where(bad_step[:, None], 0.0, gyro_next), np.where(bad_step, 0.0, dt))
     p = prefix_products(steps)  # p[k] = R_0^T R_k (sensor at 0 <- sensor at k)
     bad_before = np.concatenate([[0], np.cumsum(bad_step)])  # bad steps among 0..k-1
     k = np.arange(0, n - lag, max(1, lag // 10))  # pairs 0.05 s apart: they overlap, more add little
@@ -152,7 +222,8 @@ def fit_hard_iron(gyro, mag, timestamps, lag_s: float = 0.5, min_rotation_deg: f
         r = np.linalg.norm(y - np.einsum("mij,j->mi", a, h), axis=1)
         scale = max(1.4826 * float(np.median(r)), 1e-6)
         weights = np.minimum(1.0, 2.0 * scale / np.maximum(r, 1e-12))
-    return HardIronFit(h, float(np.sqrt(np.mean(r**2))), int(len(k)), True)
+    fit = HardIronFit(h, float(np.sqrt(np.mean(r**2))), int(len(k)), True)
+    return _gate_hard_iron(fit, mag[ok], field_ut)
 
 
 def _as_arrays(samples) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -227,32 +298,17 @@ class OrientationTrack:
         return rot, np.where(inside, conf, 0.0)
 
 
-def _ahrs(config: AhrsConfig, rate_hz: float) -> imufusion.Ahrs:
-    ahrs = imufusion.Ahrs()
-    ahrs.set_settings(
-        imufusion.AhrsSettings(
-            sample_rate=rate_hz,
-            convention=_CONVENTIONS[frames.AHRS_CONVENTION],
-            gain=config.gain,
-            gyroscope_range=math.degrees(config.gyro_range_rad_s),
-            acceleration_rejection=config.acceleration_rejection_deg,
-            magnetic_rejection=config.magnetic_rejection_deg,
-            rejection_timeout=round(config.rejection_timeout_s * rate_hz),  # imufusion counts samples
-        )
-    )
-    return ahrs
-
-
-def _bias(config: AhrsConfig, rate_hz: float) -> imufusion.Bias:
-    bias = imufusion.Bias()
-    bias.set_settings(
-        imufusion.BiasSettings(
-            sample_rate=rate_hz,
-            stationary_threshold=math.degrees(config.stationary_threshold_rad_s),
-            stationary_period=config.stationary_period_s,
-        )
-    )
-    return bias
+def _method(config: AhrsConfig, rate_hz: float):
+    """A fresh AHRS of ``config.method`` at ``rate_hz`` (:mod:`.methods`)."""
+    if config.method == "vqf":
+        return make_ahrs("vqf", rate_hz, use_magnetometer=config.use_magnetometer, motionBiasEstEnabled=config.gyro_offset,
+                         restBiasEstEnabled=config.gyro_offset, magDistRejectionEnabled=config.magnetic_rejection_deg > 0)  # fmt: skip
+    return make_ahrs("imufusion", rate_hz, use_magnetometer=config.use_magnetometer, gain=config.gain,
+                     acceleration_rejection_deg=config.acceleration_rejection_deg,
+                     magnetic_rejection_deg=config.magnetic_rejection_deg, rejection_timeout_s=config.rejection_timeout_s,
+                     gyro_range_rad_s=config.gyro_range_rad_s, gyro_offset=config.gyro_offset,
+                     stationary_threshold_rad_s=config.stationary_threshold_rad_s,
+                     stationary_period_s=config.stationary_period_s)  # fmt: skip
 
 
 def _drop_short_runs(mask: np.ndarray, min_length: int) -> np.ndarray:
@@ -263,8 +319,8 @@ def _drop_short_runs(mask: np.ndarray, min_length: int) -> np.ndarray:
     return out
 
 
-def _offset_from_rates(quats, t, gyro_deg, usable, min_samples: int = 500) -> np.ndarray:
-    """``(3,)`` deg/s: the gyro's mean excess over the filter's own body rates on ``usable`` samples.
+def _offset_from_rates(quats, t, gyro, usable, min_samples: int = 500) -> np.ndarray:
+    """``(3,)`` rad/s: the gyro's mean excess over the filter's own body rates on ``usable`` samples.
 
     The filter stays within a few degrees of the truth, so over a session its rates average to the
     true ones and the excess is the offset (its error is the change in the filter's error over the
@@ -274,74 +330,49 @@ def _offset_from_rates(quats, t, gyro_deg, usable, min_samples: int = 500) -> np
     if pair.sum() < min_samples:
         return np.zeros(3)
     r = matrix_from_quaternion(quats)
-    rates = np.degrees(rotvec_from_matrix(np.swapaxes(r[:-1], -1, -2) @ r[1:])) / np.diff(t)[:, None]
-    return (gyro_deg[1:] - rates)[pair].mean(axis=0)
+    rates = rotvec_from_matrix(np.swapaxes(r[:-1], -1, -2) @ r[1:]) / np.diff(t)[:, None]
+    return (gyro[1:] - rates)[pair].mean(axis=0)
 
 
 @dataclass(eq=False)
 class _PassState:
-    """imufusion's filter at the end of a pass and what its next update needs, to continue the pass
-    sample by sample (:mod:`.streaming`) exactly as :func:`_run_filter` would have gone on."""
+    """The AHRS (:mod:`.methods`) at the end of a pass and what its next update needs, to continue the
+    pass sample by sample (:mod:`.streaming`) exactly as :func:`_run_filter` would have gone on."""
 
-    ahrs: imufusion.Ahrs
-    bias: imufusion.Bias | None
+    ahrs: object
     last_time: float  # s, the last valid sample's
-    last_dt: float  # s, the last sample's period as the loop saw it (``period`` after a restart)
-    starting: bool  # imufusion still in its start-up
 
 
-def _filter_loop(ahrs, bias, rows, with_mag, special, restart, dt, gyro_deg, accel_g, mag_c, starting=True):
-    """imufusion's updates on the samples ``rows`` (a list of indices into ``gyro_deg``, ``accel_g``,
-    ``mag_c``): ``(len(rows), 4)`` quaternions wxyz, start-up and magnetometer-ignored flags, and whether
-    it is still starting up.  ``with_mag``, ``special``, ``restart``, ``dt``: per row (see :func:`_run_filter`).
-    """
-    update, update_no_mag, get_q = ahrs.update, ahrs.update_no_magnetometer, ahrs.get_quaternion
-    get_flags, get_states = ahrs.get_flags, ahrs.get_internal_states
-    correct = bias.update if bias is not None else (lambda g: g)
-    quats = np.empty((len(rows), 4))
-    startup = np.zeros(len(rows), bool)
-    ignored = np.zeros(len(rows), bool)
-    for i, (k, use_mag) in enumerate(zip(rows, with_mag)):  # one update per sample
-        if special[i]:
-            if restart[i]:
-                ahrs.restart()
-                starting = True
-            ahrs.set_sample_period(float(dt[i]))
-        if use_mag:
-            update(correct(gyro_deg[k]), accel_g[k], mag_c[k])
-            ignored[i] = get_states().magnetometer_ignored
-        else:
-            update_no_mag(correct(gyro_deg[k]), accel_g[k])
-        quats[i] = get_q()
-        if starting:
-            starting = startup[i] = get_flags().startup
-    return quats, startup, ignored, starting
+def _filter_rows(ahrs, rows, with_mag, restart, dt, gyro, accel, mag_c):
+    """The AHRS's updates on the samples ``rows`` (indices into ``gyro``, ``accel``, ``mag_c``, SI units):
+    ``(len(rows), 4)`` quaternions wxyz (NWU), start-up, magnetometer-disturbed and heading-doubtful
+    flags (:attr:`.methods.AhrsBatch.heading_doubtful`).  ``with_mag``,
+    ``restart`` (before the sample), ``dt`` (s): per row.  One batch: the method's own loop, the same
+    updates as sample by sample (:meth:`.methods.VqfAhrs.update_batch`)."""
+    with_mag = np.asarray(with_mag, bool)
+    mag = np.where(with_mag[:, None], mag_c[rows], np.nan) if with_mag.any() else None
+    out = ahrs.update_batch(gyro[rows], accel[rows], mag, dt, restart)
+    return out.quaternions, out.starting, out.magnetometer_disturbed, out.heading_doubtful
 
 
-def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_mag, gyro_deg, accel_g, mag_c,
-                initial_offset_deg=None):  # fmt: skip
-    """One pass of imufusion over the samples: quaternions ``(n, 4)`` wxyz, start-up and
-    magnetometer-ignored flags ``(n,)``, the restarts ``[(after_s, gap_s)]``, the gyro offset (deg/s)
+def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_mag, gyro, accel, mag_c, initial_bias=None):
+    """One pass of the AHRS over the samples: quaternions ``(n, 4)`` wxyz, start-up,
+    magnetometer-disturbed and heading-doubtful flags ``(n,)``, the restarts ``[(after_s, gap_s)]``, the gyro bias (rad/s)
     and the filter's :class:`_PassState` at the end.
 
-    Everything that can be is decided before the loop (gaps, period changes); inside it
-    (:func:`_filter_loop`), one imufusion update, its quaternion, and its flags while it is starting up.
+    Everything that can be is decided before the filter runs (gaps, sample periods), then it runs
+    over the valid samples in one batch (:func:`_filter_rows`).
     """
     n = len(t)
-    ahrs = _ahrs(config, rate)
-    bias = _bias(config, rate) if config.gyro_offset else None
-    if bias is not None and initial_offset_deg is not None:
-        bias.set_offset(np.asarray(initial_offset_deg, float))
+    ahrs = _method(config, rate)
+    if initial_bias is not None:
+        ahrs.seed_gyro_bias(initial_bias)
     idx = np.flatnonzero(valid)
     dt = np.diff(t[idx], prepend=t[idx[0]] - period)
     restart = dt > config.max_gap_s
     dt = np.where(restart, period, dt)
     restarts = [(float(t[idx[i - 1]]), float(t[idx[i]] - t[idx[i - 1]])) for i in np.flatnonzero(restart)]
-    # imufusion keeps the last period set: only the samples where it changes need a call.
-    changed = np.abs(np.diff(dt, prepend=period)) > 1e-3 * period
-    special = (restart | changed).tolist()
-    quats, startup, ignored, starting = _filter_loop(ahrs, bias, idx.tolist(), use_mag[idx].tolist(), special, restart, dt,
-                                                     gyro_deg, accel_g, mag_c)  # fmt: skip
+    quats, startup, ignored, doubtful = _filter_rows(ahrs, idx, use_mag[idx], restart, dt, gyro, accel, mag_c)
     # Invalid samples hold the last valid orientation (identity before the first one).
     held = np.maximum.accumulate(np.where(valid, np.cumsum(valid) - 1, -1))
     full_q = np.where(held[:, None] >= 0, quats[np.maximum(held, 0)], [1.0, 0.0, 0.0, 0.0])
@@ -349,9 +380,10 @@ def _run_filter(config: AhrsConfig, rate: float, period: float, t, valid, use_ma
     full_startup[idx] = startup
     full_ignored = np.zeros(n, bool)
     full_ignored[idx] = ignored
-    offset = np.asarray(bias.get_offset(), float) if bias is not None else np.zeros(3)
-    state = _PassState(ahrs, bias, float(t[idx[-1]]), float(dt[-1]), bool(starting))
-    return full_q, full_startup, full_ignored, restarts, offset, state
+    full_doubtful = np.zeros(n, bool)
+    full_doubtful[idx] = doubtful
+    state = _PassState(ahrs, float(t[idx[-1]]))
+    return full_q, full_startup, full_ignored, full_doubtful, restarts, ahrs.gyro_bias, state
 
 
 def _issue_messages(name: str, config: AhrsConfig, n_invalid: int, invalid_at: str, n_mag_missing: int, mag_missing_at: str,
@@ -368,6 +400,9 @@ def _issue_messages(name: str, config: AhrsConfig, n_invalid: int, invalid_at: s
     if config.use_magnetometer and config.fit_hard_iron and not hard.observable:
         issues.append(f"{name} IMU: too little rotation to estimate the magnetometer's hard iron; "
                       "heading may be off by a constant (calibration absorbs it)")  # fmt: skip
+    elif config.use_magnetometer and config.fit_hard_iron and not hard.accepted:
+        issues.append(f"{name} IMU: hard-iron fit of {np.linalg.norm(hard.offset):.1f} uT not applied ({hard.reason}); "
+                      "the magnetometer is used as it reads")  # fmt: skip
     for at, gap in restarts:
         issues.append(f"{name} IMU: gap of {gap:.2f} s after {at:.2f} s; filter restarted (confidence 0 for "
                       f"{config.restart_settle_s:g} s, then half until its start-up ends)")  # fmt: skip
@@ -390,10 +425,12 @@ def _issues(name: str, config: AhrsConfig, t, valid, mag_ok, hard: HardIronFit, 
                            describe_runs(t, long_rejections) if long_rejections.any() else "")  # fmt: skip
 
 
-def _confidence(valid, startup, mag_ok, config: AhrsConfig, settled=False) -> np.ndarray:
-    """``(n,)`` :attr:`OrientationTrack.confidence` from the per-sample flags (``settled``:
-    :func:`_settled_after_restart`)."""
-    full = np.where(mag_ok | (not config.use_magnetometer), 1.0, 0.5)
+def _confidence(valid, startup, mag_ok, doubtful, config: AhrsConfig, settled=False) -> np.ndarray:
+    """``(n,)`` :attr:`OrientationTrack.confidence` from the per-sample flags (``doubtful``: the heading
+    rests on the gyro or disagrees with the magnetometer, :attr:`.methods.AhrsBatch.heading_doubtful`;
+    ``settled``: :func:`_settled_after_restart`): the rule of :func:`.methods.confidence_of`, with the
+    project's half confidence while a restart settles."""
+    full = np.where((mag_ok & ~doubtful) | (not config.use_magnetometer), 1.0, 0.5)
     return np.where(valid & ~startup, full, np.where(valid & settled, 0.5 * full, 0.0))
 
 
@@ -410,8 +447,8 @@ def _settled_after_restart(t, startup, restarts, config: AhrsConfig) -> np.ndarr
 @dataclass(eq=False)
 class _Offline:
     """What :func:`track_orientations` computes, with what :mod:`.streaming` continues from: the last
-    pass's quaternions ``(n, 4)``, the rate it ran at, the offset it started from (deg/s; None for the
-    first pass) and its :class:`_PassState`."""
+    pass's quaternions ``(n, 4)``, the rate it ran at, the gyro bias it started from (rad/s; None for
+    the first pass) and its :class:`_PassState`."""
 
     track: OrientationTrack
     quats: np.ndarray
@@ -420,7 +457,7 @@ class _Offline:
     rate: float
     period: float
     restarts: list
-    seed_deg: np.ndarray | None
+    seed: np.ndarray | None
     state: _PassState
 
 
@@ -433,23 +470,27 @@ def _track(gyro, accel, mag, t, finite_t, valid, mag_ok, config: AhrsConfig, nam
     hard = HardIronFit(np.zeros(3), math.nan, 0, False)
     if config.use_magnetometer and config.fit_hard_iron:
         hard = fit_hard_iron(gyro, mag, t, config.hard_iron_lag_s, valid=mag_ok)
-    gyro_deg, accel_g = frames.to_imufusion_units(np.where(valid[:, None], gyro, 0.0), np.where(valid[:, None], accel, 0.0))
-    mag_c = np.ascontiguousarray(np.where(mag_ok[:, None], mag - hard.offset, 0.0))
+    gyro_v, accel_v = (np.ascontiguousarray(np.where(valid[:, None], a, 0.0)) for a in (gyro, accel))
+    mag_c = np.ascontiguousarray(np.where(mag_ok[:, None], mag - hard.correction, 0.0))
 
-    inputs = (t, valid, mag_ok if config.use_magnetometer else np.zeros(n, bool), gyro_deg, accel_g, mag_c)
-    quats, startup, ignored, restarts, offset_deg, state = _run_filter(config, rate, period, *inputs)
+    inputs = (t, valid, mag_ok if config.use_magnetometer else np.zeros(n, bool), gyro_v, accel_v, mag_c)
+    quats, startup, ignored, doubtful, restarts, bias, state = _run_filter(config, rate, period, *inputs)
     seed_used = None
     if config.gyro_offset and config.refine_gyro_offset:
-        seed = offset_deg if np.linalg.norm(offset_deg) > 0 else _offset_from_rates(quats, t, gyro_deg, valid & ~startup & ~ignored)
-        if np.linalg.norm(seed) > 0.05:  # deg/s; rerun from the start with it
-            quats, startup, ignored, restarts, offset_deg, state = _run_filter(config, rate, period, *inputs, initial_offset_deg=seed)
+        # VQF's own estimate at the end of a pass is what it learnt while the arm moved, slowly; the
+        # gyro's excess over its rates is the better seed (simulated arms that never rest: 5.2 / 1.1 deg
+        # absolute / varying error with its own, 3.7 / 0.9 with this; BROAD, whose trials start at
+        # rest, the same to 0.01 deg).  imufusion's offset, learnt while still, is kept when it has one.
+        own = bias if config.method == "imufusion" else np.zeros(3)
+        seed = own if np.linalg.norm(own) > 0 else _offset_from_rates(quats, t, gyro_v, valid & ~startup & ~ignored)
+        if np.linalg.norm(seed) > math.radians(0.05):  # rerun from the start with it
+            quats, startup, ignored, doubtful, restarts, bias, state = _run_filter(config, rate, period, *inputs, initial_bias=seed)
             seed_used = seed
     issues = _issues(name, config, np.where(finite_t, t, np.nan), valid, mag_ok, hard, restarts, ignored, rate)
 
-    confidence = _confidence(valid, startup, mag_ok, config, _settled_after_restart(t, startup, restarts, config))
-    offset = np.radians(offset_deg)
+    confidence = _confidence(valid, startup, mag_ok, doubtful, config, _settled_after_restart(t, startup, restarts, config))
     rotations = matrix_from_quaternion(quats)
-    track = OrientationTrack(name, t, rotations, confidence, ignored, offset, hard, config.max_gap_s, tuple(issues))
+    track = OrientationTrack(name, t, rotations, confidence, ignored, bias, hard, config.max_gap_s, tuple(issues))
     return _Offline(track, quats, valid, mag_ok, rate, period, restarts, seed_used, state)
 
 
