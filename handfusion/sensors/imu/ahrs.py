@@ -41,7 +41,6 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ...hand.rotations import matrix_from_quaternion, rotvec_from_matrix
-from . import frames
 from .methods import DEFAULT_METHOD, METHODS, make_ahrs
 from ._geometry import describe_runs, prefix_products, relative_step_rotations, runs, slerp_at
 
