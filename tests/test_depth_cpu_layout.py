@@ -7,6 +7,7 @@ named instead of killing the test session."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -87,6 +88,7 @@ _AT_RISK_SCRIPT = textwrap.dedent(
     from handfusion.sensors.depth.network import DenseRegressionNet, export_onnx, for_inference, weights_fingerprint
     from handfusion.sensors.depth.runtime import NetConfig, OnnxMaps
     torch.set_num_threads(1)
+    block = None if sys.argv[1] == "detected" else int(sys.argv[1])
 
     def say(what):
         print(what, flush=True)
@@ -94,7 +96,7 @@ _AT_RISK_SCRIPT = textwrap.dedent(
     def train(model, x, name):
         say("train " + name)
         opt = torch.optim.SGD(model.parameters(), lr=1e-3)
-        with training_layout(model):
+        with training_layout(model, block):
             for _ in range(2):
                 out = model(x.contiguous(memory_format=torch.channels_last))
                 (out[-1] if isinstance(out, list) else out).square().mean().backward()
@@ -125,12 +127,16 @@ _AT_RISK_SCRIPT = textwrap.dedent(
 )
 
 
-def test_every_network_shape_trains_and_runs_on_this_cpu():
+@pytest.mark.parametrize("kernels, block", [("this CPU's", "detected"), ("AVX2", "8")])
+def test_every_network_shape_trains_and_runs_on_this_cpu(kernels, block):
+    """With this CPU's kernels and the block detected; and with oneDNN held to its AVX2 kernels
+    (``ONEDNN_MAX_CPU_ISA``, a no-op on an AVX2 CPU) and the 8-channel block they use."""
     pytest.importorskip("onnxscript", reason="the ONNX export needs handfusion[train]")
-    run = subprocess.run([sys.executable, "-c", _AT_RISK_SCRIPT], capture_output=True, text=True, timeout=600)
+    env = {**os.environ, **({"ONEDNN_MAX_CPU_ISA": "AVX2"} if kernels == "AVX2" else {})}
+    run = subprocess.run([sys.executable, "-c", _AT_RISK_SCRIPT, block], capture_output=True, text=True, timeout=600, env=env)
     lines = run.stdout.strip().splitlines()
     if run.returncode != 0 or lines[-1:] != ["done"]:
         last = lines[-1] if lines else "before the first shape"
-        pytest.fail(f"exit code {run.returncode} while running: {last} "
+        pytest.fail(f"exit code {run.returncode} while running: {last} with {kernels} kernels, block {block} "
                     f"(torch {torch.__version__}, {torch.backends.cpu.get_cpu_capability()}); "
                     f"stderr: {run.stderr.strip()[-800:]}")  # fmt: skip
