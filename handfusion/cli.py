@@ -86,7 +86,9 @@ def _cmd_glove_benchmark(args) -> int:
 
     from .eval.glove_benchmark import format_results, results_json, run_benchmark
 
-    results = run_benchmark(args.data_dir, args.calibration_seconds)
+    from .eval.glove_benchmark import CURVE_SECONDS
+
+    results = run_benchmark(args.data_dir, args.calibration_seconds, CURVE_SECONDS if args.curve else ())
     print(format_results(results, args.calibration_seconds))
     if args.json:
         try:
@@ -128,6 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("glove-benchmark", help="self-calibration on real smart-textile glove recordings")
     p.add_argument("data_dir", help="folder of subjectK/randomN_{l,r}.csv recordings")
     p.add_argument("--calibration-seconds", type=positive_float, default=20.0)
+    p.add_argument("--curve", action="store_true", help="also the calibrated RMSE after 2, 5, 10, 20 and 40 s of calibration")
     p.add_argument("--json", help="write the results as JSON here")
     p.set_defaults(run=_cmd_glove_benchmark)
 

@@ -241,7 +241,7 @@ COMMANDS = {
     "info": [None],
     "simulate": ["-o", "--duration", "--scenario", "--seed", "--user", "--side", "--resolution", "--quiet"],
     "table1": ["--sequences", "--frames", "--seed"],
-    "glove-benchmark": [None, "--calibration-seconds", "--json"],
+    "glove-benchmark": [None, "--calibration-seconds", "--curve", "--json"],
     "imu-eval": [None, "--seed", "--anchor-s", "--calibration"],
     "evaluate": [None, "--json"],
     "estimate-depth": [None, "-o", "--intrinsics", "--depth-unit", "--hand"],
@@ -249,7 +249,7 @@ COMMANDS = {
 }
 #: Small values first on the line, so an option the fuzzer leaves out does not default to a long run.
 CHEAP_DEFAULTS = {"simulate": ("--duration", "0.1", "--resolution", "16x16"), "table1": ("--sequences", "1", "--frames", "3")}
-FLAGS = {"--quiet"}
+FLAGS = {"--quiet", "--curve"}
 FILES = ("garbage.mcap", "empty.npy", "joints.npy", "joints.csv", "bad.csv", "scenario.json", "bad.json", "folder",
          "missing.mcap", "small.mcap", "frame.png")  # fmt: skip
 SAFE_FILES = {"estimate-depth": ("garbage.mcap", "bad.csv", "missing.mcap", "folder", "empty.npy"),

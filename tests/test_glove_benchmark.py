@@ -25,13 +25,23 @@ def dataset():
 
 
 @pytest.mark.parametrize("subject,hand", [("subject1", "right"), ("subject2", "left")])
-def test_calibration_beats_the_cross_subject_model_on_real_gloves(dataset, subject, hand):
+def test_calibration_reaches_the_within_subject_oracle_on_real_gloves(dataset, subject, hand):
     result = evaluate_hand(dataset, subject, hand, calibration_s=20.0)
     s = result.scores
     assert 300 < result.calibration_frames < 450  # ~18 Hz for 20 s
-    assert s["calibrated"]["rmse"] < 0.8 * s["uncalibrated"]["rmse"]
+    # Normalised without labels, then each sensor's gain and offset from 20 s of labels.
+    assert s["normalised"]["rmse"] < 0.8 * s["uncalibrated"]["rmse"]
+    assert s["calibrated"]["rmse"] < 0.5 * s["normalised"]["rmse"]
+    assert s["calibrated"]["rmse"] <= 1.3 * s["oracle"]["rmse"]
     assert s["calibrated"]["r2"] > s["uncalibrated"]["r2"]
-    assert s["oracle"]["rmse"] <= s["calibrated"]["rmse"]  # the within-subject model bounds it
+
+
+def test_a_window_at_rest_falls_back_to_the_raw_model(dataset):
+    # The first 2 s: the hand barely moves, too little to normalise on.
+    result = evaluate_hand(dataset, "subject1", "right", calibration_s=2.0)
+    s = result.scores
+    assert s["normalised"]["rmse"] == s["uncalibrated"]["rmse"]
+    assert s["calibrated"]["rmse"] <= 1.05 * s["uncalibrated"]["rmse"]
 
 
 def test_cli_rejects_a_missing_folder(tmp_path, capsys):
@@ -42,11 +52,13 @@ def test_cli_rejects_a_missing_folder(tmp_path, capsys):
 @pytest.mark.slow
 def test_cli_writes_the_json_layout(tmp_path, capsys):
     out = tmp_path / "glove.json"
-    assert main(["glove-benchmark", str(shared_data("smarttextileglove")), "--json", str(out)]) == 0
+    assert main(["glove-benchmark", str(shared_data("smarttextileglove")), "--curve", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     for subject in ("subject1", "subject2", "subject3"):
         for hand in ("right", "left"):
             entry = data["subjects"][subject][hand]
-            for method in ("uncalibrated", "calibrated", "oracle"):
+            for method in ("uncalibrated", "normalised", "calibrated", "oracle"):
                 assert set(entry[method]) >= {"rmse", "r2"}
             assert entry["calibrated"]["rmse"] < entry["uncalibrated"]["rmse"]
+            assert set(entry["curve"]) == {"2", "5", "10", "20", "40"}
+            assert entry["curve"]["40"]["rmse"] <= entry["curve"]["10"]["rmse"]

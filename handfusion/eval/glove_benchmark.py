@@ -1,30 +1,46 @@
 """Self-calibration on a real stretch-sensor glove: the smart-textile recordings (25 sensors).
 
-For every subject and hand: a ridge model is trained on all *other* subjects (that hand), then
-calibrated on the first ``calibration_s`` seconds of this subject's first recording of the hand
-(:class:`~handfusion.sensors.glove.calibration.GloveCalibrator`), and evaluated on this subject's
-other recordings.  The oracle is a within-subject model: for each evaluated recording, a ridge
-model trained on every other recording of the same subject and hand.  Errors are RMSE in the
-dataset's own unit and R², per joint channel and overall (RMSE over all channels, mean R²).
+For every subject and hand, models are trained on all *other* subjects (that hand), each of their
+recordings a wear, and evaluated on this subject's recordings 2+ after calibrating on the first
+``calibration_s`` seconds of recording 1:
+
+* ``uncalibrated``: a ridge model on the raw readings;
+* ``normalised``: a ridge model on per-wear normalised readings (each training wear by its own
+  readings), the new wear normalised from the calibration window's readings alone (no labels;
+  :mod:`~handfusion.sensors.glove.normalisation`);
+* ``calibrated``: that normalised model, then each sensor's gain and offset fitted to the window's
+  joint labels (:class:`~handfusion.sensors.glove.calibration.GloveCalibrator`);
+* ``oracle``: a within-subject model: for each evaluated recording, a ridge model trained on every
+  other recording of the same subject and hand.
+
+Errors are RMSE in the dataset's own unit and R², per joint channel and overall (RMSE over all
+channels, mean R²).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ..io.smarttextile import JOINT_COLUMNS, SENSOR_COLUMNS, TextileRecording, load_dataset
 from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator
-from ..sensors.glove.train import fit_ridge_model
+from ..sensors.glove.normalisation import WearNormalisation
+from ..sensors.glove.train import fit_ridge_model, fit_wear_normalised
 
-METHODS = ("uncalibrated", "calibrated", "oracle")
+METHODS = ("uncalibrated", "normalised", "calibrated", "oracle")
+#: Calibration times of ``glove-benchmark --curve``, s.
+CURVE_SECONDS = (2.0, 5.0, 10.0, 20.0, 40.0)
 # The recordings run at ~18 Hz (the calibrator's defaults assume 30 Hz depth labels): refit often
-# enough that a 20 s calibration (~350 frames) is used, holding out one block in five.  A model
-# trained on two other people's hands needs its head refitted too (mean calibrated RMSE 0.0155
-# with it, 0.0169 with the per-sensor affine alone).
-_SETTINGS = CalibrationSettings(block_frames=18, refit_every=36, min_frames=60, min_heldout=18, refit_head=True,
-                                affine_prior=10.0, spread_prior=False)  # fmt: skip
+# enough that a short calibration is used, holding out one block in five.  On normalised readings
+# each sensor's gain and offset is near the identity, and a weak prior lets 20 s of labels correct
+# what the window's motion got wrong (mean calibrated RMSE 0.0069 at 0.03, 0.0071 at 0.1, 0.0076 at
+# 0.3); the head is kept (the base model is trained on many more poses than a window holds).
+_SETTINGS = CalibrationSettings(block_frames=18, refit_every=36, min_frames=36, min_heldout=18, refit_head=False,
+                                affine_prior=0.1, spread_prior=False)  # fmt: skip
+# Raw readings, a model trained on two other people's hands: the head refitted too, and a strong prior
+# on each sensor's gain and offset (the settings before per-wear normalisation).
+_RAW_SETTINGS = replace(_SETTINGS, refit_head=True, affine_prior=10.0)
 
 
 def _rows(recordings: list[TextileRecording]) -> tuple[np.ndarray, np.ndarray]:
@@ -37,6 +53,39 @@ def _rows(recordings: list[TextileRecording]) -> tuple[np.ndarray, np.ndarray]:
 def _fit(recordings: list[TextileRecording]):
     sensors, joints = _rows(recordings)
     return fit_ridge_model(sensors, joints, SENSOR_COLUMNS, JOINT_COLUMNS)
+
+
+def _fit_normalised(recordings: list[TextileRecording]):
+    """A ridge model on per-wear normalised readings, each recording a wear."""
+    keep = [r.complete_rows() for r in recordings]
+    wears = np.concatenate([np.full(int(k.sum()), i) for i, k in enumerate(keep)])
+    sensors, joints = _rows(recordings)
+    return fit_wear_normalised(_plain_ridge, sensors, joints, wears, SENSOR_COLUMNS, JOINT_COLUMNS)
+
+
+def _plain_ridge(readings, angles, sensor_names, output_names, groups=None):
+    """The ridge model without per-wear calibration heads (the wears are already normalised)."""
+    return fit_ridge_model(readings, angles, sensor_names, output_names)
+
+
+def calibrate_wear(base, raw, sensors, joints, settings: CalibrationSettings = _SETTINGS):
+    """``(normalisation, calibrator)`` for one wear: its normalisation from ``sensors (n, S)`` alone,
+    then the calibrator of ``base.for_wear(normalisation)`` updated on the labels ``joints (n, D)``.
+
+    A window with too little motion to normalise on (the hand at rest in the first seconds) keeps
+    no normalisation of its own: the calibrator then refines the model on raw readings ``raw``, as
+    before per-wear normalisation (the training wears' median normalisation is no substitute: a
+    model trained on normalised readings does not average over wears as one trained on raw ones does).
+    """
+    prior = base.population_normalisation()
+    norm = WearNormalisation.from_readings(sensors, expected_range_pf=prior.range_pf, previous=prior)
+    if norm.kept_previous:
+        calibrator = GloveCalibrator(raw, _RAW_SETTINGS)
+    else:
+        calibrator = GloveCalibrator(base.for_wear(norm), settings)
+    calibrator.update(sensors, joints, refit=False)
+    calibrator.update(np.empty((0, base.n_sensors)), np.empty((0, base.n_outputs)), refit=True)
+    return norm, calibrator
 
 
 def channel_scores(predicted: np.ndarray, truth: np.ndarray) -> dict:
@@ -56,46 +105,55 @@ class HandResult:
     calibration_frames: int
     evaluation_frames: int
     scores: dict  # method -> channel_scores
+    curve: dict = field(default_factory=dict)  # calibration s -> calibrated channel_scores
 
     def to_json(self) -> dict:
-        return {m: self.scores[m] for m in METHODS} | {"calibration_frames": self.calibration_frames,
-                                                        "evaluation_frames": self.evaluation_frames}  # fmt: skip
+        out = {m: self.scores[m] for m in METHODS} | {"calibration_frames": self.calibration_frames,
+                                                       "evaluation_frames": self.evaluation_frames}  # fmt: skip
+        if self.curve:
+            out["curve"] = {f"{t:g}": v for t, v in self.curve.items()}
+        return out
 
 
-def evaluate_hand(dataset, subject: str, hand: str, calibration_s: float) -> HandResult:
-    """Train on the other subjects, calibrate on this subject's first seconds, evaluate the rest."""
+def evaluate_hand(dataset, subject: str, hand: str, calibration_s: float, curve_s=()) -> HandResult:
+    """Train on the other subjects, calibrate on this subject's first seconds, evaluate the rest.
+
+    ``curve_s``: further calibration times (s) whose calibrated scores go to :attr:`HandResult.curve`.
+    """
     others = [r for s, hands in dataset.items() if s != subject for r in hands[hand]]
     own = dataset[subject][hand]
     if not others:
         raise ValueError(f"{subject} {hand}: no other subject to train on")
     if len(own) < 2:
         raise ValueError(f"{subject} {hand}: needs at least two recordings (one to calibrate on, one to evaluate)")
-    base = _fit(others)
+    raw, base = _fit(others), _fit_normalised(others)
     first = own[0]
-    early = first.complete_rows() & (first.time_s < calibration_s)
-    calibrator = GloveCalibrator(base, _SETTINGS)
-    calibrator.update(first.sensors[early], first.joints[early], refit=False)
-    calibrator.update(np.empty((0, base.n_sensors)), np.empty((0, base.n_outputs)), refit=True)
+    complete = first.complete_rows()
+    evaluated = [_rows([rec]) for rec in own[1:]]
+    sensors = np.concatenate([e[0] for e in evaluated])
+    truth = np.concatenate([e[1] for e in evaluated])
 
-    predictions = {m: [] for m in METHODS}
-    truths = []
-    for k, rec in enumerate(own[1:], start=1):  # each evaluated recording
-        sensors, joints = _rows([rec])
-        truths.append(joints)
-        predictions["uncalibrated"].append(base.predict(sensors).angles)
-        predictions["calibrated"].append(calibrator.predict(sensors).angles)
-        predictions["oracle"].append(_fit([r for j, r in enumerate(own) if j != k]).predict(sensors).angles)
-    truth = np.concatenate(truths)
-    scores = {m: channel_scores(np.concatenate(predictions[m]), truth) for m in METHODS}
-    return HandResult(subject, hand, int(early.sum()), len(truth), scores)
+    def calibrated(seconds):
+        early = complete & (first.time_s < seconds)
+        norm, calibrator = calibrate_wear(base, raw, first.sensors[early], first.joints[early])
+        label_free = (raw if norm.kept_previous else calibrator.model).predict(sensors).angles
+        return int(early.sum()), label_free, calibrator.predict(sensors).angles
+
+    frames, normalised, cal = calibrated(calibration_s)
+    oracle = np.concatenate([_fit([r for j, r in enumerate(own) if j != k]).predict(e[0]).angles
+                             for k, e in enumerate(evaluated, start=1)])  # fmt: skip
+    predictions = {"uncalibrated": raw.predict(sensors).angles, "normalised": normalised, "calibrated": cal, "oracle": oracle}
+    scores = {m: channel_scores(predictions[m], truth) for m in METHODS}
+    curve = {float(t): channel_scores(calibrated(t)[2], truth) for t in curve_s}
+    return HandResult(subject, hand, frames, len(truth), scores, curve)
 
 
-def run_benchmark(data_dir, calibration_s: float = 20.0) -> list[HandResult]:
-    """Every subject and hand found in ``data_dir``."""
+def run_benchmark(data_dir, calibration_s: float = 20.0, curve_s=()) -> list[HandResult]:
+    """Every subject and hand found in ``data_dir`` (``curve_s``: see :func:`evaluate_hand`)."""
     dataset = load_dataset(data_dir)
     if len(dataset) < 2:
         raise ValueError(f"{data_dir}: needs at least two subjects (train on the others)")
-    return [evaluate_hand(dataset, s, hand, calibration_s) for s in dataset for hand in ("right", "left") if dataset[s][hand]]
+    return [evaluate_hand(dataset, s, hand, calibration_s, curve_s) for s in dataset for hand in ("right", "left") if dataset[s][hand]]
 
 
 def results_json(results: list[HandResult]) -> dict:
@@ -107,19 +165,27 @@ def results_json(results: list[HandResult]) -> dict:
 
 
 def format_results(results: list[HandResult], calibration_s: float) -> str:
+    """The table (RMSE and R² per method, calibrated / oracle) and, if measured, the convergence curve."""
     rows = [
         f"Real stretch-sensor glove (25 sensors, 21 joint channels): train on other subjects, calibrate on the first "
         f"{calibration_s:g} s of recording 1, evaluate on recordings 2+",
-        f"{'subject':<10}{'hand':<7}{'cal frames':>11}" + "".join(f"{m + ' RMSE':>19}{'R2':>7}" for m in METHODS) + "   calibrated beats uncalibrated",
-    ]
+        f"{'subject':<10}{'hand':<7}{'cal frames':>11}" + "".join(f"{m + ' RMSE':>19}{'R2':>7}" for m in METHODS)
+        + f"{'cal/oracle':>12}",
+    ]  # fmt: skip
     for r in results:
         s = r.scores
-        better = s["calibrated"]["rmse"] < s["uncalibrated"]["rmse"] and s["calibrated"]["r2"] > s["uncalibrated"]["r2"]
-        rows.append(
-            f"{r.subject:<10}{r.hand:<7}{r.calibration_frames:>11}"
-            + "".join(f"{s[m]['rmse']:>19.4f}{s[m]['r2']:>7.3f}" for m in METHODS)
-            + f"   {'yes' if better else 'NO'}"
-        )
+        rows.append(f"{r.subject:<10}{r.hand:<7}{r.calibration_frames:>11}"
+                    + "".join(f"{s[m]['rmse']:>19.4f}{s[m]['r2']:>7.3f}" for m in METHODS)
+                    + f"{s['calibrated']['rmse'] / s['oracle']['rmse']:>12.2f}")  # fmt: skip
     mean = {m: (np.mean([r.scores[m]["rmse"] for r in results]), np.mean([r.scores[m]["r2"] for r in results])) for m in METHODS}
-    rows.append(f"{'mean':<28}" + "".join(f"{mean[m][0]:>19.4f}{mean[m][1]:>7.3f}" for m in METHODS))
+    rows.append(f"{'mean':<28}" + "".join(f"{mean[m][0]:>19.4f}{mean[m][1]:>7.3f}" for m in METHODS)
+                + f"{mean['calibrated'][0] / mean['oracle'][0]:>12.2f}")  # fmt: skip
+    times = sorted({t for r in results for t in r.curve})
+    if times:
+        rows += ["", "calibrated RMSE (and / oracle) after s of calibration:",
+                 f"{'subject':<10}{'hand':<7}" + "".join(f"{t:>16g}" for t in times)]  # fmt: skip
+        for r in results:
+            oracle = r.scores["oracle"]["rmse"]
+            rows.append(f"{r.subject:<10}{r.hand:<7}"
+                        + "".join(f"{r.curve[t]['rmse']:>9.4f} ({r.curve[t]['rmse'] / oracle:4.2f})" for t in times))  # fmt: skip
     return "\n".join(rows)

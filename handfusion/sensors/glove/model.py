@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import json
 import zipfile
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from functools import cached_property
 from pathlib import Path
 from typing import ClassVar, Mapping
@@ -38,6 +38,7 @@ import numpy as np
 
 from ... import conventions as cv
 from ...values import frozen_array
+from .normalisation import WearNormalisation
 
 #: The predicted error (rad) at which confidence is ``exp(-1/2)`` (about 0.61).
 CONFIDENCE_SCALE_RAD = float(np.radians(6.0))
@@ -157,6 +158,11 @@ class GloveModel:
         offset_sd: ``(S,)`` the spread (sd) of the wearings' input offsets in training, in
             standardised units (0 if unknown): how far a sensor's offset wanders between wearings
             and over time, which calibration uses to foresee drift.
+        wear_normalisation_pf: ``(S, 2)`` pF, set when the model reads **per-wear normalised**
+            readings (:mod:`.normalisation`; ``input_mean``, ``input_scale`` and ``reading_limits``
+            are then in normalised units): the training wears' median midrange and range of each
+            sensor (:meth:`population_normalisation`, what a wear is taken for until its own motion
+            is seen).  :meth:`for_wear` gives the model for one wear in pF.
         info: JSON-able notes (how it was trained).
     """
 
@@ -176,6 +182,7 @@ class GloveModel:
     calib_logvar_weight: np.ndarray
     calib_logvar_bias: np.ndarray
     offset_sd: np.ndarray
+    wear_normalisation_pf: np.ndarray | None = None
     info: Mapping = field(default_factory=dict)
 
     kind: ClassVar[str] = "base"
@@ -204,6 +211,9 @@ class GloveModel:
         ):  # fmt: skip
             if getattr(self, name).shape != shape:
                 raise GloveModelError(f"{type(self).__name__}.{name} must have shape {shape}, got {getattr(self, name).shape}")
+        if self.wear_normalisation_pf is not None and self.wear_normalisation_pf.shape != (s, 2):
+            raise GloveModelError(f"{type(self).__name__}.wear_normalisation_pf must have shape {(s, 2)}, "
+                                  f"got {self.wear_normalisation_pf.shape}")  # fmt: skip
         if not np.all(self.input_scale > 0):
             raise GloveModelError("input_scale must be positive")
         self._check()
@@ -237,6 +247,35 @@ class GloveModel:
     @property
     def n_parameters(self) -> int:
         return sum(getattr(self, f.name).size for f in fields(self) if isinstance(getattr(self, f.name), np.ndarray))
+
+    @property
+    def wear_normalised(self) -> bool:
+        """Whether the model reads per-wear normalised readings (then use :meth:`for_wear`)."""
+        return self.wear_normalisation_pf is not None
+
+    def population_normalisation(self):
+        """The training wears' median :class:`WearNormalisation` (per-wear normalised models)."""
+        if not self.wear_normalised:
+            raise GloveModelError("this glove model reads raw readings; it has no per-wear normalisation")
+        return WearNormalisation(self.wear_normalisation_pf[:, 0], self.wear_normalisation_pf[:, 1])
+
+    def for_wear(self, normalisation) -> "GloveModel":
+        """This per-wear normalised model for one wear: a model that reads that wear's pF.
+
+        ``normalisation`` is the wear's :class:`~.normalisation.WearNormalisation`; its faulty
+        sensors are always flagged (left out: imputed or masked like a dead sensor).
+        """
+        if not self.wear_normalised:
+            raise GloveModelError("this glove model reads raw readings; for_wear needs a per-wear normalised model")
+        if normalisation.n_sensors != self.n_sensors:
+            raise GloveModelError(f"the normalisation is for {normalisation.n_sensors} sensors, the model for {self.n_sensors}")
+        use = normalisation.usable
+        mid = np.where(use, normalisation.midrange_pf, 0.0)
+        span = np.where(use, normalisation.range_pf, 1.0)
+        # u = (x - mid) / span and z = (u - mean) / scale: z = (x - (mid + mean span)) / (span scale).
+        limits = np.where(use[:, None], mid[:, None] + span[:, None] * self.reading_limits, [np.inf, -np.inf])
+        return replace(self, input_mean=mid + self.input_mean * span, input_scale=span * self.input_scale,
+                       reading_limits=limits, wear_normalisation_pf=None)  # fmt: skip
 
     # ------------------------------------------------------------------ readings
 

@@ -18,6 +18,7 @@ from ... import conventions as cv
 from ...sim.glove import GloveSimulator, SensorLayout
 from .data import TRAIN_USERS, simulate_dataset
 from .model import GloveModel, LayoutGloveModel, RidgeGloveModel
+from .normalisation import NormalisationSettings, normalise_wears
 
 #: ``E[log chi^2_1]``: the mean of the log of a squared standard normal.
 _LOG_CHI2_MEAN = -1.2703628454614782
@@ -216,6 +217,27 @@ def fit_ridge_model(
     return _finish(RidgeGloveModel, common, z, ok, y, head_weight=w, head_bias=b, logvar_weight=lw, logvar_bias=lb,
                    calib_weight=cw, calib_bias=cb, calib_logvar_weight=clw, calib_logvar_bias=clb,
                    precision=np.linalg.inv(cov), square=square)  # fmt: skip
+
+
+def fit_wear_normalised(fit, readings, angles, wears, *args, settings: NormalisationSettings = NormalisationSettings(),
+                        **kwargs) -> GloveModel:  # fmt: skip
+    """A model that reads per-wear normalised readings (:mod:`.normalisation`), trained by ``fit``
+    (:func:`fit_ridge_model` or :func:`fit_layout_model`, with ``*args`` and ``**kwargs``).
+
+    Each training wear ``wears (n,)`` (0 .. W-1) is normalised by its own readings; frames with a
+    sensor faulty in their wear are left out.  The wears also serve as ``groups`` (the calibration
+    heads).  Use the result with :meth:`~.model.GloveModel.for_wear`.
+    """
+    wears = np.asarray(wears)
+    u, norms = normalise_wears(readings, wears, settings)
+    keep = np.all(np.isfinite(u), axis=1)
+    if keep.sum() < 10:
+        raise ValueError("too few training frames without a faulty sensor in their wear")
+    y = np.asarray(angles, float)[keep]
+    _, groups = np.unique(wears[keep], return_inverse=True)
+    model = fit(u[keep], y, *args, groups=groups, **kwargs)
+    typical = np.nanmedian([np.stack([n.midrange_pf, n.range_pf], axis=1) for n in norms], axis=0)
+    return replace(model, wear_normalisation_pf=typical)
 
 
 @dataclass(frozen=True)

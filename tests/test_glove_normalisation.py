@@ -1,0 +1,119 @@
+import numpy as np
+import pytest
+
+from handfusion.sensors.glove.model import GloveModelError
+from handfusion.sensors.glove.normalisation import NormalisationSettings, WearNormalisation, normalise_wears
+from handfusion.sensors.glove.train import fit_ridge_model, fit_wear_normalised
+
+S, D = 6, 3
+
+
+def _motion(n, seed):
+    """``(n, S)`` stretch of natural motion in [0, 1] and the ``(n, D)`` angles behind it."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 30.0
+    angles = 0.5 + 0.45 * np.sin(t[:, None] * rng.uniform(0.5, 2.0, D) + rng.uniform(0, 6, D))
+    mix = np.random.default_rng(99).uniform(0.2, 1.0, (D, S))  # the same glove for every wear
+    stretch = angles @ mix / mix.sum(axis=0)
+    return stretch, angles
+
+
+def _wear(stretch, gain, offset, noise=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    return offset + gain * stretch + noise * rng.standard_normal(stretch.shape)
+
+
+def test_two_wears_of_the_same_motion_normalise_alike():
+    stretch, _ = _motion(3000, 0)
+    a = _wear(stretch, np.full(S, 40.0), np.full(S, 300.0))
+    gain, offset = np.linspace(25.0, 60.0, S), np.linspace(250.0, 400.0, S)
+    b = _wear(stretch, gain, offset)
+    na, nb = WearNormalisation.from_readings(a), WearNormalisation.from_readings(b)
+    np.testing.assert_allclose(nb.apply(b), na.apply(a), atol=1e-9)
+    # Each sensor's range follows its gain, its midrange the offset.
+    np.testing.assert_allclose(nb.range_pf / na.range_pf, gain / 40.0, rtol=1e-9)
+    assert not na.faults and not na.kept_previous
+
+
+def test_faulty_sensors_are_named_and_do_not_touch_the_others():
+    stretch, _ = _motion(1000, 1)
+    x = _wear(stretch, np.full(S, 40.0), np.full(S, 300.0), noise=0.3)
+    clean = WearNormalisation.from_readings(x)
+    bad = x.copy()
+    bad[:, 1] = 321.5  # stuck
+    bad[:, 2] = np.minimum(bad[:, 2], np.percentile(bad[:, 2], 60))  # clipped at full scale 40 % of the time
+    bad[300:, 3] = 0.0  # disconnected
+    bad[::2, 4] = np.nan  # half the samples lost
+    norm = WearNormalisation.from_readings(bad)
+    assert norm.faults == {1: "stuck", 2: "saturated", 3: "disconnected", 4: "missing"}
+    assert list(norm.usable) == [True, False, False, False, False, True]
+    for i in (0, 5):
+        assert norm.midrange_pf[i] == clean.midrange_pf[i] and norm.range_pf[i] == clean.range_pf[i]
+    assert np.all(np.isnan(norm.apply(bad)[:, 1:5]))
+    assert "sensor 2 stuck" in norm.describe()
+
+
+def test_a_noisy_stuck_sensor_is_found_against_the_expected_range():
+    stretch, _ = _motion(1000, 2)
+    x = _wear(stretch, np.full(S, 40.0), np.full(S, 300.0), noise=0.3)
+    x[:, 0] = 310.0 + 0.1 * np.random.default_rng(5).standard_normal(len(x))  # noise, no motion
+    expected = WearNormalisation.from_readings(_wear(stretch, np.full(S, 40.0), np.full(S, 300.0))).range_pf
+    norm = WearNormalisation.from_readings(x, expected_range_pf=expected)
+    assert norm.faults == {0: "stuck"} and not norm.kept_previous
+
+
+def test_too_little_motion_keeps_the_previous_wear():
+    stretch, _ = _motion(2000, 3)
+    x = _wear(stretch, np.full(S, 40.0), np.full(S, 300.0), noise=0.3)
+    previous = WearNormalisation.from_readings(x)
+    still = x[:1] + 0.3 * np.random.default_rng(1).standard_normal((200, S))  # the hand at rest
+    norm = WearNormalisation.from_readings(still, expected_range_pf=previous.range_pf, previous=previous)
+    assert norm.kept_previous and "too little motion" in norm.note
+    np.testing.assert_array_equal(norm.range_pf, previous.range_pf)
+    few = WearNormalisation.from_readings(x[:5], NormalisationSettings(min_frames=30), previous=previous)
+    assert few.kept_previous and "too few frames" in few.note
+
+
+def test_a_normalised_model_serves_a_new_wear_that_a_raw_model_gets_wrong():
+    rng = np.random.default_rng(7)
+    xs, ys, wears = [], [], []
+    for w in range(6):  # training wears: each sensor with its own gain and offset
+        stretch, angles = _motion(1500, 10 + w)
+        xs.append(_wear(stretch, rng.uniform(30, 50, S), rng.uniform(280, 320, S), noise=0.1, seed=w))
+        ys.append(angles)
+        wears.append(np.full(len(angles), w))
+    x, y, wears = np.concatenate(xs), np.concatenate(ys), np.concatenate(wears)
+    base = fit_wear_normalised(fit_ridge_model, x, y, wears)
+    raw = fit_ridge_model(x, y)
+    assert base.wear_normalised and not raw.wear_normalised
+    stretch, angles = _motion(1500, 50)
+    new = _wear(stretch, rng.uniform(18, 25, S), rng.uniform(330, 360, S), noise=0.1, seed=50)  # outside training
+    model = base.for_wear(WearNormalisation.from_readings(new, expected_range_pf=base.population_normalisation().range_pf))
+    err = np.sqrt(np.mean((model.predict(new).angles - angles) ** 2))
+    err_raw = np.sqrt(np.mean((raw.predict(new).angles - angles) ** 2))
+    assert err < 0.1 * err_raw  # the label-free limit: the new wear's motion fills its range unlike the others'
+    assert err < 0.1
+    with pytest.raises(GloveModelError, match="raw readings"):
+        raw.for_wear(WearNormalisation.identity(S))
+
+
+def test_a_sensor_left_out_by_the_normalisation_is_flagged_by_the_model():
+    stretch, angles = _motion(3000, 4)
+    x = _wear(stretch, np.full(S, 40.0), np.full(S, 300.0), noise=0.1)
+    wears = np.repeat(np.arange(3), 1000)
+    base = fit_wear_normalised(fit_ridge_model, x, angles, wears)
+    bad = x.copy()
+    bad[:, 2] = 305.0
+    norm = WearNormalisation.from_readings(bad)
+    est = base.for_wear(norm).predict(bad)
+    assert est.bad_sensors == ("s2",)
+    assert np.all(np.isfinite(est.angles))
+    assert np.sqrt(np.mean((est.angles - angles) ** 2)) < 0.1
+
+
+def test_normalise_wears_normalises_each_wear_by_itself():
+    stretch, _ = _motion(1000, 5)
+    x = np.concatenate([_wear(stretch, np.full(S, 40.0), np.full(S, 300.0)), _wear(stretch, np.full(S, 20.0), np.full(S, 350.0))])
+    u, norms = normalise_wears(x, np.repeat([0, 1], 1000))
+    np.testing.assert_allclose(u[:1000], u[1000:], atol=1e-9)
+    assert len(norms) == 2
