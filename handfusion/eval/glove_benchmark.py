@@ -15,6 +15,14 @@ recordings a wear, and evaluated on this subject's recordings 2+ after calibrati
 
 Errors are RMSE in the dataset's own unit and R², per joint channel and overall (RMSE over all
 channels, mean R²).
+
+What the smart-textile recordings are like (measured, 2026-12): the joint channels are the same
+trajectory in every recording of a hand, for every subject, and each subject's sensors are close
+to one per-sensor affine of another's (gains about 1 : 0.8 : 0.6 for subjects 1 : 2 : 3, residual
+about 1 pF of noise).  So the oracle trains on the very motion it is tested on, and a
+normalisation over the same seconds of every recording (as the training wears' first seconds)
+would match motion for motion; this benchmark normalises training wears over whole recordings,
+as for wears whose motion differs, and leaves the rest to the labels.
 """
 
 from __future__ import annotations
