@@ -41,11 +41,13 @@ METHODS = ("uncalibrated", "normalised", "calibrated", "oracle")
 CURVE_SECONDS = (2.0, 5.0, 10.0, 20.0, 40.0)
 # The recordings run at ~18 Hz (the calibrator's defaults assume 30 Hz depth labels): refit often
 # enough that a short calibration is used, holding out one block in five.  On normalised readings
-# each sensor's gain and offset is near the identity, and a weak prior lets 20 s of labels correct
-# what the window's motion got wrong (mean calibrated RMSE 0.0069 at 0.03, 0.0071 at 0.1, 0.0076 at
-# 0.3); the head is kept (the base model is trained on many more poses than a window holds).
+# each sensor's gain and offset is near the identity, and a weak prior lets the labels correct what
+# the window's motion got wrong.  Calibrated RMSE of the right hands (subjects 1-3) by prior: after
+# 20 s 0.0057 / 0.0067 / 0.0086 at 0.01, 0.0061 / 0.0069 / 0.0088 at 0.1; after 5 s 0.016 / 0.016 /
+# 0.028 at 0.01, 0.043 / 0.044 / 0.031 at 0.1, and less stable below 0.01 (0.020 / 0.030 / 0.046 at
+# 0.001).  The head is kept (refitting it changes the 20 s figures by under 0.0001).
 _SETTINGS = CalibrationSettings(block_frames=18, refit_every=36, min_frames=36, min_heldout=18, refit_head=False,
-                                affine_prior=0.1, spread_prior=False)  # fmt: skip
+                                affine_prior=0.01, spread_prior=False)  # fmt: skip
 # Raw readings, a model trained on two other people's hands: the head refitted too, and a strong prior
 # on each sensor's gain and offset (the settings before per-wear normalisation).
 _RAW_SETTINGS = replace(_SETTINGS, refit_head=True, affine_prior=10.0)
