@@ -71,3 +71,25 @@ def test_a_second_training_subject_does_not_make_calibration_worse(dataset):
     one = [evaluate_hand({"subject1": dataset["subject1"], other: dataset[other]}, "subject1", "right", 20.0)
            .scores["calibrated"]["rmse"] for other in ("subject2", "subject3")]  # fmt: skip
     assert two <= 1.05 * max(one)
+
+
+def test_labels_biased_on_one_joint_are_left_out(dataset):
+    from handfusion.eval.glove_benchmark import _SETTINGS, _fit_normalised, _rows
+    from handfusion.sensors.glove.calibration import calibrate_wear
+
+    own = dataset["subject1"]["right"]
+    base = _fit_normalised([r for s in ("subject2", "subject3") for r in dataset[s]["right"]])
+    first = own[0]
+    early = first.complete_rows() & (first.time_s < 20.0)
+    x, y = first.sensors[early], first.joints[early]
+    biased = y.copy()
+    span = base.output_range[:, 1] - base.output_range[:, 0]
+    biased[:, 2] += 0.6 * span[2]  # a systematic error on one channel (a camera misjudging one joint)
+    clean = calibrate_wear(base, x, y, settings=_SETTINGS)
+    wrong = calibrate_wear(base, x, biased, settings=_SETTINGS)
+    assert clean.disagreeing == () and wrong.disagreeing == (base.output_names[2],)
+    xs, truth = _rows(own[1:])
+    err = np.sqrt(np.mean((wrong.calibrator.predict(xs).angles - truth) ** 2, axis=0))
+    err_label_free = np.sqrt(np.mean((wrong.label_free.predict(xs).angles - truth) ** 2, axis=0))
+    assert err[2] < 1.5 * err_label_free[2]  # the bias did not enter the channel
+    assert np.sqrt(np.mean(err**2)) < 0.5 * np.sqrt(np.mean(err_label_free**2))  # the other labels still calibrate

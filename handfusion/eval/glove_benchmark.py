@@ -9,7 +9,8 @@ recordings a wear, and evaluated on this subject's recordings 2+ after calibrati
   readings), the new wear normalised from the calibration window's readings alone (no labels;
   :mod:`~handfusion.sensors.glove.normalisation`);
 * ``calibrated``: that normalised model, then each sensor's gain and offset fitted to the window's
-  joint labels (:class:`~handfusion.sensors.glove.calibration.GloveCalibrator`);
+  joint labels (:func:`~handfusion.sensors.glove.calibration.calibrate_wear`); a window with too
+  little motion to normalise on calibrates the raw model instead;
 * ``oracle``: a within-subject model: for each evaluated recording, a ridge model trained on every
   other recording of the same subject and hand.
 
@@ -32,8 +33,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..io.smarttextile import JOINT_COLUMNS, SENSOR_COLUMNS, TextileRecording, load_dataset
-from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator
-from ..sensors.glove.normalisation import WearNormalisation
+from ..sensors.glove.calibration import CalibrationSettings, calibrate_wear
 from ..sensors.glove.train import fit_ridge_model, fit_wear_normalised
 
 METHODS = ("uncalibrated", "normalised", "calibrated", "oracle")
@@ -76,26 +76,6 @@ def _fit_normalised(recordings: list[TextileRecording]):
 def _plain_ridge(readings, angles, sensor_names, output_names, groups=None):
     """The ridge model without per-wear calibration heads (the wears are already normalised)."""
     return fit_ridge_model(readings, angles, sensor_names, output_names)
-
-
-def calibrate_wear(base, raw, sensors, joints, settings: CalibrationSettings = _SETTINGS):
-    """``(normalisation, calibrator)`` for one wear: its normalisation from ``sensors (n, S)`` alone,
-    then the calibrator of ``base.for_wear(normalisation)`` updated on the labels ``joints (n, D)``.
-
-    A window with too little motion to normalise on (the hand at rest in the first seconds) keeps
-    no normalisation of its own: the calibrator then refines the model on raw readings ``raw``, as
-    before per-wear normalisation (the training wears' median normalisation is no substitute: a
-    model trained on normalised readings does not average over wears as one trained on raw ones does).
-    """
-    prior = base.population_normalisation()
-    norm = WearNormalisation.from_readings(sensors, expected_range_pf=prior.range_pf, previous=prior)
-    if norm.kept_previous:
-        calibrator = GloveCalibrator(raw, _RAW_SETTINGS)
-    else:
-        calibrator = GloveCalibrator(base.for_wear(norm), settings)
-    calibrator.update(sensors, joints, refit=False)
-    calibrator.update(np.empty((0, base.n_sensors)), np.empty((0, base.n_outputs)), refit=True)
-    return norm, calibrator
 
 
 def channel_scores(predicted: np.ndarray, truth: np.ndarray) -> dict:
@@ -145,9 +125,9 @@ def evaluate_hand(dataset, subject: str, hand: str, calibration_s: float, curve_
 
     def calibrated(seconds):
         early = complete & (first.time_s < seconds)
-        norm, calibrator = calibrate_wear(base, raw, first.sensors[early], first.joints[early])
-        label_free = (raw if norm.kept_previous else calibrator.model).predict(sensors).angles
-        return int(early.sum()), label_free, calibrator.predict(sensors).angles
+        wear = calibrate_wear(base, first.sensors[early], first.joints[early], settings=_SETTINGS, raw=raw,
+                              raw_settings=_RAW_SETTINGS)  # fmt: skip
+        return int(early.sum()), wear.label_free.predict(sensors).angles, wear.calibrator.predict(sensors).angles
 
     frames, normalised, cal = calibrated(calibration_s)
     oracle = np.concatenate([_fit([r for j, r in enumerate(own) if j != k]).predict(e[0]).angles

@@ -3,22 +3,29 @@
 * :mod:`.model`: :class:`GloveModel` (:class:`RidgeGloveModel`, :class:`LayoutGloveModel`), readings
   ``(n, S)`` pF to angles ``(n, D)`` rad with a confidence per angle; the shipped model is
   :meth:`GloveModel.default`.
-* :mod:`.calibration`: :class:`GloveCalibrator`, online self-calibration for one user and wearing.
+* :mod:`.normalisation`: :class:`WearNormalisation`, each sensor's offset and scale for this wear
+  from the readings alone (models trained on normalised readings serve any wear).
+* :mod:`.calibration`: :class:`GloveCalibrator`, online self-calibration for one user and wearing;
+  :func:`calibrate_wear`, a wear normalised and then calibrated from a labelled window.
 * :mod:`.drift`: :class:`DriftTracker`, the sensors' drift followed without labels (the floor of
   each sensor's readings), so that a calibration stays right while the camera cannot see the hand.
 * :mod:`.train`, :mod:`.data`, :mod:`.evaluation`: training and evaluation on simulated users.
 * :mod:`.cli`: the ``train-glove`` and ``glove-calibration-eval`` commands.
 """
 
-from .calibration import CalibrationError, CalibrationReport, CalibrationSettings, GloveCalibrator
+from .calibration import (
+    CalibrationError, CalibrationReport, CalibrationSettings, GloveCalibrator, WearCalibration, calibrate_wear,
+)  # fmt: skip
 from .drift import DriftSettings, DriftTracker
 from .model import (
     CONFIDENCE_SCALE_RAD, GloveEstimate, GloveModel, GloveModelError, LayoutGloveModel, RidgeGloveModel, SensorCheck,
     confidence_from_sigma, load_glove_model,
 )  # fmt: skip
+from .normalisation import NormalisationSettings, WearNormalisation
 
 __all__ = [
     "CONFIDENCE_SCALE_RAD", "CalibrationError", "CalibrationReport", "CalibrationSettings", "DriftSettings",
     "DriftTracker", "GloveCalibrator", "GloveEstimate", "GloveModel", "GloveModelError", "LayoutGloveModel",
-    "RidgeGloveModel", "SensorCheck", "confidence_from_sigma", "load_glove_model",
+    "NormalisationSettings", "RidgeGloveModel", "SensorCheck", "WearCalibration", "WearNormalisation", "calibrate_wear",
+    "confidence_from_sigma", "load_glove_model",
 ]  # fmt: skip

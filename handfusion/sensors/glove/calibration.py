@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from .model import GloveEstimate, GloveModel, GloveModelError, SensorCheck
+from .normalisation import WearNormalisation
 
 CALIBRATION_FORMAT = "handfusion.glove_calibration"
 CALIBRATION_VERSION = 1
@@ -676,6 +677,73 @@ def run_refit(shadow: GloveCalibrator) -> Refit:
     return Refit(adopted, shadow._mapping, shadow._scale)
 
 
+@dataclass(frozen=True, eq=False)
+class WearCalibration:
+    """One wear calibrated by :func:`calibrate_wear`.
+
+    Attributes:
+        normalisation: the wear's :class:`~.normalisation.WearNormalisation` (from the readings alone).
+        calibrator: the :class:`GloveCalibrator` of the model for this wear, after the labels.
+        label_free: the model for this wear before any label (the normalised one, or the raw model
+            when the window had too little motion to normalise on).
+        disagreeing: names of the outputs whose labels were left out for disagreeing with the
+            label-free model by more than :data:`MAX_LABEL_SHIFT` of their range.
+    """
+
+    normalisation: WearNormalisation
+    calibrator: GloveCalibrator
+    label_free: GloveModel
+    disagreeing: tuple[str, ...] = ()
+
+
+#: The most a wear's labels may move an output's mean from the label-free normalised model, as a
+#: share of the output's range in training.  Normalised over 20 s, the smart-textile recordings'
+#: label-free model is off by at most 0.13 of a range (a thumb channel), by 0.32 over 5 s: labels
+#: asking for more carry a bias of their own (a camera's systematic error on one joint).
+MAX_LABEL_SHIFT = 0.4
+
+
+def label_agreement(model: GloveModel, readings, labels, confidence=None, max_shift: float = MAX_LABEL_SHIFT) -> np.ndarray:
+    """``(D,)`` bool: the outputs whose labels ``(n, D)`` agree with ``model``'s estimate from
+    ``readings (n, S)``, their confidence-weighted mean difference under ``max_shift`` times the
+    output's range in training (:attr:`~.model.GloveModel.output_range`)."""
+    y = np.asarray(labels, float)
+    w = np.ones(y.shape) if confidence is None else np.asarray(confidence, float)
+    w = np.where(np.isfinite(y) & np.isfinite(w), w, 0.0)
+    diff = np.where(w > 0, y - model.predict(readings).angles, 0.0)
+    shift = (w * diff).sum(axis=0) / np.maximum(w.sum(axis=0), 1e-12)
+    span = model.output_range[:, 1] - model.output_range[:, 0]
+    return np.abs(shift) <= max_shift * span
+
+
+def calibrate_wear(base: GloveModel, readings, labels, confidence=None, settings: CalibrationSettings = CalibrationSettings(),
+                   raw: GloveModel | None = None, raw_settings: CalibrationSettings | None = None,
+                   previous: WearNormalisation | None = None) -> WearCalibration:  # fmt: skip
+    """Calibrate a per-wear normalised ``base`` model for one wear from a window of it.
+
+    First the wear's normalisation from ``readings (n, S)`` pF alone (``previous``, else the
+    training wears' median, kept if the window has too little motion); then each sensor's gain
+    and offset on the labels ``(n, D)`` (``confidence (n, D)`` or None), leaving out the outputs
+    whose labels disagree with the label-free model (:func:`label_agreement`).  With too little
+    motion and a model on raw readings ``raw`` given, ``raw`` is calibrated instead (``raw_settings``).
+    """
+    if not base.wear_normalised:
+        raise CalibrationError("calibrate_wear needs a model trained on per-wear normalised readings")
+    prior = base.population_normalisation() if previous is None else previous
+    norm = WearNormalisation.from_readings(readings, expected_range_pf=base.population_normalisation().range_pf,
+                                           previous=prior)  # fmt: skip
+    use_raw = norm.kept_previous and previous is None and raw is not None
+    model = raw if use_raw else base.for_wear(norm)
+    calibrator = GloveCalibrator(model, (raw_settings or settings) if use_raw else settings)
+    y = np.asarray(labels, float)
+    conf = np.ones(y.shape) if confidence is None else np.array(confidence, float)
+    agree = label_agreement(model, readings, y, conf) if len(y) else np.ones(model.n_outputs, bool)
+    conf[:, ~agree] = 0.0
+    calibrator.update(readings, y, conf, refit=False)
+    calibrator.update(np.empty((0, model.n_sensors)), np.empty((0, model.n_outputs)), refit=True)
+    return WearCalibration(norm, calibrator, model, tuple(np.asarray(model.output_names)[~agree]))
+
+
 def model_fingerprint(model: GloveModel) -> str:
     """A short hash naming a glove model (its kind, sensors, outputs and head)."""
     h = hashlib.sha256()
@@ -685,5 +753,6 @@ def model_fingerprint(model: GloveModel) -> str:
     return f"{model.kind}-{h.hexdigest()[:16]}"
 
 
-__all__ = ["CalibrationError", "CalibrationReport", "CalibrationSettings", "GloveCalibrator", "GloveModelError", "Refit",
-           "model_fingerprint", "run_refit"]  # fmt: skip
+__all__ = ["CalibrationError", "CalibrationReport", "CalibrationSettings", "GloveCalibrator", "GloveModelError",
+           "MAX_LABEL_SHIFT", "Refit", "WearCalibration", "calibrate_wear", "label_agreement", "model_fingerprint",
+           "run_refit"]  # fmt: skip
