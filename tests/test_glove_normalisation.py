@@ -117,3 +117,75 @@ def test_normalise_wears_normalises_each_wear_by_itself():
     u, norms = normalise_wears(x, np.repeat([0, 1], 1000))
     np.testing.assert_allclose(u[:1000], u[1000:], atol=1e-9)
     assert len(norms) == 2
+
+
+# --------------------------------------------------------------------------- streaming
+
+
+def _stream(seconds, seed, rate=30.0):
+    stretch, _ = _motion(int(seconds * rate), seed)
+    return stretch
+
+
+def _online(rate=30.0):
+    from handfusion.sensors.glove.normalisation import OnlineNormalisationSettings
+
+    return OnlineNormalisationSettings(rate_hz=rate, window_s=30.0, min_window_s=10.0, step_s=1.0)
+
+
+def test_streaming_measures_the_wear_and_notes_nothing_more():
+    from handfusion.sensors.glove.normalisation import WearNormaliser
+
+    x = _wear(_stream(90, 20), np.linspace(20, 50, S), np.linspace(250, 400, S), noise=0.2)
+    norm = WearNormaliser(WearNormalisation.identity(S), _online())
+    norm.push(x)
+    truth = WearNormalisation.from_readings(x[-900:])
+    np.testing.assert_allclose(norm.normalisation.range_pf, truth.range_pf, rtol=0.1)
+    assert norm.wear == 0 and norm.notes == [] and norm.version > 0
+
+
+def test_a_re_donning_is_detected_and_the_new_wear_normalised():
+    from handfusion.sensors.glove.normalisation import WearNormaliser
+
+    stretch = _stream(120, 21)
+    gain1, off1 = np.full(S, 40.0), np.full(S, 300.0)
+    gain2, off2 = np.full(S, 28.0), np.full(S, 380.0)  # put on again: every sensor sits elsewhere
+    x = np.concatenate([_wear(stretch[:1800], gain1, off1, 0.2), _wear(stretch[1800:], gain2, off2, 0.2, seed=1)])
+    norm = WearNormaliser(WearNormalisation.identity(S), _online())
+    norm.push(x[:1801])  # the last update of the first wear is at frame 1800
+    before = norm.normalisation
+    norm.push(x[1801:1800 + 90])  # 3 s after
+    assert norm.wear == 1 and len(norm.notes) == 1 and "re-donned" in norm.notes[0]
+    np.testing.assert_allclose(norm.normalisation.range_pf, before.range_pf)  # ranges wait for the motion
+    norm.push(x[1890:])
+    expected = WearNormalisation.from_readings(x[-900:])
+    np.testing.assert_allclose(norm.normalisation.midrange_pf, expected.midrange_pf, atol=0.05 * expected.range_pf.min())
+    np.testing.assert_allclose(norm.normalisation.range_pf, expected.range_pf, rtol=0.02)  # re-measured: 28/40 of before
+
+
+def test_slow_drift_is_followed_not_taken_for_a_re_donning():
+    from handfusion.sensors.glove.normalisation import WearNormaliser
+
+    stretch = _stream(180, 22)
+    drift = np.linspace(0.0, 15.0, len(stretch))[:, None]  # pF over 3 min, the range is about 24 pF
+    x = _wear(stretch, np.full(S, 40.0), np.full(S, 300.0), 0.2) + drift
+    norm = WearNormaliser(WearNormalisation.identity(S), _online())
+    norm.push(x)
+    frozen = WearNormalisation.from_readings(x[:900])
+    assert norm.wear == 0
+    err = np.abs(norm.normalisation.midrange_pf - WearNormalisation.from_readings(x[-900:]).midrange_pf)
+    assert np.all(err < 0.2 * np.abs(frozen.midrange_pf - WearNormalisation.from_readings(x[-900:]).midrange_pf))
+
+
+def test_streaming_is_chunk_invariant_and_a_stuck_sensor_is_no_re_donning():
+    from handfusion.sensors.glove.normalisation import WearNormaliser
+
+    x = _wear(_stream(60, 23), np.full(S, 40.0), np.full(S, 300.0), 0.2)
+    x[900:, 3] = 0.0  # disconnected half-way
+    a, b = WearNormaliser(WearNormalisation.identity(S), _online()), WearNormaliser(WearNormalisation.identity(S), _online())
+    a.push(x)
+    for chunk in np.array_split(x, 97):
+        b.push(chunk)
+    np.testing.assert_array_equal(a.normalisation.range_pf, b.normalisation.range_pf)
+    assert a.notes == b.notes and a.version == b.version
+    assert a.wear == 0 and a.normalisation.faults == {3: "disconnected"}
