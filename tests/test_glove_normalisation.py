@@ -189,3 +189,20 @@ def test_streaming_is_chunk_invariant_and_a_stuck_sensor_is_no_re_donning():
     np.testing.assert_array_equal(a.normalisation.range_pf, b.normalisation.range_pf)
     assert a.notes == b.notes and a.version == b.version
     assert a.wear == 0 and a.normalisation.faults == {3: "disconnected"}
+
+
+def test_a_held_grip_is_not_taken_for_drift():
+    from handfusion.sensors.glove.normalisation import WearNormaliser
+
+    x = _wear(_stream(90, 24), np.full(S, 40.0), np.full(S, 300.0), 0.2)
+    grip = np.median(x[:1500], axis=0)  # an object held mid-range for the last 40 s
+    x[1500:] = grip + 0.2 * np.random.default_rng(2).standard_normal((len(x) - 1500, S))
+    norm = WearNormaliser(WearNormalisation.identity(S), _online())
+    norm.push(x[:1500])
+    before = norm.normalisation
+    norm.push(x[1500:])
+    # While the window still holds most of the motion it is re-measured, then the last one stays:
+    # the 30 s window of the grip alone would shrink every range to the noise.
+    assert np.all(norm.normalisation.range_pf > 0.8 * before.range_pf)
+    assert np.all(WearNormalisation.from_readings(x[-900:]).range_pf < 0.1 * before.range_pf)
+    assert norm.wear == 0

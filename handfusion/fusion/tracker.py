@@ -48,6 +48,7 @@ from ..sensors.depth.estimator import DepthPose, DepthPoseSequence
 from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator, run_refit
 from ..sensors.glove.drift import DriftSettings, DriftTracker
 from ..sensors.glove.model import GloveModel, confidence_from_sigma
+from ..sensors.glove.normalisation import OnlineNormalisationSettings, WearNormaliser
 from ..sensors.imu.calibration import SEGMENTS, ArmCalibration, ArmPrior, CalibrationError, DepthLabels, calibrate_arm
 from ..sensors.imu.frames import STANDARD_GRAVITY
 from ..sensors.imu.streaming import OrientationFilter
@@ -324,7 +325,18 @@ class Tracker:
         self.template = default_hand(self.side) if template is None else template
         self.model = self.template
         self._base_joints = np.asarray(self.template.rest_joints[cv.PALM_JOINTS[1:]], float)
-        self.glove_model = GloveModel.default() if glove_model is None else glove_model
+        glove_model = GloveModel.default() if glove_model is None else glove_model
+        rates = {"glove": 60.0, "depth": 30.0, **{f"imu/{s}": 100.0 for s in SEGMENTS}, **dict(rates_hz or {})}
+        self.wear_normaliser = None
+        if glove_model.wear_normalised:
+            # A model on per-wear normalised readings: the wear's normalisation is followed from the
+            # first seconds (drift and re-donnings included) and the readings are mapped into the
+            # frame of the training wears' median, which the model and its calibration stay in.
+            self._glove_reference = glove_model.population_normalisation()
+            self.wear_normaliser = WearNormaliser(self._glove_reference, OnlineNormalisationSettings(rate_hz=float(rates["glove"])),
+                                                  self._glove_reference.range_pf)  # fmt: skip
+            glove_model = glove_model.for_wear(self._glove_reference)
+        self.glove_model = glove_model
         self.calibrator = GloveCalibrator(self.glove_model, _glove_calibration_settings(settings))
         self.shape = HandShapeEstimator(self.template)
         self.depth_estimator = depth_estimator
@@ -333,10 +345,10 @@ class Tracker:
         self.nominal_mountings = dict(nominal_mountings or {})
         self.prior = ArmPrior.for_side(self.side)
         self.arm = ArmCalibration.nominal(self.nominal_mountings, self.prior) if len(self.nominal_mountings) == len(SEGMENTS) else None
-        rates = {"glove": 60.0, "depth": 30.0, **{f"imu/{s}": 100.0 for s in SEGMENTS}, **dict(rates_hz or {})}
         self._streams = {name: _Stream(name, float(r)) for name, r in rates.items()}
+        # The wear normaliser follows drift itself.
         self.glove_drift = (DriftTracker(self.glove_model, DriftSettings(rate_hz=float(rates["glove"])))
-                            if settings.glove_drift else None)  # fmt: skip
+                            if settings.glove_drift and self.wear_normaliser is None else None)  # fmt: skip
         self.filters = {s: OrientationFilter(s, init_s=settings.imu_init_s) for s in SEGMENTS}
         self._held = {s: _HeldOrientations(f) for s, f in self.filters.items()}
         self._glove = deque()  # (t, readings) of the last seconds
@@ -564,10 +576,23 @@ class Tracker:
         if keep[0] and not self._frozen("glove", r[None])[0]:
             if self.glove_drift is not None:
                 r = self.glove_drift.push(r)
+            if self.wear_normaliser is not None:
+                r = self._normalise_glove(r)
             self._glove.append((float(u[0]), r))
             while self._glove and self._glove[0][0] < u[0] - 2.0:
                 self._glove.popleft()
         return self._advance()
+
+    def _normalise_glove(self, readings) -> np.ndarray:
+        """``(S,)`` pF in the reference wear's frame: this wear's normalised readings mapped onto the
+        training wears' median normalisation (NaN for a sensor the wear's normalisation left out)."""
+        norm = self.wear_normaliser
+        seen = len(norm.notes)
+        norm.push(readings)
+        for line in norm.notes[seen:]:
+            self._note(line, "glove wear")
+        ref = self._glove_reference
+        return ref.midrange_pf + ref.range_pf * norm.normalisation.apply(readings)
 
     def push_imu(self, segment: str, timestamp, gyro, accel, mag) -> list[FusedPose]:
         """IMU samples of ``segment`` (``hand``, ``forearm``, ``upper_arm``): one or ``(k,)`` timestamps,

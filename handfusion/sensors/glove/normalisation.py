@@ -22,7 +22,7 @@ expects) keeps the previous wear's normalisation and says so.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Mapping
 
 import numpy as np
@@ -226,6 +226,9 @@ class OnlineNormalisationSettings:
         redon_ranges: a sensor has jumped when that median lies further than this many of its ranges
             from its midrange (natural motion keeps it within half a range).
         redon_share: a re-donning is a jump of at least this share of the usable sensors.
+        min_coverage: once the wear has a normalisation, a later window replaces it only if its
+            median sensor range is at least this share of the one in use: a hand holding an object
+            or at rest for much of the window does not move through its range, which is no drift.
         window: the checks of each window (:class:`NormalisationSettings`).
     """
 
@@ -236,6 +239,7 @@ class OnlineNormalisationSettings:
     redon_s: float = 1.0
     redon_ranges: float = 1.0
     redon_share: float = 0.5
+    min_coverage: float = 0.8
     window: NormalisationSettings = NormalisationSettings()
 
     def __post_init__(self):
@@ -315,7 +319,11 @@ class WearNormaliser:
         seen = self._frames - self._wear_start
         if seen < cfg.frames(cfg.min_window_s):
             return
-        fresh = WearNormalisation.from_readings(self._wear_rows(cfg.window_s), cfg.window, self.expected_range_pf, norm)
+        if self._measured:
+            window, expected = replace(cfg.window, min_motion=cfg.min_coverage), norm.range_pf
+        else:
+            window, expected = cfg.window, self.expected_range_pf
+        fresh = WearNormalisation.from_readings(self._wear_rows(cfg.window_s), window, expected, norm)
         if fresh.kept_previous:
             if not self._measured and fresh.note not in self.notes[-1:]:
                 self.notes.append(f"{self._frames / cfg.rate_hz:.1f} s: glove normalisation: {fresh.note}")

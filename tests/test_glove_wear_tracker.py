@@ -1,0 +1,41 @@
+"""The tracker with a glove model on per-wear normalised readings: the wear followed while streaming."""
+
+import numpy as np
+import pytest
+
+from handfusion.fusion.tracker import Tracker, TrackerSettings
+from handfusion.sensors.glove.data import GLOVE_HZ, simulate_dataset, simulate_wear
+from handfusion.sensors.glove.normalisation import WearNormalisation
+from handfusion.sensors.glove.train import fit_ridge_model, fit_wear_normalised
+
+
+def _plain_ridge(readings, angles, sensor_names=None, output_names=None, groups=None):
+    return fit_ridge_model(readings, angles, sensor_names, output_names)
+
+
+@pytest.fixture(scope="module")
+def model():
+    x, y, wears = simulate_dataset(range(100, 112), 2, 1.5, np.random.default_rng(3))
+    return fit_wear_normalised(_plain_ridge, x, y, wears)
+
+
+@pytest.mark.slow
+def test_a_re_donning_mid_session_is_noted_and_the_new_wear_normalised(model):
+    first = simulate_wear(0, 40.0, np.random.default_rng(11))
+    second = simulate_wear(0, 40.0, np.random.default_rng(12))  # taken off and put on again
+    readings = np.concatenate([first.readings, second.readings + 40.0])  # and the sensors sit elsewhere
+    angles = np.concatenate([first.angles, second.angles])
+    tracker = Tracker(glove_model=model, settings=TrackerSettings(background_calibration=False))
+    assert tracker.glove_drift is None and tracker.wear_normaliser is not None
+    seen = []
+    for k, r in enumerate(readings):  # one sample at a time, as a live glove
+        tracker.push_glove(k / GLOVE_HZ, r)
+        seen.append(tracker._glove[-1][1])
+    assert tracker.wear_normaliser.wear == 1
+    assert any("re-donned" in line for line in tracker.issues)
+    # What the model reads late in the second wear is as good as the second wear normalised offline.
+    late = slice(len(readings) - 600, None)
+    offline = model.for_wear(WearNormalisation.from_readings(second.readings[-1800:] + 40.0))
+    err_offline = np.sqrt(np.mean((offline.predict(readings[late]).angles - angles[late]) ** 2))
+    err = np.sqrt(np.mean((tracker.glove_model.predict(np.array(seen)[late]).angles - angles[late]) ** 2))
+    assert err < 1.2 * err_offline
