@@ -88,7 +88,12 @@ def _cmd_glove_benchmark(args) -> int:
 
     from .eval.glove_benchmark import CURVE_SECONDS
 
-    results = run_benchmark(args.data_dir, args.calibration_seconds, CURVE_SECONDS if args.curve else ())
+    from .eval.glove_benchmark import simulated_dataset
+
+    if (args.data_dir is None) == (not args.simulated):
+        raise InputError("glove-benchmark needs a DATA_DIR or --simulated (not both)")
+    dataset = simulated_dataset(seed=args.seed) if args.simulated else None
+    results = run_benchmark(args.data_dir or "simulated glove", args.calibration_seconds, CURVE_SECONDS if args.curve else (), dataset)
     print(format_results(results, args.calibration_seconds))
     if args.json:
         try:
@@ -128,7 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_cmd_simulate)
 
     p = sub.add_parser("glove-benchmark", help="self-calibration on real smart-textile glove recordings")
-    p.add_argument("data_dir", help="folder of subjectK/randomN_{l,r}.csv recordings")
+    p.add_argument("data_dir", nargs="?", help="folder of subjectK/randomN_{l,r}.csv recordings")
+    p.add_argument("--simulated", action="store_true", help="the same protocol on the simulated glove fitted to the real one")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="of --simulated")
     p.add_argument("--calibration-seconds", type=positive_float, default=20.0)
     p.add_argument("--curve", action="store_true", help="also the calibrated RMSE after 2, 5, 10, 20 and 40 s of calibration")
     p.add_argument("--json", help="write the results as JSON here")

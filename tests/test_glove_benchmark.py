@@ -93,3 +93,19 @@ def test_labels_biased_on_one_joint_are_left_out(dataset):
     err_label_free = np.sqrt(np.mean((wrong.label_free.predict(xs).angles - truth) ** 2, axis=0))
     assert err[2] < 1.5 * err_label_free[2]  # the bias did not enter the channel
     assert np.sqrt(np.mean(err**2)) < 0.5 * np.sqrt(np.mean(err_label_free**2))  # the other labels still calibrate
+
+
+def test_the_simulated_glove_fitted_to_the_real_one_ranks_the_methods_alike():
+    from handfusion.eval.glove_benchmark import simulated_dataset
+
+    dataset = simulated_dataset(subjects=3, recordings=3, seconds=40.0)
+    assert set(dataset) == {"simulated1", "simulated2", "simulated3"}
+    s = evaluate_hand(dataset, "simulated1", "right", calibration_s=20.0).scores
+    rmse = {m: s[m]["rmse"] for m in s}
+    assert rmse["calibrated"] < rmse["normalised"] < rmse["uncalibrated"]
+    assert rmse["calibrated"] < 1.3 * rmse["oracle"]
+
+
+def test_cli_needs_a_folder_or_the_simulated_glove(capsys):
+    assert main(["glove-benchmark"]) == 2
+    assert "DATA_DIR or --simulated" in capsys.readouterr().err

@@ -5,6 +5,8 @@ recordings a wear, and evaluated on this subject's recordings 2+ after calibrati
 ``calibration_s`` seconds of recording 1:
 
 * ``uncalibrated``: a ridge model on the raw readings;
+* ``raw calibrated``: that model calibrated on the window's labels as before per-wear
+  normalisation (each sensor's gain and offset under a strong prior, and the head refitted);
 * ``normalised``: a ridge model on per-wear normalised readings (each training wear by its own
   readings), the new wear normalised from the calibration window's readings alone (no labels;
   :mod:`~handfusion.sensors.glove.normalisation`);
@@ -15,7 +17,9 @@ recordings a wear, and evaluated on this subject's recordings 2+ after calibrati
   other recording of the same subject and hand.
 
 Errors are RMSE in the dataset's own unit and R², per joint channel and overall (RMSE over all
-channels, mean R²).
+channels, mean R²).  :func:`simulated_dataset` gives the same protocol on the simulated glove
+fitted to the smart-textile one (``glove-benchmark --simulated``), to check that both rank the
+methods alike.
 
 What the smart-textile recordings are like (measured, 2026-12): the joint channels are the same
 trajectory in every recording of a hand, for every subject, and each subject's sensors are close
@@ -29,14 +33,15 @@ as for wears whose motion differs, and leaves the rest to the labels.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
 from ..io.smarttextile import JOINT_COLUMNS, SENSOR_COLUMNS, TextileRecording, load_dataset
-from ..sensors.glove.calibration import CalibrationSettings, calibrate_wear
+from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator, calibrate_wear
 from ..sensors.glove.train import fit_ridge_model, fit_wear_normalised
 
-METHODS = ("uncalibrated", "normalised", "calibrated", "oracle")
+METHODS = ("uncalibrated", "raw calibrated", "normalised", "calibrated", "oracle")
 #: Calibration times of ``glove-benchmark --curve``, s.
 CURVE_SECONDS = (2.0, 5.0, 10.0, 20.0, 40.0)
 # The recordings run at ~18 Hz (the calibrator's defaults assume 30 Hz depth labels): refit often
@@ -60,9 +65,16 @@ def _rows(recordings: list[TextileRecording]) -> tuple[np.ndarray, np.ndarray]:
             np.concatenate([r.joints[k] for r, k in zip(recordings, keep)]))  # fmt: skip
 
 
+def _names(sensors, joints) -> tuple:
+    """The smart-textile columns' names where the shapes are theirs (generic names otherwise)."""
+    if sensors.shape[1] == len(SENSOR_COLUMNS) and joints.shape[1] == len(JOINT_COLUMNS):
+        return SENSOR_COLUMNS, JOINT_COLUMNS
+    return None, None
+
+
 def _fit(recordings: list[TextileRecording]):
     sensors, joints = _rows(recordings)
-    return fit_ridge_model(sensors, joints, SENSOR_COLUMNS, JOINT_COLUMNS)
+    return fit_ridge_model(sensors, joints, *_names(sensors, joints))
 
 
 def _fit_normalised(recordings: list[TextileRecording]):
@@ -70,7 +82,7 @@ def _fit_normalised(recordings: list[TextileRecording]):
     keep = [r.complete_rows() for r in recordings]
     wears = np.concatenate([np.full(int(k.sum()), i) for i, k in enumerate(keep)])
     sensors, joints = _rows(recordings)
-    return fit_wear_normalised(_plain_ridge, sensors, joints, wears, SENSOR_COLUMNS, JOINT_COLUMNS)
+    return fit_wear_normalised(_plain_ridge, sensors, joints, wears, *_names(sensors, joints))
 
 
 def _plain_ridge(readings, angles, sensor_names, output_names, groups=None):
@@ -130,20 +142,57 @@ def evaluate_hand(dataset, subject: str, hand: str, calibration_s: float, curve_
         return int(early.sum()), wear.label_free.predict(sensors).angles, wear.calibrator.predict(sensors).angles
 
     frames, normalised, cal = calibrated(calibration_s)
+    early = complete & (first.time_s < calibration_s)
+    raw_cal = GloveCalibrator(raw, _RAW_SETTINGS)
+    raw_cal.update(first.sensors[early], first.joints[early], refit=False)
+    raw_cal.update(np.empty((0, raw.n_sensors)), np.empty((0, raw.n_outputs)), refit=True)
     oracle = np.concatenate([_fit([r for j, r in enumerate(own) if j != k]).predict(e[0]).angles
                              for k, e in enumerate(evaluated, start=1)])  # fmt: skip
-    predictions = {"uncalibrated": raw.predict(sensors).angles, "normalised": normalised, "calibrated": cal, "oracle": oracle}
+    predictions = {"uncalibrated": raw.predict(sensors).angles, "raw calibrated": raw_cal.predict(sensors).angles,
+                   "normalised": normalised, "calibrated": cal, "oracle": oracle}  # fmt: skip
     scores = {m: channel_scores(predictions[m], truth) for m in METHODS}
     curve = {float(t): channel_scores(calibrated(t)[2], truth) for t in curve_s}
     return HandResult(subject, hand, frames, len(truth), scores, curve)
 
 
-def run_benchmark(data_dir, calibration_s: float = 20.0, curve_s=()) -> list[HandResult]:
-    """Every subject and hand found in ``data_dir`` (``curve_s``: see :func:`evaluate_hand`)."""
-    dataset = load_dataset(data_dir)
+def run_benchmark(data_dir, calibration_s: float = 20.0, curve_s=(), dataset=None) -> list[HandResult]:
+    """Every subject and hand found in ``data_dir`` (or the given ``dataset``; ``curve_s``: see
+    :func:`evaluate_hand`)."""
+    dataset = load_dataset(data_dir) if dataset is None else dataset
     if len(dataset) < 2:
         raise ValueError(f"{data_dir}: needs at least two subjects (train on the others)")
     return [evaluate_hand(dataset, s, hand, calibration_s, curve_s) for s in dataset for hand in ("right", "left") if dataset[s][hand]]
+
+
+def simulated_dataset(subjects: int = 3, recordings: int = 5, seconds: float = 50.0, rate_hz: float = 18.0,
+                      seed: int = 0) -> dict[str, dict[str, list[TextileRecording]]]:  # fmt: skip
+    """The smart-textile protocol on the simulated glove fitted to that glove (44 sensors, the 20
+    articulation angles in rad): per subject (unseen simulated users) one wear
+    (:meth:`~handfusion.sim.glove.WearSpread.smart_textile`, as the real subjects' recordings share
+    theirs) and ``recordings`` sessions of ``seconds`` of natural motion at ``rate_hz``, right hand."""
+    from ..sensors.glove.data import EVAL_USERS, simulate_wear
+    from ..sim.glove import GloveNoise, GloveSimulator, GloveWear, WearSpread
+
+    rng = np.random.default_rng([seed, 0x5A77])
+    glove = GloveSimulator(noise=GloveNoise.smart_textile())
+    dataset = {}
+    for i, user in enumerate(EVAL_USERS[:subjects]):  # simulated subjects, each vectorised over its frames
+        wear = GloveWear.sample(rng, glove.n_sensors, WearSpread.smart_textile())
+        recs = []
+        for k in range(recordings):
+            rec = simulate_wear(user, seconds, rng, glove, rate_hz=rate_hz, wear=wear)
+            n = len(rec.t)
+            recs.append(TextileRecording(Path(f"simulated/subject{i + 1}/random{k + 1}_r.csv"), f"simulated{i + 1}",
+                                         "right", k + 1, rec.t, rec.readings.astype(float), np.full((n, 4), np.nan),
+                                         rec.angles, np.full((n, 4), np.nan)))  # fmt: skip
+        dataset[f"simulated{i + 1}"] = {"right": recs, "left": []}
+    return dataset
+
+
+def ranking(results: list[HandResult]) -> tuple[str, ...]:
+    """The methods from best to worst by mean RMSE over subjects and hands."""
+    mean = {m: float(np.mean([r.scores[m]["rmse"] for r in results])) for m in METHODS}
+    return tuple(sorted(METHODS, key=mean.get))
 
 
 def results_json(results: list[HandResult]) -> dict:
@@ -170,6 +219,7 @@ def format_results(results: list[HandResult], calibration_s: float) -> str:
     mean = {m: (np.mean([r.scores[m]["rmse"] for r in results]), np.mean([r.scores[m]["r2"] for r in results])) for m in METHODS}
     rows.append(f"{'mean':<28}" + "".join(f"{mean[m][0]:>19.4f}{mean[m][1]:>7.3f}" for m in METHODS)
                 + f"{mean['calibrated'][0] / mean['oracle'][0]:>12.2f}")  # fmt: skip
+    rows.append("methods from best to worst: " + " < ".join(ranking(results)))
     times = sorted({t for r in results for t in r.curve})
     if times:
         rows += ["", "calibrated RMSE (and / oracle) after s of calibration:",

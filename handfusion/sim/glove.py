@@ -416,6 +416,13 @@ class GloveNoise:
     def none(cls) -> "GloveNoise":
         return cls(white_pf=0.0, drift_per_sqrt_min=0.0, creep=0.0)
 
+    @classmethod
+    def smart_textile(cls) -> "GloveNoise":
+        """Noise and drift as measured on the smart-textile glove (``docs/simulator.md``): white noise
+        1.2 % of a sensor's typical range (0.96 of 79 pF there, 0.18 of this glove's 14.6 pF), drift
+        under 0.4 % of a range over 50 s."""
+        return cls(white_pf=0.18, drift_per_sqrt_min=0.003)
+
 
 @dataclass(frozen=True)
 class GloveAdc:
@@ -448,6 +455,14 @@ class WearSpread:
     warmup_sd: float = 0.005
     warmup_sensor_sd: float = 0.003
     warmup_tau_s: float = 180.0
+
+    @classmethod
+    def smart_textile(cls) -> "WearSpread":
+        """Wears as different as the smart-textile glove's subjects (``docs/simulator.md``): the
+        sensors' swing scaled by a common gain of spread 0.21 (log sd; 1 : 0.80 : 0.60 there), 0.03
+        per sensor about it; the rest level moved by 0.02 of itself (-1.4 % and -2.8 % there, 1.5-3 %
+        sd over sensors)."""
+        return cls(gain_sd=0.03, common_gain_sd=0.21, offset_sd=0.02)
 
 
 @dataclass(frozen=True, eq=False)

@@ -68,12 +68,13 @@ class WearRecording:
 
 def simulate_wear(
     user: int, duration_s: float, rng: np.random.Generator, glove: GloveSimulator | None = None,
-    rate_hz: float = GLOVE_HZ, scenario: str = "visible",
+    rate_hz: float = GLOVE_HZ, scenario: str = "visible", wear: GloveWear | None = None,
 ) -> WearRecording:  # fmt: skip
     """Simulate one fresh wearing of the glove by ``User.from_index(user)`` for ``duration_s`` s.
 
     The glove is put on at t = 0 (warm-up and drift start there); the hand moves through the
-    gesture library (``scenario`` shapes the motion, e.g. ``"holding_object"``).
+    gesture library (``scenario`` shapes the motion, e.g. ``"holding_object"``).  ``wear``: how the
+    glove sits (default: drawn afresh).
     """
     if not duration_s > 0 or not rate_hz > 0:
         raise ValueError(f"duration and rate must be positive, got {duration_s} s at {rate_hz} Hz")
@@ -83,7 +84,7 @@ def simulate_wear(
     motion = SessionMotion.draw(person, Scenario.from_name(scenario, float(duration_s)), rng)
     t = np.arange(int(np.floor(duration_s * rate_hz + 1e-9))) / rate_hz
     dofs = motion.sample(t, model).dofs
-    wear = GloveWear.sample(rng, n_sensors=glove.n_sensors)
+    wear = GloveWear.sample(rng, n_sensors=glove.n_sensors) if wear is None else wear
     readings = glove.readings(dofs, model, wear, rng, t)
     return WearRecording(int(user), t, readings, dofs, wear)
 

@@ -228,16 +228,24 @@ def fit_wear_normalised(fit, readings, angles, wears, *args, settings: Normalisa
     sensor faulty in their wear are left out.  The wears also serve as ``groups`` (the calibration
     heads).  Use the result with :meth:`~.model.GloveModel.for_wear`.
     """
+    u, y, groups, typical = wear_normalised_frames(readings, angles, wears, settings)
+    return replace(fit(u, y, *args, groups=groups, **kwargs), wear_normalisation_pf=typical)
+
+
+def wear_normalised_frames(readings, angles, wears, settings: NormalisationSettings = NormalisationSettings()):
+    """Training frames normalised per wear: ``u (m, S)``, ``angles (m, D)``, wear ids ``(m,)``
+    (0 .. W'-1) and the wears' median normalisation ``(S, 2)`` pF (midrange, range).
+
+    Frames with a sensor faulty in their wear are left out.
+    """
     wears = np.asarray(wears)
     u, norms = normalise_wears(readings, wears, settings)
     keep = np.all(np.isfinite(u), axis=1)
     if keep.sum() < 10:
         raise ValueError("too few training frames without a faulty sensor in their wear")
-    y = np.asarray(angles, float)[keep]
     _, groups = np.unique(wears[keep], return_inverse=True)
-    model = fit(u[keep], y, *args, groups=groups, **kwargs)
     typical = np.nanmedian([np.stack([n.midrange_pf, n.range_pf], axis=1) for n in norms], axis=0)
-    return replace(model, wear_normalisation_pf=typical)
+    return u[keep], np.asarray(angles, float)[keep], groups, typical
 
 
 @dataclass(frozen=True)
@@ -396,7 +404,7 @@ class TrainingRun:
 
 def train_default_models(
     users=TRAIN_USERS, wears_per_user: int = 4, minutes_per_wear: float = 3.0, seed: int = 0, progress: bool = True,
-    config: LayoutConfig = LayoutConfig(), glove: GloveSimulator | None = None,
+    config: LayoutConfig = LayoutConfig(), glove: GloveSimulator | None = None, normalised: bool = False,
 ) -> TrainingRun:  # fmt: skip
     """Simulate the multi-user dataset and train the layout network and the ridge baseline on it."""
     start = time.perf_counter()
@@ -416,18 +424,25 @@ def train_default_models(
         "users": [int(min(users)), int(max(users))] if users else [], "n_users": len(users),
         "wears_per_user": wears_per_user, "minutes_per_wear": minutes_per_wear, "frames": int(len(x)), "seed": seed,
     }  # fmt: skip
-    run = fit_default_models(x, y, groups, info, glove.layout, seed=seed, progress=progress, config=config)
+    run = fit_default_models(x, y, groups, info, glove.layout, seed=seed, progress=progress, config=config,
+                             normalised=normalised)  # fmt: skip
     return replace(run, seconds=time.perf_counter() - start)
 
 
 def fit_default_models(
     readings, angles, groups, info: dict, layout: SensorLayout, seed: int = 0, progress: bool = True,
-    config: LayoutConfig = LayoutConfig(),
+    config: LayoutConfig = LayoutConfig(), normalised: bool = False,
 ) -> TrainingRun:  # fmt: skip
     """The layout network and the ridge baseline on ``readings (N, S)`` pF, ``angles (N, 20)`` rad
-    of the wearings ``groups (N,)`` (0 .. G-1); ``info`` describes the data in the models."""
+    of the wearings ``groups (N,)`` (0 .. G-1); ``info`` describes the data in the models.
+
+    ``normalised``: both read per-wear normalised readings (:func:`wear_normalised_frames`).
+    """
     start = time.perf_counter()
-    x, y = readings, angles
+    x, y, typical = readings, angles, None
+    if normalised:
+        x, y, groups, typical = wear_normalised_frames(readings, angles, groups)
+        info = {**info, "wear_normalised": True}
     names = (layout.names, cv.ARTICULATION_NAMES)
     if progress:
         print("fitting the ridge baseline and each wearing's input affine ...", flush=True)
@@ -437,4 +452,6 @@ def fit_default_models(
                             seed=seed)  # fmt: skip
     net = fit_layout_model(x, y, layout.positions, *names, groups=groups, affines=(gain, offset), config=config,
                            seed=seed, progress=progress, info={**info, "model": "layout", **vars(config)})  # fmt: skip
+    if typical is not None:
+        net, ridge = replace(net, wear_normalisation_pf=typical), replace(ridge, wear_normalisation_pf=typical)
     return TrainingRun(net, ridge, len(x), int(np.max(groups)) + 1, time.perf_counter() - start)
