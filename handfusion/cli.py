@@ -61,10 +61,13 @@ def _cmd_simulate(args) -> int:
 
     scenario = Scenario.from_argument(args.scenario or DEFAULT_SCENARIO, args.duration)
     width, height = args.resolution
-    config = SessionConfig(
-        duration_s=scenario.duration_s, scenario=scenario, seed=args.seed, user=args.user, side=args.side,
-        intrinsics=CameraIntrinsics.sr300_like(width, height),
-    )  # fmt: skip
+    try:
+        config = SessionConfig(
+            duration_s=scenario.duration_s, scenario=scenario, seed=args.seed, user=args.user, side=args.side,
+            intrinsics=CameraIntrinsics.sr300_like(width, height), glove_redon_s=tuple(args.redon or ()),
+        )  # fmt: skip
+    except ValueError as exc:
+        raise InputError(f"--redon: {exc}") from None
     start = time.perf_counter()
     path = simulate_session(config, args.output, progress=not args.quiet)
     elapsed = time.perf_counter() - start
@@ -129,6 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--user", type=non_negative_int, default=0, help="simulated user (hand and arm shape), default 0")
     p.add_argument("--side", choices=("right", "left"), default="right")
     p.add_argument("--resolution", type=resolution, default=(320, 240), help="depth image WxH (default 320x240; same field of view)")
+    p.add_argument("--redon", type=positive_float, action="append", metavar="S",
+                   help="the glove taken off and put on again at S seconds (a fresh wear; repeatable)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_simulate)
 

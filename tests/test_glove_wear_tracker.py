@@ -39,3 +39,26 @@ def test_a_re_donning_mid_session_is_noted_and_the_new_wear_normalised(model):
     err_offline = np.sqrt(np.mean((offline.predict(readings[late]).angles - angles[late]) ** 2))
     err = np.sqrt(np.mean((tracker.glove_model.predict(np.array(seen)[late]).angles - angles[late]) ** 2))
     assert err < 1.2 * err_offline
+
+
+def test_a_simulated_session_can_re_don_the_glove(tmp_path):
+    from handfusion.io.recording import read_recording
+    from handfusion.sim.depth import CameraIntrinsics
+    from handfusion.sim.session import SessionConfig, simulate_session
+    from handfusion.sim.scenarios import Scenario
+
+    def glove(redon):
+        config = SessionConfig(duration_s=6.0, scenario=Scenario.from_name("visible", 6.0), seed=4,
+                               intrinsics=CameraIntrinsics.sr300_like(16, 12), glove_redon_s=redon)  # fmt: skip
+        rec = read_recording(simulate_session(config, tmp_path / f"s{len(redon)}.mcap"))
+        return rec.streams["glove"].timestamps, rec.streams["glove"]["readings"], rec.metadata
+
+    t, plain, meta = glove(())
+    _, redonned, meta2 = glove((3.0,))
+    assert "redon_s" not in meta["glove"] and meta2["glove"]["redon_s"] == [3.0]
+    before, after = t < 3.0, t >= 3.0
+    # The same motion: the first wear reads alike; the second sits elsewhere on the hand.
+    assert np.median(np.abs(redonned[before] - plain[before])) < 0.5
+    assert np.median(np.abs(redonned[after] - plain[after])) > 5 * np.median(np.abs(redonned[before] - plain[before]))
+    with pytest.raises(ValueError, match="glove_redon_s"):
+        SessionConfig(duration_s=6.0, glove_redon_s=(7.0,))

@@ -51,11 +51,18 @@ class SessionConfig:
     depth_noise: DepthNoise = field(default_factory=DepthNoise)
     glove: GloveSimulator = field(default_factory=GloveSimulator)
     imu_noise: ImuNoise = field(default_factory=ImuNoise)
+    #: Times (s) the glove is taken off and put on again: each starts a fresh wear (gains, offsets,
+    #: where the sensors sit, warm-up and drift anew).
+    glove_redon_s: tuple[float, ...] = ()
 
     def __post_init__(self):
         cv.check_side(self.side)
         if not self.duration_s > 0:
             raise ValueError(f"duration must be positive, got {self.duration_s} s")
+        redon = tuple(float(t) for t in self.glove_redon_s)
+        if any(not 0 < t < self.duration_s for t in redon) or list(redon) != sorted(set(redon)):
+            raise ValueError(f"glove_redon_s must be increasing times within the session, got {self.glove_redon_s}")
+        object.__setattr__(self, "glove_redon_s", redon)
         if self.scenario is None:
             object.__setattr__(self, "scenario", Scenario.from_name(DEFAULT_SCENARIO, self.duration_s))
         elif abs(self.scenario.duration_s - self.duration_s) > 1e-9:
@@ -150,7 +157,8 @@ def metadata(config: SessionConfig, user: User, wear: GloveWear, mountings: dict
         "duration_s": config.duration_s,
         "units": {"length": "mm", "angle": "rad", "time": "s", "glove": "pF", "gyro": "rad/s", "accel": "m/s^2", "mag": "uT"},
         "camera": {**asdict(config.intrinsics), "frame": "x right, y down, z forward"},
-        "glove": {"sensor_layout": config.glove.layout.to_dict(), "rate_hz": config.glove_hz},
+        "glove": {"sensor_layout": config.glove.layout.to_dict(), "rate_hz": config.glove_hz,
+                  **({"redon_s": list(config.glove_redon_s)} if config.glove_redon_s else {})},
         "imus": {"rate_hz": config.imu_hz, "placements": [p.to_dict() for p in DEFAULT_PLACEMENTS]},
         "hand": {"side": user.side, "dof_names": list(cv.DOF_NAMES[: cv.N_DOF]), "joint_names": list(cv.HD_JOINTS)},
         "user": user.to_dict(),
@@ -184,7 +192,7 @@ def simulate_session(config: SessionConfig, path, progress: bool = False, flush_
     t_glove = _times(config.duration_s, config.glove_hz)
     glove_motion = motion.sample(t_glove, model)
     glove_kin = forward_kinematics(glove_motion.dofs, model)
-    readings = config.glove.readings(glove_motion.dofs, model, wear, rngs["glove"], t_glove)
+    readings = _glove_readings(config, glove_motion.dofs, model, wear, rngs, t_glove)
 
     t_imu = _times(config.duration_s, config.imu_hz)
     imu_motion = motion.sample(t_imu, model)
@@ -232,6 +240,21 @@ def simulate_session(config: SessionConfig, path, progress: bool = False, flush_
             if len(t):
                 _write_depth(writer, t, motion, model, config, rngs["depth"])
     return path
+
+
+def _glove_readings(config: SessionConfig, dofs, model, wear: GloveWear, rngs: dict, t) -> np.ndarray:
+    """``(n, S)`` pF: the first wear until the first re-donning, then a fresh wear each time."""
+    starts = [0.0, *config.glove_redon_s]
+    if len(starts) == 1:
+        return config.glove.readings(dofs, model, wear, rngs["glove"], t)
+    out = np.empty((len(t), len(config.glove.layout.sensors)), np.float32)
+    for k, start in enumerate(starts):  # wears, each vectorised over its frames
+        rows = (t >= start) & (t < (starts[k + 1] if k + 1 < len(starts) else np.inf))
+        if k > 0:
+            wear = GloveWear.sample(rngs["glove_wear"], n_sensors=out.shape[1], donned_s=start)
+        if rows.any():
+            out[rows] = config.glove.readings(dofs[rows], model, wear, rngs["glove"], t[rows])
+    return out
 
 
 def _write_depth(writer: RecordingWriter, t: np.ndarray, motion: SessionMotion, model, config: SessionConfig, rng) -> None:

@@ -5,7 +5,8 @@ simulated session: depth-like labels while the hand is visible during the first 
 calibrate a :class:`~.calibration.GloveCalibrator`; the glove alone is then scored on a later
 window (minutes 2-4 by default) against the true angles.  Three mappings per model:
 
-* **uncalibrated**: the trained model as shipped;
+* **uncalibrated**: the trained model as shipped (a model on per-wear normalised readings with the
+  wear's normalisation from the calibration window's readings, no labels);
 * **calibrated**: after ``calibration_s`` seconds of depth labels (30 Hz, confidence 0.8-1), the
   readings drift-corrected by a :class:`~.drift.DriftTracker` from the moment the glove is on (the
   report adds the same calibration without it);
@@ -32,6 +33,7 @@ from .calibration import CalibrationSettings, GloveCalibrator
 from .data import DEPTH_HZ, EVAL_USERS, GLOVE_HZ, depth_labels, simulate_wear
 from .drift import DriftSettings, DriftTracker
 from .model import GloveModel
+from .normalisation import WearNormalisation
 
 #: Targets of issue 5: calibrated error over oracle, and over uncalibrated.
 TARGET_VS_ORACLE = 1.3
@@ -197,6 +199,11 @@ def evaluate_calibration(models: dict, config: EvaluationConfig = EvaluationConf
         for name, model in models.items():
             r = results[name]
             raw = rec.readings
+            if model.wear_normalised:  # normalised from the calibration window's readings, without labels
+                population = model.population_normalisation()
+                early = raw[rec.t < config.calibration_s]
+                model = model.for_wear(WearNormalisation.from_readings(early, expected_range_pf=population.range_pf,
+                                                                       previous=population))  # fmt: skip
             x = raw if drift is None else DriftTracker(model, drift).push(raw)  # the glove on since t = 0
             r["unc"].append(np.abs(model.predict(raw[test]).angles - truth).mean(axis=0))
             curve = []
