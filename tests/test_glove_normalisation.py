@@ -206,3 +206,11 @@ def test_a_held_grip_is_not_taken_for_drift():
     assert np.all(norm.normalisation.range_pf > 0.8 * before.range_pf)
     assert np.all(WearNormalisation.from_readings(x[-900:]).range_pf < 0.1 * before.range_pf)
     assert norm.wear == 0
+
+
+def test_a_sensor_that_never_reads_is_named_without_a_warning(recwarn):
+    stretch, _ = _motion(500, 6)
+    x = _wear(stretch, np.full(S, 40.0), np.full(S, 300.0), 0.2)
+    x[:, 5] = np.nan
+    assert WearNormalisation.from_readings(x).faults == {5: "missing"}
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]

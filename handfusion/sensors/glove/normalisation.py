@@ -139,8 +139,10 @@ class WearNormalisation:
         # one, read through noise, almost never does).
         ordered = np.sort(np.where(finite, x, np.nan), axis=0)
         repeat_share, repeated = _most_repeated(ordered)
-        with np.errstate(invalid="ignore"):
-            lo, hi = np.nanpercentile(np.where(finite, x, np.nan), PERCENTILES, axis=0) if n else (np.full(s, np.nan),) * 2
+        lo, hi = np.full(s, np.nan), np.full(s, np.nan)
+        seen = finite.any(axis=0)  # a sensor with no finite reading has no percentiles (and no warning)
+        if seen.any():
+            lo[seen], hi[seen] = np.nanpercentile(np.where(finite, x, np.nan)[:, seen], PERCENTILES, axis=0)
         for i in np.flatnonzero(missing > settings.fault_share):
             faults[int(i)] = "missing"
         for i in np.flatnonzero(repeat_share > settings.fault_share):
