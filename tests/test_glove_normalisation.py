@@ -214,3 +214,20 @@ def test_a_sensor_that_never_reads_is_named_without_a_warning(recwarn):
     x[:, 5] = np.nan
     assert WearNormalisation.from_readings(x).faults == {5: "missing"}
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
+@pytest.mark.slow
+def test_the_default_models_train_on_normalised_readings():
+    from dataclasses import replace
+
+    from handfusion.sensors.glove.data import simulate_dataset
+    from handfusion.sensors.glove.train import LayoutConfig, fit_default_models
+    from handfusion.sim.glove import GloveSimulator
+
+    x, y, wears = simulate_dataset(range(100, 104), 1, 0.5, np.random.default_rng(0))
+    run = fit_default_models(x, y, wears, {}, GloveSimulator().layout, progress=False,
+                             config=replace(LayoutConfig(), epochs=1, hidden=16), normalised=True)  # fmt: skip
+    for model in (run.layout, run.ridge):
+        assert model.wear_normalised and model.info["wear_normalised"]
+        est = model.for_wear(model.population_normalisation()).predict(x[:50])
+        assert np.all(np.isfinite(est.angles))

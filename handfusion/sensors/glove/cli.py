@@ -34,11 +34,13 @@ def _cmd_train_glove(args) -> int:
     ridge_out = ridge_path_for(out) if args.output else DEFAULT_RIDGE_PATH
     try:
         if args.data:
-            run = _train_on_data(args.data, args.seed, config, progress=not args.quiet)
+            run = _train_on_data(args.data, args.seed, config, progress=not args.quiet, normalised=args.normalised)
         else:
             print(f"training glove models on users {users.start}-{users.stop - 1}, {args.wears} wearings each, "
-                  f"{args.minutes:g} min per wearing (seed {args.seed})")  # fmt: skip
-            run = train_default_models(users, args.wears, args.minutes, args.seed, progress=not args.quiet, config=config)
+                  f"{args.minutes:g} min per wearing (seed {args.seed}"
+                  f"{'; readings normalised per wear' if args.normalised else ''})")  # fmt: skip
+            run = train_default_models(users, args.wears, args.minutes, args.seed, progress=not args.quiet, config=config,
+                                       normalised=args.normalised)  # fmt: skip
     except (RuntimeError, InputError) as exc:
         print(f"handfusion train-glove: error: {exc}", file=sys.stderr)
         return EXIT_INPUT_ERROR
@@ -50,7 +52,7 @@ def _cmd_train_glove(args) -> int:
     return 0
 
 
-def _train_on_data(folder, seed: int, config, progress: bool):
+def _train_on_data(folder, seed: int, config, progress: bool, normalised: bool = False):
     from ...scale.wearings import load_wearings
     from ...sim.glove import GloveSimulator
     from .train import fit_default_models
@@ -59,7 +61,8 @@ def _train_on_data(folder, seed: int, config, progress: bool):
     print(f"training glove models on {folder}: users {info['users'][0]}-{info['users'][1]}, {int(groups.max()) + 1} wearings, "
           f"{len(groups):,} frames (training seed {seed})")  # fmt: skip
     layout = GloveSimulator().layout
-    return fit_default_models(readings, angles, groups, info, layout, seed=seed, progress=progress, config=config)
+    return fit_default_models(readings, angles, groups, info, layout, seed=seed, progress=progress, config=config,
+                              normalised=normalised)  # fmt: skip
 
 
 def _cmd_glove_eval(args) -> int:
@@ -98,6 +101,8 @@ def add_commands(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--data", metavar="DIR", help="train on the wearings prepared by glove-dataset in DIR "
                                                  "(--users, --wears and --minutes are then the data's)")  # fmt: skip
+    p.add_argument("--normalised", action="store_true",
+                   help="train on per-wear normalised readings (each wearing by its own; see docs/fusion.md)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(run=_cmd_train_glove)
 
