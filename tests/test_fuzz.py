@@ -239,7 +239,7 @@ def test_any_push_gives_a_clear_value_error_or_finite_poses(calls):
 COMMANDS = {
     "angles": [None, "-o", "--method", "--hand"],
     "info": [None],
-    "simulate": ["-o", "--duration", "--scenario", "--seed", "--user", "--side", "--resolution", "--quiet"],
+    "simulate": ["-o", "--duration", "--scenario", "--seed", "--user", "--side", "--resolution", "--redon", "--quiet"],
     "table1": ["--sequences", "--frames", "--seed"],
     "glove-benchmark": [None, "--calibration-seconds", "--curve", "--json"],
     "imu-eval": [None, "--seed", "--anchor-s", "--calibration"],
