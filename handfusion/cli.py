@@ -67,10 +67,13 @@ def _cmd_simulate(args) -> int:
 
     scenario = Scenario.from_argument(args.scenario or DEFAULT_SCENARIO, args.duration)
     width, height = args.resolution
-    config = SessionConfig(
-        duration_s=scenario.duration_s, scenario=scenario, seed=args.seed, user=args.user, side=args.side,
-        intrinsics=CameraIntrinsics.sr300_like(width, height),
-    )  # fmt: skip
+    try:
+        config = SessionConfig(
+            duration_s=scenario.duration_s, scenario=scenario, seed=args.seed, user=args.user, side=args.side,
+            intrinsics=CameraIntrinsics.sr300_like(width, height), glove_redon_s=tuple(args.redon or ()),
+        )  # fmt: skip
+    except ValueError as exc:
+        raise InputError(f"--redon: {exc}") from None
     start = time.perf_counter()
     path = simulate_session(config, args.output, progress=not args.quiet)
     elapsed = time.perf_counter() - start
@@ -92,7 +95,14 @@ def _cmd_glove_benchmark(args) -> int:
 
     from .eval.glove_benchmark import format_results, results_json, run_benchmark
 
-    results = run_benchmark(args.data_dir, args.calibration_seconds)
+    from .eval.glove_benchmark import CURVE_SECONDS
+
+    from .eval.glove_benchmark import simulated_dataset
+
+    if (args.data_dir is None) == (not args.simulated):
+        raise InputError("glove-benchmark needs a DATA_DIR or --simulated (not both)")
+    dataset = simulated_dataset(seed=args.seed) if args.simulated else None
+    results = run_benchmark(args.data_dir or "simulated glove", args.calibration_seconds, CURVE_SECONDS if args.curve else (), dataset)
     print(format_results(results, args.calibration_seconds))
     if args.json:
         try:
@@ -134,12 +144,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--user", type=non_negative_int, default=0, help="simulated user (hand and arm shape), default 0")
     p.add_argument("--side", choices=("right", "left"), default="right")
     p.add_argument("--resolution", type=resolution, default=(320, 240), help="depth image WxH (default 320x240; same field of view)")
+    p.add_argument("--redon", type=positive_float, action="append", metavar="S",
+                   help="the glove taken off and put on again at S seconds (a fresh wear; repeatable)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_simulate)
 
     p = sub.add_parser("glove-benchmark", help="self-calibration on real smart-textile glove recordings")
-    p.add_argument("data_dir", help="folder of subjectK/randomN_{l,r}.csv recordings")
+    p.add_argument("data_dir", nargs="?", help="folder of subjectK/randomN_{l,r}.csv recordings")
+    p.add_argument("--simulated", action="store_true", help="the same protocol on the simulated glove fitted to the real one")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="of --simulated")
     p.add_argument("--calibration-seconds", type=positive_float, default=20.0)
+    p.add_argument("--curve", action="store_true", help="also the calibrated RMSE after 2, 5, 10, 20 and 40 s of calibration")
     p.add_argument("--json", help="write the results as JSON here")
     p.set_defaults(run=_cmd_glove_benchmark)
 

@@ -25,13 +25,23 @@ def dataset():
 
 
 @pytest.mark.parametrize("subject,hand", [("subject1", "right"), ("subject2", "left")])
-def test_calibration_beats_the_cross_subject_model_on_real_gloves(dataset, subject, hand):
+def test_calibration_reaches_the_within_subject_oracle_on_real_gloves(dataset, subject, hand):
     result = evaluate_hand(dataset, subject, hand, calibration_s=20.0)
     s = result.scores
     assert 300 < result.calibration_frames < 450  # ~18 Hz for 20 s
-    assert s["calibrated"]["rmse"] < 0.8 * s["uncalibrated"]["rmse"]
+    # Normalised without labels, then each sensor's gain and offset from 20 s of labels.
+    assert s["normalised"]["rmse"] < 0.8 * s["uncalibrated"]["rmse"]
+    assert s["calibrated"]["rmse"] < 0.5 * s["normalised"]["rmse"]
+    assert s["calibrated"]["rmse"] <= 1.3 * s["oracle"]["rmse"]
     assert s["calibrated"]["r2"] > s["uncalibrated"]["r2"]
-    assert s["oracle"]["rmse"] <= s["calibrated"]["rmse"]  # the within-subject model bounds it
+
+
+def test_a_window_at_rest_falls_back_to_the_raw_model(dataset):
+    # The first 2 s: the hand barely moves, too little to normalise on.
+    result = evaluate_hand(dataset, "subject1", "right", calibration_s=2.0)
+    s = result.scores
+    assert s["normalised"]["rmse"] == s["uncalibrated"]["rmse"]
+    assert s["calibrated"]["rmse"] <= 1.05 * s["uncalibrated"]["rmse"]
 
 
 def test_cli_rejects_a_missing_folder(tmp_path, capsys):
@@ -42,11 +52,60 @@ def test_cli_rejects_a_missing_folder(tmp_path, capsys):
 @pytest.mark.slow
 def test_cli_writes_the_json_layout(tmp_path, capsys):
     out = tmp_path / "glove.json"
-    assert main(["glove-benchmark", str(shared_data("smarttextileglove")), "--json", str(out)]) == 0
+    assert main(["glove-benchmark", str(shared_data("smarttextileglove")), "--curve", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     for subject in ("subject1", "subject2", "subject3"):
         for hand in ("right", "left"):
             entry = data["subjects"][subject][hand]
-            for method in ("uncalibrated", "calibrated", "oracle"):
+            for method in ("uncalibrated", "normalised", "calibrated", "oracle"):
                 assert set(entry[method]) >= {"rmse", "r2"}
             assert entry["calibrated"]["rmse"] < entry["uncalibrated"]["rmse"]
+            assert set(entry["curve"]) == {"2", "5", "10", "20", "40"}
+            assert entry["curve"]["40"]["rmse"] <= entry["curve"]["10"]["rmse"]
+
+
+@pytest.mark.slow
+def test_a_second_training_subject_does_not_make_calibration_worse(dataset):
+    # Leave one out with one training subject, then with both others (all three subjects there are).
+    two = evaluate_hand(dataset, "subject1", "right", calibration_s=20.0).scores["calibrated"]["rmse"]
+    one = [evaluate_hand({"subject1": dataset["subject1"], other: dataset[other]}, "subject1", "right", 20.0)
+           .scores["calibrated"]["rmse"] for other in ("subject2", "subject3")]  # fmt: skip
+    assert two <= 1.05 * max(one)
+
+
+def test_labels_biased_on_one_joint_are_left_out(dataset):
+    from handfusion.eval.glove_benchmark import _SETTINGS, _fit_normalised, _rows
+    from handfusion.sensors.glove.calibration import calibrate_wear
+
+    own = dataset["subject1"]["right"]
+    base = _fit_normalised([r for s in ("subject2", "subject3") for r in dataset[s]["right"]])
+    first = own[0]
+    early = first.complete_rows() & (first.time_s < 20.0)
+    x, y = first.sensors[early], first.joints[early]
+    biased = y.copy()
+    span = base.output_range[:, 1] - base.output_range[:, 0]
+    biased[:, 2] += 0.6 * span[2]  # a systematic error on one channel (a camera misjudging one joint)
+    clean = calibrate_wear(base, x, y, settings=_SETTINGS)
+    wrong = calibrate_wear(base, x, biased, settings=_SETTINGS)
+    assert clean.disagreeing == () and wrong.disagreeing == (base.output_names[2],)
+    xs, truth = _rows(own[1:])
+    err = np.sqrt(np.mean((wrong.calibrator.predict(xs).angles - truth) ** 2, axis=0))
+    err_label_free = np.sqrt(np.mean((wrong.label_free.predict(xs).angles - truth) ** 2, axis=0))
+    assert err[2] < 1.5 * err_label_free[2]  # the bias did not enter the channel
+    assert np.sqrt(np.mean(err**2)) < 0.5 * np.sqrt(np.mean(err_label_free**2))  # the other labels still calibrate
+
+
+def test_the_simulated_glove_fitted_to_the_real_one_ranks_the_methods_alike():
+    from handfusion.eval.glove_benchmark import simulated_dataset
+
+    dataset = simulated_dataset(subjects=3, recordings=3, seconds=40.0)
+    assert set(dataset) == {"simulated1", "simulated2", "simulated3"}
+    s = evaluate_hand(dataset, "simulated1", "right", calibration_s=20.0).scores
+    rmse = {m: s[m]["rmse"] for m in s}
+    assert rmse["calibrated"] < rmse["normalised"] < rmse["uncalibrated"]
+    assert rmse["calibrated"] < 1.3 * rmse["oracle"]
+
+
+def test_cli_needs_a_folder_or_the_simulated_glove(capsys):
+    assert main(["glove-benchmark"]) == 2
+    assert "DATA_DIR or --simulated" in capsys.readouterr().err
