@@ -246,11 +246,8 @@ def _session(cache: Path, name: str, duration_s: float, scenario: str, seed: int
     path, poses = cache / f"{name}.mcap", cache / f"{name}-depth-poses.npz"
     if not path.exists():
         simulate_session(SessionConfig(scenario=Scenario.from_name(scenario, duration_s), seed=seed, user=user), path)
-    rec = read_recording(path)
+    rec = read_recording(path, on_disk=("depth",))  # the frames only for the network, once
     if not poses.exists():
-        import torch
-
-        torch.set_num_threads(1)
         start = time.perf_counter()
         seq = DepthPoseEstimator.default().estimate_recording(rec)
         np.savez(poses, joints=seq.joints, confidence=seq.confidence, hand_found=seq.hand_found)

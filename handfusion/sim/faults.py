@@ -165,12 +165,13 @@ def streams_from_recording(recording, depth_poses=None) -> dict[str, StreamSampl
         if name not in recording.streams or not len(recording.streams[name]):
             continue
         stream = recording.streams[name]
-        fields = {k: np.asarray(v) for k, v in stream.fields.items()}
-        if name == "depth" and depth_poses is not None:
+        if name == "depth" and depth_poses is not None:  # the frames themselves are not needed (nor read)
             fields = {"joints": np.asarray(depth_poses.joints, float), "confidence": np.asarray(depth_poses.confidence, float),
                       "hand_found": np.asarray(depth_poses.hand_found, bool)}  # fmt: skip
             if len(fields["joints"]) != len(stream):
                 raise FaultError(f"depth poses: {len(fields['joints'])} for {len(stream)} depth frames")
+        else:
+            fields = {k: np.asarray(v) for k, v in stream.fields.items()}
         out[name] = StreamSamples(name, np.asarray(stream.timestamps, float), fields)
     return out
 
