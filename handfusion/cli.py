@@ -62,20 +62,26 @@ def _cmd_table1(args) -> int:
 
 def _cmd_simulate(args) -> int:
     from .sim.depth import CameraIntrinsics
-    from .sim.scenarios import DEFAULT_SCENARIO, Scenario
+    from .sim.scenarios import DEFAULT_SCENARIO, RECORDED_SCENARIO, Scenario
     from .sim.session import SessionConfig, simulate_session
 
-    scenario = Scenario.from_argument(args.scenario or DEFAULT_SCENARIO, args.duration)
+    duration = args.duration
+    if args.motion:  # the recording sets the duration; a scenario name is spread over it
+        from .sim.recorded_motion import motion_duration_s
+
+        duration = motion_duration_s(args.motion, args.side)
+    scenario = Scenario.from_argument(args.scenario or (RECORDED_SCENARIO if args.motion else DEFAULT_SCENARIO), duration)
     width, height = args.resolution
     config = SessionConfig(
         duration_s=scenario.duration_s, scenario=scenario, seed=args.seed, user=args.user, side=args.side,
-        intrinsics=CameraIntrinsics.sr300_like(width, height),
+        intrinsics=CameraIntrinsics.sr300_like(width, height), motion_file=args.motion, motion_shoulder=args.motion_shoulder,
     )  # fmt: skip
     start = time.perf_counter()
     path = simulate_session(config, args.output, progress=not args.quiet)
     elapsed = time.perf_counter() - start
     periods = ", ".join(f"{p.kind} {p.end_s - p.start_s:.1f} s" for p in scenario.periods)
-    print(f"{path}: {config.duration_s:.1f} s session (user {args.user}, {args.side} hand, seed {args.seed}; {periods})")
+    source = f"real motion from {args.motion}, " if args.motion else ""
+    print(f"{path}: {config.duration_s:.1f} s session ({source}user {args.user}, {args.side} hand, seed {args.seed}; {periods})")
     print(f"simulated in {elapsed:.1f} s ({config.duration_s / elapsed:.1f}x real time)")
     return 0
 
@@ -132,7 +138,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", help="visible, partly_occluded, fully_occluded, out_of_view, holding_object, mixed (default) or a JSON file")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--user", type=non_negative_int, default=0, help="simulated user (hand and arm shape), default 0")
-    p.add_argument("--side", choices=("right", "left"), default="right")
+    p.add_argument("--side", choices=("right", "left"), default="right", help="the hand (with --motion: where the elbow marker's name does not say)")
+    p.add_argument("--motion", metavar="FILE.tsv", help="drive the hand and arm by a real optical marker recording (Qualisys TSV; "
+                   "docs/simulator.md); its length sets the duration, default scenario 'recorded'")
+    p.add_argument("--motion-shoulder", choices=("recorded", "fixed"), default="recorded", help="with --motion: the arm hangs "
+                   "from the recorded wrist, its shoulder moving as the trunk did (default), or from the mean shoulder (a seated user)")
     p.add_argument("--resolution", type=resolution, default=(320, 240), help="depth image WxH (default 320x240; same field of view)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_simulate)

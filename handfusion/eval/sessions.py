@@ -116,9 +116,9 @@ def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool, wri
         p, g = joints[has], truth_joints[has]
         err = joint_errors(p, g)
         out.update(mpjpe_mm=mpjpe(p, g), mpjpe_root_mm=mpjpe(p, g, "root_relative"), mpjpe_pa_mm=mpjpe(p, g, "procrustes"),
-                   pck20=pck(err, 20.0), pck_auc=pck_auc(err))  # fmt: skip
+                   pck20=pck(err, 20.0), pck_auc=pck_auc(err), wrist_mm=float(err[:, cv.WRIST].mean()))  # fmt: skip
     else:
-        out.update(mpjpe_mm=None, mpjpe_root_mm=None, mpjpe_pa_mm=None, pck20=None, pck_auc=None)
+        out.update(mpjpe_mm=None, mpjpe_root_mm=None, mpjpe_pa_mm=None, pck20=None, pck_auc=None, wrist_mm=None)
     a_err = np.abs(dofs[has][:, cv.ARTICULATION] - truth_dofs[has][:, cv.ARTICULATION])
     table = angle_error_table(dofs[has], truth_dofs[has])
     out.update(angle_mean_rad=float(a_err.mean()), angle_median_rad=float(np.median(a_err)),

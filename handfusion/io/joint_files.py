@@ -65,7 +65,7 @@ def _load_joints_csv(path: Path) -> np.ndarray:
         raise InputError(f"{path}: not a text CSV file") from None
     # Skip blank lines; accept one header row of names.
     numbered = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
-    if numbered and not _is_number(numbered[0][1][0]):
+    if numbered and not is_number(numbered[0][1][0]):
         numbered = numbered[1:]
     if not numbered:
         raise InputError(f"{path}: no frames (expected rows of {3 * cv.N_HD_JOINTS} numbers)")
@@ -83,7 +83,8 @@ def _load_joints_csv(path: Path) -> np.ndarray:
     return joints
 
 
-def _is_number(text: str) -> bool:
+def is_number(text: str) -> bool:
+    """Whether a text cell reads as a float."""
     try:
         float(text)
     except ValueError:

@@ -31,8 +31,12 @@ NAMED_SCENARIOS = {
         ("holding_object", 0.12),
         ("visible", 0.15),
     ),
+    # For real motion, whose recording is short: calibrate for half of it, then the occlusions.
+    "recorded": (("visible", 0.5), ("partly_occluded", 0.15), ("fully_occluded", 0.2), ("visible", 0.15)),
 }
 DEFAULT_SCENARIO = "mixed"
+#: The default scenario of a session driven by recorded motion.
+RECORDED_SCENARIO = "recorded"
 #: Seconds over which an occluder slides in, the hand leaves the view or closes on an object.
 TRANSITION_S = 0.8
 

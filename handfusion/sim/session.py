@@ -22,7 +22,8 @@ from ..hand.rotations import quaternion_from_matrix
 from ..io.recording import RecordingWriter, StreamSpec
 from .depth import CameraIntrinsics, DepthNoise, Occluder, capture, joint_visibility, render
 from .glove import GloveSimulator, GloveWear
-from .imu import DEFAULT_PLACEMENTS, ImuErrors, ImuNoise, MagneticDisturbance
+from .imu import DEFAULT_PLACEMENTS, EARTH_FIELD_CAMERA, GRAVITY_CAMERA, ImuErrors, ImuNoise, MagneticDisturbance
+from .recorded_motion import load_motion, marker_roles
 from .scenarios import DEFAULT_SCENARIO, PERIOD_KINDS, Scenario
 from .session_motion import SessionMotion
 from .users import User
@@ -51,6 +52,8 @@ class SessionConfig:
     depth_noise: DepthNoise = field(default_factory=DepthNoise)
     glove: GloveSimulator = field(default_factory=GloveSimulator)
     imu_noise: ImuNoise = field(default_factory=ImuNoise)
+    motion_file: str | None = None  # a Qualisys TSV of real motion (sim.recorded_motion); None: synthetic
+    motion_shoulder: str = "recorded"  # with motion_file: recorded_motion.SHOULDER_MODES
 
     def __post_init__(self):
         cv.check_side(self.side)
@@ -173,10 +176,17 @@ def simulate_session(config: SessionConfig, path, progress: bool = False, flush_
     """
     path = Path(path)
     rngs = _rngs(config.seed)
-    user = User.from_index(config.user, config.side)
-    model = user.hand_model()
     scenario = config.scenario
-    motion = SessionMotion.draw(user, scenario, rngs["motion"])
+    gravity, earth_field = GRAVITY_CAMERA, EARTH_FIELD_CAMERA
+    if config.motion_file is None:
+        user = User.from_index(config.user, config.side)
+        motion = SessionMotion.draw(user, scenario, rngs["motion"])
+    else:  # real motion; what its markers leave open is drawn as for a synthetic session
+        roles = marker_roles(config.motion_file, config.side)
+        synthetic = SessionMotion.draw(User.from_index(config.user, roles["side"]), scenario, rngs["motion"])
+        motion = load_motion(config.motion_file, synthetic, roles, config.motion_shoulder)
+        user, gravity, earth_field = motion.user, motion.gravity, motion.earth_field_ut
+    model = user.hand_model()
     wear = GloveWear.sample(rngs["glove_wear"], n_sensors=len(config.glove.layout.sensors))
     mountings = {p.name: p.worn_mounting(rngs["imu_mounting"]) for p in DEFAULT_PLACEMENTS}
 
@@ -203,7 +213,7 @@ def simulate_session(config: SessionConfig, path, progress: bool = False, flush_
         imu_errors[placement.name] = ImuErrors.sample(rngs["imu"], config.imu_noise)
         imu_samples[placement.segment] = placement.simulate(
             t_imu, rot, origin, rngs["imu"], mounting=mountings[placement.name], noise=config.imu_noise,
-            disturbance=disturbance, errors=imu_errors[placement.name],
+            disturbance=disturbance, errors=imu_errors[placement.name], world_gravity=gravity, magnetic_field=earth_field,
         )  # fmt: skip
         imu_truth_rot.append(quaternion_from_matrix(rot @ mountings[placement.name]))
         imu_truth_pos.append(placement.sensor_positions(rot, origin))
@@ -218,6 +228,10 @@ def simulate_session(config: SessionConfig, path, progress: bool = False, flush_
 
         blocks = tqdm(blocks, desc=f"simulating {path.name}", unit="s", leave=False)
     meta = metadata(config, user, wear, mountings, imu_errors)
+    if config.motion_file is not None:
+        meta["motion"] = {"kind": "recorded", "file": motion.source, "side": motion.side, "shoulder": motion.shoulder, "gravity_m_s2": motion.gravity.tolist(),
+                          "earth_field_ut": motion.earth_field_ut.tolist(),
+                          "bridged_gaps": [{"marker": g.marker, "start_s": g.start_s, "duration_s": g.duration_s} for g in motion.gaps]}  # fmt: skip
     with RecordingWriter(path, meta, stream_specs(config), flush_interval_s) as writer:
         for b in blocks:  # second by second, in time order
             lo, hi = b * WRITE_BLOCK_S, (b + 1) * WRITE_BLOCK_S
