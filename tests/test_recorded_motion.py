@@ -22,7 +22,8 @@ from handfusion.sim.users import User
 
 from conftest import shared_data
 
-NAMES = ("hand_top", "hand_left", "hand_right", "thumb_middle", "index_middle", "index_tip", "right_elbow", "right_shoulder", "pillow")
+NAMES = ("hand_top", "hand_left", "hand_right", "thumb_middle", "index_middle", "index_tip", "right_elbow", "right_shoulder", "pillow",
+         "middle_middle", "middle_tip")  # fmt: skip
 
 
 def _truth(n: int, rate: float):
@@ -40,7 +41,7 @@ def _truth(n: int, rate: float):
 
 
 def _markers(dofs, model):
-    """``(n, 9, 3)`` mm: :data:`NAMES` placed on the hand as the reader reads them (the proximal pair
+    """``(n, 11, 3)`` mm: :data:`NAMES` placed on the hand as the reader reads them (the proximal pair
     one wrist radius dorsal of the wrist centre, the finger markers on the PIP and tip centres)."""
     kin = forward_kinematics(dofs, model)
     hand, wrist = kin.rotations[:, cv.HAND], kin.translations[:, cv.HAND]
@@ -51,7 +52,7 @@ def _markers(dofs, model):
     shoulder = elbow - 280.0 * np.array([0.0, 0.6, 0.8])
     pillow = np.broadcast_to([500.0, 0.0, 0.0], wrist.shape)
     return np.stack([local([0, 60, -r]), local([20, 0, -r]), local([-20, 0, -r]), c("thumb_middle"), c("index_bottom"), c("index_top"),
-                     elbow, shoulder, pillow], axis=1)  # fmt: skip
+                     elbow, shoulder, pillow, c("middle_bottom"), c("middle_top")], axis=1)  # fmt: skip
 
 
 def _write_tsv(path, positions, rate=100.0, names=NAMES, time_s=None, blank=()):
@@ -96,7 +97,7 @@ def test_reader_takes_marker_names_from_the_header_and_bridges_short_dropouts(tm
         ("clock", "line 58: Time: 0.45 s does not follow 0.49 s"),
         ("metres", "(the coordinates must be millimetres)"),
         ("text", "line 11: hand_left Y: 'abc' is not a number"),
-        ("short_row", "line 13: 20 fields, expected 29"),
+        ("short_row", "line 13: 20 fields, expected 35"),
     ],
 )
 def test_bad_motion_files_are_named_in_one_line(tmp_path, truth, change, message):
@@ -126,7 +127,7 @@ def test_bad_motion_files_are_named_in_one_line(tmp_path, truth, change, message
         if change == "missing_marker":
             load_markers(path, required=("hand_top", "index_tip"))
         else:
-            load_markers(path, required=NAMES[:-1])
+            load_markers(path, required=tuple(n for n in NAMES if n != "pillow"))
     text = str(err.value)
     assert "\n" not in text and str(path) in text and message in text, text
 
@@ -187,3 +188,20 @@ def test_a_session_of_the_real_recording_is_simulated_and_evaluated(tmp_path):
     visible = summary["scenarios"]["visible"]
     assert visible["depth"]["mpjpe_root_mm"] < 40 and visible["fused"]["mpjpe_root_mm"] < 40
     assert summary["scenarios"]["fully_occluded"]["glove_imu"]["wrist_mm"] is not None
+
+
+def test_evaluate_reports_a_real_motion_session_beside_the_synthetic_ones(tmp_path, truth):
+    _, _, pos = truth
+    motion = _write_tsv(tmp_path / "m.tsv", pos[:400])
+    run = lambda *a: subprocess.run([sys.executable, "-m", "handfusion.cli", *a], capture_output=True, text=True)  # noqa: E731
+    assert run("simulate", "-o", str(tmp_path / "s.mcap"), "--duration", "3", "--quiet").returncode == 0
+    out = run("evaluate", str(tmp_path / "s.mcap"), "--motion", str(motion), "--motion-shoulder", "fixed", "--benchmark-dir",
+              str(tmp_path / "b"), "--json", str(tmp_path / "e.json"), "--quiet", "--serial", "--no-depth-cache")  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((tmp_path / "e.json").read_text())
+    assert summary["sessions"] == ["s"]  # the synthetic table is the synthetic session's alone
+    (name, real), = summary["motion_sessions"].items()
+    assert name == "motion_m_fixed_user0_seed101" and real["motion"]["file"] == "m.tsv" and real["motion"]["shoulder"] == "fixed"
+    assert "real motion, motion_m_fixed_user0_seed101:" in out.stdout and "visible fused mpjpe_root" in out.stdout
+    bad = run("evaluate", str(tmp_path / "s.mcap"), "--motion", str(tmp_path / "none.tsv"), "--benchmark-dir", str(tmp_path / "b"))
+    assert bad.returncode == 2 and "none.tsv: no such motion file" in bad.stderr

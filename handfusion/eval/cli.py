@@ -32,7 +32,8 @@ def _cmd_evaluate(args) -> int:
     from ..io.recording import RecordingError
     from ..scale.runner import PiecesFailed, run_pieces
     from .depth_cache import default_folder
-    from .sessions import default_benchmark, format_calibration, format_summary, session_paths, summarise, write_json
+    from .sessions import (default_benchmark, format_calibration, format_motion_targets, format_summary, motion_sessions,
+                           session_paths, summarise, write_json)  # fmt: skip
 
     try:
         if args.target is None:
@@ -40,6 +41,10 @@ def _cmd_evaluate(args) -> int:
             paths = default_benchmark(args.benchmark_dir, progress=not args.quiet)
         else:
             paths = session_paths(args.target)
+        if args.motion:
+            shoulders = ("recorded", "fixed") if args.motion_shoulder == "both" else (args.motion_shoulder,)
+            print(f"simulating real motion from {args.motion} into {args.benchmark_dir} (reused when already there)")
+            paths += motion_sessions(args.motion, args.benchmark_dir, shoulders, progress=not args.quiet)
     except (FileNotFoundError, RecordingError, ValueError, KeyError) as exc:
         print(f"handfusion evaluate: error: {exc}", file=sys.stderr)
         return EXIT_INPUT_ERROR
@@ -67,7 +72,13 @@ def _cmd_evaluate(args) -> int:
         return code
     if len(paths) > 1:
         print(f"{len(results)} recordings tracked in {run.seconds:.1f} s ({run.where})")
-    summary = summarise(results)
+    # Sessions of real motion are reported beside the synthetic ones, not pooled with them.
+    real = [r for r in results if r.motion is not None]
+    synthetic = [r for r in results if r.motion is None]
+    summary = summarise(synthetic or real)
+    motion = {r.name: {**summarise([r]), "motion": r.motion} for r in real}
+    if motion:
+        summary["motion_sessions"] = motion
     if failed:
         summary["failed"] = run.failed
     # The files first: a reader that stops reading (`| head`) must not cost them.
@@ -84,6 +95,15 @@ def _cmd_evaluate(args) -> int:
     print(format_summary(summary))
     print("self-calibration against the simulated users:")
     print(format_calibration(summary))
+    for name, m in motion.items():
+        if synthetic:  # else the table above is this session's
+            print(f"\nreal motion, {name}:")
+            print(format_summary(m))
+            print(format_calibration(m))
+    if motion:
+        print("\nreal-motion sessions against the targets:")
+    for name, m in motion.items():
+        print(format_motion_targets(name, m, m["motion"]))
     for line in written:
         print(line)
     if failed:
@@ -138,6 +158,10 @@ def add_commands(subparsers) -> None:
     p.add_argument("--depth-cache", metavar="DIR", help="where the depth estimates of each recording are kept, so a re-run "
                    "skips the network while the recording and the network stay the same (default: ~/.cache/handfusion/depth_poses)")
     p.add_argument("--no-depth-cache", action="store_true", help="estimate every depth frame afresh and keep nothing")
+    p.add_argument("--motion", metavar="FILE.tsv", help="also a session driven by this real marker recording (Qualisys TSV), "
+                   "simulated into --benchmark-dir and reported beside the others")
+    p.add_argument("--motion-shoulder", choices=("recorded", "fixed", "both"), default="both", help="with --motion: the arm "
+                   "hanging from the recorded wrist (the trunk moving as recorded), from the mean shoulder, or one session of each")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_cluster_arguments(p)
     p.set_defaults(run=_cmd_evaluate)

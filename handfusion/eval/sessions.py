@@ -48,7 +48,8 @@ class SessionResult:
 
     ``period (n,)`` indexes PERIOD_KINDS; ``truth_joints (n, 21, 3)``, ``truth_dofs (n, N_DOF)``;
     ``track`` the :class:`FusedTrack` (with every method's output); ``calibration`` the
-    self-calibration's errors against the simulated user.
+    self-calibration's errors against the simulated user; ``motion`` the recording's ``motion``
+    metadata where real motion drove the session (its file, shoulder mode, bridged gaps), else None.
     """
 
     name: str
@@ -57,6 +58,7 @@ class SessionResult:
     truth_dofs: np.ndarray
     track: FusedTrack
     calibration: dict = field(default_factory=dict)
+    motion: dict | None = None
 
     def outputs(self, method: str) -> tuple[np.ndarray, np.ndarray]:
         """``(dofs (n, N_DOF), joints (n, 21, 3))`` of a method (NaN where it gave none)."""
@@ -87,7 +89,7 @@ def evaluate_recording(path, settings: TrackerSettings = TrackerSettings(), dept
     calibration = _calibration_errors(track.calibration, rec.metadata)
     scenario = Scenario.from_dict(rec.metadata["scenario"])
     return SessionResult(Path(path).stem, scenario.kind_index(track.timestamps), np.asarray(truth["joints"], float)[nearest],
-                         np.asarray(truth["dofs"], float)[nearest], track, calibration)  # fmt: skip
+                         np.asarray(truth["dofs"], float)[nearest], track, calibration, rec.metadata.get("motion"))  # fmt: skip
 
 
 def _calibration_errors(state: dict, metadata: dict) -> dict:
@@ -258,6 +260,45 @@ def default_benchmark(folder, progress: bool = False) -> list[Path]:
             tmp.replace(path)
         paths.append(path)
     return paths
+
+
+def motion_sessions(motion_file, folder, shoulders=("recorded", "fixed"), progress: bool = False) -> list[Path]:
+    """Simulate a session driven by the real motion of ``motion_file`` (a Qualisys TSV) per arm
+    placement of ``shoulders`` into ``folder``, with the benchmark's first user and the scenario
+    ``recorded`` over the recording; an existing file newer than the motion file is reused."""
+    from ..sim.recorded_motion import motion_duration_s
+    from ..sim.scenarios import RECORDED_SCENARIO
+    from ..sim.session import SessionConfig, simulate_session
+
+    motion_file, folder = Path(motion_file), Path(folder)
+    scenario = Scenario.from_name(RECORDED_SCENARIO, motion_duration_s(motion_file))
+    folder.mkdir(parents=True, exist_ok=True)
+    user, seed = BENCHMARK_SESSIONS[0]
+    paths = []
+    for shoulder in shoulders:
+        path = folder / f"motion_{motion_file.stem}_{shoulder}_user{user}_seed{seed}.mcap"
+        if not path.exists() or path.stat().st_mtime < motion_file.stat().st_mtime:
+            tmp = path.with_suffix(".partial")
+            config = SessionConfig(scenario=scenario, user=user, seed=seed, motion_file=str(motion_file), motion_shoulder=shoulder)
+            simulate_session(config, tmp, progress=progress)
+            tmp.replace(path)
+        paths.append(path)
+    return paths
+
+
+#: The issue's targets for a real-motion session: (scenario, method, metric, most mm).
+MOTION_TARGETS = (("visible", "fused", "mpjpe_root_mm", 10.0), ("fully_occluded", "glove_imu", "wrist_mm", 20.0))
+
+
+def format_motion_targets(name: str, summary: dict, motion: dict) -> str:
+    """One line: a real-motion session's figures against :data:`MOTION_TARGETS`."""
+    parts = []
+    for kind, method, metric, most in MOTION_TARGETS:
+        value = ((summary["scenarios"].get(kind) or {}).get(method) or {}).get(metric)
+        shown = "no output" if value is None else f"{value:.1f} mm ({'meets' if value <= most else 'misses'} <= {most:g})"
+        parts.append(f"{kind} {method} {metric.replace('_mm', '')} {shown}")
+    gaps = len(motion.get("bridged_gaps", ()))
+    return f"{name} ({motion.get('file')}, shoulder {motion.get('shoulder')}, {gaps} marker dropouts bridged): " + "; ".join(parts)
 
 
 def session_paths(target) -> list[Path]:

@@ -93,8 +93,10 @@ def marker_names(path) -> tuple[str, ...]:
 def load_markers(path, required: tuple[str, ...] = (), max_gap_s: float = MAX_GAP_S) -> MarkerRecording:
     """Read a Qualisys 3D ``.tsv``; every marker of ``required`` must be in its header and tracked.
 
-    Dropouts up to ``max_gap_s`` s are bridged; any error is one :class:`InputError` line naming
-    the file, the line and the field."""
+    Only the ``required`` markers are kept (every marker when it is empty).  Dropouts up to
+    ``max_gap_s`` s are bridged; the first two kept markers must be a hand's span apart
+    (:data:`HAND_SPAN_MM`, the check that the unit is mm).  Any error is one :class:`InputError`
+    line naming the file, the line and the field."""
     path = Path(path)
     lines = _read_lines(path)
     header, where, first = _header(path, lines)

@@ -4,15 +4,19 @@ Markers (Qualisys TSV, :mod:`handfusion.io.qualisys`), named in the file's heade
 
 * three on the back of the hand, ``hand_top`` (distal) and ``hand_left`` / ``hand_right`` (proximal,
   either side): the hand frame.  +Y from the proximal pair's midpoint to ``hand_top``; X across the
-  hand, its sign set by which side the thumb markers are on; the wrist centre is the proximal
-  midpoint moved volar by the model's wrist radius;
+  hand, its sign set by which side the thumb marker is on; the wrist centre is the proximal
+  midpoint moved volar by the model's wrist radius.  Skin markers need not line up with the bones,
+  so the frame is then turned, once, to put the middle finger's middle marker (in the median) where
+  the model's middle PIP is with the fingers straight;
 * ``*_elbow`` (its prefix, ``right`` or ``left``, is the arm's side) and ``*_shoulder``: the
-  forearm's and the upper arm's long axes;
+  forearm's and the upper arm's long axes.  The wrist angles are the forearm axis's direction in
+  the hand frame less its median (the elbow marker is off the forearm's axis too: the median wrist
+  pose counts as neutral);
 * per finger (``index``, ``middle``, ``ring``, ``little`` or ``pinky``) ``_middle`` (over the PIP joint)
-  and ``_tip``, optional: the finger's MCP flexion (the middle marker's direction from the model's
-  knuckle in the finger's plane) and PIP flexion (the tip's direction from the middle marker; DIP
-  follows 2/3 of PIP), each less its value in the recording's most extended 2 % of frames, taken
-  as straight.
+  and ``_tip``, optional: the finger's MCP flexion (the elevation, out of the palm's plane, of the
+  middle marker's direction from the model's knuckle) and PIP flexion (the angle between that
+  direction and the tip's from the middle marker; DIP follows 2/3 of PIP), each less its value in
+  the recording's most extended 2 % of frames, taken as straight.
 
 What the markers do not determine keeps the synthetic session's natural motion: finger abduction,
 the thumb, the digits of a finger without both markers, and the forearm's roll and the wrist's twist
@@ -20,8 +24,9 @@ the thumb, the digits of a finger without both markers, and the forearm's roll a
 low-pass filtered (zero-phase Butterworth, :data:`CUTOFF_HZ`) against marker noise, which a second
 difference at 100 Hz would turn into m/s^2 of false acceleration, and interpolated by splines
 (positions cubic, rotations :class:`~scipy.spatial.transform.RotationSpline`) at every sensor's
-timestamps.  The arm keeps the recording's segment directions with constant segment lengths (the
-median marker distances), hanging from the recorded wrist: the shoulder moves as the trunk did.
+timestamps.  The arm has constant segment lengths (the median marker distances) and hangs from the
+recorded wrist, the upper arm along its markers' direction: the shoulder moves as the trunk did
+(or, ``shoulder="fixed"``, the arm hangs from the mean shoulder and carries the hand).
 
 One fixed rigid transform takes the mocap frame into the camera's: the mean hand orientation
 becomes the simulator's palm-to-camera pose and the mean wrist :data:`CAMERA_WRIST_MM`.  Gravity
@@ -31,7 +36,7 @@ gravity: a palm-down recording puts the camera below the hand, looking up.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -107,7 +112,8 @@ class RecordedMotion:
     flexion of index..pinky, NaN for a finger without markers; ``side`` of the arm; ``source`` the
     file's name; ``gaps`` the bridged marker dropouts; ``synthetic`` what the session draws for the
     rest (finger abduction, the thumb, the scenario's effects), evaluated at the same times;
-    ``shoulder_mm`` the mean shoulder; ``gravity (3,)`` m/s^2 and ``earth_field_ut (3,)`` uT the
+    ``shoulder_mm`` the mean shoulder; ``neutral_wrist (2,)`` rad the wrist angles taken as neutral;
+    ``gravity (3,)`` m/s^2 and ``earth_field_ut (3,)`` uT the
     recording's (mocap +Z up, north along its +X) in the camera frame; ``shoulder`` how the arm
     is placed (:data:`SHOULDER_MODES`)."""
 
@@ -125,6 +131,7 @@ class RecordedMotion:
     shoulder_mm: tuple[float, float, float]
     gravity: np.ndarray
     earth_field_ut: np.ndarray
+    neutral_wrist: np.ndarray = field(default_factory=lambda: np.zeros(2))
     gaps: tuple = ()
     shoulder: str = "recorded"  # or "fixed": the arm rebuilt from the mean shoulder (SHOULDER_MODES)
 
@@ -158,13 +165,16 @@ class RecordedMotion:
         x = _unit(across - np.sum(across * y, axis=-1, keepdims=True) * y) * radial * (1.0 if roles["side"] == "right" else -1.0)
         hand = np.stack([x, y, np.cross(x, y)], axis=-1)
         elbow, shoulder = p[roles["elbow"]], p[roles["shoulder"]]
-        # Markers on the skin do not lie on the bones' axes: the hand frame is turned, once, so that
-        # the forearm's median direction in it is the neutral wrist's (the median wrist pose, neutral).
+        # The back-of-hand markers need not line up with the bones: the frame is turned, once, so that
+        # the middle finger's middle marker (else the centroid of the fingers' middle markers) lies,
+        # in the median, where the model's middle PIP does with the fingers straight.
         radius = model.radii[cv.HG_INDEX["palm_back"]]
-        forearm_in_hand = np.einsum("nji,nj->ni", hand, _unit(proximal + radius * hand[:, :, 2] - elbow))
-        neutral = model.rest_rotations[cv.FOREARM][:, 1]
-        offset, _ = Rotation.align_vectors([np.median(forearm_in_hand, axis=0)], [neutral])
-        hand = hand @ offset.as_matrix()
+        fingers = [p[roles[f][0]] for f in (("middle",) if "middle" in roles else FINGER_MARKERS) if f in roles]
+        if fingers:
+            pip = forward_kinematics(np.zeros((1, cv.N_DOF)), model).centres[0, cv.HG_INDEX["middle_bottom"]]
+            seen = np.median(np.einsum("nji,nj->ni", hand, np.mean(fingers, axis=0) - (proximal + radius * hand[:, :, 2])), axis=0)
+            offset, _ = Rotation.align_vectors([seen], [pip])
+            hand = hand @ offset.as_matrix()
         wrist = proximal + radius * hand[:, :, 2]
         # The mocap frame to the camera's: mean hand pose to palm-to-camera, mean wrist in front.
         turn = PALM_TO_CAMERA @ Rotation.from_matrix(hand).mean().as_matrix().T
@@ -172,18 +182,23 @@ class RecordedMotion:
         to_camera = lambda v: v @ turn.T  # noqa: E731
         hand_cam = turn @ hand
         flexion = _finger_flexion(p, roles, hand, wrist, model)
+        # The elbow marker is not on the forearm's axis either: the median wrist pose counts as neutral.
+        v = np.einsum("ji,nkj,nk->ni", model.rest_rotations[cv.FOREARM], hand, _unit(wrist - elbow))
+        neutral_wrist = np.median(_wrist_angles(v, model.dof_signs[cv.WRIST_DOFS]), axis=0)
         forearm_mm = float(np.median(np.linalg.norm(wrist - elbow, axis=-1)))
         upper_arm_mm = float(np.median(np.linalg.norm(elbow - shoulder, axis=-1)))
         fore, upper = _unit(wrist - elbow), _unit(elbow - shoulder)
-        mean_shoulder = np.mean(to_camera(wrist - forearm_mm * fore - upper_arm_mm * upper), axis=0) + shift
-        return cls(
+        motion = cls(
             source=markers.path.name, side=roles["side"], time_s=markers.time_s, wrist_mm=to_camera(wrist) + shift,
             hand_rotation=hand_cam, forearm_axis=to_camera(fore), upper_arm_axis=to_camera(upper),
             forearm_mm=forearm_mm, upper_arm_mm=upper_arm_mm, flexion=flexion, synthetic=synthetic,
-            shoulder_mm=tuple(float(c) for c in mean_shoulder), gravity=turn @ [0.0, 0.0, -STANDARD_GRAVITY],
+            shoulder_mm=(0.0, 0.0, 0.0), gravity=turn @ [0.0, 0.0, -STANDARD_GRAVITY],
             earth_field_ut=turn @ (EARTH_FIELD_UT * np.array([np.cos(EARTH_INCLINATION), 0.0, -np.sin(EARTH_INCLINATION)])),
-            gaps=markers.gaps,
+            neutral_wrist=neutral_wrist, gaps=markers.gaps,
         )  # fmt: skip
+        # The mean shoulder of the arm as it hangs from the recorded wrist (what "fixed" holds still).
+        shoulder_mm = motion.sample(motion.time_s, model).arm.shoulder.mean(axis=0)
+        return replace(motion, shoulder_mm=tuple(float(c) for c in shoulder_mm))
 
     @cached_property
     def _splines(self):
@@ -215,7 +230,7 @@ class RecordedMotion:
         signs = model.dof_signs[cv.WRIST_DOFS]
         rest = model.rest_rotations[cv.FOREARM]
         v = np.einsum("ji,nkj,nk->ni", rest, hand, y_fore)
-        angles = np.column_stack([np.arctan2(v[:, 2], v[:, 1]) * signs[0], -np.arcsin(np.clip(v[:, 0], -1, 1)) * signs[1]])
+        angles = _wrist_angles(v, signs) - self.neutral_wrist
         angles = np.clip(angles, cv.DOF_LOWER[cv.WRIST_DOFS], cv.DOF_UPPER[cv.WRIST_DOFS])
         forearm = hand @ rest @ joint_rotation(signs[0] * angles[:, 0], signs[1] * angles[:, 1])
         # Out of view: the whole arm moves aside, as the synthetic session's hand does.
@@ -234,6 +249,12 @@ class RecordedMotion:
         return MotionSample(t=t, dofs=hand_dofs(arm, articulation, angles, model), arm=arm)
 
 
+def _wrist_angles(v: np.ndarray, signs: np.ndarray) -> np.ndarray:
+    """``(n, 2)`` rad wrist flexion and abduction putting the forearm's long axis at ``v (n, 3)``
+    (unit, in the hand's rest-forearm frame): ``v = Rx(f) Rz(a) e_y``; ``signs`` the model's."""
+    return np.column_stack([np.arctan2(v[:, 2], v[:, 1]) * signs[0], -np.arcsin(np.clip(v[:, 0], -1.0, 1.0)) * signs[1]])
+
+
 def _finger_flexion(p: dict, roles: dict, hand: np.ndarray, wrist: np.ndarray, model: HandModel) -> np.ndarray:
     """``(n, 4, 2)`` rad: MCP and PIP flexion of index..pinky from their middle and tip markers (NaN
     for a finger without them), each less its most extended frames' value (module docstring)."""
@@ -244,9 +265,11 @@ def _finger_flexion(p: dict, roles: dict, hand: np.ndarray, wrist: np.ndarray, m
         if f not in roles:
             continue
         middle, tip = (np.einsum("nji,nj->ni", hand, p[n] - wrist) for n in roles[f])  # hand-local mm
-        knuckle = rest[cv.HG_INDEX[f"{f}_base"]]
-        mcp = np.arctan2((middle - knuckle)[:, 2], (middle - knuckle)[:, 1])
-        chord = np.arctan2((tip - middle)[:, 2], (tip - middle)[:, 1]) - mcp
+        proximal, distal = _unit(middle - rest[cv.HG_INDEX[f"{f}_base"]]), _unit(tip - middle)
+        # MCP: the proximal phalanx's elevation out of the palm's plane (towards +Z, volar), which
+        # abduction leaves alone; past 90 deg it points backwards (-Y).
+        mcp = np.arctan2(proximal[:, 2], np.hypot(proximal[:, 0], proximal[:, 1]) * np.where(proximal[:, 1] < 0, -1.0, 1.0))
+        chord = np.arccos(np.clip(np.sum(proximal * distal, axis=-1), -1.0, 1.0))
         # The chord from PIP to tip bends by less than PIP + DIP: invert its angle for DIP = 2/3 PIP.
         l2, l3 = lengths[k + 1, 1], lengths[k + 1, 2]
         pip_grid = np.linspace(-0.5, 2.5, 601)
