@@ -178,7 +178,7 @@ def test_simulate_motion_command_writes_a_session_and_names_bad_files(tmp_path, 
 def test_a_session_of_the_real_recording_is_simulated_and_evaluated(tmp_path):
     recording = shared_data("dfki_mocap") / "recording.tsv"
     scenario = tmp_path / "short.json"
-    scenario.write_text(json.dumps({"name": "short", "periods": [{"kind": "visible", "duration_s": 8}, {"kind": "fully_occluded", "duration_s": 4}]}))
+    scenario.write_text(json.dumps({"name": "short", "periods": [{"kind": "visible", "duration_s": 24}, {"kind": "fully_occluded", "duration_s": 6}]}))
     run = lambda *a: subprocess.run([sys.executable, "-m", "handfusion.cli", *a], capture_output=True, text=True)  # noqa: E731
     out = run("simulate", "--motion", str(recording), "--scenario", str(scenario), "-o", str(tmp_path / "real.mcap"), "--quiet")
     assert out.returncode == 0, out.stderr
@@ -187,7 +187,11 @@ def test_a_session_of_the_real_recording_is_simulated_and_evaluated(tmp_path):
     summary = json.loads((tmp_path / "e.json").read_text())
     visible = summary["scenarios"]["visible"]
     assert visible["depth"]["mpjpe_root_mm"] < 40 and visible["fused"]["mpjpe_root_mm"] < 40
-    assert summary["scenarios"]["fully_occluded"]["glove_imu"]["wrist_mm"] is not None
+    occluded = summary["scenarios"]["fully_occluded"]
+    assert occluded["depth"] is None or occluded["depth"]["frames"] < 60  # the board slides in over 0.8 s
+    assert occluded["glove_imu"]["frames"] == occluded["fused"]["frames"] > 300 and occluded["glove_imu"]["wrist_mm"] > 0
+    (real,) = summary["motion_sessions"].values()
+    assert real["motion"]["file"] == "recording.tsv" and real["motion"]["shoulder"] == "recorded" and real["motion"]["bridged_gaps"]
 
 
 def test_evaluate_reports_a_real_motion_session_beside_the_synthetic_ones(tmp_path, truth):
