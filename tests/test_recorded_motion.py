@@ -55,19 +55,22 @@ def _markers(dofs, model):
                      elbow, shoulder, pillow, c("middle_bottom"), c("middle_top")], axis=1)  # fmt: skip
 
 
-def _write_tsv(path, positions, rate=100.0, names=NAMES, time_s=None, blank=()):
-    """A Qualisys-style 3D TSV of ``positions (n, M, 3)`` mm; ``blank`` (frame, marker) cells left empty."""
+def _write_tsv(path, positions, rate=100.0, names=NAMES, time_s=None, blank=(), frame_time=True):
+    """A Qualisys-style 3D TSV of ``positions (n, M, 3)`` mm; ``blank`` (frame, marker) cells left empty;
+    without ``frame_time``, as older exports: no column row, no Frame and Time columns."""
     n = len(positions)
     time_s = np.arange(n) / rate if time_s is None else time_s
     header = [f"NO_OF_FRAMES\t{n}", "NO_OF_CAMERAS\t7", f"NO_OF_MARKERS\t{len(names)}", f"FREQUENCY\t{rate:g}", "DATA_INCLUDED\t3D",
               "MARKER_NAMES\t" + "\t".join(names), "Frame\tTime\t" + "\t".join(f"{m} {a}" for m in names for a in "XYZ") + "\t"]  # fmt: skip
+    if not frame_time:
+        header.pop()
     rows = []
     for i in range(n):  # rows of a text file
         cells = [f"{v:.3f}" for v in positions[i].ravel()]
         for frame, marker in blank:
             if frame == i:
                 cells[3 * marker : 3 * marker + 3] = ["", "", ""]
-        rows.append(f"{i + 1}\t{time_s[i]:.5f}\t" + "\t".join(cells))
+        rows.append((f"{i + 1}\t{time_s[i]:.5f}\t" if frame_time else "") + "\t".join(cells))
     path.write_text("\n".join(header + rows) + "\n")
     return path
 
@@ -80,11 +83,11 @@ def truth():
 
 def test_reader_takes_marker_names_from_the_header_and_bridges_short_dropouts(tmp_path, truth):
     _, _, pos = truth
-    path = _write_tsv(tmp_path / "m.tsv", pos, blank=[(k, 5) for k in range(100, 130)])
+    path = _write_tsv(tmp_path / "m.tsv", pos, blank=[(k, 5) for k in (*range(100, 130), 0, 1, 2)])
     rec = load_markers(path, required=("index_tip", "hand_top"))
     assert rec.names == ("index_tip", "hand_top") and rec.rate_hz == 100.0 and rec.positions.shape == (800, 2, 3)
     np.testing.assert_allclose(rec.marker("hand_top"), pos[:, 0], atol=1e-3)
-    assert len(rec.gaps) == 1 and rec.gaps[0].marker == "index_tip" and rec.gaps[0].duration_s == pytest.approx(0.3)
+    assert [(g.marker, round(g.start_s, 2), round(g.duration_s, 2)) for g in rec.gaps] == [("index_tip", 0.0, 0.03), ("index_tip", 1.0, 0.31)]
     np.testing.assert_allclose(rec.marker("index_tip"), pos[:, 5], atol=3.0)  # bridged by a straight line
 
 
@@ -93,7 +96,8 @@ def test_reader_takes_marker_names_from_the_header_and_bridges_short_dropouts(tm
     [
         ("missing_marker", "line 6: MARKER_NAMES lacks index_tip"),
         ("long_dropout", "line 108: index_tip: lost for 150 frames"),
-        ("dropout_at_end", "index_tip: lost for 5 frames (to the end"),
+        ("dropout_at_end", "line 608: index_tip: lost for 200 frames, to the end (bridged only within 1 s)"),
+        ("never_seen", "line 8: index_tip: never tracked"),
         ("clock", "line 58: Time: 0.45 s does not follow 0.49 s"),
         ("metres", "(the coordinates must be millimetres)"),
         ("text", "line 11: hand_left Y: 'abc' is not a number"),
@@ -108,7 +112,9 @@ def test_bad_motion_files_are_named_in_one_line(tmp_path, truth, change, message
     if change == "long_dropout":
         blank = [(k, 5) for k in range(100, 250)]
     if change == "dropout_at_end":
-        blank = [(k, 5) for k in range(795, 800)]
+        blank = [(k, 5) for k in range(600, 800)]
+    if change == "never_seen":
+        blank = [(k, 5) for k in range(800)]
     if change == "clock":
         time_s = np.arange(800) / 100.0
         time_s[50] = 0.45
@@ -158,6 +164,24 @@ def test_hand_arm_and_finger_trajectories_come_back_from_known_markers(tmp_path,
     np.testing.assert_allclose(np.linalg.norm(sample.arm.wrist - sample.arm.elbow, axis=1), 250.0, atol=0.5)
     np.testing.assert_allclose(np.linalg.norm(sample.arm.elbow - sample.arm.shoulder, axis=1), 280.0, atol=0.5)
     assert motion.user.forearm_mm == motion.forearm_mm and np.linalg.norm(motion.gravity) == pytest.approx(9.80665)
+
+
+def test_another_recording_a_left_arm_at_60_hz_in_an_older_layout_reads_alike(tmp_path):
+    t, dofs = _truth(480, 60.0)
+    model = User.from_index(2, "left").hand_model()
+    pos = _markers(dofs, model)
+    names = tuple(n.replace("right_", "left_") for n in NAMES)
+    order = np.random.default_rng(1).permutation(len(names))  # any marker order
+    path = _write_tsv(tmp_path / "left.tsv", pos[:, order], rate=60.0, names=tuple(names[i] for i in order), frame_time=False)
+    roles = marker_roles(path, "right")
+    assert roles["side"] == "left" and roles["elbow"] == "left_elbow"
+    motion = load_motion(path, SessionMotion.draw(User.from_index(2, "left"), Scenario.from_name("visible", 7.9), np.random.default_rng(0)), roles)
+    assert motion.side == "left" and motion.time_s[1] == pytest.approx(1 / 60)
+    sample = motion.sample(t[:470], model)
+    inner = slice(30, 440)
+    for dof in ("index_mcp_flexion", "index_pip_flexion"):
+        np.testing.assert_allclose(sample.dofs[inner, cv.DOF_INDEX[dof]], dofs[inner, cv.DOF_INDEX[dof]], atol=0.02)
+    np.testing.assert_allclose(sample.dofs[inner][:, cv.WRIST_DOFS], 0.0, atol=0.02)
 
 
 def test_simulate_motion_command_writes_a_session_and_names_bad_files(tmp_path, truth):

@@ -6,7 +6,8 @@ then one row per frame: ``[frame, time,] x, y, z`` per marker in millimetres.  A
 marker the cameras lost in that frame.  Marker names come from the header, in any order; markers
 the caller does not ask for are ignored.
 
-Short dropouts of a marker are bridged (linear interpolation, reported in :attr:`MarkerRecording.gaps`);
+Short dropouts of a marker are bridged (linear interpolation, the nearest seen position at either
+end; reported in :attr:`MarkerRecording.gaps`);
 a longer one, a missing marker, a clock that does not increase or numbers that cannot be millimetres
 raise :class:`~handfusion.io.joint_files.InputError` naming the file, the line and the field.
 """
@@ -168,23 +169,25 @@ def _runs(missing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _bridge(path, positions, names, time_s, line_of, max_gap_s):
-    """Interpolate each marker's dropouts (``positions (n, M, 3)``, NaN where lost) up to ``max_gap_s``."""
+    """Bridge each marker's dropouts (``positions (n, M, 3)``, NaN where lost) up to ``max_gap_s``:
+    straight lines between the frames either side, the nearest seen position at either end."""
     positions = positions.copy()
     gaps = []
+    n = len(time_s)
     for m, name in enumerate(names):  # markers: a handful
         missing = ~np.isfinite(positions[:, m]).all(axis=-1)
         if not missing.any():
             continue
+        if missing.all():
+            raise InputError(f"{path}: line {line_of[0]}: {name}: never tracked (every frame empty)")
         starts, lengths = _runs(missing)
-        n = len(time_s)
         for s, length in zip(starts, lengths):  # dropouts of one marker
-            before, after = s - 1, s + length
-            span = (time_s[min(after, n - 1)] - time_s[max(before, 0)])
-            if before < 0 or after >= n or span > max_gap_s:
-                end = "the end" if after >= n else f"line {line_of[after]}"
-                raise InputError(f"{path}: line {line_of[s]}: {name}: lost for {length} frames (to {end}; "
-                                 f"bridged only within {max_gap_s:g} s and not at either end)")  # fmt: skip
-            gaps.append(MarkerGap(name, float(time_s[s] - time_s[0]), float(time_s[after] - time_s[s])))
+            before, after = max(s - 1, 0), min(s + length, n - 1)
+            if time_s[after] - time_s[before] > max_gap_s:
+                end = "the end" if s + length >= n else f"line {line_of[after]}"
+                raise InputError(f"{path}: line {line_of[s]}: {name}: lost for {length} frames, to {end} "
+                                 f"(bridged only within {max_gap_s:g} s)")  # fmt: skip
+            gaps.append(MarkerGap(name, float(time_s[s] - time_s[0]), float(time_s[after] - time_s[before])))
         good = ~missing
         for axis in range(3):
             positions[missing, m, axis] = np.interp(time_s[missing], time_s[good], positions[good, m, axis])
