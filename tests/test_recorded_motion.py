@@ -14,6 +14,7 @@ from handfusion import conventions as cv
 from handfusion.hand.kinematics import forward_kinematics
 from handfusion.io.joint_files import InputError
 from handfusion.io.qualisys import load_markers
+from handfusion.io.recording import read_recording
 from handfusion.sim.motion import PALM_TO_CAMERA
 from handfusion.sim.recorded_motion import CAMERA_WRIST_MM, load_motion, marker_roles
 from handfusion.sim.scenarios import Scenario
@@ -190,8 +191,9 @@ def test_simulate_motion_command_writes_a_session_and_names_bad_files(tmp_path, 
     run = lambda *a: subprocess.run([sys.executable, "-m", "handfusion.cli", *a], capture_output=True, text=True)  # noqa: E731
     out = run("simulate", "--motion", str(path), "-o", str(tmp_path / "s.mcap"), "--quiet")
     assert out.returncode == 0, out.stderr
-    info = run("info", str(tmp_path / "s.mcap"))
-    assert info.returncode == 0 and "2.99" in info.stdout or "3.0" in info.stdout
+    rec = read_recording(tmp_path / "s.mcap")
+    assert rec.metadata["motion"]["file"] == "m.tsv" and rec.metadata["scenario"]["name"] == "recorded"
+    assert len(rec["imu/hand"].timestamps) == 299 and rec.metadata["user"]["forearm_mm"] == pytest.approx(250.0, abs=0.5)
     bad = _write_tsv(tmp_path / "bad.tsv", pos[:300], names=tuple("elbow_x" if n == "right_elbow" else n for n in NAMES))
     out = run("simulate", "--motion", str(bad), "-o", str(tmp_path / "b.mcap"), "--quiet")
     assert out.returncode == 2 and "bad.tsv" in out.stderr and "elbow" in out.stderr and "Traceback" not in out.stderr
