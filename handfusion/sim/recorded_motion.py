@@ -112,10 +112,9 @@ class RecordedMotion:
     flexion of index..pinky, NaN for a finger without markers; ``side`` of the arm; ``source`` the
     file's name; ``gaps`` the bridged marker dropouts; ``synthetic`` what the session draws for the
     rest (finger abduction, the thumb, the scenario's effects), evaluated at the same times;
-    ``shoulder_mm`` the mean shoulder; ``neutral_wrist (2,)`` rad the wrist angles taken as neutral;
-    ``gravity (3,)`` m/s^2 and ``earth_field_ut (3,)`` uT the
-    recording's (mocap +Z up, north along its +X) in the camera frame; ``shoulder`` how the arm
-    is placed (:data:`SHOULDER_MODES`)."""
+    ``shoulder_mm`` the mean shoulder (mm); ``neutral_wrist (2,)`` rad the wrist angles taken as
+    neutral; ``gravity (3,)`` m/s^2 and ``earth_field_ut (3,)`` uT the recording's (mocap +Z up,
+    north along its +X) in the camera frame; ``shoulder`` how the arm is placed (:data:`SHOULDER_MODES`)."""
 
     source: str
     side: str
