@@ -1404,7 +1404,7 @@ def track_recording(recording, depth_poses=None, settings: TrackerSettings = Tra
             last = tracker._last_depth_pose
             estimated.append(last if last is not None else DepthPose.not_found("dropped as late"))
         lead_s = 0.9 * settings.stale_s
-        if len(poses) >= _BLOCK_TICKS:  # stacked as they come: a pose object weighs ten times its numbers
+        if len(poses) >= _BLOCK_TICKS:  # stacked as they come: pose objects cost more than their stacked numbers
             blocks.append(FusedTrack.from_poses(poses))
             poses = []
     for segment, stream in imu.items():

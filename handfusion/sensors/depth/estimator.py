@@ -485,9 +485,10 @@ def read_weights(path) -> dict:
 
 
 def _default_estimator() -> DepthPoseEstimator:
-    if not runtime_path(DEFAULT_WEIGHTS).exists():
-        raise FileNotFoundError(f"{runtime_path(DEFAULT_WEIGHTS)}: the shipped depth model is missing (run handfusion train-depth)")
-    return DepthPoseEstimator.load(runtime_path(DEFAULT_WEIGHTS))
+    shipped = runtime_path(DEFAULT_WEIGHTS)
+    if not shipped.exists():
+        raise FileNotFoundError(f"{shipped}: the shipped depth model is missing (run handfusion train-depth)")
+    return DepthPoseEstimator.load(shipped)
 
 
 # --------------------------------------------------------------------------- confidence calibration
