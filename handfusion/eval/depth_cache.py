@@ -1,6 +1,6 @@
 """Depth estimates of recordings kept between evaluations, so a re-run after a change to the fusion
-or the calibration skips the network (on the default benchmark the tracking took 236 s with the
-network, 125 s from the cache).
+or the calibration skips the network (about half the tracking time on the default benchmark;
+README, "How well it tracks").
 
 An entry is the :class:`~handfusion.sensors.depth.estimator.DepthPoseSequence` the tracker made of a
 recording's frames.  It is found again only for the same recording file (path, size, modification

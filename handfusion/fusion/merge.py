@@ -61,8 +61,8 @@ def inverse_variance_merge(values, sigmas, axis: int = 0) -> tuple[np.ndarray, n
         v, s = np.moveaxis(v, axis, 0), np.moveaxis(s, axis, 0)
     k = v.shape[0]
     merged, sigma, share = np.empty(v.shape[1:]), np.empty(v.shape[1:]), np.empty(v.shape)
-    # A compiled loop: a tracker tick merges three small stacks, where numpy's dozen calls cost
-    # 50 us a merge.
+    # A compiled loop: a tracker tick merges three small stacks, where the overhead of numpy's
+    # dozen calls outweighs the arithmetic.
     _merge_kernel(
         np.ascontiguousarray(v).reshape(k, -1),
         np.ascontiguousarray(s).reshape(k, -1),
@@ -182,7 +182,7 @@ def wrist_given_rotation(
         w0 = np.broadcast_to(w0, lead + (n_joints,)).reshape(-1, n_joints)
     model = np.concatenate([np.zeros((1, 3)), np.asarray(base_joints_mm, float)], axis=0)
     out = np.empty(lead + (3,))
-    # Compiled: a tick's one palm cost 114 us in numpy's calls.
+    # Compiled: for a tick's one palm, numpy's per-call overhead outweighs the arithmetic.
     _wrist_kernel(
         np.ascontiguousarray(obs).reshape(-1, n_joints, 3),
         np.ascontiguousarray(rotation).reshape(-1, 3, 3),

@@ -293,7 +293,7 @@ def default_hand(
     digit_scale=(1.0, 1.0, 1.0, 1.0, 1.0),
 ) -> HandModel:
     """The project's default sphere-mesh hand (see :func:`_default_hand`); built once per size and
-    shared, as the model is immutable (building one takes 0.6 ms, and per-model caches such as
+    shared, as the model is immutable (building one is not free, and per-model caches such as
     the palm axes' offset then hit)."""
     scale = tuple(float(s) for s in np.broadcast_to(np.asarray(digit_scale, float), (len(cv.FINGERS),)))
     return _default_hand(side, float(length_mm), float(breadth_mm), scale)

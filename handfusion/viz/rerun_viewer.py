@@ -246,7 +246,7 @@ def log_recording(
 
 def log_pose(stream: rr.RecordingStream, pose: FusedPose, model: HandModel | None = None) -> None:
     """One live pose (a tick of a running tracker): the same entities as :func:`log_track`, logged
-    one by one (about 1 ms a pose; :func:`log_track` batches a whole track)."""
+    one by one (:func:`log_track` batches a whole track, which is much cheaper per pose)."""
     model = default_hand() if model is None else model
     stream.set_time(TIMELINE, duration=float(pose.timestamp))
     methods = {k: (np.asarray(d)[None], np.asarray(j)[None]) for k, (d, j) in pose.methods.items()}

@@ -20,15 +20,13 @@ the processed samples (confidence 0 beyond the last one by more than half of the
 sample period).
 
 Accuracy: the hard iron comes from ``init_s`` seconds of motion rather than the session, which
-mostly shifts the heading by a constant (calibration absorbs it).  In the simulator (30 s
-sessions, seeds 1-5) the causal orientations differ from the offline ones by 0.3-8 deg on
-average, of which 0.1-1.3 deg varies with time; an IMU that hardly turns in its window (an upper
-arm) is the worst.  A longer ``init_s`` gets closer to the offline fit.
+mostly shifts the heading by a constant (calibration absorbs it); an IMU that hardly turns in its
+window (an upper arm) is the worst, and a longer ``init_s`` gets closer to the offline fit
+(figures in ``docs/fusion.md``).
 
-Cost (one 2-core machine shared with other jobs), VQF: about 8 us per :meth:`~OrientationFilter.push`
-of one sample (125,000 samples/s), about 1 us per sample in chunks; the window's processing (two passes and the hard-iron
-fit, about 6 ms for 10 s at 100 Hz) happens in the push that completes it.  :meth:`at` costs
-about 0.1 ms for a few times, whatever the length of the history.
+Cost: a :meth:`~OrientationFilter.push` is constant time per sample (chunks are cheaper per
+sample); the window's processing (two passes and the hard-iron fit) happens in the push that
+completes it; :meth:`at` does not grow with the length of the history (figures in the README).
 
 :class:`OrientationFilter` has the attributes :func:`.arm.estimate_arm` and
 :func:`.calibration.calibrate_arm` read from an :class:`~.ahrs.OrientationTrack` (``name``,
