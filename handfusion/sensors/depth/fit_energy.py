@@ -1,0 +1,179 @@
+"""The model fit's energy: its stacked residuals (mm) at a pose and their Jacobian over the DOFs.
+
+Terms (see :mod:`.model_fit`): data-to-model (each observed hand point's signed distance to the
+surface, Huber-weighted), model-to-silhouette (samples projecting outside the observed silhouette
+pulled to its nearest sampled pixel, samples in front of the observed depth pushed back), the
+prior on the network's joints and the temporal prior on the previous fit.
+
+The Jacobian is analytic: the centres' derivatives in closed form
+(:func:`~.fit_geometry.centre_derivatives`), a point's distance moving with its closest block's
+point along the normal (the envelope theorem, correspondences held fixed), the samples' projections
+differentiated through the pinhole.  The loops over points and samples are numba kernels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ... import conventions as cv
+from ...camera import CameraIntrinsics
+from ...hand.model import HandModel
+from .fit_geometry import _geometry, surface_distance
+from .fit_result import FitConfig, ObservedHand
+
+
+def model_samples(centres, model: HandModel) -> tuple[np.ndarray, np.ndarray]:
+    """``(K, 3)`` mm the model's samples (every centre, then every segment's midpoint) posed at
+    ``centres (n, 3)``, and ``(K,)`` their radii."""
+    seg = _geometry(model).segments
+    c = np.asarray(centres, float)
+    r = np.asarray(model.radii, float)
+    return (
+        np.concatenate([c, 0.5 * (c[seg[:, 0]] + c[seg[:, 1]])]),
+        np.concatenate([r, 0.5 * (r[seg[:, 0]] + r[seg[:, 1]])]),
+    )
+
+
+def silhouette_terms(samples, radii_s, hand: ObservedHand, intrinsics: CameraIntrinsics, config: FitConfig):
+    """Per model sample: ``(K, 2)`` image offset (px) to the nearest sampled silhouette pixel where
+    it projects outside the silhouette (0 inside, and 0 outside the image, where nothing was seen),
+    and ``(K,)`` the depth conflict (mm, < 0 where its front lies in front of the observed depth
+    there, else 0)."""
+    s = np.ascontiguousarray(samples, dtype=np.float64)
+    offset = np.zeros((len(s), 2))
+    conflict = np.zeros(len(s))
+    _silhouette_kernel(
+        s,
+        np.ascontiguousarray(radii_s, dtype=np.float64),
+        hand.mask,
+        hand.window_mm,
+        int(hand.origin[0]),
+        int(hand.origin[1]),
+        np.ascontiguousarray(hand.silhouette_px, dtype=np.float64),
+        float(intrinsics.fx),
+        float(intrinsics.fy),
+        float(intrinsics.cx),
+        float(intrinsics.cy),
+        int(intrinsics.width),
+        int(intrinsics.height),
+        float(config.front_tolerance_mm),
+        offset,
+        conflict,
+    )
+    return offset, conflict
+
+
+@njit(cache=True)
+def _silhouette_kernel(s, radii_s, mask, window, u0, v0, sil, fx, fy, cx, cy, width, height, tol, offset, conflict):
+    hh, ww = mask.shape
+    for k in range(s.shape[0]):
+        z = s[k, 2]
+        if not z > 0.0:
+            continue  # behind the camera: not seen, nothing contradicted
+        u = fx * s[k, 0] / z + cx
+        v = fy * s[k, 1] / z + cy
+        if not (np.isfinite(u) and np.isfinite(v)):
+            continue
+        col = int(np.floor(u + 0.5)) - u0
+        row = int(np.floor(v + 0.5)) - v0
+        if 0 <= col < ww and 0 <= row < hh and mask[row, col]:
+            conflict[k] = min(z - radii_s[k] + tol - window[row, col], 0.0)
+            continue
+        if u < -0.5 or u > width - 0.5 or v < -0.5 or v > height - 0.5:
+            continue  # outside the image nothing was seen
+        best, du, dv = np.inf, 0.0, 0.0
+        for q in range(sil.shape[0]):
+            a, b = u - sil[q, 0], v - sil[q, 1]
+            d = a * a + b * b
+            if d < best:
+                best, du, dv = d, a, b
+        offset[k, 0], offset[k, 1] = du, dv
+
+
+def temporal_scale(config: FitConfig) -> np.ndarray:
+    """``(N_DOF,)`` the temporal prior's weight per DOF (mm per mm or per rad)."""
+    s = np.full(cv.N_DOF, config.temporal_mm_per_rad)
+    s[cv.GLOBAL_TRANSLATION] = config.temporal_mm_per_mm
+    return s
+
+
+def residuals(dofs, centres, model, hand, intrinsics, config, start_joints, start_w, prev):
+    """Stacked residuals (mm) at ``centres`` and the pieces the Jacobian needs."""
+    geo = _geometry(model)
+    dist, idx, w, nrm = surface_distance(hand.points, centres, model.radii, geo)
+    a = np.abs(dist)
+    huber = np.where(a <= config.huber_mm, 1.0, np.sqrt(config.huber_mm / np.maximum(a, 1e-9)))
+    samples, radii_s = model_samples(centres, model)
+    offset, conflict = silhouette_terms(samples, radii_s, hand, intrinsics, config)
+    mm_per_px = samples[:, 2] / intrinsics.fx
+    # A sphere whose centre lies within its own radius of the silhouette still overlaps it (edge
+    # erosion and dropout at fingertips would otherwise bend the last joints): the excess is pulled.
+    gap = np.sqrt(offset[:, 0] ** 2 + offset[:, 1] ** 2)
+    excess = np.maximum(gap - radii_s / mm_per_px * config.silhouette_slack, 0.0) / np.maximum(gap, 1e-9)
+    sil = config.silhouette_weight * offset * (excess * mm_per_px)[:, None]
+    prior = (centres[geo.joint_centres] - start_joints) * start_w[:, None]
+    temporal = np.zeros(0) if prev is None else temporal_scale(config) * (dofs - prev)
+    r = np.concatenate([huber * dist, sil.ravel(), config.silhouette_weight * conflict, prior.ravel(), temporal])
+    return r, (dist, idx, w, nrm, huber, samples, mm_per_px, offset, conflict, excess)
+
+
+def jacobian(centres_d, parts, model, intrinsics, config, start_w, has_prev):
+    """``(R, N_DOF)`` Jacobian of :func:`residuals` from ``centres_d (N_DOF, n, 3)``, the centres'
+    derivatives (:func:`~.fit_geometry.centre_derivatives`)."""
+    geo = _geometry(model)
+    dist, idx, w, nrm, huber, samples, mm_per_px, offset, conflict, excess = parts
+    n_dof = len(centres_d)
+    n_sil = len(samples)
+    rows = len(dist) + 3 * n_sil + 3 * len(geo.joint_centres) + (n_dof if has_prev else 0)
+    jac = np.zeros((rows, n_dof))
+    # Data term: d(dist) = -n . sum_i w_i dc_i (the closest point moves with its block).
+    dc = np.ascontiguousarray(centres_d)
+    _data_jacobian_kernel(idx, w, nrm, huber, dc, jac)
+    seg = geo.segments
+    ds = np.concatenate([dc, 0.5 * (dc[:, seg[:, 0]] + dc[:, seg[:, 1]])], axis=1)  # (D, K, 3)
+    z = samples[:, 2]
+    fx, fy = intrinsics.fx, intrinsics.fy
+    # (the slack's shrinking of the offset is left out: first order, as the pull's direction stays)
+    pull = config.silhouette_weight * mm_per_px * (excess > 0) / z
+    du = (fx * pull) * (ds[..., 0] - samples[:, 0] / z * ds[..., 2])
+    dv = (fy * pull) * (ds[..., 1] - samples[:, 1] / z * ds[..., 2])
+    p = len(dist)
+    jac[p : p + 2 * n_sil : 2] = du.T
+    jac[p + 1 : p + 2 * n_sil : 2] = dv.T
+    p += 2 * n_sil
+    jac[p : p + n_sil] = (config.silhouette_weight * (conflict < 0))[:, None] * ds[..., 2].T
+    p += n_sil
+    j_prior = dc[:, geo.joint_centres] * start_w[None, :, None]  # (D, 21, 3)
+    jac[p : p + j_prior.shape[1] * 3] = j_prior.reshape(n_dof, -1).T
+    p += j_prior.shape[1] * 3
+    if has_prev:
+        jac[p:] = np.diag(temporal_scale(config))
+    return jac
+
+
+@njit(cache=True)
+def _data_jacobian_kernel(idx, w, nrm, huber, dc, jac):
+    for i in range(idx.shape[0]):
+        for d in range(dc.shape[0]):
+            acc = 0.0
+            for m in range(3):
+                j = idx[i, m]
+                acc += w[i, m] * (nrm[i, 0] * dc[d, j, 0] + nrm[i, 1] * dc[d, j, 1] + nrm[i, 2] * dc[d, j, 2])
+            jac[i, d] = -huber[i] * acc
+
+
+_LIMITED = np.isfinite(cv.DOF_LOWER[: cv.N_DOF]) & (np.arange(cv.N_DOF) >= cv.GLOBAL_ROTATION.stop)
+
+
+def within_limits(dofs) -> np.ndarray:
+    """``dofs`` with the wrist and digit angles clipped into their limits (the global pose is free)."""
+    out = np.array(dofs, float)
+    out[_LIMITED] = np.clip(out[_LIMITED], cv.DOF_LOWER[: cv.N_DOF][_LIMITED], cv.DOF_UPPER[: cv.N_DOF][_LIMITED])
+    return out
+
+
+def errors(dist, offset):
+    """(E3D mm, E2D px) from the data distances and the samples' silhouette offsets."""
+    e3d = float(np.mean(np.abs(dist))) if len(dist) else float("nan")
+    return e3d, float(np.mean(np.sqrt(offset[:, 0] ** 2 + offset[:, 1] ** 2)))
