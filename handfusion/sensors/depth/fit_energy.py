@@ -163,6 +163,111 @@ def _data_jacobian_kernel(idx, w, nrm, huber, dc, jac):
             jac[i, d] = -huber[i] * acc
 
 
+def normal_equations(centres_d, parts, r, model, intrinsics, config, start_w, has_prev):
+    """``(N_DOF, N_DOF)`` ``J^T J`` and ``(N_DOF,)`` ``J^T r`` of :func:`jacobian` at residuals
+    ``r``, summed row by row in one compiled pass (the rows a term leaves at zero skipped), without
+    forming ``J``."""
+    geo = _geometry(model)
+    dist, idx, w, nrm, huber, samples, mm_per_px, offset, conflict, excess = parts
+    n_dof = len(centres_d)
+    hess = np.zeros((n_dof, n_dof))
+    g = np.zeros(n_dof)
+    _normal_kernel(
+        idx,
+        w,
+        nrm,
+        huber,
+        np.ascontiguousarray(centres_d),
+        geo.segments,
+        samples,
+        config.silhouette_weight * mm_per_px * (excess > 0),
+        np.ascontiguousarray((conflict < 0) * config.silhouette_weight),
+        float(intrinsics.fx),
+        float(intrinsics.fy),
+        geo.joint_centres.astype(np.int64),
+        np.asarray(start_w, float),
+        temporal_scale(config) if has_prev else np.zeros(0),
+        np.asarray(r, float),
+        hess,
+        g,
+    )
+    return hess, g
+
+
+@njit(cache=True)
+def _normal_kernel(idx, w, nrm, huber, dc, seg, samples, pull, push, fx, fy, jc, start_w, tscale, r, hess, g):
+    n_dof, n_c = dc.shape[0], dc.shape[1]
+    row = np.empty(n_dof)
+    row2 = np.empty(n_dof)
+    ds = np.empty((n_dof, 3))
+    n_pts, n_s = idx.shape[0], samples.shape[0]
+    for i in range(n_pts + n_s + jc.shape[0] + tscale.shape[0]):
+        count = 1
+        if i < n_pts:  # data: -huber n . sum_m w_m dc_m
+            for d in range(n_dof):
+                acc = 0.0
+                for m in range(3):
+                    j = idx[i, m]
+                    acc += w[i, m] * (nrm[i, 0] * dc[d, j, 0] + nrm[i, 1] * dc[d, j, 1] + nrm[i, 2] * dc[d, j, 2])
+                row[d] = -huber[i] * acc
+            ri = r[i]
+        elif i < n_pts + n_s:  # a sample's silhouette pull (u, v) and depth push
+            k = i - n_pts
+            if pull[k] == 0.0 and push[k] == 0.0:
+                continue
+            for d in range(n_dof):
+                for a in range(3):
+                    if k < n_c:
+                        ds[d, a] = dc[d, k, a]
+                    else:
+                        s0, s1 = seg[k - n_c, 0], seg[k - n_c, 1]
+                        ds[d, a] = 0.5 * (dc[d, s0, a] + dc[d, s1, a])
+            if pull[k] != 0.0:
+                z = samples[k, 2]
+                cu, cv_ = fx * pull[k] / z, fy * pull[k] / z
+                for d in range(n_dof):
+                    row[d] = cu * (ds[d, 0] - samples[k, 0] / z * ds[d, 2])
+                    row2[d] = cv_ * (ds[d, 1] - samples[k, 1] / z * ds[d, 2])
+                _accumulate(row, r[n_pts + 2 * k], hess, g)
+                _accumulate(row2, r[n_pts + 2 * k + 1], hess, g)
+            if push[k] == 0.0:
+                continue
+            for d in range(n_dof):
+                row[d] = push[k] * ds[d, 2]
+            ri = r[n_pts + 2 * n_s + k]
+        elif i < n_pts + n_s + jc.shape[0]:  # the network-joint prior, three rows
+            j = i - n_pts - n_s
+            for a in range(3):
+                for d in range(n_dof):
+                    row[d] = start_w[j] * dc[d, jc[j], a]
+                _accumulate(row, r[n_pts + 3 * n_s + 3 * j + a], hess, g)
+            count = 0
+        else:  # the temporal prior: diagonal
+            d = i - n_pts - n_s - jc.shape[0]
+            ri = r[n_pts + 3 * n_s + 3 * jc.shape[0] + d]
+            hess[d, d] += tscale[d] * tscale[d]
+            g[d] += tscale[d] * ri
+            count = 0
+        if count:
+            _accumulate(row, ri, hess, g)
+    for a in range(n_dof):
+        for b in range(a):
+            hess[a, b] = hess[b, a]
+
+
+@njit(cache=True, inline="always")
+def _accumulate(row, ri, hess, g):
+    """hess += row row^T (its upper triangle), g += row ri."""
+    n = row.shape[0]
+    for a in range(n):
+        ra = row[a]
+        if ra == 0.0:
+            continue
+        g[a] += ra * ri
+        for b in range(a, n):
+            hess[a, b] += ra * row[b]
+
+
 _LIMITED = np.isfinite(cv.DOF_LOWER[: cv.N_DOF]) & (np.arange(cv.N_DOF) >= cv.GLOBAL_ROTATION.stop)
 
 

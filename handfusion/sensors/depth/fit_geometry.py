@@ -17,8 +17,7 @@ from numba import njit
 
 from ... import conventions as cv
 from ...camera import CameraIntrinsics
-from ...hand.kinematics import Kinematics
-from ...hand.model import PARENTS, HandModel
+from ...hand.model import LEVELS, PARENTS, HandModel
 
 
 @dataclass(frozen=True)
@@ -32,7 +31,6 @@ class _Geometry:
     joint_dofs: np.ndarray  # (J,) the DOFs of the wrist and digits (each one rotation axis)
     joint_phalange: np.ndarray  # (J,) the phalange each turns
     joint_axis: np.ndarray  # (J,) its axis: 0 flexion (x), 1 abduction (z, after the flexion)
-    flexion_dof: np.ndarray  # (J,) the flexion DOF of the same phalange (N_DOF where none)
     moves: np.ndarray  # (J, n) bool: the centres each of those DOFs moves (its phalange's and below)
 
 
@@ -61,8 +59,6 @@ def _geometry(model: HandModel) -> _Geometry:
     axis = np.array([0 if cv.DOFS[i].axis == "x" else 1 for i in dofs], np.int64)
     if np.any([cv.DOFS[i].axis not in ("x", "z") for i in dofs]):
         raise ValueError("the fit's DOFs turn a phalange about its x (flexion) or z (abduction) axis only")
-    flexion_of = {cv.DOFS[i].phalange: i for i in dofs if cv.DOFS[i].axis == "x"}
-    flexion = np.array([flexion_of.get(cv.DOFS[i].phalange, cv.N_DOF) for i in dofs], np.int64)
     below = np.eye(len(cv.PHALANGES), dtype=bool)  # below[p, q]: q is p or hangs from it
     for q in range(len(cv.PHALANGES)):
         p = PARENTS[q]
@@ -80,7 +76,6 @@ def _geometry(model: HandModel) -> _Geometry:
         np.array(dofs, np.int64),
         phalange,
         axis,
-        flexion,
         moves,
     )
     _GEOMETRY[model] = known
@@ -273,10 +268,11 @@ def _distance_kernel(p, c, radii, seg, tri, normals, ok, bound_centres, out, idx
         out[i] = best
 
 
-def centre_derivatives(dofs, kinematics: Kinematics, model: HandModel) -> np.ndarray:
-    """``(N_DOF, n, 3)`` mm per mm or per rad: the derivatives of the centres posed by ``dofs
-    (N_DOF,)`` (``kinematics`` their :func:`~handfusion.hand.kinematics.forward_kinematics`) with
-    respect to each DOF, in closed form.
+def posed_centres(dofs, model: HandModel, derivatives: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(n, 3)`` mm the centres of ``model`` posed by ``dofs (N_DOF,)`` (as
+    :func:`~handfusion.hand.kinematics.forward_kinematics` poses them, in one compiled pass) and,
+    with ``derivatives``, ``(N_DOF, n, 3)`` their derivatives with respect to each DOF in closed
+    form (mm per mm or per rad; else None).
 
     A translation moves every centre with it; the global rotation vector ``phi`` turns them about
     the wrist's translation with the angular velocity ``J_l(phi) e_k`` (the left Jacobian of the
@@ -284,34 +280,135 @@ def centre_derivatives(dofs, kinematics: Kinematics, model: HandModel) -> np.nda
     phalange's origin, the axis being the parent frame's rest-rotated x (flexion) or that x-turned
     z (abduction, applied after the flexion in ``Rx Rz Ry``)."""
     geo = _geometry(model)
-    dofs = np.asarray(dofs, float)[: cv.N_DOF]
-    c = kinematics.centres
-    out = np.zeros((cv.N_DOF, len(c), 3))
-    out[cv.GLOBAL_TRANSLATION] = np.eye(3)[:, None, :]
-    phi = dofs[cv.GLOBAL_ROTATION]
-    theta = float(np.linalg.norm(phi))
-    k = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
-    if theta < 1e-6:  # the series of (1 - cos t)/t^2 and (t - sin t)/t^3 near zero
-        a, b = 0.5 - theta**2 / 24.0, 1.0 / 6.0 - theta**2 / 120.0
+    dofs = np.asarray(dofs, float)
+    if dofs.shape != (cv.N_DOF,):
+        raise ValueError(f"posed_centres takes ({cv.N_DOF},) DOFs, got shape {dofs.shape}")
+    padded = np.zeros(cv.N_DOF_WITH_TWIST + 1)
+    padded[: cv.N_DOF] = dofs
+    tables = _pose_tables(model)
+    centres = np.empty((len(model.centre_phalange), 3))
+    deriv = np.zeros((cv.N_DOF if derivatives else 0, len(centres), 3))
+    _pose_kernel(padded, *tables, geo.joint_dofs, geo.joint_phalange, geo.joint_axis, geo.moves, centres, deriv)
+    return centres, (deriv if derivatives else None)
+
+
+_POSE_TABLES: weakref.WeakKeyDictionary[HandModel, tuple] = weakref.WeakKeyDictionary()
+
+
+def _pose_tables(model: HandModel) -> tuple:
+    """The model's kinematic tables as the pose kernel reads them (contiguous, cached per model)."""
+    known = _POSE_TABLES.get(model)
+    if known is None:
+        table = np.full((len(cv.PHALANGES), 3), cv.N_DOF_WITH_TWIST, np.int64)  # padding: no DOF
+        column = {"x": 0, "z": 1, "y": 2}  # Rx(flexion) Rz(abduction) Ry(twist)
+        for i, d in enumerate(cv.DOFS):
+            if d.kind in ("flexion", "abduction", "twist"):
+                table[cv.PHALANGE_INDEX[d.phalange], column[d.axis]] = i
+        known = (
+            table,
+            np.append(np.asarray(model.dof_signs, float), 0.0),
+            np.ascontiguousarray(model.rest_rotations, dtype=np.float64),
+            np.ascontiguousarray(model.rest_translations, dtype=np.float64),
+            np.concatenate(LEVELS).astype(np.int64),
+            np.asarray(PARENTS, np.int64),
+            np.asarray(model.centre_phalange, np.int64),
+            np.ascontiguousarray(model.centre_offsets, dtype=np.float64),
+        )
+        _POSE_TABLES[model] = known
+    return known
+
+
+@njit(cache=True)
+def _pose_kernel(dofs, table, signs, rest_rot, rest_t, order, parents, cph, offsets, jd, jph, jaxis, moves, centres, deriv):
+    n_ph = rest_rot.shape[0]
+    rot = np.empty((n_ph, 3, 3))
+    pos = np.empty((n_ph, 3))
+    local = np.empty((3, 3))
+    joint = np.empty((3, 3))
+    glob = np.empty((3, 3))
+    # The global rotation from its rotation vector (as the rotations module builds it).
+    x, y, z = dofs[3], dofs[4], dofs[5]
+    angle = np.sqrt(x * x + y * y + z * z)
+    if angle < 1e-8:
+        a, b = 1.0 - angle**2 / 6.0, 0.5 - angle**2 / 24.0
     else:
-        a, b = (1.0 - np.cos(theta)) / theta**2, (theta - np.sin(theta)) / theta**3
-    jl = np.eye(3) + a * k + b * (k @ k)  # columns: the angular velocity per rotation-vector component
-    arm = c - dofs[cv.GLOBAL_TRANSLATION]
-    out[cv.GLOBAL_ROTATION] = np.cross(jl.T[:, None, :], arm[None])
-    # The joints: frame of the parent, turned by the phalange's rest rotation.
-    ph = geo.joint_phalange
-    base = kinematics.rotations[PARENTS[ph]] @ model.rest_rotations[ph]  # (J, 3, 3)
-    flex = np.append(dofs, 0.0)[geo.flexion_dof] * np.append(model.dof_signs[: cv.N_DOF], 0.0)[geo.flexion_dof]
-    # Rx(flexion) e_z = (0, -sin, cos): the abduction axis in the base frame; flexion's is e_x.
-    local = np.where(
-        (geo.joint_axis == 0)[:, None],
-        np.array([1.0, 0.0, 0.0]),
-        np.stack([np.zeros_like(flex), -np.sin(flex), np.cos(flex)], axis=1),
-    )
-    omega = np.einsum("jab,jb->ja", base, local) * model.dof_signs[geo.joint_dofs][:, None]
-    lever = c[None] - kinematics.translations[ph][:, None]  # (J, n, 3)
-    out[geo.joint_dofs] = np.cross(omega[:, None, :], lever) * geo.moves[..., None]
-    return out
+        a, b = np.sin(angle) / angle, (1.0 - np.cos(angle)) / angle**2
+    glob[0, 0], glob[0, 1], glob[0, 2] = 1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y
+    glob[1, 0], glob[1, 1], glob[1, 2] = b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x
+    glob[2, 0], glob[2, 1], glob[2, 2] = b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)
+    for o in range(order.shape[0]):
+        p = order[o]
+        fx = dofs[table[p, 0]] * signs[table[p, 0]]
+        fz = dofs[table[p, 1]] * signs[table[p, 1]]
+        fy = dofs[table[p, 2]] * signs[table[p, 2]]
+        ca, sa, cb, sb, cc, sc = np.cos(fx), np.sin(fx), np.cos(fz), np.sin(fz), np.cos(fy), np.sin(fy)
+        joint[0, 0], joint[0, 1], joint[0, 2] = cb * cc, -sb, cb * sc
+        joint[1, 0], joint[1, 1], joint[1, 2] = ca * sb * cc + sa * sc, ca * cb, ca * sb * sc - sa * cc
+        joint[2, 0], joint[2, 1], joint[2, 2] = sa * sb * cc - ca * sc, sa * cb, sa * sb * sc + ca * cc
+        for i in range(3):
+            for j in range(3):
+                local[i, j] = rest_rot[p, i, 0] * joint[0, j] + rest_rot[p, i, 1] * joint[1, j] + rest_rot[p, i, 2] * joint[2, j]
+        q = parents[p]
+        for i in range(3):
+            if q < 0:
+                g0, g1, g2 = glob[i, 0], glob[i, 1], glob[i, 2]
+                pos[p, i] = dofs[i] + g0 * rest_t[p, 0] + g1 * rest_t[p, 1] + g2 * rest_t[p, 2]
+            else:
+                g0, g1, g2 = rot[q, i, 0], rot[q, i, 1], rot[q, i, 2]
+                pos[p, i] = pos[q, i] + g0 * rest_t[p, 0] + g1 * rest_t[p, 1] + g2 * rest_t[p, 2]
+            for j in range(3):
+                rot[p, i, j] = g0 * local[0, j] + g1 * local[1, j] + g2 * local[2, j]
+    for k in range(cph.shape[0]):
+        p = cph[k]
+        for i in range(3):
+            centres[k, i] = rot[p, i, 0] * offsets[k, 0] + rot[p, i, 1] * offsets[k, 1] + rot[p, i, 2] * offsets[k, 2] + pos[p, i]
+    if deriv.shape[0] == 0:
+        return
+    for k in range(cph.shape[0]):
+        for i in range(3):
+            deriv[i, k, i] = 1.0
+    # The global rotation: columns of J_l(phi) = I + A [phi]x + B [phi]x^2.
+    if angle < 1e-6:
+        fa, fb = 0.5 - angle**2 / 24.0, 1.0 / 6.0 - angle**2 / 120.0
+    else:
+        fa, fb = (1.0 - np.cos(angle)) / angle**2, (angle - np.sin(angle)) / angle**3
+    for m in range(3):
+        e0, e1, e2 = 1.0 if m == 0 else 0.0, 1.0 if m == 1 else 0.0, 1.0 if m == 2 else 0.0
+        k0, k1, k2 = y * e2 - z * e1, z * e0 - x * e2, x * e1 - y * e0  # phi x e
+        kk0, kk1, kk2 = y * k2 - z * k1, z * k0 - x * k2, x * k1 - y * k0  # phi x (phi x e)
+        w0, w1, w2 = e0 + fa * k0 + fb * kk0, e1 + fa * k1 + fb * kk1, e2 + fa * k2 + fb * kk2
+        for k in range(cph.shape[0]):
+            r0, r1, r2 = centres[k, 0] - dofs[0], centres[k, 1] - dofs[1], centres[k, 2] - dofs[2]
+            deriv[3 + m, k, 0] = w1 * r2 - w2 * r1
+            deriv[3 + m, k, 1] = w2 * r0 - w0 * r2
+            deriv[3 + m, k, 2] = w0 * r1 - w1 * r0
+    # The joints: the axis in the parent's frame turned by the rest rotation, then by the flexion.
+    for j in range(jd.shape[0]):
+        d, p = jd[j], jph[j]
+        q = parents[p]
+        if jaxis[j] == 0:
+            l0, l1, l2 = 1.0, 0.0, 0.0
+        else:
+            fx = dofs[table[p, 0]] * signs[table[p, 0]]
+            l0, l1, l2 = 0.0, -np.sin(fx), np.cos(fx)
+        r0 = rest_rot[p, 0, 0] * l0 + rest_rot[p, 0, 1] * l1 + rest_rot[p, 0, 2] * l2
+        r1 = rest_rot[p, 1, 0] * l0 + rest_rot[p, 1, 1] * l1 + rest_rot[p, 1, 2] * l2
+        r2 = rest_rot[p, 2, 0] * l0 + rest_rot[p, 2, 1] * l1 + rest_rot[p, 2, 2] * l2
+        s = signs[d]
+        if q < 0:
+            w0 = s * (glob[0, 0] * r0 + glob[0, 1] * r1 + glob[0, 2] * r2)
+            w1 = s * (glob[1, 0] * r0 + glob[1, 1] * r1 + glob[1, 2] * r2)
+            w2 = s * (glob[2, 0] * r0 + glob[2, 1] * r1 + glob[2, 2] * r2)
+        else:
+            w0 = s * (rot[q, 0, 0] * r0 + rot[q, 0, 1] * r1 + rot[q, 0, 2] * r2)
+            w1 = s * (rot[q, 1, 0] * r0 + rot[q, 1, 1] * r1 + rot[q, 1, 2] * r2)
+            w2 = s * (rot[q, 2, 0] * r0 + rot[q, 2, 1] * r1 + rot[q, 2, 2] * r2)
+        for k in range(cph.shape[0]):
+            if moves[j, k]:
+                a0, a1, a2 = centres[k, 0] - pos[p, 0], centres[k, 1] - pos[p, 1], centres[k, 2] - pos[p, 2]
+                deriv[d, k, 0] = w1 * a2 - w2 * a1
+                deriv[d, k, 1] = w2 * a0 - w0 * a2
+                deriv[d, k, 2] = w0 * a1 - w1 * a0
 
 
 def surface_distance_reference(points, centres, radii, geometry: _Geometry):

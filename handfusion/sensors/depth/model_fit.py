@@ -51,14 +51,13 @@ import numpy as np
 from ... import conventions as cv
 from ...camera import CameraIntrinsics
 from ...hand.angles import angles_from_joints
-from ...hand.kinematics import forward_kinematics
 from ...hand.model import REFERENCE_BREADTH_MM, REFERENCE_LENGTH_MM, HandModel, default_hand
 from ...hand.reconstruction import phalange_lengths_from_joints
-from .fit_energy import errors, jacobian, residuals, within_limits
+from .fit_energy import errors, normal_equations, residuals, within_limits
 from .fit_geometry import (
     _geometry,
-    centre_derivatives,
     model_silhouette,
+    posed_centres,
     surface_distance,
     surface_distance_reference,
     wedge_normals,
@@ -69,13 +68,13 @@ __all__ = [
     "FitConfig",
     "ModelFit",
     "ObservedHand",
-    "centre_derivatives",
     "fit_hand_model",
     "mirror_dofs",
     "mirror_model",
     "model_for_joints",
     "model_silhouette",
     "observe_hand",
+    "posed_centres",
     "surface_distance",
     "surface_distance_reference",
     "wedge_normals",
@@ -184,8 +183,7 @@ def fit_hand_model(
     prev = None if previous_dofs is None else np.asarray(previous_dofs, float)[: cv.N_DOF]
     if prev is not None and not np.all(np.isfinite(prev)):
         prev = None
-    kin = forward_kinematics(dofs, model)
-    centres = kin.centres
+    centres, dc = posed_centres(dofs, model)
     hand = observe_hand(depth_mm, intrinsics, centres, model, config)
     t1 = time.perf_counter()
     if hand is None:
@@ -199,23 +197,23 @@ def fit_hand_model(
     eye = np.eye(len(dofs))
     for _ in range(config.iterations):
         if hess is None:  # at a new point: its derivatives (closed form) and normal equations
-            jac = jacobian(centre_derivatives(dofs, kin, model), parts, model, intrinsics, config, start_w, prev is not None)
-            # einsum, not BLAS: matrices this small run slower on BLAS threads (tenfold on a
-            # loaded two-core machine), and the product takes a fraction of a millisecond.
-            g = np.einsum("ri,r->i", jac, r)
-            hess = np.einsum("ri,rj->ij", jac, jac)
+            if dc is None:
+                _, dc = posed_centres(dofs, model)
+            # Compiled, not BLAS: matrices this small run slower on BLAS threads (tenfold on a
+            # loaded two-core machine).
+            hess, g = normal_equations(dc, parts, r, model, intrinsics, config, start_w, prev is not None)
         step = -np.linalg.solve(hess + lam * (np.diag(np.diag(hess)) + 1e-6 * eye), g)
         # A trust region on top of the damping: the linearisation holds for tenths of a radian, and
         # a longer step, clipped at a limit, can land a folded finger in a lower energy.
         step = step / max(1.0, float(np.max(np.abs(step) / limit)))
         trial = within_limits(dofs + step)
-        kin_trial = forward_kinematics(trial, model)
-        r_trial, parts_trial = residuals(trial, kin_trial.centres, model, hand, intrinsics, config, joints, start_w, prev)
+        c_trial, _ = posed_centres(trial, model, derivatives=False)
+        r_trial, parts_trial = residuals(trial, c_trial, model, hand, intrinsics, config, joints, start_w, prev)
         e_trial = float(r_trial @ r_trial)
         if e_trial < energy:
             converged = energy - e_trial < config.min_decrease * energy
-            dofs, kin, centres, r, parts, energy = trial, kin_trial, kin_trial.centres, r_trial, parts_trial, e_trial
-            hess = None
+            dofs, centres, r, parts, energy = trial, c_trial, r_trial, parts_trial, e_trial
+            dc = hess = None
             lam = max(lam / 3.0, 1e-7)
             if converged:  # the step no longer buys enough: the next ones would buy less
                 break
