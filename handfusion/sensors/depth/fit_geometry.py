@@ -143,6 +143,36 @@ def surface_distance(points, centres, radii, geometry: _Geometry, cull: bool = T
     return out, idx, w, nrm
 
 
+def near_surface(points, centres, radii, geometry: _Geometry, gate_mm: float) -> np.ndarray:
+    """``(P,)`` bool: ``|surface_distance(points, ...)| <= gate_mm``, most points decided by their
+    nearest sphere alone (a sphere lies in its blocks' hull, so a point within ``gate_mm`` of one
+    is within it of the surface; and no point lies deeper inside than the largest radius, so for
+    ``gate_mm`` at least that the lower side holds)."""
+    p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    c = np.ascontiguousarray(centres, dtype=np.float64)
+    r = np.ascontiguousarray(radii, dtype=np.float64)
+    if gate_mm < r[geometry.block_centres].max():
+        return np.abs(surface_distance(p, c, r, geometry)[0]) <= gate_mm
+    bound = np.empty(len(p))
+    _sphere_bound_kernel(p, c, r, geometry.block_centres, bound)
+    near = bound <= gate_mm
+    rest = np.flatnonzero(~near)
+    if len(rest):
+        near[rest] = surface_distance(p[rest], c, r, geometry)[0] <= gate_mm
+    return near
+
+
+@njit(cache=True)
+def _sphere_bound_kernel(p, c, radii, centres, out):
+    for i in range(p.shape[0]):
+        best = np.inf
+        for j in range(centres.shape[0]):
+            q = centres[j]
+            e0, e1, e2 = p[i, 0] - c[q, 0], p[i, 1] - c[q, 1], p[i, 2] - c[q, 2]
+            best = min(best, np.sqrt(e0 * e0 + e1 * e1 + e2 * e2) - radii[q])
+        out[i] = best
+
+
 @njit(cache=True)
 def _distance_kernel(p, c, radii, seg, tri, normals, ok, bound_centres, out, idx, w, nrm):
     n_seg, n_tri = seg.shape[0], tri.shape[0]

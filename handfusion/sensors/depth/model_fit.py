@@ -57,6 +57,7 @@ from .fit_energy import errors, normal_equations, residuals, within_limits
 from .fit_geometry import (
     _geometry,
     model_silhouette,
+    near_surface,
     posed_centres,
     surface_distance,
     surface_distance_reference,
@@ -73,6 +74,7 @@ __all__ = [
     "mirror_model",
     "model_for_joints",
     "model_silhouette",
+    "near_surface",
     "observe_hand",
     "posed_centres",
     "surface_distance",
@@ -124,12 +126,11 @@ def observe_hand(
     pts = np.stack([(us + u0 - intrinsics.cx) / intrinsics.fx * z, (vs + v0 - intrinsics.cy) / intrinsics.fy * z, z], axis=1)
     # A first subsample keeps the gate cheap; the gate keeps what lies near the start's surface.
     pre = _spread(len(pts), 4 * config.max_points)
-    dist, *_ = surface_distance(pts[pre], c, model.radii, _geometry(model))
     # The forearm goes on past the model's stub of it: points beyond the stub's end are not the hand.
     top, bottom = _forearm_ends(c, model)
     axis = bottom - top
     beyond = np.einsum("pk,k->p", pts[pre] - bottom, axis) > 0.0
-    near = pre[(np.abs(dist) <= config.gate_mm) & ~beyond]
+    near = pre[near_surface(pts[pre], c, model.radii, _geometry(model), config.gate_mm) & ~beyond]
     if len(near) < 10:
         return None
     keep = near[_spread(len(near), config.max_points)]
