@@ -122,15 +122,18 @@ def observe_hand(
     vs, us = np.nonzero(mask)
     if len(us) < 20:
         return None
-    z = win[vs, us]
-    pts = np.stack([(us + u0 - intrinsics.cx) / intrinsics.fx * z, (vs + v0 - intrinsics.cy) / intrinsics.fy * z, z], axis=1)
     # A first subsample keeps the gate cheap; the gate keeps what lies near the start's surface.
-    pre = _spread(len(pts), 4 * config.max_points)
+    pre = _spread(len(us), 4 * config.max_points)
+    z = win[vs[pre], us[pre]]
+    pts = np.empty((len(pre), 3))
+    pts[:, 0] = (us[pre] + (u0 - intrinsics.cx)) * (z / intrinsics.fx)
+    pts[:, 1] = (vs[pre] + (v0 - intrinsics.cy)) * (z / intrinsics.fy)
+    pts[:, 2] = z
     # The forearm goes on past the model's stub of it: points beyond the stub's end are not the hand.
     top, bottom = _forearm_ends(c, model)
     axis = bottom - top
-    beyond = np.einsum("pk,k->p", pts[pre] - bottom, axis) > 0.0
-    near = pre[near_surface(pts[pre], c, model.radii, _geometry(model), config.gate_mm) & ~beyond]
+    beyond = (pts - bottom) @ axis > 0.0
+    near = np.flatnonzero(near_surface(pts, c, model.radii, _geometry(model), config.gate_mm) & ~beyond)
     if len(near) < 10:
         return None
     keep = near[_spread(len(near), config.max_points)]
