@@ -29,7 +29,7 @@ class FitConfig:
     iterations: int = 5
     #: Stop after an accepted step that lowered the energy by less than this share of it.
     min_decrease: float = 0.0
-    max_points: int = 256
+    max_points: int = 384
     silhouette_samples: int = 512
     gate_mm: float = 30.0
     crop_half_mm: float = 125.0

@@ -47,6 +47,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from numba import njit
 
 from ... import conventions as cv
 from ...camera import CameraIntrinsics
@@ -117,10 +118,15 @@ def observe_hand(
     u1, v1 = (int(np.clip(np.ceil(uv[:, i].max()) + margin + 1, 1, lim)) for i, lim in ((0, width), (1, height)))
     if u1 - u0 < 2 or v1 - v0 < 2:
         return None
-    win = np.asarray(depth_mm[v0:v1, u0:u1], np.float64)
-    mask = (win > 0) & (np.abs(win - palm[2]) <= h)
-    vs, us = np.nonzero(mask)
-    if len(us) < 20:
+    depth_mm = np.asarray(depth_mm)
+    if depth_mm.dtype.kind not in "fiu":
+        depth_mm = depth_mm.astype(np.float64)
+    win = np.empty((v1 - v0, u1 - u0))
+    mask = np.empty(win.shape, np.bool_)
+    us, vs = np.empty(win.size, np.int64), np.empty(win.size, np.int64)
+    count = _cut_window(depth_mm, u0, v0, float(palm[2]), float(h), win, mask, us, vs)
+    us, vs = us[:count], vs[:count]
+    if count < 20:
         return None
     # A first subsample keeps the gate cheap; the gate keeps what lies near the start's surface.
     pre = _spread(len(us), 4 * config.max_points)
@@ -139,6 +145,23 @@ def observe_hand(
     keep = near[_spread(len(near), config.max_points)]
     sil = _spread(len(us), config.silhouette_samples)
     return ObservedHand(pts[keep], mask, win, (u0, v0), np.stack([us[sil] + u0, vs[sil] + v0], axis=1).astype(float))
+
+
+@njit(cache=True)
+def _cut_window(depth, u0, v0, centre_mm, half_mm, win, mask, us, vs):
+    """The window of ``depth`` at ``(u0, v0)`` as float mm into ``win``, its pixels of valid depth
+    within ``half_mm`` of ``centre_mm`` into ``mask`` and (in raster order) ``us``, ``vs``; their count."""
+    count = 0
+    for r in range(win.shape[0]):
+        for c in range(win.shape[1]):
+            z = float(depth[v0 + r, u0 + c])
+            win[r, c] = z
+            inside = z > 0.0 and abs(z - centre_mm) <= half_mm
+            mask[r, c] = inside
+            if inside:
+                us[count], vs[count] = c, r
+                count += 1
+    return count
 
 
 # --------------------------------------------------------------------------- the fit
