@@ -223,3 +223,22 @@ def test_the_normal_equations_are_the_dense_products(tracking):
     np.testing.assert_allclose(hess, jac.T @ jac, rtol=1e-10, atol=1e-9 * np.abs(hess).max())
     np.testing.assert_allclose(g, jac.T @ r, rtol=1e-10, atol=1e-9 * np.abs(g).max())
     np.testing.assert_array_equal(hess, hess.T)
+
+
+def test_an_early_stop_ends_the_iterations_after_a_step_that_buys_too_little():
+    from handfusion.sensors.depth.model_fit import fit_hand_model
+
+    model, dofs, start, kin, hand = _scene()
+    depth = render(kin.centres, model, INTR, (), 200.0).depth_mm.astype(np.float64)
+    start_joints = forward_kinematics(start, model).joints
+    fits = {
+        name: fit_hand_model(depth, INTR, start_joints, model=model, config=replace(FitConfig(), **kw))
+        for name, kw in {
+            "one": {"iterations": 1},
+            "stop": {"iterations": 5, "min_decrease": 1.0},  # any accepted step buys too little
+            "all": {"iterations": 5},
+        }.items()
+    }
+    assert fits["one"].e3d_mm < fits["one"].e3d_start_mm  # the first step was accepted ...
+    np.testing.assert_array_equal(fits["stop"].dofs, fits["one"].dofs)  # ... and was the last
+    assert fits["all"].e3d_mm < fits["one"].e3d_mm

@@ -27,7 +27,8 @@ class FitConfig:
     """
 
     iterations: int = 5
-    #: Stop after an accepted step that lowered the energy by less than this share of it.
+    #: Stop after an accepted step that lowered the energy by less than this share of it (0: run
+    #: every iteration; measured in the README, where early stops cost accuracy on real frames).
     min_decrease: float = 0.0
     max_points: int = 384
     silhouette_samples: int = 512
@@ -158,5 +159,3 @@ class ObservedHand:
     window_mm: np.ndarray
     origin: tuple
     silhouette_px: np.ndarray
-
-

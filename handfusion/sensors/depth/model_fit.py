@@ -21,8 +21,8 @@ There is no collision term (fingers may interpenetrate).
 
 Correspondences are fixed per iteration; the Jacobian is analytic (:mod:`.fit_energy`: the
 centres' derivatives along the kinematic chain and the envelope theorem, a point's distance to a
-block moving with the block's closest point along the normal).  The iterations stop early once a
-step no longer lowers the energy by a ``min_decrease`` share.
+block moving with the block's closest point along the normal).  The iterations may stop early, once
+a step no longer lowers the energy by a ``min_decrease`` share (off by default).
 
 The fit's rooms: :mod:`.fit_result` (its values: :class:`FitConfig`, :class:`ObservedHand`,
 :class:`ModelFit`, the mirror images), :mod:`.fit_geometry` (the sphere mesh: distance kernel,
@@ -276,5 +276,3 @@ def fit_hand_model(
         joints,
         {"observe": 1e3 * (t1 - t0), "fit": 1e3 * (t2 - t1)},
     )
-
-
