@@ -30,7 +30,7 @@ class FitConfig:
     #: Stop after an accepted step that lowered the energy by less than this share of it (0: run
     #: every iteration; measured in the README, where early stops cost accuracy on real frames).
     min_decrease: float = 0.0
-    max_points: int = 384
+    max_points: int = 448
     silhouette_samples: int = 512
     gate_mm: float = 30.0
     crop_half_mm: float = 125.0
