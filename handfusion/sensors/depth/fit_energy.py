@@ -6,7 +6,7 @@ pulled to its nearest sampled pixel, samples in front of the observed depth push
 prior on the network's joints and the temporal prior on the previous fit.
 
 The Jacobian is analytic: the centres' derivatives in closed form
-(:func:`~.fit_geometry.centre_derivatives`), a point's distance moving with its closest block's
+(:func:`~.fit_geometry.posed_centres`), a point's distance moving with its closest block's
 point along the normal (the envelope theorem, correspondences held fixed), the samples' projections
 differentiated through the pinhole.  The loops over points and samples are numba kernels.
 """
@@ -120,7 +120,8 @@ def residuals(dofs, centres, model, hand, intrinsics, config, start_joints, star
 
 def jacobian(centres_d, parts, model, intrinsics, config, start_w, has_prev):
     """``(R, N_DOF)`` Jacobian of :func:`residuals` from ``centres_d (N_DOF, n, 3)``, the centres'
-    derivatives (:func:`~.fit_geometry.centre_derivatives`)."""
+    derivatives (:func:`~.fit_geometry.posed_centres`).  The dense form: the solver sums the
+    normal equations row by row instead (:func:`normal_equations`), this is their reference."""
     geo = _geometry(model)
     dist, idx, w, nrm, huber, samples, mm_per_px, offset, conflict, excess = parts
     n_dof = len(centres_d)

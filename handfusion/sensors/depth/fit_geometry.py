@@ -1,6 +1,9 @@
 """The sphere-mesh hand's geometry for the model fit: its blocks, the signed distance of points to
 its surface (a numba kernel), the derivatives of its posed centres with respect to the DOFs (in
-closed form from the kinematic chain) and its image silhouette for drawing.
+closed form from the kinematic chain) and its image silhouette for drawing.  The posed centres
+are computed by a compiled pass of their own, the same chain as
+:func:`~handfusion.hand.kinematics.forward_kinematics` for one pose (whose numpy per-call cost
+was most of the fit's time; the tests hold the two equal).
 
 The surface is exactly the union of the convex hulls of each block's spheres: capsules (two
 spheres, cone-spheres) and wedges (three).  Everything here is batch-first over points and
