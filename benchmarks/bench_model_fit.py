@@ -11,7 +11,8 @@ real SR305 frames in ``../shared/data/sr305_depth`` (640x480).  Measured in the 
   previous pose as prior (simulated frames: the same frame's pose from scratch, a hand held
   still; SR305: the previous frame of the sequence), unrefined (``fit_model=False``) and refined;
 * ``from scratch``: no prior, unrefined and refined;
-* the fit's own stages (observing the hand, the iterations).
+* the fit's own stages (observing the hand, the iterations);
+* the ratios of refined to unrefined, which a loaded host distorts less than the times.
 
 Each line gives the wall-clock time per frame (the estimator's own ``timings``) and, in brackets,
 the process's CPU time per frame, which a host loaded by other jobs inflates far less.
@@ -73,6 +74,11 @@ def _run(est, frames, label):
         name = "refined  " if fit else "unrefined"
         print(f"  tracking      {name}  {_stats(track)}   [CPU {cpu['track']:.2f} ms]")
         print(f"  from scratch  {name}  {_stats(scratch)}   [CPU {cpu['scratch']:.2f} ms]")
+    (t0, s0, *_, c0), (t1, s1, *_, c1) = out[False], out[True]
+    print(
+        f"  refined / unrefined: tracking {np.mean(t1) / np.mean(t0):.2f}x [CPU {c1['track'] / c0['track']:.2f}x], "
+        f"from scratch {np.mean(s1) / np.mean(s0):.2f}x [CPU {c1['scratch'] / c0['scratch']:.2f}x]"
+    )
     _, _, observe, iterate, _ = out[True]
     if observe:
         print(f"  fit stages: observe the hand mean {np.mean(observe):.2f} ms, iterations mean {np.mean(iterate):.2f} ms")
