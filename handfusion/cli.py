@@ -92,7 +92,8 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_info(args) -> int:
-    from .io.recording import describe, read_recording
+    from .io.recording.describe import describe
+    from .io.recording.reader import read_recording
 
     print(describe(read_recording(args.session)))
     return 0

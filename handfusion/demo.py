@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io.recording import read_recording
+from .io.recording.reader import read_recording
 from .sim.scenarios import PERIOD_KINDS
 from .sim.session import SessionConfig, simulate_session
 

@@ -28,6 +28,8 @@ from handfusion.io.recording import (
     describe,
     read_recording,
 )
+from handfusion.io.recording import writer as rec_writer
+from handfusion.io.recording.schema import _BATCH_HEADER
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -297,7 +299,7 @@ def test_a_chunk_emptied_without_a_checksum_ends_the_prefix_there(tmp_path):
         before = {name: 0 for name in session}
         for _, channel, message in reader.iter_messages(log_time_order=False):
             if channel.topic in before and message.log_time < middle.message_start_time:
-                before[channel.topic] += rec._BATCH_HEADER.unpack_from(message.data)[0]
+                before[channel.topic] += _BATCH_HEADER.unpack_from(message.data)[0]
     damaged = bytearray(data)
     at = middle.chunk_start_offset + 1 + 8 + 8 + 8  # opcode, length, start and end times: the uncompressed size
     n = 8 + 4 + 4 + len(middle.compression) + 8  # uncompressed size, CRC, compression name, records' length
@@ -429,7 +431,7 @@ def test_an_mcap_without_handfusion_metadata_is_refused(tmp_path):
 
 def test_a_newer_schema_version_is_refused_naming_both(tmp_path, monkeypatch):
     path = tmp_path / "future.mcap"
-    monkeypatch.setattr(rec, "SCHEMA_VERSION", SCHEMA_VERSION + 1)
+    monkeypatch.setattr(rec_writer, "SCHEMA_VERSION", SCHEMA_VERSION + 1)  # the version it writes
     with RecordingWriter(path, {}, SPECS[:1]) as w:
         w.write("glove", [0.0], readings=np.zeros((1, 44)))
     monkeypatch.undo()

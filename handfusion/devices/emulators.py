@@ -27,7 +27,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..io.recording import Recording, read_recording
+from ..io.recording.reader import Recording, read_recording
 from ..wearable import SEGMENTS
 from .protocol import HEADER, Header, LineBuffer, ProtocolError, Query, format_glove, format_imu, parse_line, rate_from_times
 

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from ..io.recording import StreamSpec
+from ..io.recording.schema import StreamSpec
 from .protocol import rate_from_times
 from .reader import ReaderSource
 from .samples import Sample, SourceError

@@ -15,7 +15,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 
-from ..io.recording import StreamSpec
+from ..io.recording.schema import StreamSpec
 from .samples import Sample, SessionClock, SourceError, SourceStatus
 
 #: Issues kept per source (the newest).

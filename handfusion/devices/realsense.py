@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from ..io.recording import StreamSpec
+from ..io.recording.schema import StreamSpec
 from .reader import ReaderSource
 from .samples import Sample, SourceError
 

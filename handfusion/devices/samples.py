@@ -19,7 +19,7 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import SourceError as SourceError  # its home is errors; the sources import it from here
-from ..io.recording import StreamSpec
+from ..io.recording.schema import StreamSpec
 
 
 @dataclass(frozen=True, eq=False)

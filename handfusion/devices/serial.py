@@ -15,7 +15,7 @@ from __future__ import annotations
 import collections
 import time
 
-from ..io.recording import StreamSpec
+from ..io.recording.schema import StreamSpec
 from ..wearable import DEFAULT_PLACEMENTS, SEGMENTS, ImuPlacement
 from .protocol import GloveLine, Header, ImuLine, LineBuffer, ProtocolError, Query, format_query, parse_line, rate_from_times
 from .reader import ReaderSource

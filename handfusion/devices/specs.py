@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import SpecError
-from ..io.recording import read_recording
+from ..io.recording.reader import read_recording
 from .samples import Sample, SessionClock, SourceStatus
 
 KINDS = ("glove", "imu", "depth")

@@ -28,7 +28,7 @@ from .. import conventions as cv
 from ..fusion.batch import track_recording
 from ..fusion.options import TrackerOptions
 from ..fusion.poses import METHODS, CalibrationState, FusedTrack
-from ..io.recording import read_recording
+from ..io.recording.reader import read_recording
 from ..memory import release_freed_memory
 from ..sim.scenarios import PERIOD_KINDS, Scenario
 from .angle_table import FLEXION_LABELS

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..io.recording import Recording, read_recording
+from ..io.recording.reader import Recording, read_recording
 from ..sensors.depth.estimator import DepthPose
 from ..wearable import SEGMENTS
 from .options import TrackerOptions

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..devices.samples import Sample, SessionClock, SourceStatus
 from ..fusion.poses import CalibrationState
-from ..io.recording import RecordingWriter
+from ..io.recording.writer import RecordingWriter
 from ..sinks.base import Fanout
 from ..wearable import SEGMENTS
 

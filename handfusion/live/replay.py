@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..devices.samples import Sample, SessionClock, SourceStatus
-from ..io.recording import Recording, read_recording
+from ..io.recording.reader import Recording, read_recording
 
 #: The streams a tracker consumes; a recording's ground truth and anything else stays behind.
 INPUT_STREAMS = ("glove", "imu/hand", "imu/forearm", "imu/upper_arm", "depth")

@@ -108,7 +108,8 @@ def simulate_piece(folder: str, config: dict, piece: dict) -> dict:
 
 def recover_piece(folder, config: dict, piece: dict) -> dict | None:
     """The files of a session finished but not yet in the manifest: complete, and the asked session."""
-    from ..io.recording import RecordingError, read_recording
+    from ..errors import RecordingError
+    from ..io.recording.reader import read_recording
 
     path = Path(folder) / piece["file"]
     if not path.exists():

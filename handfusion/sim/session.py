@@ -20,7 +20,8 @@ from ..camera import CameraIntrinsics
 from ..hand.kinematics import forward_kinematics
 from ..hand.mapping import palm_centre
 from ..hand.rotations import quaternion_from_matrix
-from ..io.recording import RecordingWriter, StreamSpec
+from ..io.recording.schema import StreamSpec
+from ..io.recording.writer import RecordingWriter
 from ..wearable import DEFAULT_PLACEMENTS, GRAVITY_CAMERA
 from .depth import DepthNoise, Occluder, capture, joint_visibility, render
 from .glove import GloveSimulator, GloveWear

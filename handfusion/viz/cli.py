@@ -25,7 +25,7 @@ def _side(rec) -> str:
 
 
 def _cmd_view(args) -> int:
-    from ..io.recording import read_recording
+    from ..io.recording.reader import read_recording
     from ..sinks.files import track_model
 
     rec = read_recording(args.session)
@@ -49,7 +49,7 @@ def _cmd_view(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from ..io.recording import read_recording
+    from ..io.recording.reader import read_recording
     from ..sinks.files import track_model, write_bvh, write_csv
 
     if not (args.csv or args.bvh):

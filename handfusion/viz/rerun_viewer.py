@@ -218,7 +218,7 @@ def log_recording(
     ``point_step``-th pixel per axis, the truth skeleton when there is one.  Returns the depth frames logged.
     """
     from ..camera import intrinsics_from_metadata
-    from ..io.recording import Recording, read_recording
+    from ..io.recording.reader import Recording, read_recording
 
     if every < 1 or point_step < 1:
         raise ValueError(f"every and point_step must be at least 1, got {every}, {point_step}")

@@ -697,7 +697,7 @@ class DepthPoseEstimator:
 
     def estimate_recording(self, recording, tracking: bool = True, progress: bool = False) -> DepthPoseSequence:
         """Estimate every frame of a recording's ``depth`` stream (a path or a loaded Recording)."""
-        from ...io.recording import Recording, read_recording
+        from ...io.recording.reader import Recording, read_recording
 
         rec = recording if isinstance(recording, Recording) else read_recording(recording, on_disk=("depth",))
         intr = intrinsics_from_metadata(rec.metadata)

@@ -61,7 +61,8 @@ class DepthInput:
 def load_inputs(paths, intrinsics=None, depth_unit_mm: float | None = None) -> DepthInput:
     """Read a recording (``.mcap``) or 16-bit depth PNGs (not both).  ``intrinsics``: ``(fx, fy,
     cx, cy)`` for PNGs (default SR305; scaled to the image size if it is not 640x480)."""
-    from ...io.recording import RecordingError, read_recording
+    from ...errors import RecordingError
+    from ...io.recording.reader import read_recording
 
     paths = [Path(p) for p in paths]
     mcaps = [p for p in paths if p.suffix.lower() == ".mcap"]

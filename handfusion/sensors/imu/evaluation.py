@@ -21,7 +21,7 @@ import numpy as np
 from ... import conventions as cv
 from ...hand.kinematics import forward_kinematics
 from ...hand.rotations import matrix_from_rotvec
-from ...io.recording import read_recording
+from ...io.recording.reader import read_recording
 from ...sim.scenarios import PERIOD_KINDS, Period, Scenario
 from ...sim.session import SessionConfig, simulate_session
 from ...sim.users import User
