@@ -203,7 +203,9 @@ def simulated_dataset(
     (:meth:`~handfusion.sim.glove.WearSpread.smart_textile`, as the real subjects' recordings share
     theirs) and ``recordings`` sessions of ``seconds`` of natural motion at ``rate_hz``, right hand."""
     from ..sensors.glove.data import EVAL_USERS, simulate_wear
-    from ..sim.glove import GloveNoise, GloveSimulator, GloveWear, WearSpread
+    from ..sim.glove.electronics import GloveNoise
+    from ..sim.glove.simulator import GloveSimulator
+    from ..sim.glove.wear import GloveWear, WearSpread
 
     rng = np.random.default_rng([seed, 0x5A77])
     glove = GloveSimulator(noise=GloveNoise.smart_textile())

@@ -46,7 +46,7 @@ class WearingSet:
             raise ValueError(f"users, wearings, minutes and rate must be positive, first user and seed non-negative: {self}")
 
     def plan(self) -> Plan:
-        from ..sim.glove import GloveSimulator
+        from ..sim.glove.simulator import GloveSimulator
 
         config = {
             "minutes_per_wear": self.minutes,

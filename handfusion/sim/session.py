@@ -24,7 +24,8 @@ from ..io.recording.schema import StreamSpec
 from ..io.recording.writer import RecordingWriter
 from ..wearable import DEFAULT_PLACEMENTS, GRAVITY_CAMERA
 from .depth import DepthNoise, Occluder, capture, joint_visibility, render
-from .glove import GloveSimulator, GloveWear
+from .glove.simulator import GloveSimulator
+from .glove.wear import GloveWear
 from .imu import EARTH_FIELD_CAMERA, MAGNET_KINDS, ImuErrors, ImuNoise, MagneticDisturbance, simulate_placement
 from .recorded_motion import load_motion, marker_roles
 from .scenarios import DEFAULT_SCENARIO, PERIOD_KINDS, Scenario

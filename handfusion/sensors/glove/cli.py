@@ -53,7 +53,7 @@ def _cmd_train_glove(args) -> int:
 
 def _train_on_data(folder, seed: int, config, progress: bool, normalised: bool = False):
     from ...scale.wearings import load_wearings
-    from ...sim.glove import GloveSimulator
+    from ...sim.glove.simulator import GloveSimulator
     from .train import fit_default_models
 
     readings, angles, groups, info = load_wearings(folder)

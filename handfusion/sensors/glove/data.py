@@ -21,7 +21,8 @@ from ... import conventions as cv
 from ...eval.angle_table import off_plane_noise
 from ...hand.angles import angles_from_joints
 from ...hand.kinematics import forward_kinematics
-from ...sim.glove import GloveSimulator, GloveWear
+from ...sim.glove.simulator import GloveSimulator
+from ...sim.glove.wear import GloveWear
 from ...sim.scenarios import Scenario
 from ...sim.session_motion import SessionMotion
 from ...sim.users import User

@@ -16,7 +16,8 @@ import numpy as np
 
 from ... import conventions as cv
 from ...errors import MissingExtraError
-from ...sim.glove import GloveSimulator, SensorLayout
+from ...sim.glove.layout import SensorLayout
+from ...sim.glove.simulator import GloveSimulator
 from .data import TRAIN_USERS, simulate_dataset
 from .model import GloveModel, LayoutGloveModel, RidgeGloveModel
 from .normalisation import NormalisationSettings, SensorResponse, normalise_wears
