@@ -143,7 +143,8 @@ def _device(spec: SourceSpec, depth_size, depth_fps):
 def _emulated(spec: SourceSpec, recording) -> list:
     """The emulated sources of ``spec``: the device emulator of each kind, and the source reading it."""
     from ..wearable import ImuPlacement
-    from .emulators import FakeRealSense, SerialDeviceEmulator
+    from .emulators.realsense import FakeRealSense
+    from .emulators.serial_device import SerialDeviceEmulator
     from .realsense import RealSenseSource
     from .serial import SerialGloveSource, SerialImuSource
 
