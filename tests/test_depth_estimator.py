@@ -170,7 +170,7 @@ def test_an_export_of_other_weights_is_not_run(tmp_path):
 
 
 def test_observed_depth_is_the_median_of_the_valid_window_inside_the_image():
-    from handfusion.sensors.depth.estimator import _observed_depth
+    from handfusion.sensors.depth.confidence import _observed_depth
 
     intr = CameraIntrinsics.sr300_like()
     rng = np.random.default_rng(3)

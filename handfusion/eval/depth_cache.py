@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..sensors.depth import estimator as depth_estimator
-from ..sensors.depth.estimator import DepthPoseSequence
+from ..sensors.depth.pose import DepthPoseSequence
 
 _FIELDS = ("joints", "confidence", "hand_found", "timings_ms")
 

@@ -16,7 +16,7 @@ from collections import deque
 import numpy as np
 
 from .. import conventions as cv
-from ..sensors.depth.estimator import DepthPose
+from ..sensors.depth.pose import DepthPose
 from .issues import IssueLog
 
 #: s: a later (or earlier) timestamp is no time (ticks 1/60 s apart stay representable).

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..io.recording.reader import Recording, read_recording
-from ..sensors.depth.estimator import DepthPose
+from ..sensors.depth.pose import DepthPose
 from ..wearable import SEGMENTS
 from .options import TrackerOptions
 from .poses import FusedTrack

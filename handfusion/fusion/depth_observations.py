@@ -24,7 +24,8 @@ from ..hand.angles import angles_from_joints
 from ..hand.reconstruction import merge_perpendicular, perpendicular_components
 from ..hand.rotations import rotvec_from_matrix
 from ..sensors.depth.crop import CropPrior
-from ..sensors.depth.estimator import DepthPose, DepthPoseEstimator
+from ..sensors.depth.estimator import DepthPoseEstimator
+from ..sensors.depth.pose import DepthPose
 from .admission import TIME_EPS_S
 from .imu_chain import ImuChain, ImuPose
 from .issues import IssueLog

@@ -48,7 +48,7 @@ from ..camera import intrinsics_from_metadata
 from ..hand.model import HandModel, default_hand
 from ..hand.reconstruction import reconstruct_joints
 from ..hand.rotations import matrix_from_quaternion, matrix_from_rotvec, quaternion_from_matrix
-from ..sensors.depth.estimator import DepthPose, DepthPoseSequence
+from ..sensors.depth.pose import DepthPose, DepthPoseSequence
 from ..sensors.glove.drift import DriftSettings, DriftTracker
 from ..sensors.glove.model import GloveModel, confidence_from_sigma
 from ..sensors.glove.normalisation import OnlineNormalisationSettings, WearNormaliser

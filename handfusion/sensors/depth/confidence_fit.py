@@ -12,7 +12,8 @@ import numpy as np
 from ... import conventions as cv
 from ...camera import CameraIntrinsics
 from ...sim.depth import Occluder, capture, render
-from .estimator import CORRECT_MM, DepthPoseEstimator, _sigmoid
+from .confidence import CORRECT_MM, _sigmoid
+from .estimator import DepthPoseEstimator
 from .synth import _MODELS, SceneConfig, _noise, frame_rng, synth_frame
 
 

@@ -15,13 +15,16 @@ joints are reported, its local errors lower the confidence, its E3D and E2D ride
 
 Never raises on bad frames: empty, all-zero, saturated, NaN, wrong shape or dtype frames give
 ``hand_found=False`` with zero confidence (the tracker keeps running).
+
+This module owns the pipeline and the model it loads; the values it returns live in
+:mod:`.pose`, the confidence features in :mod:`.confidence`, the checks of the camera and of a
+found hand in :mod:`.plausibility` (their names stay importable from here).
 """
 
 from __future__ import annotations
 
 import time
-import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -30,8 +33,20 @@ import numpy as np
 from ... import conventions as cv
 from ...camera import CameraIntrinsics, intrinsics_from_metadata
 from ...errors import ModelFileError
+from .confidence import CORRECT_MM, N_FEATURES, _sigmoid, confidence_features
 from .crop import CropConfig, CropPrior, LocaliserConfig, crop_hand, locate_hands, palm_centre_from_joints, settle_near
 from .model_fit import FitConfig, fit_hand_model, mirror_model
+from .plausibility import (
+    BORDER_MARGIN,
+    MAX_FOV_DEG,
+    MAX_SIZE_RATIO,
+    MIN_FOV_DEG,
+    MIN_SIZE_RATIO,
+    camera_problem,
+    hand_size_ratio,
+    in_view_weights,
+)
+from .pose import DepthPose, DepthPoseSequence
 from .refine import PoseRefiner
 from .runtime import (
     RUNTIME_FORMAT,
@@ -48,197 +63,9 @@ from .voting import mean_shift, pixel_votes
 #: The weights that ship with the package; beside them the network exported to ONNX and the
 #: runtime file (:mod:`.runtime`), which are what tracking loads.
 DEFAULT_WEIGHTS = Path(__file__).with_name("default_depth_model.pt")
-#: Joint error (mm) below which the confidence is calibrated to say "right".
-CORRECT_MM = 20.0
-N_FEATURES = 13 + cv.N_HD_JOINTS
 #: From scratch, a blob whose hand-likeness score is within this of the first confident one's is tried
 #: too (a second hand: the network's confidence picks the requested side, docs/localisation.md).
 OTHER_HAND_SCORE = 1.0
-#: Joints within this share of the image width of its border ramp down to confidence 0 at the border.
-BORDER_MARGIN = 0.03
-
-
-@dataclass(frozen=True)
-class DepthPose:
-    """One frame's estimate.
-
-    Attributes:
-        joints: ``(21, 3)`` mm, H_D joints in the camera frame (NaN when no hand was found).
-        confidence: ``(21,)`` in [0, 1]; 0 when no hand was found.
-        hand_found: whether a hand was localised and estimated.
-        timings: milliseconds per stage (``localise``, ``crop``, ``network``, ``voting``, ``confidence``,
-            ``refine``, ``total``).
-        centre: ``(3,)`` mm, the crop centre used (NaN if none).
-        reason: why no hand was found ('' when one was).
-        crop_source: where the crop centre came from: ``'previous'`` (the last pose's palm),
-            ``'prior'`` (the external :class:`~.crop.CropPrior`), ``'blob'`` (the likeliest hand blob),
-            ``'blob:2nd'``, ``'blob:3rd'``... (a later candidate, the earlier ones not confident);
-            '' when nothing was cropped.
-        other_hand_centre: ``(3,)`` mm, the hand end of the likeliest other hand-like blob (none of
-            its ends within 150 mm of this hand's crop centre): a second hand, or whatever else looks
-            most like one (the network ran on it only if it was nearly as hand-like); NaN if none
-            was seen or the crop came from the previous pose or the prior alone.
-        fit: the sphere-mesh model fitted to the observed depth (:class:`~.model_fit.ModelFit`),
-            when the estimate ran with ``fit_model``; its E3D and E2D say how well the hand
-            explains the frame.
-    """
-
-    joints: np.ndarray
-    confidence: np.ndarray
-    hand_found: bool
-    timings: dict = field(default_factory=dict)
-    centre: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    reason: str = ""
-    crop_source: str = ""
-    other_hand_centre: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    fit: object = None
-
-    @classmethod
-    def not_found(cls, reason: str, timings: dict | None = None, crop_source: str = "") -> DepthPose:
-        return cls(
-            np.full((cv.N_HD_JOINTS, 3), np.nan),
-            np.zeros(cv.N_HD_JOINTS),
-            False,
-            dict(timings or {}),
-            reason=reason,
-            crop_source=crop_source,
-        )
-
-
-@dataclass(frozen=True)
-class DepthPoseSequence:
-    """Estimates of ``N`` frames: ``joints (N, 21, 3)`` mm, ``confidence (N, 21)``, ``hand_found (N,)``,
-    ``timings_ms (N,)`` total per frame, ``reasons`` why no hand was found ('' where one was)."""
-
-    joints: np.ndarray
-    confidence: np.ndarray
-    hand_found: np.ndarray
-    timings_ms: np.ndarray
-    reasons: tuple = ()
-
-    @classmethod
-    def from_poses(cls, poses) -> DepthPoseSequence:
-        poses = list(poses)
-        return cls(
-            np.array([p.joints for p in poses]).reshape(-1, cv.N_HD_JOINTS, 3),
-            np.array([p.confidence for p in poses]).reshape(-1, cv.N_HD_JOINTS),
-            np.array([p.hand_found for p in poses], bool),
-            np.array([p.timings.get("total", np.nan) for p in poses], float),
-            tuple(p.reason for p in poses),
-        )
-
-
-#: A found hand's phalanges against the template's (median ratio): outside these it is not a hand
-#: at the scale the depth unit and intrinsics say (adult hands lie within about 0.8-1.25).
-MIN_SIZE_RATIO, MAX_SIZE_RATIO = 0.5, 2.0
-
-
-def hand_size_ratio(joints) -> float:
-    """The median ratio of the phalange lengths of ``joints (21, 3)`` mm to the template hand's."""
-    from ...hand.model import default_hand
-    from ...hand.reconstruction import phalange_lengths_from_joints
-
-    ratio = phalange_lengths_from_joints(np.asarray(joints, float)) / default_hand().phalange_lengths
-    return float(np.median(ratio)) if np.all(np.isfinite(ratio)) else float("nan")
-
-
-#: Horizontal fields of view (degrees) outside which intrinsics are taken for a mistake.
-MIN_FOV_DEG, MAX_FOV_DEG = 5.0, 170.0
-
-
-def camera_problem(intrinsics: CameraIntrinsics, whole_image: bool = True) -> str:
-    """What is implausible about ``intrinsics`` ('' if nothing): a field of view outside 5-170
-    degrees, or a principal point outside the image (intrinsics of another resolution); with
-    ``whole_image=False`` (a window cut from a larger image, whose principal point may lie
-    outside it) only one more than an image's size outside."""
-    i = intrinsics
-    k = 0.0 if whole_image else 1.0
-    lo_u, hi_u, lo_v, hi_v = -0.5 - k * i.width, i.width - 0.5 + k * i.width, -0.5 - k * i.height, i.height - 0.5 + k * i.height
-    if not (np.isfinite(i.cx) and np.isfinite(i.cy) and lo_u <= i.cx <= hi_u and lo_v <= i.cy <= hi_v):
-        return (
-            f"principal point ({i.cx:g}, {i.cy:g}) px lies {'outside' if whole_image else 'far outside'} the "
-            f"{i.width}x{i.height} image: intrinsics of another resolution?"
-        )
-    fov = np.degrees(2.0 * np.arctan2(0.5 * i.width, i.fx)), np.degrees(2.0 * np.arctan2(0.5 * i.height, i.fy))
-    if not all(MIN_FOV_DEG <= f <= MAX_FOV_DEG for f in fov):
-        return (
-            f"focal lengths fx={i.fx:g}, fy={i.fy:g} px give a {fov[0]:.3g}x{fov[1]:.3g} degree field of view "
-            f"on {i.width}x{i.height} pixels (expected {MIN_FOV_DEG:g}-{MAX_FOV_DEG:g})"
-        )
-    return ""
-
-
-def in_view_weights(joints, intrinsics: CameraIntrinsics, margin: float = BORDER_MARGIN) -> np.ndarray:
-    """``(..., 21)`` in [0, 1] for ``joints (..., 21, 3)`` mm: how far each joint is seen, times how much
-    of the hand is.
-
-    A joint projecting at or beyond the image border (or behind the camera) was not seen: 0, rising
-    linearly to 1 at ``margin`` x width inside.  A hand cut by the border is completed by the network
-    with confidences it has not earned (leaving the view: 9 of 21 joints outside, 22 mm mean error at
-    confidence 0.83), so every joint is also scaled by the mean of the hand's weights.
-    """
-    uv = intrinsics.project(joints)
-    u, v = uv[..., 0], uv[..., 1]
-    inside = np.minimum(np.minimum(u + 0.5, intrinsics.width - 0.5 - u), np.minimum(v + 0.5, intrinsics.height - 0.5 - v))
-    per_joint = np.nan_to_num(np.clip(inside / (margin * intrinsics.width), 0.0, 1.0), nan=0.0)
-    return per_joint * per_joint.mean(axis=-1, keepdims=True)
-
-
-def _sigmoid(x):
-    return 1.0 / (1.0 + np.exp(-np.clip(x, -40.0, 40.0)))
-
-
-def _observed_depth(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, joints: np.ndarray, radius: int = 2):
-    """``(21,)`` median valid depth (mm) in a ``(2 r + 1)^2`` window at each joint's pixel, NaN if none;
-    and ``(21,)`` whether the joint projects inside the image."""
-    uv = intrinsics.project(joints)
-    h, w = depth_mm.shape
-    with np.errstate(invalid="ignore"):
-        u = np.floor(uv[:, 0] + 0.5)
-        v = np.floor(uv[:, 1] + 0.5)
-        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    step = np.arange(-radius, radius + 1)
-    rows = np.where(inside, v, -h).astype(np.intp)[:, None] + step  # (21, 2r+1); outside joints: no rows
-    cols = np.where(inside, u, -w).astype(np.intp)[:, None] + step
-    window = depth_mm[np.clip(rows, 0, h - 1)[:, :, None], np.clip(cols, 0, w - 1)[:, None, :]].astype(float)
-    in_image = ((rows >= 0) & (rows < h))[:, :, None] & ((cols >= 0) & (cols < w))[:, None, :]
-    window[~in_image | (window <= 0)] = np.nan
-    window = window.reshape(len(joints), -1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows: NaN is the answer
-        obs = np.nanmedian(window, axis=1)
-    return obs, inside
-
-
-def confidence_features(vote, hm2, hm3, joints, crop_half_mm: float, centre, depth_mm, intrinsics) -> np.ndarray:
-    """``(21, N_FEATURES)`` per-joint features of the votes and of the depth agreement."""
-    j = cv.N_HD_JOINTS
-    obs, inside = _observed_depth(depth_mm, intrinsics, joints)
-    delta = joints[:, 2] - obs  # > 0: behind the seen surface (hidden or inside the finger)
-    has_obs = np.isfinite(delta)
-    delta = np.where(has_obs, delta, 0.0)
-    in_cube = np.all(np.abs(joints - centre) <= crop_half_mm, axis=1)
-    support = np.nan_to_num(vote.support)
-    log_density = np.log1p(np.nan_to_num(vote.density))
-    f = np.stack(
-        [
-            support,
-            log_density,
-            np.log1p(np.nan_to_num(vote.total)),
-            np.nan_to_num(vote.spread, nan=40.0) / 40.0,
-            np.clip(hm2.reshape(j, -1).max(1), 0.0, 1.5),
-            np.clip(hm3.reshape(j, -1).max(1), 0.0, 1.5),
-            np.clip(delta, -60.0, 60.0) / 30.0,
-            np.minimum(np.abs(delta), 60.0) / 30.0,
-            np.clip(-delta - 10.0, 0.0, 60.0) / 30.0,  # floating in front of the surface
-            has_obs.astype(float),
-            (inside & in_cube).astype(float),
-            np.full(j, support.mean()),
-            np.full(j, log_density.mean()),
-        ],
-        axis=1,
-    )
-    return np.concatenate([f, np.eye(j)], axis=1)
 
 
 class DepthPoseEstimator:
@@ -729,3 +556,24 @@ def _default_estimator() -> DepthPoseEstimator:
     if not shipped.exists():
         raise FileNotFoundError(f"{shipped}: the shipped depth model is missing (run handfusion train-depth)")
     return DepthPoseEstimator.load(shipped)
+
+
+__all__ = [
+    "DEFAULT_WEIGHTS",
+    "CORRECT_MM",
+    "N_FEATURES",
+    "OTHER_HAND_SCORE",
+    "BORDER_MARGIN",
+    "MIN_SIZE_RATIO",
+    "MAX_SIZE_RATIO",
+    "MIN_FOV_DEG",
+    "MAX_FOV_DEG",
+    "DepthPose",
+    "DepthPoseSequence",
+    "DepthPoseEstimator",
+    "camera_problem",
+    "confidence_features",
+    "hand_size_ratio",
+    "in_view_weights",
+    "read_weights",
+]

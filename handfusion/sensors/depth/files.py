@@ -122,7 +122,7 @@ def check_frames(frames, intrinsics: CameraIntrinsics, depth_unit_mm: float, whe
     """Raise :class:`DepthFileError` naming ``where`` when the camera does not fit the frames
     (principal point outside the image, an implausible field of view) or the depth unit is
     implausible (:func:`check_depth_unit`)."""
-    from .estimator import camera_problem
+    from .plausibility import camera_problem
 
     problem = camera_problem(intrinsics)
     if problem:

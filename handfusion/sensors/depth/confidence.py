@@ -1,0 +1,76 @@
+"""The depth estimate's confidence: per-joint features of the votes and of the agreement of each
+voted joint with the observed depth at its pixel.
+
+:func:`confidence_features` gives the ``(21, N_FEATURES)`` features; the estimator's calibration
+(fitted by ``confidence_fit``) maps them through a logistic function to ``P(error < CORRECT_MM)``.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ... import conventions as cv
+from ...camera import CameraIntrinsics
+
+#: Joint error (mm) below which the confidence is calibrated to say "right".
+CORRECT_MM = 20.0
+N_FEATURES = 13 + cv.N_HD_JOINTS
+
+
+def _sigmoid(x):
+    return 1.0 / (1.0 + np.exp(-np.clip(x, -40.0, 40.0)))
+
+
+def _observed_depth(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, joints: np.ndarray, radius: int = 2):
+    """``(21,)`` median valid depth (mm) in a ``(2 r + 1)^2`` window at each joint's pixel, NaN if none;
+    and ``(21,)`` whether the joint projects inside the image."""
+    uv = intrinsics.project(joints)
+    h, w = depth_mm.shape
+    with np.errstate(invalid="ignore"):
+        u = np.floor(uv[:, 0] + 0.5)
+        v = np.floor(uv[:, 1] + 0.5)
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    step = np.arange(-radius, radius + 1)
+    rows = np.where(inside, v, -h).astype(np.intp)[:, None] + step  # (21, 2r+1); outside joints: no rows
+    cols = np.where(inside, u, -w).astype(np.intp)[:, None] + step
+    window = depth_mm[np.clip(rows, 0, h - 1)[:, :, None], np.clip(cols, 0, w - 1)[:, None, :]].astype(float)
+    in_image = ((rows >= 0) & (rows < h))[:, :, None] & ((cols >= 0) & (cols < w))[:, None, :]
+    window[~in_image | (window <= 0)] = np.nan
+    window = window.reshape(len(joints), -1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows: NaN is the answer
+        obs = np.nanmedian(window, axis=1)
+    return obs, inside
+
+
+def confidence_features(vote, hm2, hm3, joints, crop_half_mm: float, centre, depth_mm, intrinsics) -> np.ndarray:
+    """``(21, N_FEATURES)`` per-joint features of the votes and of the depth agreement."""
+    j = cv.N_HD_JOINTS
+    obs, inside = _observed_depth(depth_mm, intrinsics, joints)
+    delta = joints[:, 2] - obs  # > 0: behind the seen surface (hidden or inside the finger)
+    has_obs = np.isfinite(delta)
+    delta = np.where(has_obs, delta, 0.0)
+    in_cube = np.all(np.abs(joints - centre) <= crop_half_mm, axis=1)
+    support = np.nan_to_num(vote.support)
+    log_density = np.log1p(np.nan_to_num(vote.density))
+    f = np.stack(
+        [
+            support,
+            log_density,
+            np.log1p(np.nan_to_num(vote.total)),
+            np.nan_to_num(vote.spread, nan=40.0) / 40.0,
+            np.clip(hm2.reshape(j, -1).max(1), 0.0, 1.5),
+            np.clip(hm3.reshape(j, -1).max(1), 0.0, 1.5),
+            np.clip(delta, -60.0, 60.0) / 30.0,
+            np.minimum(np.abs(delta), 60.0) / 30.0,
+            np.clip(-delta - 10.0, 0.0, 60.0) / 30.0,  # floating in front of the surface
+            has_obs.astype(float),
+            (inside & in_cube).astype(float),
+            np.full(j, support.mean()),
+            np.full(j, log_density.mean()),
+        ],
+        axis=1,
+    )
+    return np.concatenate([f, np.eye(j)], axis=1)

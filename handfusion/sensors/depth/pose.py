@@ -1,0 +1,84 @@
+"""What the depth estimator returns: :class:`DepthPose` (one frame's joints, confidences, crop and
+timings) and :class:`DepthPoseSequence` (a recording's, stacked).
+
+These are the values that leave ``sensors/depth`` for the tracker, the evaluation and the depth
+cache; they carry no model and import nothing of the network.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ... import conventions as cv
+
+
+@dataclass(frozen=True)
+class DepthPose:
+    """One frame's estimate.
+
+    Attributes:
+        joints: ``(21, 3)`` mm, H_D joints in the camera frame (NaN when no hand was found).
+        confidence: ``(21,)`` in [0, 1]; 0 when no hand was found.
+        hand_found: whether a hand was localised and estimated.
+        timings: milliseconds per stage (``localise``, ``crop``, ``network``, ``voting``, ``confidence``,
+            ``refine``, ``total``).
+        centre: ``(3,)`` mm, the crop centre used (NaN if none).
+        reason: why no hand was found ('' when one was).
+        crop_source: where the crop centre came from: ``'previous'`` (the last pose's palm),
+            ``'prior'`` (the external :class:`~.crop.CropPrior`), ``'blob'`` (the likeliest hand blob),
+            ``'blob:2nd'``, ``'blob:3rd'``... (a later candidate, the earlier ones not confident);
+            '' when nothing was cropped.
+        other_hand_centre: ``(3,)`` mm, the hand end of the likeliest other hand-like blob (none of
+            its ends within 150 mm of this hand's crop centre): a second hand, or whatever else looks
+            most like one (the network ran on it only if it was nearly as hand-like); NaN if none
+            was seen or the crop came from the previous pose or the prior alone.
+        fit: the sphere-mesh model fitted to the observed depth (:class:`~.model_fit.ModelFit`),
+            when the estimate ran with ``fit_model``; its E3D and E2D say how well the hand
+            explains the frame.
+    """
+
+    joints: np.ndarray
+    confidence: np.ndarray
+    hand_found: bool
+    timings: dict = field(default_factory=dict)
+    centre: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    reason: str = ""
+    crop_source: str = ""
+    other_hand_centre: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    fit: object = None
+
+    @classmethod
+    def not_found(cls, reason: str, timings: dict | None = None, crop_source: str = "") -> DepthPose:
+        return cls(
+            np.full((cv.N_HD_JOINTS, 3), np.nan),
+            np.zeros(cv.N_HD_JOINTS),
+            False,
+            dict(timings or {}),
+            reason=reason,
+            crop_source=crop_source,
+        )
+
+
+@dataclass(frozen=True)
+class DepthPoseSequence:
+    """Estimates of ``N`` frames: ``joints (N, 21, 3)`` mm, ``confidence (N, 21)``, ``hand_found (N,)``,
+    ``timings_ms (N,)`` total per frame, ``reasons`` why no hand was found ('' where one was)."""
+
+    joints: np.ndarray
+    confidence: np.ndarray
+    hand_found: np.ndarray
+    timings_ms: np.ndarray
+    reasons: tuple = ()
+
+    @classmethod
+    def from_poses(cls, poses) -> DepthPoseSequence:
+        poses = list(poses)
+        return cls(
+            np.array([p.joints for p in poses]).reshape(-1, cv.N_HD_JOINTS, 3),
+            np.array([p.confidence for p in poses]).reshape(-1, cv.N_HD_JOINTS),
+            np.array([p.hand_found for p in poses], bool),
+            np.array([p.timings.get("total", np.nan) for p in poses], float),
+            tuple(p.reason for p in poses),
+        )
