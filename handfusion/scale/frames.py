@@ -54,7 +54,7 @@ class FrameSet:
             raise ValueError(f"frames and shard size must be positive, the seed non-negative: {self}")
 
     def plan(self) -> Plan:
-        from ..sensors.depth.synth import SceneConfig
+        from ..sensors.depth.synth.config import SceneConfig
         from ..sensors.depth.training import TrainConfig
 
         train = TrainConfig(seed=self.seed)
@@ -78,7 +78,7 @@ class FrameSet:
 
 def _scene_and_crop(config: dict):
     from ..sensors.depth.crop import CropConfig
-    from ..sensors.depth.synth import SceneConfig
+    from ..sensors.depth.synth.config import SceneConfig
 
     scene = {k: tuple(v) if isinstance(v, list) else v for k, v in config["scene"].items()}
     return SceneConfig(**scene), CropConfig(**config["crop"])
@@ -86,7 +86,7 @@ def _scene_and_crop(config: dict):
 
 def frames_piece(folder: str, config: dict, piece: dict) -> dict:
     """Generate and write one shard of frames (a worker's task); returns its files."""
-    from ..sensors.depth.synth import frame_rng
+    from ..sensors.depth.synth.frames import frame_rng
     from ..sensors.depth.training import training_sample
 
     scene, crop = _scene_and_crop(config)

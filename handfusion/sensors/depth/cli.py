@@ -55,7 +55,7 @@ def _cmd_train(args) -> int:
             "--cameras and --backgrounds shape generated frames; --data trains on prepared ones (made with the default scene)"
         )
     if args.backgrounds:  # every frame read now: a bad folder or file ends here, in one line
-        from .synth import _backgrounds
+        from .synth.backgrounds import _backgrounds
 
         try:
             scene = config.scene()

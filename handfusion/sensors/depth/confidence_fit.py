@@ -14,7 +14,9 @@ from ...camera import CameraIntrinsics
 from ...sim.depth import Occluder, capture, render
 from .confidence import CORRECT_MM, _sigmoid
 from .estimator import DepthPoseEstimator
-from .synth import _MODELS, SceneConfig, _noise, frame_rng, synth_frame
+from .synth.config import SceneConfig
+from .synth.frames import _noise, frame_rng, synth_frame
+from .synth.scene import _MODELS
 
 
 def _fit_logistic(x: np.ndarray, y: np.ndarray, l2: float = 1.0, iterations: int = 50, weights=None):

@@ -50,7 +50,8 @@ def run_eval(
     """Estimate ``n_frames`` test frames (see the module docstring) of the ``cameras`` set; ``fit_model``:
     as :meth:`~.estimator.DepthPoseEstimator.estimate` takes it (default: the estimator's)."""
     from ...camera import CAMERA_MODELS
-    from .synth import SceneConfig, frame_rng, synth_frame
+    from .synth.config import SceneConfig
+    from .synth.frames import frame_rng, synth_frame
 
     scene = SceneConfig.test() if cameras == "sr305" else SceneConfig.test_random()
     errors = np.full((n_frames, cv.N_HD_JOINTS), np.inf)
@@ -87,7 +88,7 @@ def format_report(r: EvalResult, correct_mm: float = 20.0, cameras: str = "sr305
     n = len(r.found)
     f = r.found
     e_found = r.errors[f]
-    from .synth import N_TEST_USERS
+    from .synth.config import N_TEST_USERS
 
     where = (
         "320x240, 300-700 mm"

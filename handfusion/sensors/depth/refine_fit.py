@@ -120,7 +120,8 @@ def _unrefined(estimator):
 
 
 def _examples(seed: int, indices, cameras: str = "sr305") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    from .synth import SceneConfig, frame_rng, synth_frame
+    from .synth.config import SceneConfig
+    from .synth.frames import frame_rng, synth_frame
 
     est = _WORKER_ESTIMATOR
     scene = SceneConfig() if cameras == "sr305" else SceneConfig(cameras=cameras)

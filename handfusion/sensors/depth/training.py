@@ -32,7 +32,9 @@ from .crop import Crop, CropConfig, crop_hand
 from .network import N_JOINTS, DenseRegressionNet, count_parameters, export_onnx, split_maps, weights_fingerprint
 from .refine import DEFAULT_FRAMES as REFINER_FRAMES
 from .runtime import WEIGHTS_FORMAT, NetConfig, write_runtime_file
-from .synth import SceneConfig, _backgrounds, background_files, frame_rng, synth_frame
+from .synth.backgrounds import _backgrounds, background_files
+from .synth.config import SceneConfig
+from .synth.frames import frame_rng, synth_frame
 
 
 @dataclass(frozen=True)
