@@ -380,7 +380,7 @@ def test_depth_labels_check_their_shapes():
 def test_a_real_hard_iron_is_kept_where_the_motion_hardly_changes_the_field_s_magnitude():
     # The sensor turns about the offset's own axis: |B + h| stays as constant as |B| (the magnetometer's
     # noise), so the raw magnitude cannot tell the 17 uT offset; the gate must not refuse it for that.
-    from handfusion.sensors.imu.ahrs import HardIronFit, _gate_hard_iron
+    from handfusion.sensors.imu.hard_iron import HardIronFit, _gate_hard_iron
 
     rng = np.random.default_rng(0)
     angle = np.linspace(0.0, 6.0, 1000)

@@ -7,18 +7,11 @@ units: :mod:`.frames`.
     arm = estimate_arm(tracks, calib, timestamps)            # camera frame, with confidences
 """
 
-from .ahrs import (
-    AhrsConfig,
-    HardIronFit,
-    OrientationTrack,
-    estimate_orientations,
-    fit_hard_iron,
-    track_orientations,
-    track_recording,
-)
+from .ahrs import AhrsConfig, OrientationTrack, estimate_orientations, track_orientations, track_recording
 from .arm import ArmEstimate, estimate_arm
 from .calibration import ArmCalibration, ArmPrior, CalibrationError, DepthLabels, calibrate_arm, calibrate_hand, nominal_mountings
 from .frames import NWU_TO_CAMERA, earth_to_camera
+from .hard_iron import HardIronFit, fit_hard_iron
 from .methods import DEFAULT_METHOD, METHODS, AhrsBatch, make_ahrs
 
 __all__ = [

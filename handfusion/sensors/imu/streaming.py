@@ -49,7 +49,6 @@ from ...wearable import SEGMENTS
 from ._geometry import runs, slerp_at
 from .ahrs import (
     AhrsConfig,
-    HardIronFit,
     OrientationTrack,
     _confidence,
     _filter_rows,
@@ -60,6 +59,7 @@ from .ahrs import (
     _settled_after_restart,
     _track,
 )
+from .hard_iron import HardIronFit
 
 _NO_HARD_IRON = HardIronFit(np.zeros(3), math.nan, 0, False)
 _DEFAULT_CONFIG = AhrsConfig()
