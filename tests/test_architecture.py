@@ -1,4 +1,5 @@
-"""The package's layering: no import cycles between modules, and the runtime path free of the simulator.
+"""The package's layering: no import cycles between modules, the runtime path free of the simulator, and
+no module over MAX_MODULE_LINES lines without a stated reason.
 
 The import graph is read from the source (``ast``), counting imports inside functions too: an
 import hidden in a function still ties the two modules together.
@@ -45,6 +46,25 @@ RUNTIME_MODULES = (
 )
 #: Runtime modules that still need the simulator, with the reason (none today).
 RUNTIME_NEEDS_SIM: dict[str, str] = {}
+
+#: A module longer than this (lines of text) is split by concern, or listed in LONG_MODULES.
+MAX_MODULE_LINES = 600
+#: Modules left over MAX_MODULE_LINES, each with what makes it one piece.  A new long module fails
+#: the test, and so does an entry here whose module is no longer long.
+LONG_MODULES: dict[str, str] = {
+    "handfusion.sensors.glove.calibration": (
+        "GloveCalibrator is one stateful object (its label buffers, held-out gate, refits and predicted "
+        "error share its state) and is most of the module; owned by the glove-calibration work"
+    ),
+    "handfusion.sensors.glove.model": (
+        "the GloveModel base class holds the pipeline both models share (sensor checks, standardisation, "
+        "linear and variance heads, the Jacobian the calibrator refits through); owned by the glove-calibration work"
+    ),
+    "handfusion.sensors.depth.model_fit": (
+        "one Levenberg-Marquardt fit whose residuals, Jacobian and compiled distance kernel share the "
+        "sphere-mesh geometry and the observed hand; being split by the fit-speed work"
+    ),
+}
 
 
 def module_names(root: Path) -> dict[str, Path]:
@@ -141,6 +161,35 @@ def a_cycle(graph: dict[str, dict[str, int]], component: frozenset[str]) -> str:
                     nxt.append(w)
         frontier = nxt
     raise AssertionError(f"no cycle through {sorted(component)}")
+
+
+def module_lengths(root: Path) -> dict[str, int]:
+    """``{dotted name: lines}`` of every module under the package directory ``root``."""
+    return {m: len(path.read_text().splitlines()) for m, path in module_names(root).items()}
+
+
+def test_module_lengths_count_the_lines_of_each_module(tmp_path):
+    pkg = tmp_path / "toy"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text('"""doc"""\n')
+    (pkg / "sub" / "long.py").write_text("x = 1\n" * 601)
+    (pkg / "edge.py").write_text("x = 1\n" * 599 + "y = 2")  # no newline at the end: still 600 lines
+    assert module_lengths(pkg) == {"toy": 0, "toy.sub": 1, "toy.sub.long": 601, "toy.edge": 600}
+
+
+def test_no_module_is_over_the_limit_without_a_stated_reason():
+    lengths = module_lengths(PACKAGE)
+    assert lengths["handfusion.sensors.depth.estimator"] > 100  # it read the package
+    long = {m: n for m, n in lengths.items() if n > MAX_MODULE_LINES}
+    unlisted = {m: n for m, n in sorted(long.items()) if m not in LONG_MODULES}
+    assert not unlisted, (
+        f"modules over {MAX_MODULE_LINES} lines (split them by concern, or list them in LONG_MODULES with "
+        f"what makes each one piece): {unlisted}"
+    )
+    gone = sorted(set(LONG_MODULES) - set(long))
+    assert not gone, f"these modules are no longer over {MAX_MODULE_LINES} lines, remove them from LONG_MODULES: {gone}"
+    assert all(reason.strip() for reason in LONG_MODULES.values())
 
 
 def test_the_scanner_finds_a_cycle_hidden_in_a_function(tmp_path):
