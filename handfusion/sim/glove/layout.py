@@ -23,14 +23,11 @@ from ...values import frozen_array
 #: Sensors of the reference glove.
 N_SENSORS = 44
 
-
 #: Where a sensor can sit.
 SURFACES: tuple[str, ...] = ("dorsal", "palmar", "lateral")
 
-
 _N_ART = len(cv.ARTICULATION)
 _ART_INDEX = {name: i for i, name in enumerate(cv.ARTICULATION_NAMES)}
-
 
 #: ``(20,)`` how far along its digit each DOF's joint lies: 0 base (CMC/MCP), 1 second, 2 third.
 DOF_LEVEL = np.array(

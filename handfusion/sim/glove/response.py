@@ -20,7 +20,6 @@ from ...hand.model import HandModel, default_hand
 #: Vacuum permittivity, pF/mm.
 EPSILON_0_PF_PER_MM = 8.8541878128e-3
 
-
 _ART_KIND = np.array([cv.DOFS[i].kind for i in cv.ARTICULATION])
 _IS_FLEXION = _ART_KIND == "flexion"
 #: ``(20,)`` the sign that bends each articulation DOF towards the palm (thumb flexions: -1).
