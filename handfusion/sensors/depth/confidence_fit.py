@@ -12,8 +12,11 @@ import numpy as np
 from ... import conventions as cv
 from ...camera import CameraIntrinsics
 from ...sim.depth import Occluder, capture, render
-from .estimator import CORRECT_MM, DepthPoseEstimator, _sigmoid
-from .synth import _MODELS, SceneConfig, _noise, frame_rng, synth_frame
+from .confidence import CORRECT_MM, _sigmoid
+from .estimator import DepthPoseEstimator
+from .synth.config import SceneConfig
+from .synth.frames import _noise, frame_rng, synth_frame
+from .synth.scene import _MODELS
 
 
 def _fit_logistic(x: np.ndarray, y: np.ndarray, l2: float = 1.0, iterations: int = 50, weights=None):

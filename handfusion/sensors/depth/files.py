@@ -61,7 +61,8 @@ class DepthInput:
 def load_inputs(paths, intrinsics=None, depth_unit_mm: float | None = None) -> DepthInput:
     """Read a recording (``.mcap``) or 16-bit depth PNGs (not both).  ``intrinsics``: ``(fx, fy,
     cx, cy)`` for PNGs (default SR305; scaled to the image size if it is not 640x480)."""
-    from ...io.recording import RecordingError, read_recording
+    from ...errors import RecordingError
+    from ...io.recording.reader import read_recording
 
     paths = [Path(p) for p in paths]
     mcaps = [p for p in paths if p.suffix.lower() == ".mcap"]
@@ -121,7 +122,7 @@ def check_frames(frames, intrinsics: CameraIntrinsics, depth_unit_mm: float, whe
     """Raise :class:`DepthFileError` naming ``where`` when the camera does not fit the frames
     (principal point outside the image, an implausible field of view) or the depth unit is
     implausible (:func:`check_depth_unit`)."""
-    from .estimator import camera_problem
+    from .plausibility import camera_problem
 
     problem = camera_problem(intrinsics)
     if problem:
