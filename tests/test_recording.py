@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -310,15 +309,16 @@ def test_a_chunk_emptied_without_a_checksum_ends_the_prefix_there(tmp_path):
 
 
 _CHILD = r"""
-import sys, time
+import sys
 import numpy as np
 from handfusion.io.recording import RecordingWriter, StreamSpec
 specs = [StreamSpec("glove", {"readings": ("float32", (44,))}, 60.0),
          StreamSpec("imu/hand", {"gyro": ("float32", (3,))}, 100.0),
          StreamSpec("depth", {"depth": ("uint16", (60, 80))}, 30.0)]
-with RecordingWriter(sys.argv[1], {"scenario": "kill"}, specs, flush_interval_s=0.5) as w:
-    start = time.monotonic()
-    for k in range(3 * 300):  # 3 s of 300 Hz ticks: glove every 5th, IMU every 3rd, depth every 10th
+t = 0.0
+# The writer's clock is the samples' own: a wall-clock flush falls due every 0.5 s of them.
+with RecordingWriter(sys.argv[1], {"scenario": "kill"}, specs, flush_interval_s=0.5, clock=lambda: t) as w:
+    for k in range(int(sys.argv[2]) + 1):  # 300 Hz ticks: glove every 5th, IMU every 3rd, depth every 10th
         t = k / 300
         if k % 5 == 0:
             w.write("glove", t, readings=np.full(44, t, np.float32))
@@ -326,36 +326,38 @@ with RecordingWriter(sys.argv[1], {"scenario": "kill"}, specs, flush_interval_s=
             w.write("imu/hand", t, gyro=np.full(3, t, np.float32))
         if k % 10 == 0:
             w.write("depth", t, depth=np.full((60, 80), k, np.uint16))
-        if k % 5 == 0 or k % 3 == 0 or k % 10 == 0:
-            print(repr(t), flush=True)
-        time.sleep(max(0.0, start + (k + 1) / 300 - time.monotonic()))
+    print(repr(t), flush=True)
+    sys.stdin.read()  # mid-recording, the last chunk open, until killed
 """
 
 
 def test_kill_9_mid_recording_keeps_all_but_the_last_second(tmp_path):
     path = tmp_path / "killed.mcap"
     env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    child = subprocess.Popen([sys.executable, "-c", _CHILD, str(path)], stdout=subprocess.PIPE, text=True, env=env, cwd=REPO)
-    last = None
+    child = subprocess.Popen(
+        [sys.executable, "-c", _CHILD, str(path), "490"],  # up to 1.633 s
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=REPO,
+    )
     try:
-        deadline = time.monotonic() + 30
-        for line in child.stdout:
-            last = float(line)
-            if last >= 1.6 or time.monotonic() > deadline:
-                break
+        line = child.stdout.readline()  # the child has written everything up to its last tick
         os.kill(child.pid, signal.SIGKILL)
-        rest = child.stdout.read()
     finally:
         child.kill()
-        child.wait()
+        child.wait(60)
+        child.stdin.close()
+        child.stdout.close()
     assert child.returncode == -signal.SIGKILL
-    last = max([last] + [float(x) for x in rest.split()])
-    assert last >= 1.6
+    last = float(line)
+    assert last == 490 / 300
     r = read_recording(path)
     assert not r.complete and r.metadata == {"scenario": "kill"}
     for name, stream in r.streams.items():
         assert len(stream) > 0 and stream.timestamps[-1] >= last - 1.0, name
-        assert stream.timestamps[-1] <= last
+        assert stream.timestamps[-1] < last  # the last chunk was still open
     glove, imu, depth = r["glove"], r["imu/hand"], r["depth"]
     np.testing.assert_array_equal(glove.timestamps, np.arange(len(glove)) * 5 / 300)
     np.testing.assert_array_equal(glove["readings"], np.repeat(glove.timestamps.astype(np.float32)[:, None], 44, 1))
@@ -367,15 +369,19 @@ def test_kill_9_mid_recording_keeps_all_but_the_last_second(tmp_path):
 def test_flushes_by_timestamp_span_and_by_wall_clock(tmp_path):
     spec = StreamSpec("glove", {"readings": ("float32", (2,))}, 60.0)
     path = tmp_path / "open.mcap"
-    w = RecordingWriter(path, {}, [spec], flush_interval_s=0.25)
+    now = [100.0]  # s, the writer's clock
+    w = RecordingWriter(path, {}, [spec], flush_interval_s=0.25, clock=lambda: now[0])
     try:
         ts = np.arange(60) / 60  # 1 s of samples, written at once: chunks of at most 0.25 s
         w.write("glove", ts, readings=np.zeros((60, 2)))
         seen = read_recording(path)["glove"]
-        assert not read_recording(path).complete and len(seen) >= 60 - 16
-        time.sleep(0.3)
-        w.write("glove", 1.0, readings=np.ones(2))  # 0.3 s of wall clock since the last flush
-        assert len(read_recording(path)["glove"]) == 61
+        assert not read_recording(path).complete and 60 - 16 <= len(seen) < 60
+        now[0] += 0.2
+        w.write("glove", 1.0, readings=np.ones(2))  # 0.2 s of the clock since the last flush: still open
+        assert len(read_recording(path)["glove"]) == len(seen)
+        now[0] += 0.05
+        w.write("glove", 1.0, readings=np.ones(2))  # 0.25 s: flushed
+        assert len(read_recording(path)["glove"]) == 62
     finally:
         w.close()
     assert read_recording(path).complete

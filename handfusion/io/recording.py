@@ -17,7 +17,7 @@ import os
 import struct
 import time
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -181,7 +181,8 @@ class RecordingWriter:
     The session ``metadata`` (a JSON-serialisable dict) and the stream specs are written and
     flushed before any data.  The open chunk is ended and flushed to the OS before its buffered
     data of any stream would span more than ``flush_interval_s`` seconds of timestamps, and after
-    a write once ``flush_interval_s`` of wall-clock time has passed since the last flush.
+    a write once ``flush_interval_s`` of wall-clock time has passed since the last flush (``clock``,
+    seconds: ``time.monotonic`` unless a test gives its own).
     ``compression`` is ``"lz4"`` (default), ``"zstd"`` or ``"none"``; ``fsync=True`` also
     ``os.fsync``\\s at each flush (survives power loss, not only a killed process).  Not thread-safe.
     """
@@ -195,8 +196,10 @@ class RecordingWriter:
         *,
         compression: str = "lz4",
         fsync: bool = False,
+        clock: Callable[[], float] = time.monotonic,
     ):
         self.path = Path(path)
+        self._clock = clock
         self.flush_interval_s = float(flush_interval_s)
         if not (math.isfinite(self.flush_interval_s) and self.flush_interval_s > 0):
             raise ValueError(f"flush_interval_s must be a positive number of seconds, got {flush_interval_s!r}")
@@ -328,7 +331,7 @@ class RecordingWriter:
                     state.chunk_first_t = float(ts[i])
                 i = j
             state.last_t = float(ts[-1])
-            if time.monotonic() - self._last_flush >= interval:
+            if self._clock() - self._last_flush >= interval:
                 self._flush()
 
     def flush(self) -> None:
@@ -343,7 +346,7 @@ class RecordingWriter:
             os.fsync(self._file.fileno())
         for state in self._streams.values():
             state.chunk_first_t = None
-        self._last_flush = time.monotonic()
+        self._last_flush = self._clock()
 
     def close(self) -> None:
         """Write the last chunk and the summary (indexes, statistics) and close the file."""
