@@ -7,6 +7,7 @@ import argparse
 import re
 import socket
 import sys
+import threading
 import time
 import weakref
 
@@ -32,20 +33,44 @@ FAST = {"retry_s": (0.02, 0.1)}  # reconnect attempts for tests
 LEAD_S = 0.15
 
 
-#: When each collected sample was handed on (time.monotonic()).
+#: When each collected sample was handed on (time.monotonic(), the session clock's).
 _POLLED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+#: The field whose first value names a test sample's row (IMU: gyro x).
+_ROW_FIELD = {"glove": "readings", "depth": "depth"}
 
 
-def _collect(source, seconds: float, until=None) -> list:
-    """Poll ``source`` for ``seconds`` (or until ``until()``): the samples in arrival order."""
-    out, end = [], time.monotonic() + seconds
-    while time.monotonic() < end and not (until and until()):
+def _row(sample) -> int:
+    return int(sample.fields[_ROW_FIELD.get(sample.stream, "gyro")].flat[0])
+
+
+def _collect(source, until, timeout_s: float = 30.0) -> list:
+    """Poll ``source`` until ``until(samples so far)`` holds: the samples in arrival order.  The
+    devices play in real time; the timeout only guards against a hang."""
+    out, end = [], time.monotonic() + timeout_s
+    while not until(out):
+        assert time.monotonic() < end, f"{source.name}: still waiting after {timeout_s} s ({len(out)} samples, {source.status()})"
         got = source.poll(0.02)
         now = time.monotonic()
         for s in got:
             _POLLED[s] = now
         out += got
     return out
+
+
+def _at_least(n: int):
+    """Until ``n`` samples have arrived."""
+    return lambda out: len(out) >= n
+
+
+def _through(last: int, streams: int = 1):
+    """Until the sample of row ``last`` of each of ``streams`` streams has arrived: the devices send in
+    order, so everything sent before it has been read."""
+    return lambda out: sum(_row(s) == last for s in out) >= streams
+
+
+def _status(source, holds):
+    """Until the source's status satisfies ``holds``."""
+    return lambda out: holds(source.status())
 
 
 def _indexed_readings(n: int, channels: int, seed: int = 0) -> np.ndarray:
@@ -78,43 +103,44 @@ def _check_against_sent(out, times, readings, clock, device_spacing: bool = True
     return rows
 
 
-def _play(emulator, make_source, seconds: float = 2.0):
+def _play(emulator, make_source, until):
     """Start ``emulator`` ``LEAD_S`` after a new session clock and read it with
-    ``make_source(emulator)`` until it has played everything: ``(samples, status, source, clock)``."""
+    ``make_source(emulator)`` until ``until`` (:func:`_collect`): ``(samples, status, source, clock)``."""
     clock = SessionClock()
     with emulator:
         emulator.start(at=clock.start + LEAD_S)
         with make_source(emulator) as source:
             source.start(clock)
-            out = _collect(source, seconds, until=lambda: emulator.finished)
-            out += _collect(source, 0.2)
+            out = _collect(source, until)
             status = source.status()
     return out, status, source, clock
 
 
-def _outage(source, cut, restore, gap_s: float):
-    """``cut()`` the device, read ``gap_s`` s, ``restore()`` it: (the samples read, the status in the gap)."""
+def _outage(source, cut, restore):
+    """``cut()`` the device, read until the source reports it lost, ``restore()`` it: (the samples
+    read, the status in the gap)."""
     cut()
-    out = _collect(source, gap_s)
+    out = _collect(source, _status(source, lambda st: not st.connected))
     during = source.status()
     restore()
     return out, during
 
 
-def _play_through_outage(emulator, make_source, gap_s: float = 0.2):
-    """Like :func:`_play`, with the serial device disconnected for ``gap_s`` s after 0.4 s:
-    ``(samples, status in the gap, final status, session time the port came back, clock)``."""
+def _play_through_outage(emulator, make_source, last: int, streams: int = 1):
+    """Like :func:`_play` through row ``last``, with the serial device disconnected once 50 samples
+    have arrived until the source notices: ``(samples, status in the gap, final status, session time
+    the source had the port again, clock)``."""
     clock = SessionClock()
     with emulator:
         emulator.start(at=clock.start + LEAD_S)
         with make_source(emulator) as source:
             source.start(clock)
-            out = _collect(source, 0.4)
-            gap, during = _outage(source, emulator.disconnect, emulator.reconnect, gap_s)
-            reconnected_at = clock.now()
+            out = _collect(source, _at_least(50))
+            gap, during = _outage(source, emulator.disconnect, emulator.reconnect)
             out += gap
-            out += _collect(source, 2.0, until=lambda: emulator.finished)
-            out += _collect(source, 0.2)
+            out += _collect(source, _status(source, lambda st: st.reconnects == 1))
+            reconnected_at = clock.now()
+            out += _collect(source, _through(last, streams))
             status = source.status()
     assert not during.connected
     assert status.connected and status.reconnects == 1
@@ -131,7 +157,7 @@ def test_serial_glove_delivers_what_the_device_sent():
     readings = _indexed_readings(n, channels)
     readings[7, 3] = readings[50, 1:4] = np.nan  # missing sensors
     emulator = SerialDeviceEmulator.glove(times, readings, device_clock_offset_s=1000.0, device="G-7")
-    out, status, source, clock = _play(emulator, lambda e: SerialGloveSource(e.path, header_timeout_s=1.0))
+    out, status, source, clock = _play(emulator, lambda e: SerialGloveSource(e.path, header_timeout_s=1.0), _through(n - 1))
     assert source.metadata["glove"] == {"channels": channels, "rate_hz": 250.0, "device": "G-7", "port": emulator.path}
     (spec,) = source.streams
     assert spec.name == "glove" and dict(spec.fields) == {"readings": ("float32", (channels,))} and spec.units["readings"] == "pF"
@@ -145,11 +171,11 @@ def test_serial_glove_reconnects_mid_stream():
     times = np.arange(n) / 250.0
     readings = _indexed_readings(n, 4)
     emu = SerialDeviceEmulator.glove(times, readings, device_clock_offset_s=-50.0)
-    out, _, _, reconnected_at, clock = _play_through_outage(emu, lambda e: SerialGloveSource(e.path, **FAST))
+    out, _, _, reconnected_at, clock = _play_through_outage(emu, lambda e: SerialGloveSource(e.path, **FAST), n - 1)
     rows = _check_against_sent(out, times + LEAD_S, readings, clock)
     assert rows.min() < 0.3 * 250 and rows.max() == n - 1
-    # Everything sent well after the port came back arrived.
-    after = np.array(emu.sent)[times[emu.sent] + LEAD_S > reconnected_at + 0.2]
+    # Everything due after the source had the port again arrived.
+    after = np.array(emu.sent)[times[emu.sent] + LEAD_S > reconnected_at]
     assert len(after) > 50 and np.isin(after, rows).all()
 
 
@@ -169,7 +195,7 @@ def test_garbage_bad_checksums_and_missing_values_are_dropped_and_counted():
     }
     script = [bad.get(i, line) for i, line in enumerate(lines)]
     out, status, _, clock = _play(
-        SerialDeviceEmulator(Header.glove(5, 300.0), times, script), lambda e: SerialGloveSource(e.path)
+        SerialDeviceEmulator(Header.glove(5, 300.0), times, script), lambda e: SerialGloveSource(e.path), _through(n - 1)
     )
     rows = _check_against_sent(out, times + LEAD_S, readings, clock)
     np.testing.assert_array_equal(rows, sorted(set(range(n)) - set(bad)))
@@ -193,7 +219,7 @@ def test_a_glove_with_another_channel_count_is_reported():
         + [format_glove(t[i], first[i]) for i in range(61, 90)]
     )
     emulator = SerialDeviceEmulator(Header.glove(4, 300.0, "first"), t, script)
-    out, status, source, clock = _play(emulator, lambda e: SerialGloveSource(e.path))
+    out, status, source, clock = _play(emulator, lambda e: SerialGloveSource(e.path), _through(89))
     rows = _check_against_sent(out, t + LEAD_S, first, clock)
     np.testing.assert_array_equal(rows, [*range(30), *range(61, 90)])
     assert status.dropped == 29 and source.streams[0].fields["readings"][1] == (4,)
@@ -209,7 +235,7 @@ def test_a_glove_without_header_is_taken_from_its_samples():
         emu.start(at=clock.start)
         with SerialGloveSource(emu.path, header_timeout_s=0.3) as source:
             source.start(clock)
-            out = _collect(source, 0.3)
+            out = _collect(source, _at_least(10))
     assert source.header.channels == 3 and source.header.rate_hz == pytest.approx(100.0)
     assert any("sent no header" in i for i in source.status().issues)
     _check_against_sent(out, times, readings, clock)
@@ -241,7 +267,7 @@ def test_serial_imu_board_streams_each_segment():
         values[2, 5] = np.nan  # no magnetometer reading
         data[segment] = (t, *values)
     emulator = SerialDeviceEmulator.imu(data, 200.0, device_clock_offset_s=77.0)
-    out, status, source, clock = _play(emulator, lambda e: SerialImuSource(e.path))
+    out, status, source, clock = _play(emulator, lambda e: SerialImuSource(e.path), _through(119, streams=3))
     assert [s.name for s in source.streams] == ["imu/hand", "imu/forearm", "imu/upper_arm"]
     assert source.metadata["imus"]["placements"] == [p.to_dict() for p in DEFAULT_PLACEMENTS]
     assert set(nominal_mountings(source.metadata)) == {"hand", "forearm", "upper_arm"}
@@ -263,7 +289,7 @@ def test_serial_imu_board_reconnects_mid_stream():
         values[0, :, 0] = np.arange(n)  # the row, in gyro x
         data[segment] = (np.arange(n) / 200.0, *values)
     emu = SerialDeviceEmulator.imu(data, 200.0, device_clock_offset_s=-20.0)
-    out, *_ = _play_through_outage(emu, lambda e: SerialImuSource(e.path, **FAST))
+    out, *_ = _play_through_outage(emu, lambda e: SerialImuSource(e.path, **FAST), n - 1, streams=3)
     for segment in data:
         rows = np.array([int(s.fields["gyro"][0]) for s in out if s.stream == f"imu/{segment}"])
         # Rows before the cut and after the port came back, in order, each once, up to the last one sent.
@@ -282,7 +308,7 @@ def test_osc_glove_delivers_what_the_glove_sent(bundle):
     readings[9, 4] = np.nan
     port = free_udp_port()
     sender = OscGloveSender(port, times, readings, bundle=bundle)
-    out, _, source, clock = _play(sender, lambda e: OscGloveSource(port, "127.0.0.1", rate_hz=250.0))
+    out, _, source, clock = _play(sender, lambda e: OscGloveSource(port, "127.0.0.1", rate_hz=250.0), _through(n - 1))
     assert source.metadata["glove"]["channels"] == 6
     rows = _check_against_sent(out, times + LEAD_S, readings, clock, device_spacing=bundle)
     assert len(rows) >= n - 2  # loopback UDP: the source binds as the first message goes out
@@ -298,14 +324,13 @@ def test_osc_glove_silence_garbage_and_another_count():
         sender.start(at=clock.start)
         with OscGloveSource(port, "127.0.0.1", stale_after_s=0.15, **FAST) as source:
             source.start(clock)
-            out = _collect(source, 0.3)
-            gap, during = _outage(source, sender.disconnect, sender.reconnect, 0.4)
+            out = _collect(source, _at_least(20))
+            gap, during = _outage(source, sender.disconnect, sender.reconnect)
             sender.send_raw(b"not osc at all")
             sender.send_raw(build_msg("/glove/readings", [1.0] * 7).dgram)  # another glove's count
-            out += gap + _collect(source, 0.1)
+            out += gap + _collect(source, _status(source, lambda st: st.reconnects == 1))
             resumed = source.status()
-            out += _collect(source, 2.0, until=lambda: sender.finished)
-            out += _collect(source, 0.1)
+            out += _collect(source, _through(n - 1))
             status = source.status()
     assert not during.connected and any("no OSC message" in i for i in during.issues)
     assert resumed.connected and resumed.reconnects == 1
@@ -332,7 +357,10 @@ def test_fuzz_osc_datagrams_never_stop_the_source(datagrams, cuts):
             s.sendto(valid[: cut % len(valid)] + data[:8], ("127.0.0.1", port))
         for _ in range(5):
             s.sendto(valid, ("127.0.0.1", port))
-        out = _collect(source, 0.3)
+        # Until the five valid messages sent last have come through (after all the others: loopback keeps the order).
+        out = _collect(
+            source, lambda out: len(out) >= 5 and all(o.fields["readings"].tolist() == [1.5, 2.5, 3.5] for o in out[-5:])
+        )
         status = source.status()
     assert status.connected and status.reconnects == 0
     assert len(out) >= 5 and all(np.array_equal(o.fields["readings"], [1.5, 2.5, 3.5]) for o in out[-5:])
@@ -375,8 +403,7 @@ def test_realsense_metadata_and_frames_from_the_stand_in():
             "serial": "123",
         }
         assert dict(source.streams[0].fields) == {"depth": ("uint16", (48, 64))}
-        out = _collect(source, 2.0, until=lambda: camera.finished)
-        out += _collect(source, 0.1)
+        out = _collect(source, _through(39))
         status = source.status()
     intr = intrinsics_from_metadata(source.metadata)
     assert (intr.width, intr.height, intr.depth_unit_mm) == (64, 48, 0.125)
@@ -394,13 +421,12 @@ def test_realsense_restarts_after_a_stall_and_after_the_camera_vanishes():
     camera.start(at=clock.start)
     with RealSenseSource(None, 64, 48, 50, backend=camera, frame_timeout_s=0.15, first_frame_timeout_s=0.15, **FAST) as source:
         source.start(clock)
-        out = _collect(source, 0.4)
-        gap, stalled = _outage(source, camera.stall, camera.resume, 0.4)
-        out += gap + _collect(source, 0.4)
-        gap, unplugged = _outage(source, camera.unplug, camera.replug, 0.4)
+        out = _collect(source, _at_least(10))
+        gap, stalled = _outage(source, camera.stall, camera.resume)
+        out += gap + _collect(source, _status(source, lambda st: st.reconnects == 1))
+        gap, unplugged = _outage(source, camera.unplug, camera.replug)
         out += gap
-        out += _collect(source, 2.0, until=lambda: camera.finished)
-        out += _collect(source, 0.1)
+        out += _collect(source, _through(119))
         status = source.status()
     assert not stalled.connected and stalled.reconnects == 0
     assert not unplugged.connected and unplugged.reconnects == 1
@@ -424,19 +450,45 @@ def test_realsense_errors_at_start(monkeypatch):
 # --------------------------------------------------------------------------- what every source does
 
 
-def test_poll_waits_no_longer_than_asked_and_close_is_prompt():
+class _HostClock:
+    """A host clock the test owns, and a condition wait on it that lets its timeout pass at once."""
+
+    def __init__(self):
+        self.now, self.waits = 1000.0, []
+
+    def __call__(self) -> float:
+        return self.now
+
+    def wait(self, timeout: float) -> bool:
+        self.waits.append(timeout)
+        self.now += timeout
+        return False  # nothing arrived
+
+
+def test_poll_waits_no_longer_than_asked_and_close_is_prompt(monkeypatch):
     silent = SerialDeviceEmulator(Header.glove(2, 60.0), [], [])
     with silent.start():
-        source = SerialGloveSource(silent.path)
+        host = _HostClock()
+        source = SerialGloveSource(silent.path, monotonic=host)
         source.start(SessionClock())
-        for timeout in (0.0, 0.05, 0.2):
-            start = time.monotonic()
-            assert source.poll(timeout) == []
-            assert timeout <= time.monotonic() - start + 1e-3 < timeout + 0.3  # slack for a loaded machine
-        start = time.monotonic()
+        with monkeypatch.context() as m:
+            m.setattr(source._cond, "wait", host.wait)
+            for timeout in (0.0, 0.05, 0.2):
+                host.waits.clear()
+                assert source.poll(timeout) == []
+                assert host.waits == pytest.approx([timeout] if timeout else [])  # one wait, for what was asked
+        # close() wakes a poll that waits (on the real clock now): it returns with nothing at once.
+        got, polling = [], threading.Event()
+        source._monotonic = time.monotonic
+        waiter = threading.Thread(target=lambda: polling.set() or got.append(source.poll(600.0)))
+        waiter.start()
+        assert polling.wait(30)
+        with source._cond:  # the poll is waiting once it has let go of the condition's lock
+            pass
         source.close()
-        assert time.monotonic() - start < 1.0 and not source._thread.is_alive()
-        assert not source.status().connected
+        waiter.join(30)  # a guard against a hang only
+        assert not waiter.is_alive() and got == [[]]
+        assert not source._thread.is_alive() and not source.status().connected
 
 
 def test_a_source_not_polled_keeps_the_newest_samples():
@@ -447,9 +499,8 @@ def test_a_source_not_polled_keeps_the_newest_samples():
         emu.start(at=clock.start + LEAD_S)
         with SerialGloveSource(emu.path, queue_size=10) as source:
             source.start(clock)
-            while not emu.finished:
-                time.sleep(0.02)
-            time.sleep(0.1)
+            with source._cond:  # notified at each batch the reader queues; the timeout only guards against a hang
+                assert source._cond.wait_for(lambda: len(source._queue) + source._dropped == 100, timeout=30)
             out = source.poll(0.0)
             status = source.status()
     rows = [int(s.fields["readings"][0]) for s in out]

@@ -13,7 +13,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from ..io.recording import StreamSpec
 from .samples import Sample, SessionClock, SourceError, SourceStatus
@@ -105,15 +105,23 @@ class ReaderSource:
     :meth:`poll`; past it the oldest are dropped (counted, with an issue).  Reopening waits
     ``retry_s[0]`` s, doubling up to ``retry_s[1]`` s.  A source counts as reconnected when its
     device opens again, or, with ``CONNECTED_ON_OPEN = False`` (a camera that may open and
-    still send nothing), when samples flow again.
+    still send nothing), when samples flow again.  ``monotonic`` is the host clock (s) that
+    :meth:`poll`'s timeout is counted on.
     """
 
     CONNECTED_ON_OPEN = True
 
     def __init__(
-        self, name: str, *, queue_size: int = 4096, retry_s: tuple[float, float] = (0.05, 1.0), max_drift_s: float = 0.25
+        self,
+        name: str,
+        *,
+        queue_size: int = 4096,
+        retry_s: tuple[float, float] = (0.05, 1.0),
+        max_drift_s: float = 0.25,
+        monotonic: Callable[[], float] = time.monotonic,
     ):
         self.name = name
+        self._monotonic = monotonic
         self.queue_size = int(queue_size)
         self.retry_s = (float(retry_s[0]), float(retry_s[1]))
         self.device_clock = DeviceClock(max_drift_s)
@@ -152,10 +160,10 @@ class ReaderSource:
 
     def poll(self, timeout_s: float = 0.0) -> list[Sample]:
         """The samples that arrived since the last call (waits up to ``timeout_s`` s for one)."""
-        deadline = time.monotonic() + max(0.0, float(timeout_s))
+        deadline = self._monotonic() + max(0.0, float(timeout_s))
         with self._cond:
             while not self._queue and not self._stop.is_set():
-                left = deadline - time.monotonic()
+                left = deadline - self._monotonic()
                 if left <= 0 or not self._cond.wait(left):
                     break
             out = list(self._queue)
