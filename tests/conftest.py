@@ -12,8 +12,11 @@ from hypothesis.extra import numpy as hnp
 
 from handfusion import conventions as cv
 
-# Tests never assert on wall-clock time, and hypothesis's default 200 ms deadline is such an
-# assertion: an example's first call may compile a numba kernel (0.6 s on a cold cache).
+# Tests never assert on wall-clock time nor sleep to let something happen: code that waits on a clock
+# takes it injected (``RecordingWriter(clock=...)``, the live sources' ``monotonic=...``), and a test
+# that needs a thread or process waits on an event, a condition or a poll whose timeout only guards
+# against a hang.  Hypothesis's default 200 ms deadline is such an assertion too: an example's first
+# call may compile a numba kernel (0.6 s on a cold cache).
 settings.register_profile("handfusion", deadline=None)
 settings.load_profile("handfusion")
 

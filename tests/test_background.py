@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import math
 import os
 import time
@@ -29,15 +30,34 @@ def test_a_job_that_does_not_pickle_runs_on_a_thread_here():
     assert background.start(os.getpid, process=False).result() == os.getpid()
 
 
-def test_the_jobs_of_a_worker_that_died_run_here():
+def _open_writer(fifo, timeout_s: float = 60.0) -> int:
+    """The write end of ``fifo`` once a reader has it open (a guard against a hang, not a measure)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
+        except OSError as exc:  # ENXIO: nobody reads it yet
+            if exc.errno != errno.ENXIO or time.monotonic() > deadline:
+                raise
+            time.sleep(0.001)
+
+
+def test_the_jobs_of_a_worker_that_died_run_here(tmp_path):
+    # The busy job reads a FIFO: it blocks until this test writes, so it is known to be running when the worker dies.
+    fifo = tmp_path / "busy"
+    os.mkfifo(fifo)
     worker = background._Worker()
     try:
-        busy, queued = background.Fit(time.sleep, (5.0,)), background.Fit(os.getpid, ())
+        busy, queued = background.Fit(fifo.read_text, ()), background.Fit(os.getpid, ())
         assert worker.submit(busy) and worker.submit(queued)
-        time.sleep(0.5)
+        held = _open_writer(fifo)  # the worker has the FIFO open: it is running the busy job
         worker._proc.kill()
+        os.close(held)  # only now: closed earlier, the busy job would have ended in the worker
         assert queued.result() == os.getpid()  # run again on a thread of this process
-        assert busy.result() is None
+        fd = _open_writer(fifo)  # the busy job, run again here, reads the FIFO again
+        os.write(fd, b"done here")
+        os.close(fd)
+        assert busy.result() == "done here"
         assert not worker.alive and not worker.submit(background.Fit(os.getpid, ()))
     finally:
         worker.close()

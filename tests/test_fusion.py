@@ -3,7 +3,7 @@
 import dataclasses
 import json
 import math
-import time
+import threading
 
 import numpy as np
 import pytest
@@ -452,9 +452,27 @@ def visible_session(tmp_path_factory):
     return read_recording(path)
 
 
-def _slowly(fn, *args):
-    time.sleep(0.05)
+def _once(gate: threading.Event, fn, *args):
+    assert gate.wait(60), "the tracker never asked for the fit's result"  # a guard against a hang only
     return fn(*args)
+
+
+def _as_late_as_can_be(start):
+    """``background.start`` on a thread whose fits finish only once the tracker asks for their result."""
+
+    def start_held(fn, *args, process=True):
+        gate = threading.Event()
+        fit = start(_once, gate, fn, *args, process=False)
+        result = fit.result
+
+        def asked():
+            gate.set()
+            return result()
+
+        fit.result = asked
+        return fit
+
+    return start_held
 
 
 def test_background_calibration_gives_the_same_poses_wherever_and_however_fast_it_runs(visible_session, monkeypatch):
@@ -466,8 +484,8 @@ def test_background_calibration_gives_the_same_poses_wherever_and_however_fast_i
     batch = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), options=often)  # in the worker process
     assert batch.calibration.glove_refits_adopted > 0 and batch.calibration.arm.calibrated
     real = background.start
-    # On a thread instead, each fit taking its time: the ticks in between must not see it early.
-    monkeypatch.setattr(background, "start", lambda fn, *args, process=True: real(_slowly, fn, *args, process=False))
+    # On a thread instead, each fit done only when its result is asked for: the tick that asks must wait for it.
+    monkeypatch.setattr(background, "start", _as_late_as_can_be(real))
     slow = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), options=often)
     # Bit for bit where both run their BLAS on one thread (the worker always does); else apart by its rounding.
     np.testing.assert_allclose(slow.dofs, batch.dofs, rtol=0, atol=1e-6)

@@ -10,7 +10,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -139,19 +138,25 @@ def test_a_piece_that_always_fails_is_named_and_every_other_is_kept(client, seri
 
 
 def test_rerunning_an_interrupted_simulate_dataset_makes_only_the_missing_sessions(serial_sessions, tmp_path):
-    # Six sessions in a process killed once two are written; the first four are SESSIONS' own.
+    # Six sessions in a process killed as soon as the second is written, before the manifest names it;
+    # the first four are SESSIONS' own.
     six = (
-        "from handfusion.scale.sessions import SessionSet, simulate_dataset\n"
-        f"simulate_dataset({str(tmp_path)!r}, SessionSet(6, duration_s=1.5, seed=7, first_user=3), workers=1, progress=False)"
+        "import os, signal\n"
+        "from handfusion.scale.sessions import SessionSet, simulate_dataset, simulate_piece\n"
+        "def piece(folder, config, piece):\n"
+        "    files = simulate_piece(folder, config, piece)\n"
+        "    if piece['file'] == 'session-00001.mcap':\n"
+        "        os.kill(os.getpid(), signal.SIGKILL)\n"
+        "    return files\n"
+        f"simulate_dataset({str(tmp_path)!r}, SessionSet(6, duration_s=1.5, seed=7, first_user=3), workers=1, progress=False,"
+        " piece_fn=piece)"
     )
-    proc = subprocess.Popen([sys.executable, "-c", six])
-    deadline = time.monotonic() + 60
-    while len(list(tmp_path.glob("*.mcap"))) < 2 and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.005)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    killed = subprocess.run([sys.executable, "-c", six], timeout=300)
+    assert killed.returncode == -signal.SIGKILL
     before = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in tmp_path.glob("*.mcap")}
-    assert 2 <= len(before) < 6, "the run was not interrupted"
+    assert sorted(before) == ["session-00000.mcap", "session-00001.mcap"]
+    # The second is on disk and not in the manifest: the rerun must take it from its file.
+    assert [p["files"] is None for p in read_manifest(tmp_path)["pieces"]][1:] == [True] * 5
 
     sessions = SessionSet(6, duration_s=1.5, seed=7, first_user=3)
     rerun = simulate_dataset(tmp_path, sessions, workers=1, progress=False)

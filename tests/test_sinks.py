@@ -208,7 +208,8 @@ def _collect(url: str, count: int, out: list, ready: threading.Event) -> None:
             out.append(ws.recv(timeout=10))
 
 
-def _wait(condition, timeout_s: float = 10.0) -> None:
+def _wait(condition, timeout_s: float = 30.0) -> None:
+    """Poll ``condition`` (state of the server's thread) until it holds; the timeout only guards against a hang."""
     end = time.monotonic() + timeout_s
     while not condition():
         assert time.monotonic() < end, "timed out"
@@ -343,6 +344,13 @@ def _stalled_client(port: int) -> socket.socket:
     return raw
 
 
+def _through_the_loop(server: WebSocketPoseServer, timeout_s: float = 30.0) -> None:
+    """Wait until the server's event loop has run all that was handed to it so far (it runs them in order)."""
+    done = threading.Event()
+    server._loop.call_soon_threadsafe(done.set)
+    assert done.wait(timeout_s), "the server's loop is stuck"
+
+
 def test_a_stalled_client_loses_poses_but_never_blocks_send_nor_the_other_clients():
     rng = np.random.default_rng(5)
     pose = synthetic_pose(rng)
@@ -351,25 +359,31 @@ def test_a_stalled_client_loses_poses_but_never_blocks_send_nor_the_other_client
         latest = []
         with connect(f"ws://127.0.0.1:{server.port}") as ws:
             _wait(lambda: server.clients == 2)
-            slowest = 0.0
             sent = 0
-            # Send until the stalled client's buffers are full and its queue overflows.
+            # Send until the stalled client's buffers are full and its queue overflows, each pose
+            # through the loop before the next (a tracker's pace: the healthy client keeps up).
             while server.dropped < 50 and sent < 20000:
-                start = time.perf_counter()
                 server.send(pose)
-                slowest = max(slowest, time.perf_counter() - start)
+                _through_the_loop(server)
                 sent += 1
                 if sent % 20 == 0:
-                    time.sleep(0.002)  # a tracker's pace, roughly
-                    while True:  # the healthy client keeps up
+                    while True:  # the healthy client reads what it got
                         try:
                             latest.append(json.loads(ws.recv(timeout=0))["sequence"])
                         except TimeoutError:
                             break
             assert server.dropped >= 50, f"the stalled client never fell behind in {sent} poses"
-            # Each send returned at once (generous bound for a loaded machine; a blocked one waits seconds).
-            assert slowest < 0.5
-            _wait(lambda: server._handed == server._taken)
+            # send() never waits for the server's loop: with the loop held up, every send returns, and
+            # those beyond max_pending are skipped.
+            held, release = threading.Event(), threading.Event()
+            server._loop.call_soon_threadsafe(lambda: held.set() or release.wait(60))
+            assert held.wait(30)
+            skipped = server.skipped
+            for _ in range(server.max_pending + 10):
+                server.send(pose)
+            assert not release.is_set() and server.skipped == skipped + 10
+            release.set()
+            _through_the_loop(server)
             marker = synthetic_pose(rng, t=99.0)
             server.send(marker)
             while True:
@@ -377,9 +391,7 @@ def test_a_stalled_client_loses_poses_but_never_blocks_send_nor_the_other_client
                 if message["timestamp_s"] == 99.0:
                     break
             assert latest == sorted(latest)  # in order, never repeated
-        start = time.monotonic()
-    assert time.monotonic() - start < 5.0  # close() gave up on the stalled client's handshake
-    assert not server._thread.is_alive()
+    assert not server._thread.is_alive()  # close() gave up on the stalled client's handshake
     raw.close()
 
 
