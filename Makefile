@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 CORE := $(VENV)/.installed-core
 TEST := $(VENV)/.installed-test
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-fast lint bench clean
 
 # (Re)install whenever the project's metadata changes.  The demo needs the core only (no torch);
 # the tests install the extras too, training (torch) included.
@@ -24,6 +24,10 @@ demo: $(CORE)
 
 test: $(TEST)
 	$(BIN)/python -m pytest -q
+
+# All but the tests marked slow (training, whole sessions, soaks): the quick check while working.
+test-fast: $(TEST)
+	$(BIN)/python -m pytest -q -m "not slow"
 
 lint: $(TEST)
 	$(BIN)/ruff check handfusion tests benchmarks

@@ -1,8 +1,11 @@
 import json
 
+import pytest
+
 from handfusion.cli import main
 
 
+@pytest.mark.slow
 def test_demo_runs_all_three_parts(tmp_path, capsys):
     assert main(["demo", "-o", str(tmp_path), "--duration", "8", "--sequences", "1", "--frames", "60"]) == 0
     out = capsys.readouterr().out

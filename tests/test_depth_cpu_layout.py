@@ -127,6 +127,7 @@ _AT_RISK_SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kernels, block", [("this CPU's", "detected"), ("AVX2", "8")])
 def test_every_network_shape_trains_and_runs_on_this_cpu(kernels, block):
     """With this CPU's kernels and the block detected; and with oneDNN held to its AVX2 kernels

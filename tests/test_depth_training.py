@@ -38,6 +38,7 @@ def _state(path) -> dict:
     return torch.load(path, weights_only=True)["state_dict"]
 
 
+@pytest.mark.slow
 def test_a_killed_run_resumed_from_its_checkpoint_ends_where_the_uninterrupted_run_does(tmp_path, monkeypatch):
     _run(tmp_path / "straight", tmp_path / "straight.pt")
 
@@ -82,6 +83,7 @@ def test_a_network_with_narrow_strided_shortcuts_trains_them_in_the_plain_layout
     assert "stem.1.skip.0" in layout  # 4 input channels: under the channel block of every CPU
 
 
+@pytest.mark.slow
 def test_train_depth_trains_the_network_shape_it_is_given(tmp_path):
     out = tmp_path / "w.pt"
     code = main(

@@ -99,6 +99,7 @@ def test_table2_joints_are_reported_with_mean_median_variance():
     assert m["table2"]["Index Top"]["var_rad2"] == pytest.approx(0.0, abs=1e-12)
 
 
+@pytest.mark.slow
 def test_evaluate_command_on_a_short_session(tmp_path):
     session = tmp_path / "s.mcap"
     run = lambda *a: subprocess.run([sys.executable, "-m", "handfusion.cli", *a], capture_output=True, text=True)  # noqa: E731
@@ -121,6 +122,7 @@ def test_evaluate_command_on_a_short_session(tmp_path):
     assert bad.returncode == 2 and "missing.mcap" in bad.stderr and "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_a_reader_that_stops_early_costs_neither_the_files_nor_the_exit_code(tmp_path):
     session = tmp_path / "s.mcap"
     cmd = [sys.executable, "-m", "handfusion.cli"]

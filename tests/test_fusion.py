@@ -475,6 +475,7 @@ def _as_late_as_can_be(start):
     return start_held
 
 
+@pytest.mark.slow
 def test_background_calibration_gives_the_same_poses_wherever_and_however_fast_it_runs(visible_session, monkeypatch):
     from handfusion.fusion import background
 
@@ -515,6 +516,7 @@ def test_fits_that_fail_in_the_background_leave_the_tracker_going(visible_sessio
     assert any("IMU arm calibration failed (ValueError" in i for i in track.issues)
 
 
+@pytest.mark.slow
 def test_a_depth_hand_far_from_the_calibrated_imu_chain_is_not_trusted(visible_session):
     """A depth hand turned 90 degrees from what the calibrated IMUs say is gated out of the global pose."""
     turn = matrix_from_rotvec([0.0, 0.0, np.pi / 2])
@@ -558,6 +560,7 @@ def _track_every_other_depth_frame(rec, options: TrackerOptions) -> tuple[FusedT
     return track, age
 
 
+@pytest.mark.slow
 def test_a_depth_frame_is_moved_to_the_tick_by_the_imus(visible_session):
     truth = visible_session["truth/glove"]
     growth = {}

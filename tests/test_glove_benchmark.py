@@ -24,6 +24,7 @@ def dataset():
     return load_dataset(shared_data("smarttextileglove"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("subject,hand", [("subject1", "right"), ("subject2", "left")])
 def test_calibration_reaches_the_within_subject_oracle_on_real_gloves(dataset, subject, hand):
     result = evaluate_hand(dataset, subject, hand, calibration_s=20.0)
@@ -36,6 +37,7 @@ def test_calibration_reaches_the_within_subject_oracle_on_real_gloves(dataset, s
     assert s["calibrated"]["r2"] > s["uncalibrated"]["r2"]
 
 
+@pytest.mark.slow
 def test_a_window_at_rest_falls_back_to_the_raw_model(dataset):
     # The first 2 s: the hand barely moves, too little to normalise on.
     result = evaluate_hand(dataset, "subject1", "right", calibration_s=2.0)
@@ -77,6 +79,7 @@ def test_a_second_training_subject_does_not_make_calibration_worse(dataset):
     assert two <= 1.05 * max(one)
 
 
+@pytest.mark.slow
 def test_labels_biased_on_one_joint_are_left_out(dataset):
     from handfusion.eval.glove_benchmark import _SETTINGS, _fit_normalised, _rows
     from handfusion.sensors.glove.calibration import calibrate_wear
@@ -99,6 +102,7 @@ def test_labels_biased_on_one_joint_are_left_out(dataset):
     assert np.sqrt(np.mean(err**2)) < 0.5 * np.sqrt(np.mean(err_label_free**2))  # the other labels still calibrate
 
 
+@pytest.mark.slow
 def test_the_simulated_glove_fitted_to_the_real_one_ranks_the_methods_alike():
     from handfusion.eval.glove_benchmark import simulated_dataset
 
@@ -115,6 +119,7 @@ def test_cli_needs_a_folder_or_the_simulated_glove(capsys):
     assert "DATA_DIR or --simulated" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_five_seconds_of_labels_reach_twice_the_oracle(dataset):
     # Five seconds of recording 1 cover only part of the motion: the normalisation fitted to the labels
     # through the training wears' sensor response does not need the rest.
@@ -124,6 +129,7 @@ def test_five_seconds_of_labels_reach_twice_the_oracle(dataset):
     assert result.scores["calibrated"]["rmse"] <= 1.3 * oracle
 
 
+@pytest.mark.slow
 def test_a_sensor_stuck_in_the_calibration_window_is_left_out_on_a_real_glove(dataset):
     from handfusion.eval.glove_benchmark import _SETTINGS, _fit_normalised, _rows
     from handfusion.sensors.glove.calibration import calibrate_wear
@@ -156,6 +162,7 @@ def test_a_sensor_stuck_in_the_calibration_window_is_left_out_on_a_real_glove(da
     assert rmse(est.angles) < 0.5 * rmse(base.for_wear(base.population_normalisation()).predict(later).angles)
 
 
+@pytest.mark.slow
 def test_any_five_seconds_calibrate_alike(dataset):
     # 20-25 s of subject 3's right hand: the label-free model disagrees with one channel's (true)
     # labels there; leaving that channel out of the fit would mis-normalise the sensors it shares.
@@ -174,6 +181,7 @@ def test_any_five_seconds_calibrate_alike(dataset):
     assert max(errors[1:]) <= 1.2 * errors[0]
 
 
+@pytest.mark.slow
 def test_a_biased_channel_costs_little_after_five_seconds(dataset):
     # After 5 s the label-free model is far off: a channel left out must be refitted from the glove
     # calibrated on the other channels, not taken from it.

@@ -104,6 +104,7 @@ def test_settings_are_checked():
         DriftSettings(quantile=1.5)
 
 
+@pytest.mark.slow
 def test_drift_tracking_keeps_a_calibration_right_minutes_later(model):
     """Calibrated on the first minute, tested 1-3 minutes later: the sensors' drift since the
     calibration is followed, and the glove's error falls (three unseen users)."""

@@ -76,6 +76,7 @@ def test_shipped_models_load_and_predict_sensible_angles_for_an_unseen_user(mode
     assert mae(ridge.predict(rec.readings[test]).angles, rec.angles[test]) < 10.0 * DEG
 
 
+@pytest.mark.slow
 def test_calibration_beats_uncalibrated_and_nears_the_oracle(model, wear, calibrated):
     rec, labels, test = wear
     cal, report = calibrated
@@ -111,6 +112,7 @@ def test_outlier_labels_are_rejected_and_do_not_spoil_calibration(model, wear, c
     assert mae(cal.predict(rec.readings[test]).angles, truth) < clean + 0.3 * DEG
 
 
+@pytest.mark.slow
 def test_heldout_guard_refuses_a_harmful_update(model, wear):
     rec, labels, test = wear
     no_rejection = CalibrationSettings(outlier_k=1e6, huber_k=1e6)
@@ -165,6 +167,7 @@ def test_model_files_fail_clearly(model, tmp_path):
     np.testing.assert_allclose(copy.predict(x).angles, model.predict(x).angles)
 
 
+@pytest.mark.slow
 def test_faulty_sensors_are_named_and_lower_the_confidence_of_their_dofs(model, wear, calibrated):
     rec, _, test = wear
     x = rec.readings[test].astype(float)
@@ -206,6 +209,7 @@ def test_confidence_ranks_errors(model, wear, calibrated):
         assert rho < -0.1
 
 
+@pytest.mark.slow
 def test_streaming_updates_refit_as_labels_arrive(model, wear):
     rec, labels, test = wear
     cal = GloveCalibrator(model, CalibrationSettings(refit_every=150))
@@ -224,6 +228,7 @@ def test_streaming_updates_refit_as_labels_arrive(model, wear):
     assert mae(cal.predict(rec.readings[test]).angles, truth) < mae(model.predict(rec.readings[test]).angles, truth)
 
 
+@pytest.mark.slow
 def test_a_refit_run_elsewhere_and_adopted_later_is_the_refit_done_in_place(model, wear):
     rec, labels, test = wear
     k = slice(0, 300)
@@ -245,6 +250,7 @@ def test_a_refit_run_elsewhere_and_adopted_later_is_the_refit_done_in_place(mode
     np.testing.assert_array_equal(later.predict(rec.readings[test]).angles, in_place.predict(rec.readings[test]).angles)
 
 
+@pytest.mark.slow
 def test_calibration_is_generic_in_sensors_and_outputs():
     """A ridge model of another glove (25 sensors, 21 outputs) calibrates to a new wearing."""
     rng = np.random.default_rng(3)

@@ -9,6 +9,7 @@ import textwrap
 import tracemalloc
 
 import numpy as np
+import pytest
 
 from handfusion import conventions as cv
 from handfusion.eval import metrics
@@ -111,6 +112,7 @@ def test_a_kept_result_shares_what_repeats_and_stores_no_nan_arrays():
     assert np.shares_memory(kept.methods["glove"][0], track.methods["glove"][0])  # partly finite: kept as it is
 
 
+@pytest.mark.slow
 def test_tracking_a_session_loads_no_simulator_training_or_plotting_library(tmp_path):
     session = tmp_path / "s.mcap"
     cmd = [sys.executable, "-m", "handfusion.cli"]

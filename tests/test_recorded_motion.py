@@ -273,6 +273,7 @@ def test_a_session_of_the_real_recording_is_simulated_and_evaluated(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_evaluate_reports_a_real_motion_session_beside_the_synthetic_ones(tmp_path, truth):
     _, _, pos = truth
     motion = _write_tsv(tmp_path / "m.tsv", pos[:400])

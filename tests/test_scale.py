@@ -55,6 +55,7 @@ def _digests(folder: Path) -> dict:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob("*.mcap"))}
 
 
+@pytest.mark.slow
 def test_a_two_worker_cluster_makes_the_serial_dataset_and_evaluation(client, serial_sessions, tmp_path):
     cluster = tmp_path / "cluster"
     made = simulate_dataset(cluster, SESSIONS, scheduler=client, progress=False)
@@ -81,6 +82,7 @@ def test_a_two_worker_cluster_makes_the_serial_dataset_and_evaluation(client, se
     assert json.loads(cluster_json.read_text())["sessions"] == [f"session-0000{k}" for k in range(4)]
 
 
+@pytest.mark.slow
 def test_evaluate_keeps_the_recordings_it_could_track_and_names_the_one_it_could_not(serial_sessions, tmp_path, capsys):
     (tmp_path / "a.mcap").write_bytes((serial_sessions / "session-00000.mcap").read_bytes())
     (tmp_path / "b.mcap").write_bytes(b"not a recording")
@@ -120,6 +122,7 @@ def _always_fails(folder: str, config: dict, piece: dict) -> dict:
     return simulate_piece(folder, config, piece)
 
 
+@pytest.mark.slow
 def test_a_piece_that_always_fails_is_named_and_every_other_is_kept(client, serial_sessions, tmp_path):
     with pytest.raises(PiecesFailed) as caught:
         simulate_dataset(tmp_path, SESSIONS, scheduler=client, retries=2, progress=False, piece_fn=_always_fails)
@@ -221,6 +224,7 @@ def test_commands_end_bad_input_in_one_line_and_exit_code_2(tmp_path, capsys, mo
     assert "no dataset manifest here" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_depth_frame_shards_are_the_frames_training_generates(client, tmp_path):
     import torch
 
@@ -251,6 +255,7 @@ def test_depth_frame_shards_are_the_frames_training_generates(client, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 def test_glove_wearings_are_the_same_anywhere_and_train_the_models(client, tmp_path):
     from handfusion.sensors.glove.data import simulate_wear
 

@@ -45,6 +45,7 @@ _COMMANDS = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_tracking_estimating_evaluating_and_streaming_never_import_torch(tmp_path):
     run = subprocess.run(
         [sys.executable, "-c", _COMMANDS, str(tmp_path), str(_free_port())], capture_output=True, text=True, timeout=600
