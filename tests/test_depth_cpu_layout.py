@@ -52,6 +52,7 @@ def test_the_default_network_trains_wholly_channels_last_on_both_blocks():
     assert plain_layout_convolutions(net, 8) == plain_layout_convolutions(net, 16) == []
 
 
+@pytest.mark.slow
 def test_the_layout_changes_neither_the_gradients_nor_the_model_after_it():
     # Batch norms in eval mode: in train mode their channels-last float32 backward sums the batch
     # in another order, and the stem's gradients then differ by up to 10 % of their largest on one

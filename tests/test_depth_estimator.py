@@ -144,6 +144,7 @@ def test_onnx_runtime_runs_the_shipped_network_as_torch_does(estimator, test_fra
         np.testing.assert_allclose(a.confidence, b.confidence, atol=1e-4)
 
 
+@pytest.mark.slow
 def test_an_export_of_other_weights_is_not_run(tmp_path):
     pytest.importorskip("onnxruntime")
     pytest.importorskip("onnxscript")

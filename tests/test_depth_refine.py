@@ -161,6 +161,7 @@ def test_the_shipped_refiner_lowers_the_error_on_held_out_users(shipped):
     assert "refine" in a.timings
 
 
+@pytest.mark.slow
 def test_refiner_examples_are_the_same_for_any_number_of_workers(shipped):
     one = refiner_examples(shipped.source, 6, seed=11, workers=1)
     two = refiner_examples(shipped.source, 6, seed=11, workers=2)

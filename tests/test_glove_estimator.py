@@ -96,6 +96,7 @@ def test_calibration_beats_uncalibrated_and_nears_the_oracle(model, wear, calibr
     assert report.coverage.shape == (20,) and np.all(report.coverage >= 0) and report.coverage.mean() > 0.3
 
 
+@pytest.mark.slow
 def test_outlier_labels_are_rejected_and_do_not_spoil_calibration(model, wear, calibrated):
     rec, labels, test = wear
     rng = np.random.default_rng(5)

@@ -68,6 +68,7 @@ def test_replay_through_the_pipeline_equals_the_batch_tracker_and_records_every_
     assert summary.samples == {n: len(session[n]) for n in INPUT_STREAMS}
 
 
+@pytest.mark.slow
 def test_a_loop_running_behind_still_feeds_the_streams_in_time_order(session, batch):
     """Polled a source at a time with a second of samples queued in each (a loop running behind),
     the glove and IMUs must not get a second ahead of the camera: the poses stay the batch tracker's."""
@@ -96,6 +97,7 @@ def test_realtime_replay_hands_on_no_sample_before_it_is_due(session):
     assert times == sorted(times)
 
 
+@pytest.mark.slow
 def test_a_source_that_cannot_be_recorded_loses_only_its_bad_samples(session, tmp_path):
     """A sample that does not fit its stream (a swapped device) is left out; the rest is kept."""
     from handfusion.devices.samples import Sample

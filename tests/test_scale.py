@@ -104,6 +104,7 @@ def _kill_first_attempt(folder: str, config: dict, piece: dict) -> dict:
     return simulate_piece(folder, config, piece)
 
 
+@pytest.mark.slow
 def test_a_killed_worker_s_piece_runs_again_elsewhere_and_the_run_completes(client, serial_sessions, tmp_path):
     made = simulate_dataset(tmp_path, SESSIONS, scheduler=client, progress=False, piece_fn=_kill_first_attempt)
     killed = int((tmp_path / "killed.pid").read_text())
@@ -140,6 +141,7 @@ def test_a_piece_that_always_fails_is_named_and_every_other_is_kept(client, seri
     assert _digests(tmp_path) == expected and rerun.manifest["complete"]
 
 
+@pytest.mark.slow
 def test_rerunning_an_interrupted_simulate_dataset_makes_only_the_missing_sessions(serial_sessions, tmp_path):
     # Six sessions in a process killed as soon as the second is written, before the manifest names it;
     # the first four are SESSIONS' own.
