@@ -56,6 +56,7 @@ def test_off_plane_noise_moves_joints_along_the_digit_normals_only():
     assert np.all((spread > 2.5) & (spread < 10.0))
 
 
+@pytest.mark.slow
 def test_figure1_shows_straight_fingers_bent_by_the_dynamic_plane_only(tmp_path):
     from handfusion.eval.angle_table import Table1Run
     from handfusion.eval.figure1 import figure1_poses, flexion_errors_deg, rebuilt_hands, write_figure1

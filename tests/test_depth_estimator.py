@@ -411,6 +411,7 @@ def test_a_left_hand_is_the_mirrored_right_hand():
     np.testing.assert_allclose(left.confidence, right.confidence, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_left_hand_session_is_tracked(tmp_path):
     from handfusion.sim.session import SessionConfig, simulate_session
 

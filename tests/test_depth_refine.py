@@ -140,6 +140,7 @@ def shipped():
     return DepthPoseEstimator.default()
 
 
+@pytest.mark.slow
 def test_the_shipped_refiner_lowers_the_error_on_held_out_users(shipped):
     """On test frames of users never trained on, refined joints are closer to the truth than the
     votes (evaluate-depth over 500 frames: see docs; here 40 frames)."""

@@ -107,6 +107,7 @@ def test_the_held_out_random_set_keeps_the_whole_hand_in_view_on_unseen_users():
         assert np.mean((mm > 0) & (np.abs(mm - f.joints[:, 2]) < 60.0)) > 0.3
 
 
+@pytest.mark.slow
 def test_twenty_training_steps_on_random_cameras_lower_the_loss():
     """The smoke test of the randomised-data recipe (docs/training.md): seeded, a small network, CPU."""
     threads = torch.get_num_threads()
@@ -195,6 +196,7 @@ def test_backgrounds_are_composited_behind_the_simulated_hand(background_dir):
         assert (mm_b[added] > a.joints[:, 2].max() + 90.0).all()
 
 
+@pytest.mark.slow
 def test_train_depth_takes_backgrounds_and_refuses_a_bad_folder(tmp_path, background_dir, capsys):
     out = tmp_path / "w.pt"
     args = [

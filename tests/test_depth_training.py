@@ -64,6 +64,7 @@ def test_a_killed_run_resumed_from_its_checkpoint_ends_where_the_uninterrupted_r
         torch.testing.assert_close(resumed[name], straight[name], rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_a_network_with_narrow_strided_shortcuts_trains_them_in_the_plain_layout(tmp_path):
     thin = dataclasses.replace(TINY, steps=2, net=NetConfig(stem=4, width=8, levels=(8,)))  # 4 and 8 channels: see cpu_layout
     lines = []
@@ -134,6 +135,7 @@ def test_the_commands_defaults_are_the_training_defaults():
     assert train_args.refiner_frames == DEFAULT_FRAMES
 
 
+@pytest.mark.slow
 def test_calibrate_depth_fits_a_refiner_and_keeps_the_network(tmp_path):
     from handfusion.sensors.depth.estimator import DEFAULT_WEIGHTS, DepthPoseEstimator
 

@@ -158,6 +158,7 @@ def runs(session, streams):
 # --------------------------------------------------------------------------- every run
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n in RUNS if n != "baseline"])
 def test_poses_keep_coming_at_the_output_rate_with_finite_values(runs, name):
     run, base = runs(name), runs("baseline")
@@ -178,6 +179,7 @@ def test_poses_keep_coming_at_the_output_rate_with_finite_values(runs, name):
     assert np.median(run.error_mm) < np.median(base.error_mm) + 1.1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n in RUNS if n != "baseline"])
 def test_no_tick_comes_before_its_samples_nor_long_after(runs, name):
     """Neither fast-forward (ticks fused before their time has come) nor a freeze (ticks held back)."""
@@ -190,6 +192,7 @@ def test_no_tick_comes_before_its_samples_nor_long_after(runs, name):
 # --------------------------------------------------------------------------- glove
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind, mode", [("nan", "bits"), ("garbage", "bits"), ("stall", "bits"), ("dropout", "bits")])
 def test_glove_trouble_lowers_the_glove_share_and_its_dofs_confidence(runs, kind, mode):
     fault = _fault("glove", "glove", kind, mode)
@@ -213,6 +216,7 @@ def test_glove_trouble_lowers_the_glove_share_and_its_dofs_confidence(runs, kind
     assert run.error_mm[during].mean() < base.error_mm[during].mean() + 3.0
 
 
+@pytest.mark.slow
 def test_plausible_glove_garbage_stays_bounded(runs):
     """Uniform values within the glove's range cannot be told from readings; the fused fingers still
     stay near the truth because the camera's angles are merged with the glove's."""
@@ -225,6 +229,7 @@ def test_plausible_glove_garbage_stays_bounded(runs):
 # --------------------------------------------------------------------------- depth
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "kind, mode", [("dropout", "bits"), ("stall", "bits"), ("nan", "bits"), ("garbage", "bits"), ("garbage", "uniform")]
 )
@@ -247,6 +252,7 @@ def test_depth_trouble_hands_over_to_the_glove_and_imus(runs, kind, mode):
     assert run.error_mm[during].mean() < glove_imu[during].mean() + 1.0
 
 
+@pytest.mark.slow
 def test_depth_garbage_is_named_not_used(runs):
     tracker = runs("depth").tracker
     assert tracker.depth_implausible > 0
@@ -257,6 +263,7 @@ def test_depth_garbage_is_named_not_used(runs):
 # --------------------------------------------------------------------------- IMUs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "run_name, kind, mode",
     [
@@ -299,6 +306,7 @@ def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip((np.einsum("nij,nij->n", a, b) - 1.0) / 2.0, -1.0, 1.0))
 
 
+@pytest.mark.slow
 def test_imu_garbage_is_named(runs):
     issues = runs("imu_c").tracker.issues
     assert {s for s in ("hand", "forearm", "upper_arm") if any(f"imu/{s}: implausible" in i for i in issues)} == {
@@ -311,6 +319,7 @@ def test_imu_garbage_is_named(runs):
 # --------------------------------------------------------------------------- clocks
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "stream, kind", [("glove", "clock_jump"), ("depth", "clock_jump"), ("glove", "clock_backwards"), ("depth", "clock_backwards")]
 )
@@ -329,6 +338,7 @@ def test_a_jumping_clock_is_resynchronised_and_the_stream_used_again(runs, strea
     assert run.track.shares[window, other].mean() > 0.5 * base.track.shares[window, other].mean()
 
 
+@pytest.mark.slow
 def test_every_clock_jump_is_counted_and_named(runs):
     tracker = runs("clocks").tracker
     # Each fault's clock leaves the session clock and comes back to it: two resynchronisations.
@@ -362,6 +372,7 @@ def test_a_silence_of_every_stream_is_skipped_not_filled_with_ticks():
 # --------------------------------------------------------------------------- late and repeated samples
 
 
+@pytest.mark.slow
 def test_late_and_repeated_samples_are_dropped_and_counted(runs):
     run, base = runs("late"), runs("baseline")
     expected = run.feed.out_of_order()  # deliveries not after every earlier one of their stream

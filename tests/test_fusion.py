@@ -501,6 +501,7 @@ def test_background_calibration_gives_the_same_poses_wherever_and_however_fast_i
     assert np.nanmedian(np.abs(inline.dofs - batch.dofs)[:, cv.ARTICULATION]) < 0.01
 
 
+@pytest.mark.slow
 def test_fits_that_fail_in_the_background_leave_the_tracker_going(visible_session, monkeypatch):
     import math
 

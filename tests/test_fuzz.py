@@ -249,6 +249,7 @@ def check_pushes(calls) -> int:
     return ticks + len(final)
 
 
+@pytest.mark.slow
 @fuzz(150)
 @given(calls=push_calls)
 def test_any_push_gives_a_clear_value_error_or_finite_poses(calls):
@@ -373,6 +374,7 @@ def fuzz_folder(tmp_path_factory):
     return make_fuzz_folder(tmp_path_factory.mktemp("cli_fuzz"))
 
 
+@pytest.mark.slow
 @fuzz(150)
 @given(args=argv())
 def test_the_command_line_exits_0_or_2_without_a_traceback(fuzz_folder, args):
