@@ -52,6 +52,7 @@ def test_the_default_network_trains_wholly_channels_last_on_both_blocks():
     assert plain_layout_convolutions(net, 8) == plain_layout_convolutions(net, 16) == []
 
 
+@pytest.mark.slow
 def test_the_layout_changes_neither_the_gradients_nor_the_model_after_it():
     # Batch norms in eval mode: in train mode their channels-last float32 backward sums the batch
     # in another order, and the stem's gradients then differ by up to 10 % of their largest on one
@@ -127,6 +128,7 @@ _AT_RISK_SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kernels, block", [("this CPU's", "detected"), ("AVX2", "8")])
 def test_every_network_shape_trains_and_runs_on_this_cpu(kernels, block):
     """With this CPU's kernels and the block detected; and with oneDNN held to its AVX2 kernels

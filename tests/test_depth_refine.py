@@ -140,6 +140,7 @@ def shipped():
     return DepthPoseEstimator.default()
 
 
+@pytest.mark.slow
 def test_the_shipped_refiner_lowers_the_error_on_held_out_users(shipped):
     """On test frames of users never trained on, refined joints are closer to the truth than the
     votes (evaluate-depth over 500 frames: see docs; here 40 frames)."""
@@ -161,6 +162,7 @@ def test_the_shipped_refiner_lowers_the_error_on_held_out_users(shipped):
     assert "refine" in a.timings
 
 
+@pytest.mark.slow
 def test_refiner_examples_are_the_same_for_any_number_of_workers(shipped):
     one = refiner_examples(shipped.source, 6, seed=11, workers=1)
     two = refiner_examples(shipped.source, 6, seed=11, workers=2)

@@ -38,6 +38,7 @@ def _state(path) -> dict:
     return torch.load(path, weights_only=True)["state_dict"]
 
 
+@pytest.mark.slow
 def test_a_killed_run_resumed_from_its_checkpoint_ends_where_the_uninterrupted_run_does(tmp_path, monkeypatch):
     _run(tmp_path / "straight", tmp_path / "straight.pt")
 
@@ -63,6 +64,7 @@ def test_a_killed_run_resumed_from_its_checkpoint_ends_where_the_uninterrupted_r
         torch.testing.assert_close(resumed[name], straight[name], rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_a_network_with_narrow_strided_shortcuts_trains_them_in_the_plain_layout(tmp_path):
     thin = dataclasses.replace(TINY, steps=2, net=NetConfig(stem=4, width=8, levels=(8,)))  # 4 and 8 channels: see cpu_layout
     lines = []
@@ -82,6 +84,7 @@ def test_a_network_with_narrow_strided_shortcuts_trains_them_in_the_plain_layout
     assert "stem.1.skip.0" in layout  # 4 input channels: under the channel block of every CPU
 
 
+@pytest.mark.slow
 def test_train_depth_trains_the_network_shape_it_is_given(tmp_path):
     out = tmp_path / "w.pt"
     code = main(
@@ -132,6 +135,7 @@ def test_the_commands_defaults_are_the_training_defaults():
     assert train_args.refiner_frames == DEFAULT_FRAMES
 
 
+@pytest.mark.slow
 def test_calibrate_depth_fits_a_refiner_and_keeps_the_network(tmp_path):
     from handfusion.sensors.depth.estimator import DEFAULT_WEIGHTS, DepthPoseEstimator
 

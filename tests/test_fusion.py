@@ -3,7 +3,7 @@
 import dataclasses
 import json
 import math
-import time
+import threading
 
 import numpy as np
 import pytest
@@ -452,11 +452,30 @@ def visible_session(tmp_path_factory):
     return read_recording(path)
 
 
-def _slowly(fn, *args):
-    time.sleep(0.05)
+def _once(gate: threading.Event, fn, *args):
+    assert gate.wait(60), "the tracker never asked for the fit's result"  # a guard against a hang only
     return fn(*args)
 
 
+def _as_late_as_can_be(start):
+    """``background.start`` on a thread whose fits finish only once the tracker asks for their result."""
+
+    def start_held(fn, *args, process=True):
+        gate = threading.Event()
+        fit = start(_once, gate, fn, *args, process=False)
+        result = fit.result
+
+        def asked():
+            gate.set()
+            return result()
+
+        fit.result = asked
+        return fit
+
+    return start_held
+
+
+@pytest.mark.slow
 def test_background_calibration_gives_the_same_poses_wherever_and_however_fast_it_runs(visible_session, monkeypatch):
     from handfusion.fusion import background
 
@@ -466,8 +485,8 @@ def test_background_calibration_gives_the_same_poses_wherever_and_however_fast_i
     batch = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), options=often)  # in the worker process
     assert batch.calibration.glove_refits_adopted > 0 and batch.calibration.arm.calibrated
     real = background.start
-    # On a thread instead, each fit taking its time: the ticks in between must not see it early.
-    monkeypatch.setattr(background, "start", lambda fn, *args, process=True: real(_slowly, fn, *args, process=False))
+    # On a thread instead, each fit done only when its result is asked for: the tick that asks must wait for it.
+    monkeypatch.setattr(background, "start", _as_late_as_can_be(real))
     slow = track_recording(visible_session, depth_poses=stand_in_depth(visible_session), options=often)
     # Bit for bit where both run their BLAS on one thread (the worker always does); else apart by its rounding.
     np.testing.assert_allclose(slow.dofs, batch.dofs, rtol=0, atol=1e-6)
@@ -482,6 +501,7 @@ def test_background_calibration_gives_the_same_poses_wherever_and_however_fast_i
     assert np.nanmedian(np.abs(inline.dofs - batch.dofs)[:, cv.ARTICULATION]) < 0.01
 
 
+@pytest.mark.slow
 def test_fits_that_fail_in_the_background_leave_the_tracker_going(visible_session, monkeypatch):
     import math
 
@@ -497,6 +517,7 @@ def test_fits_that_fail_in_the_background_leave_the_tracker_going(visible_sessio
     assert any("IMU arm calibration failed (ValueError" in i for i in track.issues)
 
 
+@pytest.mark.slow
 def test_a_depth_hand_far_from_the_calibrated_imu_chain_is_not_trusted(visible_session):
     """A depth hand turned 90 degrees from what the calibrated IMUs say is gated out of the global pose."""
     turn = matrix_from_rotvec([0.0, 0.0, np.pi / 2])
@@ -540,6 +561,7 @@ def _track_every_other_depth_frame(rec, options: TrackerOptions) -> tuple[FusedT
     return track, age
 
 
+@pytest.mark.slow
 def test_a_depth_frame_is_moved_to_the_tick_by_the_imus(visible_session):
     truth = visible_session["truth/glove"]
     growth = {}

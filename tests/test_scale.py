@@ -10,7 +10,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +55,7 @@ def _digests(folder: Path) -> dict:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob("*.mcap"))}
 
 
+@pytest.mark.slow
 def test_a_two_worker_cluster_makes_the_serial_dataset_and_evaluation(client, serial_sessions, tmp_path):
     cluster = tmp_path / "cluster"
     made = simulate_dataset(cluster, SESSIONS, scheduler=client, progress=False)
@@ -82,6 +82,7 @@ def test_a_two_worker_cluster_makes_the_serial_dataset_and_evaluation(client, se
     assert json.loads(cluster_json.read_text())["sessions"] == [f"session-0000{k}" for k in range(4)]
 
 
+@pytest.mark.slow
 def test_evaluate_keeps_the_recordings_it_could_track_and_names_the_one_it_could_not(serial_sessions, tmp_path, capsys):
     (tmp_path / "a.mcap").write_bytes((serial_sessions / "session-00000.mcap").read_bytes())
     (tmp_path / "b.mcap").write_bytes(b"not a recording")
@@ -103,6 +104,7 @@ def _kill_first_attempt(folder: str, config: dict, piece: dict) -> dict:
     return simulate_piece(folder, config, piece)
 
 
+@pytest.mark.slow
 def test_a_killed_worker_s_piece_runs_again_elsewhere_and_the_run_completes(client, serial_sessions, tmp_path):
     made = simulate_dataset(tmp_path, SESSIONS, scheduler=client, progress=False, piece_fn=_kill_first_attempt)
     killed = int((tmp_path / "killed.pid").read_text())
@@ -121,6 +123,7 @@ def _always_fails(folder: str, config: dict, piece: dict) -> dict:
     return simulate_piece(folder, config, piece)
 
 
+@pytest.mark.slow
 def test_a_piece_that_always_fails_is_named_and_every_other_is_kept(client, serial_sessions, tmp_path):
     with pytest.raises(PiecesFailed) as caught:
         simulate_dataset(tmp_path, SESSIONS, scheduler=client, retries=2, progress=False, piece_fn=_always_fails)
@@ -138,20 +141,27 @@ def test_a_piece_that_always_fails_is_named_and_every_other_is_kept(client, seri
     assert _digests(tmp_path) == expected and rerun.manifest["complete"]
 
 
+@pytest.mark.slow
 def test_rerunning_an_interrupted_simulate_dataset_makes_only_the_missing_sessions(serial_sessions, tmp_path):
-    # Six sessions in a process killed once two are written; the first four are SESSIONS' own.
+    # Six sessions in a process killed as soon as the second is written, before the manifest names it;
+    # the first four are SESSIONS' own.
     six = (
-        "from handfusion.scale.sessions import SessionSet, simulate_dataset\n"
-        f"simulate_dataset({str(tmp_path)!r}, SessionSet(6, duration_s=1.5, seed=7, first_user=3), workers=1, progress=False)"
+        "import os, signal\n"
+        "from handfusion.scale.sessions import SessionSet, simulate_dataset, simulate_piece\n"
+        "def piece(folder, config, piece):\n"
+        "    files = simulate_piece(folder, config, piece)\n"
+        "    if piece['file'] == 'session-00001.mcap':\n"
+        "        os.kill(os.getpid(), signal.SIGKILL)\n"
+        "    return files\n"
+        f"simulate_dataset({str(tmp_path)!r}, SessionSet(6, duration_s=1.5, seed=7, first_user=3), workers=1, progress=False,"
+        " piece_fn=piece)"
     )
-    proc = subprocess.Popen([sys.executable, "-c", six])
-    deadline = time.monotonic() + 60
-    while len(list(tmp_path.glob("*.mcap"))) < 2 and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.005)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    killed = subprocess.run([sys.executable, "-c", six], timeout=300)
+    assert killed.returncode == -signal.SIGKILL
     before = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in tmp_path.glob("*.mcap")}
-    assert 2 <= len(before) < 6, "the run was not interrupted"
+    assert sorted(before) == ["session-00000.mcap", "session-00001.mcap"]
+    # The second is on disk and not in the manifest: the rerun must take it from its file.
+    assert [p["files"] is None for p in read_manifest(tmp_path)["pieces"]][1:] == [True] * 5
 
     sessions = SessionSet(6, duration_s=1.5, seed=7, first_user=3)
     rerun = simulate_dataset(tmp_path, sessions, workers=1, progress=False)
@@ -216,6 +226,7 @@ def test_commands_end_bad_input_in_one_line_and_exit_code_2(tmp_path, capsys, mo
     assert "no dataset manifest here" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_depth_frame_shards_are_the_frames_training_generates(client, tmp_path):
     import torch
 
@@ -246,6 +257,7 @@ def test_depth_frame_shards_are_the_frames_training_generates(client, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 def test_glove_wearings_are_the_same_anywhere_and_train_the_models(client, tmp_path):
     from handfusion.sensors.glove.data import simulate_wear
 
