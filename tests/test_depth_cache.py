@@ -16,6 +16,7 @@ def _poses(n=7, seed=0) -> DepthPoseSequence:
         rng.uniform(0, 1, (n, cv.N_HD_JOINTS)),
         rng.uniform(size=n) > 0.3,
         rng.uniform(5, 9, n),
+        network_joints=rng.normal(0, 100, (n, cv.N_HD_JOINTS, 3)),
     )
 
 
@@ -27,7 +28,7 @@ def test_kept_estimates_come_back_for_the_same_recording_only(tmp_path):
     poses = _poses()
     assert cache.put(recording, 3, poses).exists()
     back = cache.get(recording, 3)
-    for name in ("joints", "confidence", "hand_found", "timings_ms"):
+    for name in ("joints", "confidence", "hand_found", "timings_ms", "network_joints"):
         np.testing.assert_array_equal(getattr(back, name), getattr(poses, name))
     assert cache.get(recording, 5) is None  # another lost-hand search makes other estimates
     stat = recording.stat()
@@ -45,3 +46,18 @@ def test_an_unwritable_or_damaged_cache_is_only_a_miss(tmp_path):
     path = cache.put(recording, 3, _poses())
     path.write_bytes(b"garbage")
     assert cache.get(recording, 3) is None
+
+
+def test_an_entry_without_the_networks_joints_is_a_miss_and_none_are_kept_as_the_joints(tmp_path):
+    """The glove calibration learns from the network's joints: an entry that lacks them (written before
+    they were kept) would rerun differently from a fresh estimate, so it is made again."""
+    recording = tmp_path / "session.mcap"
+    recording.write_bytes(b"frames")
+    cache = DepthPoseCache(tmp_path / "cache")
+    poses = _poses()
+    cache.folder.mkdir(parents=True)
+    np.savez(cache.path_for(recording, 3), **{k: getattr(poses, k) for k in ("joints", "confidence", "hand_found", "timings_ms")})
+    assert cache.get(recording, 3) is None
+    unfitted = DepthPoseSequence(poses.joints, poses.confidence, poses.hand_found, poses.timings_ms)  # no fit ran
+    cache.put(recording, 3, unfitted)
+    np.testing.assert_array_equal(cache.get(recording, 3).network_joints, poses.joints)

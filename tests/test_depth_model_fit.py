@@ -175,6 +175,7 @@ def estimator():
 
 
 def test_the_estimator_fits_the_model_and_reports_its_errors(estimator):
+    from handfusion.sensors.depth.estimator import DepthPoseSequence
     from handfusion.sensors.depth.synth import SceneConfig, frame_rng, synth_frame
 
     fits, net, fitted = [], [], []
@@ -188,6 +189,11 @@ def test_the_estimator_fits_the_model_and_reports_its_errors(estimator):
         assert "fit" in pose.timings and pose.timings["total"] >= pose.timings["fit"]
         np.testing.assert_allclose(pose.fit.start_joints, plain.joints)
         np.testing.assert_allclose(pose.joints, pose.fit.joints)
+        np.testing.assert_array_equal(pose.joints_before_fit, plain.joints)  # what a pose sequence keeps of the fit
+        assert plain.joints_before_fit is plain.joints
+        kept = DepthPoseSequence.from_poses([pose, plain])
+        np.testing.assert_array_equal(kept.network_joints, [plain.joints, plain.joints])
+        np.testing.assert_array_equal(kept.pose(0).joints_before_fit, plain.joints)
         assert np.all(pose.confidence <= plain.confidence + 1e-12)  # the fit only lowers confidences
         fits.append(pose.fit)
         net.append(np.linalg.norm(plain.joints - fr.joints, axis=1).mean())

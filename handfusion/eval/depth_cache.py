@@ -3,7 +3,8 @@ or the calibration skips the network (on the default benchmark the tracking took
 network, 125 s from the cache).
 
 An entry is the :class:`~handfusion.sensors.depth.estimator.DepthPoseSequence` the tracker made of a
-recording's frames.  It is found again only for the same recording file (path, size, modification
+recording's frames, the network's joints before the model fit included (the glove calibration learns
+from them).  It is found again only for the same recording file (path, size, modification
 time), the same shipped depth network and estimator code, and the same lost-hand search
 (``TrackerOptions.search_every``); anything else is a miss, and the frames are estimated afresh.
 """
@@ -20,7 +21,9 @@ import numpy as np
 from ..sensors.depth import estimator as depth_estimator
 from ..sensors.depth.estimator import DepthPoseSequence
 
-_FIELDS = ("joints", "confidence", "hand_found", "timings_ms")
+_FIELDS = ("joints", "confidence", "hand_found", "timings_ms", "network_joints")
+#: Raised when an entry's contents change meaning, so that an entry written before is a miss.
+_FORMAT = 2
 
 
 def default_folder() -> Path:
@@ -50,7 +53,9 @@ class DepthPoseCache:
         """Where the estimates of ``recording`` (a file) would be kept."""
         recording = Path(recording).resolve()
         stat = recording.stat()
-        key = hashlib.sha256(f"{recording}|{stat.st_size}|{stat.st_mtime_ns}|{search_every}|{_estimator_identity()}".encode())
+        key = hashlib.sha256(
+            f"{recording}|{stat.st_size}|{stat.st_mtime_ns}|{search_every}|{_FORMAT}|{_estimator_identity()}".encode()
+        )
         return self.folder / f"{recording.stem}-{key.hexdigest()[:20]}.npz"
 
     def get(self, recording, search_every: int) -> DepthPoseSequence | None:
@@ -58,7 +63,7 @@ class DepthPoseCache:
         path = self.path_for(recording, search_every)
         try:
             with np.load(path) as f:
-                return DepthPoseSequence(*(np.array(f[k]) for k in _FIELDS))
+                return DepthPoseSequence(**{k: np.array(f[k]) for k in _FIELDS})
         except (OSError, KeyError, ValueError):
             return None
 
@@ -69,7 +74,10 @@ class DepthPoseCache:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             with open(tmp, "wb") as f:
-                np.savez(f, **{k: getattr(poses, k) for k in _FIELDS})
+                fields = {k: getattr(poses, k) for k in _FIELDS}
+                if fields["network_joints"] is None:  # the joints are the network's
+                    fields["network_joints"] = poses.joints
+                np.savez(f, **fields)
             os.replace(tmp, path)
         except OSError:
             try:

@@ -305,6 +305,11 @@ def check_depth_pose(pose, max_distance_mm: float) -> DepthPose:
             f"depth pose must have joints ({cv.N_HD_JOINTS}, 3) mm and confidence ({cv.N_HD_JOINTS},), "
             f"got {joints.shape} and {confidence.shape}"
         )
+    network = getattr(pose, "network_joints", None)
+    if network is not None:
+        network = check_numbers(network, "depth pose network_joints")
+        if network.shape != (cv.N_HD_JOINTS, 3):
+            raise ValueError(f"depth pose network_joints must be ({cv.N_HD_JOINTS}, 3) mm or None, got {network.shape}")
     sure = np.isfinite(confidence)
     with np.errstate(invalid="ignore"):
         plausible = bool(found) and bool(np.all(np.abs(joints) <= max_distance_mm))  # False for NaN
@@ -312,7 +317,8 @@ def check_depth_pose(pose, max_distance_mm: float) -> DepthPose:
         return pose
     if not plausible:
         return DepthPose.not_found(getattr(pose, "reason", "") or "no hand: joints missing or out of the camera's range")
-    return DepthPose(joints, np.where(sure, confidence, 0.0), True, dict(getattr(pose, "timings", {}) or {}))
+    timings = dict(getattr(pose, "timings", {}) or {})
+    return DepthPose(joints, np.where(sure, confidence, 0.0), True, timings, network_joints=network)
 
 
 def _same(a: np.ndarray, b) -> np.ndarray:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 from ..io.recording import Recording, read_recording
-from ..sensors.depth.estimator import DepthPose
 from ..wearable import SEGMENTS
 from .options import TrackerOptions
 from .poses import FusedTrack
@@ -65,8 +64,7 @@ def track_recording(
         if kind == "glove":
             poses += tracker.push_glove(t, rec["glove"]["readings"][index])
         elif depth_poses is not None:
-            pose = DepthPose(depth_poses.joints[index], depth_poses.confidence[index], bool(depth_poses.hand_found[index]))
-            poses += tracker.push_depth(t, pose=pose)
+            poses += tracker.push_depth(t, pose=depth_poses.pose(index))
         else:
             poses += tracker.push_depth(t, depth["depth"][index])
             # The number of the frame the fusion took for it (estimated when its tick comes); a frame

@@ -81,6 +81,9 @@ class DepthPose:
         fit: the sphere-mesh model fitted to the observed depth (:class:`~.model_fit.ModelFit`),
             when the estimate ran with ``fit_model``; its E3D and E2D say how well the hand
             explains the frame.
+        network_joints: ``(21, 3)`` mm, the network's joints where the fit moved them to
+            :attr:`joints` (None: the joints are the network's).  Unlike :attr:`fit`, what a
+            :class:`DepthPoseSequence` keeps of the fit.
     """
 
     joints: np.ndarray
@@ -92,6 +95,12 @@ class DepthPose:
     crop_source: str = ""
     other_hand_centre: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     fit: object = None
+    network_joints: np.ndarray | None = None
+
+    @property
+    def joints_before_fit(self) -> np.ndarray:
+        """``(21, 3)`` mm, the network's joints (:attr:`joints` where no fit ran)."""
+        return self.joints if self.network_joints is None else self.network_joints
 
     @classmethod
     def not_found(cls, reason: str, timings: dict | None = None, crop_source: str = "") -> DepthPose:
@@ -108,13 +117,21 @@ class DepthPose:
 @dataclass(frozen=True)
 class DepthPoseSequence:
     """Estimates of ``N`` frames: ``joints (N, 21, 3)`` mm, ``confidence (N, 21)``, ``hand_found (N,)``,
-    ``timings_ms (N,)`` total per frame, ``reasons`` why no hand was found ('' where one was)."""
+    ``timings_ms (N,)`` total per frame, ``reasons`` why no hand was found ('' where one was),
+    ``network_joints (N, 21, 3)`` mm the network's joints before the model fit (:attr:`DepthPose.joints_before_fit`;
+    None: the joints are the network's)."""
 
     joints: np.ndarray
     confidence: np.ndarray
     hand_found: np.ndarray
     timings_ms: np.ndarray
     reasons: tuple = ()
+    network_joints: np.ndarray | None = None
+
+    def pose(self, index: int) -> DepthPose:
+        """The :class:`DepthPose` of frame ``index`` (joints, confidence, hand found, network joints)."""
+        network = None if self.network_joints is None else self.network_joints[index]
+        return DepthPose(self.joints[index], self.confidence[index], bool(self.hand_found[index]), network_joints=network)
 
     @classmethod
     def from_poses(cls, poses) -> DepthPoseSequence:
@@ -125,6 +142,7 @@ class DepthPoseSequence:
             np.array([p.hand_found for p in poses], bool),
             np.array([p.timings.get("total", np.nan) for p in poses], float),
             tuple(p.reason for p in poses),
+            np.array([p.joints_before_fit for p in poses]).reshape(-1, cv.N_HD_JOINTS, 3),
         )
 
 
@@ -492,7 +510,7 @@ class DepthPoseEstimator:
         # The network's joints' view weights stay; the fitted joints' own apply too (the fit may
         # carry a joint past the border).
         confidence = pose.confidence * fit.confidence_factor(self.fit_config) * in_view_weights(fit.joints, intrinsics)
-        return replace(pose, joints=fit.joints, confidence=confidence, timings=timings, fit=fit)
+        return replace(pose, joints=fit.joints, confidence=confidence, timings=timings, fit=fit, network_joints=pose.joints)
 
     def _estimate_left(self, depth, intrinsics, depth_unit_mm, previous, refine, features, crop_prior=None):
         flip = np.array([-1.0, 1.0, 1.0])
