@@ -33,6 +33,8 @@ from handfusion.io.recording import read_recording
 from handfusion.sensors.depth.estimator import DepthPose, DepthPoseSequence
 from handfusion.sim.session import SessionConfig, simulate_session
 
+from conftest import dofs_within_limits, unit_poses
+
 finite = st.floats(-3.0, 3.0, allow_nan=False)
 
 
@@ -150,6 +152,33 @@ def test_one_euro_smooths_jitter():
     assert out[100:].std() < 0.75 * noise[100:].std()
 
 
+@settings(max_examples=40, deadline=None)
+@given(unit_poses, st.integers(0, len(cv.ARTICULATION) - 1), st.floats(-0.3, 0.3))
+def test_glove_labels_are_the_networks_angles_less_confident_where_the_fit_bent_them(unit, dof, bend):
+    from types import SimpleNamespace
+
+    from handfusion.fusion.depth_observations import GLOVE_LABEL_AGREEMENT_RAD as a
+    from handfusion.fusion.depth_observations import glove_labels
+    from handfusion.hand.kinematics import forward_kinematics
+
+    hand = default_hand()
+    # Inside the limits, so that the bent pose's angles are the bent DOFs.
+    dofs = dofs_within_limits(0.1 + 0.8 * unit)
+    bent = dofs.copy()
+    bent[0, cv.ARTICULATION[dof]] += bend  # the fit bent one DOF of the first frame
+    network, fitted = forward_kinematics(dofs, hand).joints, forward_kinematics(bent, hand).joints
+    dof_conf = np.random.default_rng(dof).uniform(0.5, 1.0, (len(dofs), cv.N_DOF))
+    observations = [
+        SimpleNamespace(pose=DepthPose(f, np.ones(cv.N_HD_JOINTS), True, network_joints=n), dof_confidence=c)
+        for n, f, c in zip(network, fitted, dof_conf)
+    ]
+    labels, conf = glove_labels(observations, hand)
+    np.testing.assert_allclose(labels, dofs[:, cv.ARTICULATION], atol=1e-9)
+    expected = dof_conf[:, cv.ARTICULATION].copy()
+    expected[0, dof] /= 1.0 + (max(abs(bend) - a, 0.0) / a) ** 2
+    np.testing.assert_allclose(conf, expected, atol=1e-6)
+
+
 # --------------------------------------------------------------------------- the tracker
 
 
@@ -193,7 +222,7 @@ def _samples(rec, depth):
         out.append((a, "glove", (t, g["readings"][i])))
     stamps = rec["truth/depth"].timestamps
     for i, (t, a) in enumerate(zip(stamps, arrivals(stamps))):
-        out.append((a, "depth", (t, DepthPose(depth.joints[i], depth.confidence[i], bool(depth.hand_found[i])))))
+        out.append((a, "depth", (t, depth.pose(i))))
     for seg in ("hand", "forearm", "upper_arm"):
         s = rec[f"imu/{seg}"]
         # IMUs deliver in packets of 1-6 samples.
@@ -206,13 +235,15 @@ def _samples(rec, depth):
     return out
 
 
-def _track(rec, depth_pose=lambda t, pose: pose, imu_until_s=np.inf, imu_gap_s=(np.inf, np.inf)) -> tuple[Tracker, FusedTrack]:
+def _track(
+    rec, depth_pose=lambda t, pose: pose, imu_until_s=np.inf, imu_gap_s=(np.inf, np.inf), depth=None, options=FAST
+) -> tuple[Tracker, FusedTrack]:
     """Stream a session through a tracker as the devices deliver it (:func:`_samples`); ``depth_pose``
     may alter each depth pose, IMU packets starting at or after ``imu_until_s``, or within ``imu_gap_s``
-    (start, stop), never arrive."""
-    tracker = Tracker.for_recording(rec, options=FAST)
+    (start, stop), never arrive; ``depth``: the depth poses (default :func:`stand_in_depth`)."""
+    tracker = Tracker.for_recording(rec, options=options)
     poses = []
-    for _, kind, payload in _samples(rec, stand_in_depth(rec)):
+    for _, kind, payload in _samples(rec, stand_in_depth(rec) if depth is None else depth):
         if kind == "glove":
             poses += tracker.push_glove(*payload)
         elif kind == "depth":
@@ -618,6 +649,57 @@ def test_the_last_depth_pose_is_the_one_the_fusion_took(session):
     assert "frozen" in taken.reason
     tracker.push_depth(0.05, pose=pose)  # late: dropped, the last one taken stays
     assert tracker.last_depth_pose is taken
+
+
+def _fitted_elsewhere(depth: DepthPoseSequence) -> DepthPoseSequence:
+    """``depth`` as a model fit might leave it: each fingertip moved 4 mm along its middle phalanx
+    (its distal flexion changed), the stand-in joints kept as the network's."""
+    fitted = np.array(depth.joints)
+    tips, dips, pips = cv.FINGER_CHAINS[:, 3], cv.FINGER_CHAINS[:, 2], cv.FINGER_CHAINS[:, 1]
+    along = fitted[:, dips] - fitted[:, pips]
+    fitted[:, tips] += 4.0 * along / np.linalg.norm(along, axis=-1, keepdims=True)
+    return dataclasses.replace(depth, joints=fitted, network_joints=np.array(depth.joints))
+
+
+def test_the_glove_learns_the_networks_angles_and_reruns_keep_them(session, monkeypatch):
+    """The glove calibration's angle labels come from the network's joints, not the model fit's (which
+    the hand shape and the arm chain use): the depth poses carry them, in batch as in streaming."""
+    from handfusion.fusion import self_calibration
+    from handfusion.hand.angles import angles_from_joints
+
+    depth = _fitted_elsewhere(stand_in_depth(session))
+    glove_labels = self_calibration.glove_labels
+
+    def label_joints(poses) -> tuple[np.ndarray, FusedTrack]:
+        """The joints whose angles the glove's labels are (checked), tracking ``poses``; and the track."""
+        seen = []
+
+        def spy(observations, model):
+            labels, conf = glove_labels(observations, model)
+            joints = np.array([o.pose.joints_before_fit for o in observations])
+            expected = angles_from_joints(joints, "fixed", model)[:, cv.ARTICULATION]
+            np.testing.assert_array_equal(labels, expected)
+            seen.append(joints)
+            return labels, conf
+
+        monkeypatch.setattr(self_calibration, "glove_labels", spy)
+        track = track_recording(session, depth_poses=poses, options=FAST)
+        monkeypatch.undo()
+        return np.concatenate(seen), track
+
+    def rows(joints) -> set:
+        return {j.tobytes() for j in joints}
+
+    labels, batch = label_joints(depth)
+    assert len(labels) > 50
+    assert rows(labels) <= rows(depth.network_joints[depth.hand_found])
+    assert not rows(labels) & rows(depth.joints)
+    # Without the network's joints (no fit ran) the joints are the network's.
+    labels, _ = label_joints(dataclasses.replace(depth, network_joints=None))
+    assert rows(labels) <= rows(depth.joints[depth.hand_found])
+    _, stream = _track(session, depth=depth)
+    np.testing.assert_allclose(stream.dofs, batch.dofs, atol=1e-9)
+    np.testing.assert_allclose(stream.joints, batch.joints, atol=1e-9)
 
 
 class _SpyEstimator:

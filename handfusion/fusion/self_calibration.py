@@ -14,12 +14,11 @@ import numpy as np
 
 from .. import conventions as cv
 from ..calibration.hand_shape import HandShapeEstimator
-from ..hand.angles import angles_from_joints
 from ..hand.model import HandModel
 from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator, run_refit
 from ..sensors.imu.calibration import CalibrationError, DepthLabels, calibrate_arm
 from . import background
-from .depth_observations import DepthObservation
+from .depth_observations import DepthObservation, glove_labels
 from .imu_chain import FrozenOrientations, ImuChain
 from .issues import IssueLog
 from .poses import CalibrationState
@@ -95,9 +94,7 @@ class SelfCalibration:
         if cfg.glove == "off":
             with_glove = []
         if with_glove:
-            joints = np.array([p[0].pose.joints for p in with_glove])
-            labels = angles_from_joints(joints, "fixed", self.model)[:, cv.ARTICULATION]
-            conf = np.array([p[0].dof_confidence for p in with_glove])[:, cv.ARTICULATION]
+            labels, conf = glove_labels([p[0] for p in with_glove], self.model)
             later = cfg.background
             report = self.calibrator.update(np.array([p[1] for p in with_glove]), labels, conf, refit=False if later else None)
             for name in report.bad_sensors:
