@@ -154,7 +154,7 @@ def test_one_euro_smooths_jitter():
 
 @settings(max_examples=40, deadline=None)
 @given(unit_poses, st.integers(0, len(cv.ARTICULATION) - 1), st.floats(-0.3, 0.3))
-def test_glove_labels_are_the_networks_angles_less_confident_where_the_fit_bent_them(unit, dof, bend):
+def test_glove_labels_count_less_where_the_fit_bent_the_networks_angle(unit, dof, bend):
     from types import SimpleNamespace
 
     from handfusion.fusion.depth_observations import GLOVE_LABEL_AGREEMENT_RAD as a
@@ -173,7 +173,7 @@ def test_glove_labels_are_the_networks_angles_less_confident_where_the_fit_bent_
         for n, f, c in zip(network, fitted, dof_conf)
     ]
     labels, conf = glove_labels(observations, hand)
-    np.testing.assert_allclose(labels, dofs[:, cv.ARTICULATION], atol=1e-9)
+    np.testing.assert_allclose(labels, bent[:, cv.ARTICULATION], atol=1e-9)
     expected = dof_conf[:, cv.ARTICULATION].copy()
     expected[0, dof] /= 1.0 + (max(abs(bend) - a, 0.0) / a) ** 2
     np.testing.assert_allclose(conf, expected, atol=1e-6)
@@ -661,42 +661,43 @@ def _fitted_elsewhere(depth: DepthPoseSequence) -> DepthPoseSequence:
     return dataclasses.replace(depth, joints=fitted, network_joints=np.array(depth.joints))
 
 
-def test_the_glove_learns_the_networks_angles_and_reruns_keep_them(session, monkeypatch):
-    """The glove calibration's angle labels come from the network's joints, not the model fit's (which
-    the hand shape and the arm chain use): the depth poses carry them, in batch as in streaming."""
+def test_the_glove_labels_read_the_networks_joints_and_reruns_keep_them(session, monkeypatch):
+    """The glove calibration's labels are the angles of the depth joints (the model fit's), less
+    confident where the network's joints disagree: the depth poses carry those, in batch as in streaming."""
     from handfusion.fusion import self_calibration
     from handfusion.hand.angles import angles_from_joints
 
     depth = _fitted_elsewhere(stand_in_depth(session))
     glove_labels = self_calibration.glove_labels
 
-    def label_joints(poses) -> tuple[np.ndarray, FusedTrack]:
-        """The joints whose angles the glove's labels are (checked), tracking ``poses``; and the track."""
-        seen = []
+    def labelled(poses) -> tuple[np.ndarray, np.ndarray, FusedTrack]:
+        """The joints of the labelled frames, the labels' confidences, tracking ``poses``; and the track."""
+        seen, confidences = [], []
 
         def spy(observations, model):
             labels, conf = glove_labels(observations, model)
-            joints = np.array([o.pose.joints_before_fit for o in observations])
-            expected = angles_from_joints(joints, "fixed", model)[:, cv.ARTICULATION]
-            np.testing.assert_array_equal(labels, expected)
+            joints = np.array([o.pose.joints for o in observations])
+            np.testing.assert_array_equal(labels, angles_from_joints(joints, "fixed", model)[:, cv.ARTICULATION])
+            assert np.all(conf <= np.array([o.dof_confidence for o in observations])[:, cv.ARTICULATION])
             seen.append(joints)
+            confidences.append(conf)
             return labels, conf
 
         monkeypatch.setattr(self_calibration, "glove_labels", spy)
         track = track_recording(session, depth_poses=poses, options=FAST)
         monkeypatch.undo()
-        return np.concatenate(seen), track
+        return np.concatenate(seen), np.concatenate(confidences), track
 
     def rows(joints) -> set:
         return {j.tobytes() for j in joints}
 
-    labels, batch = label_joints(depth)
-    assert len(labels) > 50
-    assert rows(labels) <= rows(depth.network_joints[depth.hand_found])
-    assert not rows(labels) & rows(depth.joints)
-    # Without the network's joints (no fit ran) the joints are the network's.
-    labels, _ = label_joints(dataclasses.replace(depth, network_joints=None))
-    assert rows(labels) <= rows(depth.joints[depth.hand_found])
+    joints, conf, batch = labelled(depth)
+    assert len(joints) > 50
+    assert rows(joints) <= rows(depth.joints[depth.hand_found])
+    # Without the network's joints (no fit ran) the joints are the network's: nothing disagrees.
+    again, unweighted, _ = labelled(dataclasses.replace(depth, network_joints=None))
+    np.testing.assert_array_equal(again, joints)
+    assert np.all(conf <= unweighted) and np.any(conf < 0.5 * unweighted)  # the moved fingertips' DIPs
     _, stream = _track(session, depth=depth)
     np.testing.assert_allclose(stream.dofs, batch.dofs, atol=1e-9)
     np.testing.assert_allclose(stream.joints, batch.joints, atol=1e-9)

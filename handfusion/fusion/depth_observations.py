@@ -88,22 +88,22 @@ class DepthObservation:
         return self.angles[cv.ARTICULATION]
 
 
-#: A glove label's confidence falls as ``1 / (1 + ((gap - a) / a)^2)`` where its angle, the network's,
-#: is more than ``a`` rad from the model fit's: one of the two is wrong there (docs/fusion.md, step 2).
+#: A glove label's confidence falls as ``1 / (1 + ((gap - a) / a)^2)`` where its angle is more than
+#: ``a`` rad from the angle of the network's joints, before the model fit moved them: one of the two is
+#: wrong there, and the glove learnt it (docs/fusion.md, step 2).
 GLOVE_LABEL_AGREEMENT_RAD = 0.05
 
 
 def glove_labels(observations, model) -> tuple[np.ndarray, np.ndarray]:
     """The glove calibration's labels of ``observations`` (n DepthObservations): ``(n, 20)`` rad, the
-    articulation angles of the network's joints (before the model fit) under the hand ``model``, and
-    ``(n, 20)`` their confidences, the DOF confidences lowered where the fitted joints' angles differ
-    (:data:`GLOVE_LABEL_AGREEMENT_RAD`).  The fit places joints better but bends the angles: the glove
-    learnt from them was worse (docs/fusion.md, step 2)."""
-    network = np.array([o.pose.joints_before_fit for o in observations])
+    articulation angles of their joints under the hand ``model``, and ``(n, 20)`` their confidences:
+    the DOF confidences, lowered where the network's joints (:attr:`~handfusion.sensors.depth.estimator.DepthPose.joints_before_fit`)
+    give another angle (:data:`GLOVE_LABEL_AGREEMENT_RAD`)."""
     fitted = np.array([o.pose.joints for o in observations])
+    network = np.array([o.pose.joints_before_fit for o in observations])
     with np.errstate(invalid="ignore"):  # degenerate joints give NaN angles: no label
-        angles = angles_from_joints(np.concatenate([network, fitted]), "fixed", model)[:, cv.ARTICULATION]
-    labels, gap = angles[: len(network)], np.abs(angles[: len(network)] - angles[len(network) :])
+        angles = angles_from_joints(np.concatenate([fitted, network]), "fixed", model)[:, cv.ARTICULATION]
+    labels, gap = angles[: len(fitted)], np.abs(angles[: len(fitted)] - angles[len(fitted) :])
     a = GLOVE_LABEL_AGREEMENT_RAD
     fall = 1.0 / (1.0 + (np.maximum(np.nan_to_num(gap, nan=np.inf) - a, 0.0) / a) ** 2)
     conf = np.array([o.dof_confidence for o in observations])[:, cv.ARTICULATION] * fall
