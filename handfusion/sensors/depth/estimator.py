@@ -319,7 +319,7 @@ class DepthPoseEstimator:
         # The network's joints' view weights stay; the fitted joints' own apply too (the fit may
         # carry a joint past the border).
         confidence = pose.confidence * fit.confidence_factor(self.fit_config) * in_view_weights(fit.joints, intrinsics)
-        return replace(pose, joints=fit.joints, confidence=confidence, timings=timings, fit=fit)
+        return replace(pose, joints=fit.joints, confidence=confidence, timings=timings, fit=fit, network_joints=pose.joints)
 
     def _estimate_left(self, depth, intrinsics, depth_unit_mm, previous, refine, features, crop_prior=None):
         flip = np.array([-1.0, 1.0, 1.0])
