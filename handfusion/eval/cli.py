@@ -43,8 +43,9 @@ def _cmd_evaluate(args) -> int:
     )
 
     if args.target is None:
-        print(f"simulating the default benchmark into {args.benchmark_dir} (reused when already there)")
-        paths = default_benchmark(args.benchmark_dir, progress=not args.quiet)
+        what = "the default benchmark" if args.scenario == "benchmark" else f"the {args.scenario} benchmark"
+        print(f"simulating {what} into {args.benchmark_dir} (reused when already there)")
+        paths = default_benchmark(args.benchmark_dir, progress=not args.quiet, scenario=args.scenario)
     else:
         paths = session_paths(args.target)
     if args.motion:
@@ -166,6 +167,13 @@ def add_commands(subparsers) -> None:
     """Register ``evaluate`` and ``benchmark-imu`` on an argparse ``subparsers``."""
     p = subparsers.add_parser("evaluate", help="depth, glove, glove+IMU and fused poses against a simulated session's truth")
     p.add_argument("target", nargs="?", help="a simulated session (.mcap) or a folder of them (default: the default benchmark)")
+    p.add_argument(
+        "--scenario",
+        choices=("benchmark", "redon"),
+        default="benchmark",
+        help="without a target: the default benchmark, or 'redon' (the glove taken off and put on again after 60 s "
+        "visible, then 20 s visible and 15 s fully occluded; the periods after it are scored as <kind>_redon)",
+    )
     p.add_argument("--json", help="write the per-scenario comparison here")
     p.add_argument("--report", help="folder for figures and an HTML summary")
     p.add_argument("--benchmark-dir", default="benchmark_sessions", help="where the default benchmark's sessions are kept")

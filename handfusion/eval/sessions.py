@@ -49,6 +49,13 @@ BENCHMARK_PERIODS = (
     ("holding_object", 15.0),
     ("visible", 12.0),
 )
+#: The re-donning benchmark (``handfusion evaluate --scenario redon``): the default benchmark's users,
+#: 60 s visible, the glove taken off and put on again at :data:`REDON_AT_S` (a fresh wear: new
+#: per-sensor gains, offsets and placement), then visible and fully occluded.
+REDON_PERIODS = (("visible", 60.0), ("visible", 20.0), ("fully_occluded", 15.0))
+REDON_AT_S = 60.0
+#: The suffix of a period kind scored after the session's first re-donning (``visible_redon``).
+REDON_SUFFIX = "_redon"
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,7 +65,8 @@ class SessionResult:
     ``period (n,)`` indexes PERIOD_KINDS; ``truth_joints (n, 21, 3)``, ``truth_dofs (n, N_DOF)``;
     ``track`` the :class:`FusedTrack` (with every method's output); ``calibration`` the
     self-calibration's errors against the simulated user; ``motion`` the recording's ``motion``
-    metadata where real motion drove the session (its file, shoulder mode, bridged gaps), else None.
+    metadata where real motion drove the session (its file, shoulder mode, bridged gaps), else None;
+    ``redon_s`` the times (s) the simulated glove was taken off and put on again.
     """
 
     name: str
@@ -68,6 +76,14 @@ class SessionResult:
     track: FusedTrack
     calibration: dict = field(default_factory=dict)
     motion: dict | None = None
+    redon_s: tuple[float, ...] = ()
+
+    @property
+    def after_redon(self) -> np.ndarray:
+        """``(n,)`` bool: the ticks after the session's first re-donning of the glove."""
+        if not self.redon_s:
+            return np.zeros(len(self.period), bool)
+        return np.asarray(self.track.timestamps, float) >= self.redon_s[0]
 
     def outputs(self, method: str) -> tuple[np.ndarray, np.ndarray]:
         """``(dofs (n, N_DOF), joints (n, 21, 3))`` of a method (NaN where it gave none)."""
@@ -111,6 +127,7 @@ def evaluate_recording(
         _kept_track(track),
         calibration,
         rec.metadata.get("motion"),
+        tuple(float(t) for t in rec.metadata.get("glove", {}).get("redon_s", ())),
     )
     del rec, track, truth
     release_freed_memory()
@@ -260,8 +277,12 @@ def summarise(results) -> dict:
     # Per session, before pooling: a second difference must not span two sessions.
     jitter = {m: [joint_jitter(r.outputs(m)[1]) for r in results] for m in METHODS if m not in ANGLES_ONLY}
     truth_jitter = [joint_jitter(r.truth_joints) for r in results]
-    for k, kind in enumerate(PERIOD_KINDS + ("all",)):
-        sel = [(r, r.period == k if kind != "all" else np.ones(len(r.period), bool)) for r in results]
+    # A period after a re-donning is scored apart (``<kind>_redon``): the glove is a new wear there.
+    redon = any(r.redon_s for r in results)
+    kinds = [(k, kind, False) for k, kind in enumerate(PERIOD_KINDS)]
+    kinds += [(k, kind + REDON_SUFFIX, True) for k, kind in enumerate(PERIOD_KINDS)] if redon else []
+    for k, kind, after in kinds + [(-1, "all", None)]:
+        sel = [(r, (r.period == k) & (r.after_redon == after) if after is not None else np.ones(len(r.period), bool)) for r in results]
         if not any(s.any() for _, s in sel):
             continue
         out["frames"][kind] = int(sum(s.sum() for _, s in sel))
@@ -297,8 +318,9 @@ def format_summary(summary: dict) -> str:
     the median angle error over all digit DOFs, the worst median of the supplement's Table 2 joints and
     the median wrist angle error (rad), and the joints' jitter (mm/frame^2, :func:`joint_jitter`; the
     truth's on its own line)."""
+    w = max([16] + [len(kind) + 1 for kind in summary["scenarios"]])
     lines = [
-        f"{'scenario':<16}{'method':<18}{'frames':>7}{'MPJPE':>8}{'root':>7}{'PA':>7}{'AUC':>6}{'ang med':>9}{'T2 worst':>9}"
+        f"{'scenario':<{w}}{'method':<18}{'frames':>7}{'MPJPE':>8}{'root':>7}{'PA':>7}{'AUC':>6}{'ang med':>9}{'T2 worst':>9}"
         f"{'wrist':>7}{'jitter':>8}"
     ]
     fmt = lambda v, w, p: f"{v:>{w}.{p}f}" if isinstance(v, (int, float)) and math.isfinite(v) else f"{'-':>{w}}"  # noqa: E731
@@ -306,26 +328,26 @@ def format_summary(summary: dict) -> str:
         for method in METHODS:
             m = row.get(method)
             if m is None:
-                lines.append(f"{kind:<16}{method:<18}{'-':>7}   (no output)")
+                lines.append(f"{kind:<{w}}{method:<18}{'-':>7}   (no output)")
                 continue
             lines.append(
-                f"{kind:<16}{method:<18}{m['frames']:>7}{fmt(m['mpjpe_mm'], 8, 1)}{fmt(m['mpjpe_root_mm'], 7, 1)}"
+                f"{kind:<{w}}{method:<18}{m['frames']:>7}{fmt(m['mpjpe_mm'], 8, 1)}{fmt(m['mpjpe_root_mm'], 7, 1)}"
                 f"{fmt(m['mpjpe_pa_mm'], 7, 1)}{fmt(m['pck_auc'], 6, 2)}{fmt(m['angle_median_rad'], 9, 3)}"
                 f"{fmt(m['table2_worst_median_rad'], 9, 3)}{fmt(m.get('wrist_angle_median_rad'), 7, 3)}{fmt(m.get('jitter_mm'), 8, 2)}"
             )
         truth_jitter = summary.get("truth_jitter_mm", {}).get(kind)
         if truth_jitter is not None:
             lines.append(
-                f"{kind:<16}{'(truth)':<18}{'':>7}{'':>8}{'':>7}{'':>7}{'':>6}{'':>9}{'':>9}{'':>7}{fmt(truth_jitter, 8, 2)}"
+                f"{kind:<{w}}{'(truth)':<18}{'':>7}{'':>8}{'':>7}{'':>7}{'':>6}{'':>9}{'':>9}{'':>7}{fmt(truth_jitter, 8, 2)}"
             )
         lines.append("")
     lines.append("fused against each modality on the frames that modality has output (fused / modality):")
-    lines.append(f"{'scenario':<16}{'method':<18}{'frames':>7}{'MPJPE mm':>16}{'T2 worst rad':>16}")
+    lines.append(f"{'scenario':<{w}}{'method':<18}{'frames':>7}{'MPJPE mm':>16}{'T2 worst rad':>16}")
     for kind, row in summary.get("like_for_like", {}).items():
         for method, m in row.items():
             mp = "-" if m["mpjpe_mm"] is None else "{:.1f} / {:.1f}".format(*m["mpjpe_mm"])
             lines.append(
-                f"{kind:<16}{method:<18}{m['frames']:>7}{mp:>16}{'{:.3f} / {:.3f}'.format(*m['table2_worst_median_rad']):>16}"
+                f"{kind:<{w}}{method:<18}{m['frames']:>7}{mp:>16}{'{:.3f} / {:.3f}'.format(*m['table2_worst_median_rad']):>16}"
             )
     return "\n".join(lines)
 
@@ -334,21 +356,33 @@ def benchmark_scenario() -> Scenario:
     return Scenario.from_durations("benchmark", BENCHMARK_PERIODS)
 
 
-def default_benchmark(folder, progress: bool = False) -> list[Path]:
-    """Simulate the default benchmark's sessions into ``folder`` (kept: an existing file is reused)."""
+def default_benchmark(folder, progress: bool = False, scenario: str = "benchmark") -> list[Path]:
+    """Simulate the default benchmark's sessions into ``folder`` (kept: an existing file is reused).
+
+    ``scenario``: ``"benchmark"`` (:data:`BENCHMARK_PERIODS`) or ``"redon"`` (:data:`REDON_PERIODS`,
+    the glove re-donned at :data:`REDON_AT_S`), each with the users and seeds of :data:`BENCHMARK_SESSIONS`."""
     from ..sim.session import SessionConfig, simulate_session
 
+    if scenario not in BENCHMARK_SCENARIOS:
+        raise ValueError(f"benchmark scenario must be one of {', '.join(BENCHMARK_SCENARIOS)}, got {scenario!r}")
+    redon = scenario == "redon"
+    periods = Scenario.from_durations("redon", REDON_PERIODS) if redon else benchmark_scenario()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for user, seed in BENCHMARK_SESSIONS:
-        path = folder / f"benchmark_user{user}_seed{seed}.mcap"
+        path = folder / f"{scenario}_user{user}_seed{seed}.mcap"
         if not path.exists():
             tmp = path.with_suffix(".partial")
-            simulate_session(SessionConfig(scenario=benchmark_scenario(), user=user, seed=seed), tmp, progress=progress)
+            config = SessionConfig(scenario=periods, user=user, seed=seed, glove_redon_s=(REDON_AT_S,) if redon else ())
+            simulate_session(config, tmp, progress=progress)
             tmp.replace(path)
         paths.append(path)
     return paths
+
+
+#: The benchmarks :func:`default_benchmark` simulates.
+BENCHMARK_SCENARIOS = ("benchmark", "redon")
 
 
 def motion_sessions(motion_file, folder, shoulders=("recorded", "fixed"), progress: bool = False) -> list[Path]:

@@ -225,6 +225,13 @@ class CalibrationOptions(_Checked):
         background: the glove refit and the arm calibration run in a worker process (on a thread where
             there is none) and take effect six calibration ticks later (False: in the tick, which then
             waits for them, up to half a second on a 2-core machine).
+        glove_redon: whether a re-donning of the glove, told from its readings
+            (:class:`~.glove_wear.RedonDetector`), starts a new wear: the calibrator's labels of the
+            old wear are dropped (its mapping kept as where the new one starts), the drift tracker
+            starts again, a line goes to the notes.
+        glove_label_wear: with a glove model on per-wear normalised readings that carries a sensor
+            response, whether the wear's normalisation is fitted to the camera's labels where that beats
+            the readings alone (:class:`~.glove_wear.LabelWearFit`).
     """
 
     _PATH = "TrackerOptions.calibration"
@@ -237,6 +244,8 @@ class CalibrationOptions(_Checked):
     imu_max_labels: int = 600
     imu_label_window_s: float = 90.0
     background: bool = True
+    glove_redon: bool = True
+    glove_label_wear: bool = True
 
     def __post_init__(self):
         if self.glove not in GLOVE_CALIBRATION:
@@ -244,7 +253,7 @@ class CalibrationOptions(_Checked):
         self._positive("interval_s", "imu_refit_s", "imu_refit_max_s", "imu_label_window_s")
         self._count("glove_refit_frames")
         self._count("imu_max_labels")
-        self._flag("glove_drift", "background")
+        self._flag("glove_drift", "background", "glove_redon", "glove_label_wear")
 
 
 @dataclass(frozen=True)

@@ -82,6 +82,12 @@ class SelfCalibration:
         """A consistent, confident depth frame (and the glove readings at its time) for the next calibration."""
         self._pending.append((obs, readings))
 
+    def new_glove_wear(self) -> None:
+        """The glove was put on again: the calibrator drops the old wear's labels (keeping its mapping)
+        and a glove refit still running on them is not used."""
+        self.calibrator.new_wear()
+        self._glove_refit = None
+
     def run(self, t: float) -> bool:
         """The calibration tick at ``t`` s; whether the hand shape changed (poses derived under the one
         before are to be derived again)."""

@@ -56,6 +56,7 @@ from ..sensors.imu.calibration import CalibrationError, nominal_mountings
 from ..wearable import SEGMENTS
 from .admission import TICK_EPS, TIME_EPS_S, Admission, check_depth_pose, check_imu, check_numbers, check_times
 from .depth_observations import DepthStage, moved_to
+from .glove_wear import GloveWearStage
 from .handover import HandOver, merge_articulation, merge_global, modality_refs
 from .imu_chain import ImuChain
 from .issues import IssueLog
@@ -117,7 +118,7 @@ class Tracker:
         self.side = cv.check_side(side)
         self.options = cfg = options
         template = default_hand(self.side) if template is None else template
-        glove_model = GloveModel.default() if glove_model is None else glove_model
+        glove_model = glove_model_in = GloveModel.default() if glove_model is None else glove_model
         self._nominal_hz = {
             "glove": cfg.timing.glove_hz,
             "depth": cfg.timing.depth_hz,
@@ -143,6 +144,8 @@ class Tracker:
             else None
         )
         self._glove = deque()  # (t, readings) of the last seconds
+        # Re-donnings of the glove, and (a per-wear normalised model) the wear's normalisation from the labels.
+        self.glove_wear = GloveWearStage.for_tracker(glove_model_in, cfg.calibration, float(rates["glove"]))
         # The stages, in the order a sample passes them.
         self.admission = Admission(cfg.admission, rates, cfg.timing.stale_s, self._issues)
         self.imu = ImuChain(cfg.noise, cfg.imu, nominal_mountings, self.side)
@@ -306,6 +309,8 @@ class Tracker:
             )
         keep, u = self._admit("glove", t)
         if keep[0] and not self.admission.frozen("glove", r[None])[0]:
+            if self.glove_wear is not None and self.glove_wear.push(float(u[0]), r):
+                self._new_glove_wear()
             if self.glove_drift is not None:
                 r = self.glove_drift.push(r)
             if self.wear_normaliser is not None:
@@ -314,6 +319,16 @@ class Tracker:
             while self._glove and self._glove[0][0] < u[0] - _GLOVE_KEEP_S:
                 self._glove.popleft()
         return self._advance()
+
+    def _new_glove_wear(self) -> None:
+        """The glove was put on again (:class:`~.glove_wear.RedonDetector`): a new wear for the
+        calibrator, the drift tracker and the wear normaliser; the calibration so far is where it starts."""
+        self._issues.note(self.glove_wear.notes[-1], "glove re-donned")
+        self.self_calibration.new_glove_wear()
+        if self.glove_drift is not None:
+            self.glove_drift = DriftTracker(self.glove_model, self.glove_drift.settings)
+        if self.wear_normaliser is not None:
+            self.wear_normaliser.start_wear()
 
     def _normalise_glove(self, readings) -> np.ndarray:
         """``(S,)`` pF in the reference wear's frame: this wear's normalised readings mapped onto the
@@ -324,7 +339,8 @@ class Tracker:
         for line in norm.notes[seen:]:
             self._issues.note(line, "glove wear")
         ref = self._glove_reference
-        return ref.midrange_pf + ref.range_pf * norm.normalisation.apply(readings)
+        wear = norm.normalisation if self.glove_wear is None else self.glove_wear.normalisation(norm.normalisation)
+        return ref.midrange_pf + ref.range_pf * wear.apply(readings)
 
     def push_imu(self, segment: str, timestamp, gyro, accel, mag) -> list[FusedPose]:
         """IMU samples of ``segment`` (``hand``, ``forearm``, ``upper_arm``): one or ``(k,)`` timestamps,
@@ -401,8 +417,15 @@ class Tracker:
     def _tick(self, t: float) -> FusedPose:
         """The fused pose at the tick ``t`` s (module docstring, steps 1-5)."""
         self._consume_depth(t)
-        if self.self_calibration.due(t) and self.self_calibration.run(t):
-            self.depth.forget_derived()  # derived under the hand shape before
+        cal = self.self_calibration
+        if cal.due(t):
+            if self.glove_wear is not None and self.wear_normaliser is not None:
+                seen = len(self.glove_wear.notes)
+                self.glove_wear.calibrate(cal.model, self.wear_normaliser.normalisation, cal.calibrator.settings)
+                for line in self.glove_wear.notes[seen:]:
+                    self._issues.note(f"{t:.1f} s: {line}", "glove label wear")
+            if cal.run(t):
+                self.depth.forget_derived()  # derived under the hand shape before
         depth, moved, readings, glove, imu = self._observe(t)
         articulation = merge_articulation(depth, glove, self.options.noise, self.options.gates)
         last = self._last_out
@@ -434,6 +457,8 @@ class Tracker:
             if obs.consistent and obs.palm_confidence >= self.options.gates.anchor_confidence:
                 if obs.is_label:
                     cal.add_label(obs, self._glove_at(obs.time_s))
+                    if self.glove_wear is not None:
+                        self.glove_wear.add_label(obs, obs.time_s)
                 self.imu.anchor(obs.time_s, obs.rotation, obs.wrist_mm)
 
     def _observe(self, t: float):

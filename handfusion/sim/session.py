@@ -68,16 +68,17 @@ class SessionConfig:
         cv.check_side(self.side)
         if not self.duration_s > 0:
             raise ValueError(f"duration must be positive, got {self.duration_s} s")
-        redon = tuple(float(t) for t in self.glove_redon_s)
-        if any(not 0 < t < self.duration_s for t in redon) or list(redon) != sorted(set(redon)):
-            raise ValueError(f"glove_redon_s must be increasing times within the session, got {self.glove_redon_s}")
-        object.__setattr__(self, "glove_redon_s", redon)
         if self.magnet is not None and self.magnet not in MAGNET_KINDS:
             raise ValueError(f"magnet must be one of {sorted(MAGNET_KINDS)} or None, got {self.magnet!r}")
         if self.scenario is None:
             object.__setattr__(self, "scenario", Scenario.from_name(DEFAULT_SCENARIO, self.duration_s))
         elif abs(self.scenario.duration_s - self.duration_s) > 1e-9:
             object.__setattr__(self, "duration_s", self.scenario.duration_s)
+        # (after the scenario: it sets the duration)
+        redon = tuple(float(t) for t in self.glove_redon_s)
+        if any(not 0 < t < self.duration_s for t in redon) or list(redon) != sorted(set(redon)):
+            raise ValueError(f"glove_redon_s must be increasing times within the session, got {self.glove_redon_s}")
+        object.__setattr__(self, "glove_redon_s", redon)
 
 
 def _times(duration_s: float, rate_hz: float) -> np.ndarray:

@@ -533,6 +533,17 @@ class WearNormaliser:
         self.normalisation, self._measured = fresh, True
         self.version += 1
 
+    def start_wear(self) -> bool:
+        """A re-donning told otherwise (e.g. the sensors' cross-pattern, :mod:`handfusion.fusion.glove_wear`):
+        a new wear as a jump starts one; False (nothing done) while this wear has no normalisation of
+        its own yet (a new wear has begun already)."""
+        if not self._measured:
+            return False
+        with np.errstate(all="ignore"):
+            median = np.nanmedian(self._wear_rows(self.settings.redon_s), axis=0)
+        self._redon(median, self.normalisation.usable)
+        return True
+
     def _redon(self, median, jumped) -> None:
         cfg, norm = self.settings, self.normalisation
         t = self._frames / cfg.rate_hz
