@@ -17,7 +17,9 @@ training wears' :class:`~handfusion.sensors.glove.normalisation.SensorResponse`)
 readings at the camera's confident labels are kept; once there are enough, the wear's
 normalisation is fitted to them (:func:`~handfusion.sensors.glove.wear_calibration.fit_wear_to_labels`:
 ``WearNormalisation.from_labels``, with the outputs whose labels disagree with the label-free model
-left out) and used only where it beats the readings-only normalisation on held-out labels.  Models
+left out) and used only where it beats the readings-only normalisation on held-out labels and
+agrees with it on every output's mean within
+:data:`~handfusion.sensors.glove.wear_calibration.MAX_LABEL_SHIFT` of the output's range.  Models
 on raw readings (the shipped ones) have no sensor response: there the calibrator alone learns the
 new wear, from its own labels only (its buffers are emptied at a re-donning, its mapping kept as
 where the new wear starts).
@@ -33,7 +35,7 @@ import numpy as np
 from .. import conventions as cv
 from ..hand.angles import angles_from_joints
 from ..sensors.glove.normalisation import WearNormalisation
-from ..sensors.glove.wear_calibration import fit_wear_to_labels
+from ..sensors.glove.wear_calibration import fit_wear_to_labels, label_agreement
 
 #: s of raw glove readings kept for the label fit (a label looks up the reading at its time).
 _RAW_KEEP_S = 1.0
@@ -254,8 +256,12 @@ class LabelWearFit:
 
         if not usable.any():
             return None, ""
+        # Against the glove's own normalisation, not only the labels: the fitted model must agree
+        # with the readings-only one on every output's mean (a bias all labels share passes the
+        # held-out check).
+        consistent = label_agreement(self.base.for_wear(label_free), x, self.base.for_wear(fitted).predict(x).angles).all()
         e_fit, e_free = error(fitted), error(label_free)
-        take = e_fit < (1.0 - cfg.min_gain) * e_free
+        take = consistent and e_fit < (1.0 - cfg.min_gain) * e_free
         was = self.fitted is not None
         self.fitted = fitted if take else None
         self._free_at_fit = np.array(label_free.midrange_pf) if take else None
