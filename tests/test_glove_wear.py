@@ -170,7 +170,9 @@ def test_the_tracker_starts_a_new_wear_and_is_unchanged_where_there_is_none(two_
     options = TrackerOptions(calibration=CalibrationOptions(background=False))
 
     def run(readings, redon=True):
-        tracker = Tracker(options=dataclasses.replace(options, calibration=dataclasses.replace(options.calibration, glove_redon=redon)))
+        tracker = Tracker(
+            options=dataclasses.replace(options, calibration=dataclasses.replace(options.calibration, glove_redon=redon))
+        )
         poses = []
         for k in range(0, len(readings), 30):  # 0.5 s packets of 60 Hz samples
             for j, r in enumerate(readings[k : k + 30]):

@@ -282,7 +282,10 @@ def summarise(results) -> dict:
     kinds = [(k, kind, False) for k, kind in enumerate(PERIOD_KINDS)]
     kinds += [(k, kind + REDON_SUFFIX, True) for k, kind in enumerate(PERIOD_KINDS)] if redon else []
     for k, kind, after in kinds + [(-1, "all", None)]:
-        sel = [(r, (r.period == k) & (r.after_redon == after) if after is not None else np.ones(len(r.period), bool)) for r in results]
+        sel = [
+            (r, (r.period == k) & (r.after_redon == after) if after is not None else np.ones(len(r.period), bool))
+            for r in results
+        ]
         if not any(s.any() for _, s in sel):
             continue
         out["frames"][kind] = int(sum(s.sum() for _, s in sel))

@@ -144,5 +144,4 @@ class CalibrationReport:
         return text
 
 
-
 __all__ = ["CalibrationReport", "CalibrationSettings"]
