@@ -187,3 +187,29 @@ def test_the_tracker_starts_a_new_wear_and_is_unchanged_where_there_is_none(two_
     on, off = run(first.readings), run(first.readings, redon=False)
     assert on[0].glove_wear.detector.wear == 0 and off[0].glove_wear is None
     np.testing.assert_array_equal(on[1], off[1])
+
+
+def test_evaluate_scores_the_periods_after_a_re_donning_apart():
+    from handfusion import conventions as cv
+    from handfusion.eval.sessions import SessionResult, format_summary, summarise
+    from handfusion.fusion.poses import METHODS, FusedTrack
+
+    n = 120
+    t = np.arange(n) / 60.0
+    rng = np.random.default_rng(0)
+    truth_d, truth_j = rng.normal(size=(n, cv.N_DOF)), rng.normal(size=(n, 21, 3)) * 50
+    err = np.where(t[:, None] >= 1.0, 0.2, 0.05)  # the glove off by 0.2 rad after the re-donning at 1 s
+    methods = {m: (truth_d + err, truth_j + 1.0) for m in METHODS}
+    track = FusedTrack(
+        t, truth_d + err, truth_j, np.ones((n, cv.N_DOF)), np.ones((n, 21)), np.ones((n, 3)), np.ones((n, 21)), methods
+    )
+    period = np.zeros(n, int)  # all visible
+    summary = summarise([SessionResult("s", period, truth_j, truth_d, track, redon_s=(1.0,))])
+    rows = summary["scenarios"]
+    assert summary["frames"] == {"visible": 60, "visible_redon": 60, "all": 120}
+    assert rows["visible"]["fused"]["angle_median_rad"] == pytest.approx(0.05)
+    assert rows["visible_redon"]["fused"]["angle_median_rad"] == pytest.approx(0.2)
+    assert "visible_redon" in format_summary(summary)
+    # Without a re-donning the same ticks are one period.
+    plain = summarise([SessionResult("s", period, truth_j, truth_d, track)])
+    assert plain["frames"] == {"visible": 120, "all": 120}
