@@ -231,7 +231,8 @@ class CalibrationOptions(_Checked):
             starts again, a line goes to the notes.
         glove_label_wear: with a glove model on per-wear normalised readings that carries a sensor
             response, whether the wear's normalisation is fitted to the camera's labels where that beats
-            the readings alone (:class:`~.glove_wear.LabelWearFit`).
+            the readings alone (:class:`~.glove_wear.LabelWearFit`); the calibrator (``glove``) is then
+            off: on top of the normalisation it made the glove worse in every period measured.
     """
 
     _PATH = "TrackerOptions.calibration"

@@ -38,6 +38,7 @@ At each tick (see :mod:`.merge` for the rules, ``docs/fusion.md`` for the measur
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 
@@ -161,7 +162,12 @@ class Tracker:
             intrinsics,
             depth_unit_mm,
         )
-        self.self_calibration = SelfCalibration(cfg.calibration, cfg.imu, self.glove_model, template, self.imu, self._issues)
+        # With the wear's normalisation fitted to the labels, the calibrator on top only made the glove
+        # worse (docs/fusion.md, "Re-donning the glove"): it is left off.
+        calibration = cfg.calibration
+        if self.glove_wear is not None and self.glove_wear.label_fit is not None:
+            calibration = dataclasses.replace(calibration, glove="off")
+        self.self_calibration = SelfCalibration(calibration, cfg.imu, self.glove_model, template, self.imu, self._issues)
         self._handover = HandOver(cfg.timing.output_hz, cfg.smoothing.handover_s, self._issues)
         self._smoother = Smoother(cfg.smoothing)
         self._joints = JointBuilder(
