@@ -52,13 +52,13 @@ MAX_MODULE_LINES = 600
 #: Modules left over MAX_MODULE_LINES, each with what makes it one piece.  A new long module fails
 #: the test, and so does an entry here whose module is no longer long.
 LONG_MODULES: dict[str, str] = {
-    "handfusion.sensors.glove.calibration": (
+    "handfusion.sensors.glove.calibrator": (
         "GloveCalibrator is one stateful object (its label buffers, held-out gate, refits and predicted "
-        "error share its state) and is most of the module; owned by the glove-calibration work"
+        "error share its state) and is most of the module"
     ),
     "handfusion.sensors.glove.model": (
         "the GloveModel base class holds the pipeline both models share (sensor checks, standardisation, "
-        "linear and variance heads, the Jacobian the calibrator refits through); owned by the glove-calibration work"
+        "linear and variance heads, the Jacobian the calibrator refits through)"
     ),
 }
 
