@@ -142,7 +142,7 @@ class DepthPoseEstimator:
 
     def _warm_up(self) -> None:
         """One network pass on an empty crop and one vote, so that the first frame costs what the
-        others do (without them it took 320 ms: ONNX Runtime's first run and loading the compiled voting)."""
+        others do (ONNX Runtime's first run and loading the compiled voting otherwise fall on it)."""
         s = self.net_config.input_size
         self._network(np.ones((s, s), np.float32))
         j = cv.N_HD_JOINTS

@@ -34,9 +34,8 @@ class CalibrationSettings:
         head_prior: prior precision of the head around the base model's head, same units.
         refit_head: whether the head is refitted as a candidate besides the input affine alone.  Off
             by default: from a minute of labels the head learns that minute's poses and drift, and
-            the held-out blocks, interleaved with the training ones, do not see it (on simulated
-            users 20-25, one minute of depth labels, test 1-3 min later: 2.43 deg with the head,
-            2.29 deg without; ``benchmarks/bench_glove_calibration.py``'s oracle keeps it on).
+            the held-out blocks, interleaved with the training ones, do not see it (measured in
+            ``docs/fusion.md``; ``benchmarks/bench_glove_calibration.py``'s oracle keeps it on).
         curvature: whether the input transform also has a curvature per sensor (``+ c z^2``).
         gauss_newton_steps: Gauss-Newton iterations per refit (the Jacobian is taken anew only after
             a step that still lowered the objective by a tenth); ``max_fit_frames`` frames (the most
