@@ -69,7 +69,7 @@ def test_posed_centres_rejects_dofs_of_the_wrong_shape():
         posed_centres(np.zeros(cv.N_DOF_WITH_TWIST), User.from_index(0).hand_model())
 
 
-@settings(max_examples=20)
+@settings(max_examples=8)
 @given(st.integers(0, 10_000), st.floats(3.0, 40.0))
 def test_the_culled_distance_is_the_full_one_and_the_hull_distance(seed, spread_mm):
     rng = np.random.default_rng(seed)

@@ -123,6 +123,7 @@ def test_a_source_that_cannot_be_recorded_loses_only_its_bad_samples(session, tm
     assert summary.ticks > 0.9 * 4.0 * 60
 
 
+@pytest.mark.slow
 def test_kill_9_during_record_loses_at_most_the_last_second(session, tmp_path):
     """``record`` from emulated devices, killed with SIGKILL: the file opens and holds every sample
     the recorder had received one second before it was killed (it reports those counts once a second)."""

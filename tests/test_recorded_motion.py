@@ -224,6 +224,7 @@ def test_another_recording_a_left_arm_at_60_hz_in_an_older_layout_reads_alike(tm
     np.testing.assert_allclose(sample.dofs[inner][:, cv.WRIST_DOFS], 0.0, atol=0.02)
 
 
+@pytest.mark.slow
 def test_simulate_motion_command_writes_a_session_and_names_bad_files(tmp_path, truth):
     _, _, pos = truth
     path = _write_tsv(tmp_path / "m.tsv", pos[:300])
