@@ -98,7 +98,7 @@ GLOVE_LABEL_AGREEMENT_RAD = 0.05
 def glove_labels(observations, model) -> tuple[np.ndarray, np.ndarray]:
     """The glove calibration's labels of ``observations`` (n DepthObservations): ``(n, 20)`` rad, the
     articulation angles of their joints under the hand ``model``, and ``(n, 20)`` their confidences:
-    the DOF confidences, lowered where the network's joints (:attr:`~handfusion.sensors.depth.estimator.DepthPose.joints_before_fit`)
+    the DOF confidences, lowered where the network's joints (:attr:`~handfusion.sensors.depth.pose.DepthPose.joints_before_fit`)
     give another angle (:data:`GLOVE_LABEL_AGREEMENT_RAD`)."""
     fitted = np.array([o.pose.joints for o in observations])
     network = np.array([o.pose.joints_before_fit for o in observations])
