@@ -2,7 +2,7 @@
 or the calibration skips the network (about half the tracking time on the default benchmark;
 README, "How well it tracks").
 
-An entry is the :class:`~handfusion.sensors.depth.estimator.DepthPoseSequence` the tracker made of a
+An entry is the :class:`~handfusion.sensors.depth.pose.DepthPoseSequence` the tracker made of a
 recording's frames, the network's joints before the model fit included (the glove calibration learns
 from them).  It is found again only for the same recording file (path, size, modification
 time), the same shipped depth network and estimator code, and the same lost-hand search

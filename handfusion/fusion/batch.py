@@ -21,7 +21,7 @@ def track_recording(
 ) -> FusedTrack:
     """Track a whole recording (path or loaded): its samples pushed in time order through a :class:`Tracker`.
 
-    ``depth_poses``: a :class:`~handfusion.sensors.depth.estimator.DepthPoseSequence` of the
+    ``depth_poses``: a :class:`~handfusion.sensors.depth.pose.DepthPoseSequence` of the
     recording's depth frames, estimated beforehand (e.g. reprocessing); else the frames are
     estimated here, and the track's ``depth_poses`` holds those estimates: given back as
     ``depth_poses``, they give the same poses without the network.  Extra keyword arguments go to

@@ -56,7 +56,7 @@ class DepthObservation:
 
     Attributes:
         time_s: the frame's time on the tracker's clock.
-        pose: the :class:`~handfusion.sensors.depth.estimator.DepthPose` it was derived from.
+        pose: the :class:`~handfusion.sensors.depth.pose.DepthPose` it was derived from.
         angles: ``(N_DOF,)`` fixed-plane angles of its joints (NaN where a digit is degenerate).
         dof_confidence: ``(N_DOF,)``; 0 where there is no angle.
         rotation, wrist_mm: ``(3, 3)``, ``(3,)`` the rigid palm fitted to its palm joints.

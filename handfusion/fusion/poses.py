@@ -114,7 +114,7 @@ class FusedTrack:
     ``joints (n, 21, 3)``, ``dof_confidence (n, N_DOF)``, ``joint_confidence (n, 21)``,
     ``shares (n, 3)``, ``depth_confidence (n, 21)``; ``methods`` ``{method: (dofs (n, N_DOF), joints (n, 21, 3))}``; ``issues``; ``calibration``
     (the :class:`CalibrationState` at the end, or None); ``depth_poses``: the depth estimates the tracker made
-    of a recording's frames, one per frame (a :class:`~handfusion.sensors.depth.estimator.DepthPoseSequence`
+    of a recording's frames, one per frame (a :class:`~handfusion.sensors.depth.pose.DepthPoseSequence`
     to re-run the fusion on without the network; None when the poses were given)."""
 
     timestamps: np.ndarray

@@ -289,7 +289,7 @@ class Tracker:
 
     def expect_depth_poses(self, timestamps, poses) -> None:
         """Announce the depth poses that will be pushed (``timestamps (m,)`` s, a
-        :class:`~handfusion.sensors.depth.estimator.DepthPoseSequence`), as reprocessing a recording knows
+        :class:`~handfusion.sensors.depth.pose.DepthPoseSequence`), as reprocessing a recording knows
         them: each is then derived together with the others due before the next calibration tick, in one
         vectorised pass (faster; the fused poses are the same with or without it).  Only poses pushed with
         the same joints and confidences at these times use it."""
@@ -370,7 +370,7 @@ class Tracker:
 
     def push_depth(self, timestamp: float, depth=None, pose=None) -> list[FusedPose]:
         """One depth frame (``depth (H, W)``, estimated here) or an already estimated ``pose`` (a
-        :class:`~handfusion.sensors.depth.estimator.DepthPose`).  Neither or both, or a wrong shape, is a
+        :class:`~handfusion.sensors.depth.pose.DepthPose`).  Neither or both, or a wrong shape, is a
         ``ValueError``; a pose with non-finite or far-off joints is no hand, a non-finite confidence 0."""
         t = check_times(timestamp, "depth", single=True)
         if (depth is None) == (pose is None):

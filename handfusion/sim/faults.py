@@ -161,7 +161,7 @@ class StreamSamples:
 def streams_from_recording(recording, depth_poses=None) -> dict[str, StreamSamples]:
     """The input streams of a loaded recording: ``glove``, ``imu/<segment>``, and ``depth`` as frames, or
     as poses when ``depth_poses`` (``joints (n, 21, 3)``, ``confidence (n, 21)``, ``hand_found (n,)``, one
-    per depth frame, e.g. a :class:`~handfusion.sensors.depth.estimator.DepthPoseSequence`) is given."""
+    per depth frame, e.g. a :class:`~handfusion.sensors.depth.pose.DepthPoseSequence`) is given."""
     out = {}
     for name in INPUT_STREAMS:
         if name not in recording.streams or not len(recording.streams[name]):
@@ -245,7 +245,7 @@ class Feed:
         ``push_depth``), a run of one IMU's deliveries as one packet.
 
         ``depth_pose(joints, confidence, hand_found)`` makes the tracker's depth pose when the depth stream
-        holds poses (e.g. :class:`~handfusion.sensors.depth.estimator.DepthPose`).  Returns the poses of
+        holds poses (e.g. :class:`~handfusion.sensors.depth.pose.DepthPose`).  Returns the poses of
         the ticks completed and ``(len(poses),)`` the arrival time (s) of the delivery that completed each.
         """
         poses, emitted = [], []
