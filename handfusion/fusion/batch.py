@@ -83,7 +83,10 @@ def track_recording(
     depth_estimates = None
     if depth_poses is None and depth is not None:
         depth_estimates = tracker.kept_depth_poses(estimated)
-    return FusedTrack.concatenate([*blocks, FusedTrack.from_poses(poses)], issues, tracker.calibration_state(), depth_estimates)
+    calibration = tracker.calibration_state()
+    blocks.append(FusedTrack.from_poses(poses))
+    del poses, tracker  # the tracker's state goes before the blocks are joined (emptying ``blocks``)
+    return FusedTrack.concatenate(blocks, issues, calibration, depth_estimates)
 
 
 def _events(rec) -> list:

@@ -25,7 +25,7 @@ from ..hand.reconstruction import merge_perpendicular, perpendicular_components
 from ..hand.rotations import rotvec_from_matrix
 from ..sensors.depth.crop import CropPrior
 from ..sensors.depth.estimator import DepthPoseEstimator
-from ..sensors.depth.pose import DepthPose
+from ..sensors.depth.pose import DepthPose, KeptPose
 from .admission import TIME_EPS_S
 from .imu_chain import ImuChain, ImuPose
 from .issues import IssueLog
@@ -165,7 +165,9 @@ class DepthStage:
         self.rejected = 0  # depth poses inconsistent with the IMU chain
         self.implausible = 0  # depth poses that are no hand (palm fits no rigid palm)
         self.taken = 0  # frames and poses put so far
-        self.kept: dict[int, DepthPose] | None = None  # the pose of each, by its number, where asked for (batch)
+        # Each frame's pose, by its number, where asked for (batch), as a DepthPoseSequence keeps it: a
+        # pose holds its model fit, crop and timings too, a recording's of them tens of MB.
+        self.kept: dict[int, KeptPose] | None = None
         self._behind_frames: set[int] = set()  # numbers of poses put while a frame before them waited
 
     def estimate(self, depth: np.ndarray, prior: CropPrior | None = None) -> DepthPose:
@@ -214,7 +216,8 @@ class DepthStage:
         self.taken += 1
 
     def keep_poses(self) -> None:
-        """From now on keep each frame's pose (:attr:`kept`, by the frame's number), as the fusion took it."""
+        """From now on keep each frame's pose (:attr:`kept`, by the frame's number), as the fusion took
+        it (its :class:`~handfusion.sensors.depth.pose.KeptPose`)."""
         if self.kept is None:
             self.kept = {}
 
@@ -224,7 +227,7 @@ class DepthStage:
 
     def _keep(self, k: int, pose: DepthPose) -> None:
         if self.kept is not None:
-            self.kept[k] = pose
+            self.kept[k] = KeptPose.of(pose)
 
     def _estimated(self, td: float, k: int, item, chain: ImuChain) -> DepthPose:
         """The pose of a queued item: a pose as it is, a frame estimated with the chain's prior at ``td``."""

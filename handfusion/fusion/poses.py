@@ -19,6 +19,10 @@ MODALITIES: tuple[str, ...] = ("depth", "glove", "imu")
 METHODS: tuple[str, ...] = ("depth", "glove", "glove_calibrated", "glove_imu", "fused")
 
 
+#: A :class:`FusedTrack`'s per-tick arrays besides its methods', in the order of its fields.
+_TRACK_FIELDS = ("timestamps", "dofs", "joints", "dof_confidence", "joint_confidence", "shares", "depth_confidence")
+
+
 def _read_only(value):
     """A read-only view of an array (None stays None): the caller's array is not frozen, the value is."""
     if value is None:
@@ -130,7 +134,7 @@ class FusedTrack:
     depth_poses: object = None
 
     def __post_init__(self):
-        for name in ("timestamps", "dofs", "joints", "dof_confidence", "joint_confidence", "shares", "depth_confidence"):
+        for name in _TRACK_FIELDS:
             object.__setattr__(self, name, _read_only(getattr(self, name)))
         object.__setattr__(self, "methods", _read_only_methods(self.methods))
         object.__setattr__(self, "issues", tuple(self.issues))
@@ -168,25 +172,23 @@ class FusedTrack:
 
     @classmethod
     def concatenate(cls, tracks, issues=(), calibration=None, depth_poses=None) -> FusedTrack:
-        """The ticks of ``tracks`` one after another (each with the same methods)."""
-        tracks = [t for t in tracks if len(t)] or list(tracks)[:1]
-        if not tracks:
+        """The ticks of ``tracks`` one after another (each with the same methods).
+
+        A ``list`` of tracks is emptied: each field's blocks are let go once joined, so that where
+        the caller keeps no other reference a recording's ticks are not held twice (blocks and
+        whole) at the end."""
+        kept = [t for t in tracks if len(t)] or list(tracks)[:1]
+        if isinstance(tracks, list):
+            tracks.clear()
+        if not kept:
             return cls.from_poses([], issues, calibration, depth_poses)
+        names = list(kept[0].methods)
+        parts = {f: [getattr(t, f) for t in kept] for f in _TRACK_FIELDS}
+        parts.update({(m, i): [t.methods[m][i] for t in kept] for m in names for i in (0, 1)})
+        del kept
 
-        def cat(get):
-            return np.concatenate([get(t) for t in tracks])
+        def cat(key):
+            return np.concatenate(parts.pop(key))
 
-        methods = {name: (cat(lambda t: t.methods[name][0]), cat(lambda t: t.methods[name][1])) for name in tracks[0].methods}
-        return cls(
-            cat(lambda t: t.timestamps),
-            cat(lambda t: t.dofs),
-            cat(lambda t: t.joints),
-            cat(lambda t: t.dof_confidence),
-            cat(lambda t: t.joint_confidence),
-            cat(lambda t: t.shares),
-            cat(lambda t: t.depth_confidence),
-            methods,
-            tuple(issues),
-            calibration,
-            depth_poses,
-        )
+        methods = {m: (cat((m, 0)), cat((m, 1))) for m in names}
+        return cls(*(cat(f) for f in _TRACK_FIELDS), methods, tuple(issues), calibration, depth_poses)

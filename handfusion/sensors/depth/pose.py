@@ -8,6 +8,7 @@ cache; they carry no model and import nothing of the network.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -70,6 +71,24 @@ class DepthPose:
         )
 
 
+class KeptPose(NamedTuple):
+    """What a :class:`DepthPoseSequence` keeps of a :class:`DepthPose` (:meth:`of`): the pose
+    without its model fit, crop and timings but the total, to keep a recording's poses for one."""
+
+    joints: np.ndarray
+    confidence: np.ndarray
+    hand_found: bool
+    total_ms: float
+    reason: str
+    joints_before_fit: np.ndarray
+
+    @classmethod
+    def of(cls, pose: DepthPose) -> KeptPose:
+        return cls(
+            pose.joints, pose.confidence, pose.hand_found, pose.timings.get("total", np.nan), pose.reason, pose.joints_before_fit
+        )
+
+
 @dataclass(frozen=True)
 class DepthPoseSequence:
     """Estimates of ``N`` frames: ``joints (N, 21, 3)`` mm, ``confidence (N, 21)``, ``hand_found (N,)``,
@@ -91,12 +110,13 @@ class DepthPoseSequence:
 
     @classmethod
     def from_poses(cls, poses) -> DepthPoseSequence:
-        poses = list(poses)
+        """The sequence of ``poses``, each a :class:`DepthPose` or its :class:`KeptPose`."""
+        kept = [p if isinstance(p, KeptPose) else KeptPose.of(p) for p in poses]
         return cls(
-            np.array([p.joints for p in poses]).reshape(-1, cv.N_HD_JOINTS, 3),
-            np.array([p.confidence for p in poses]).reshape(-1, cv.N_HD_JOINTS),
-            np.array([p.hand_found for p in poses], bool),
-            np.array([p.timings.get("total", np.nan) for p in poses], float),
-            tuple(p.reason for p in poses),
-            np.array([p.joints_before_fit for p in poses]).reshape(-1, cv.N_HD_JOINTS, 3),
+            np.array([p.joints for p in kept]).reshape(-1, cv.N_HD_JOINTS, 3),
+            np.array([p.confidence for p in kept]).reshape(-1, cv.N_HD_JOINTS),
+            np.array([p.hand_found for p in kept], bool),
+            np.array([p.total_ms for p in kept], float),
+            tuple(p.reason for p in kept),
+            np.array([p.joints_before_fit for p in kept]).reshape(-1, cv.N_HD_JOINTS, 3),
         )
