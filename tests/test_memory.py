@@ -15,6 +15,7 @@ from handfusion import conventions as cv
 from handfusion.eval import metrics
 from handfusion.eval.sessions import SessionResult, _kept_track, summarise
 from handfusion.fusion.poses import METHODS, FusedTrack
+from handfusion.sensors.depth.pose import DepthPose, DepthPoseSequence, KeptPose
 from handfusion.sim.scenarios import PERIOD_KINDS
 
 
@@ -60,8 +61,9 @@ def test_the_summary_pools_one_method_at_a_time():
     one_method = 3 * 3000 * (cv.N_DOF + 3 * cv.N_HD_JOINTS) * 8  # bytes of one method's outputs, pooled
     summary, peak = _traced_peak(summarise, results)
     # The fused outputs, one other method's, the truth, and the metrics' copies of one of them:
-    # about 5 units.  Pooling every method first (and aligning every frame at once) took 10.
-    assert peak < 7 * one_method, peak / one_method
+    # about 4.7 units.  Pooling every method first (and aligning every frame at once) took 10; taking
+    # each session's copy before pooling it and every frame's joint errors at once, 5.4.
+    assert peak < 5.2 * one_method, peak / one_method
     assert set(summary["scenarios"]["all"]) == set(METHODS) and set(summary["like_for_like"]["all"]) == set(METHODS) - {"fused"}
 
 
@@ -77,6 +79,7 @@ def test_mpjpe_takes_frames_a_block_at_a_time_with_the_same_result():
         ("procrustes", lambda: metrics.joint_errors(metrics.procrustes_align(pred, truth), truth)),
     ):
         e = errors()  # every frame at once
+        assert np.array_equal(metrics.joint_errors(pred, truth), np.linalg.norm(pred - truth, axis=-1), equal_nan=True)
         value, peak = _traced_peak(metrics.mpjpe, pred, truth, mode)
         assert value == float(e[np.isfinite(e)].mean()), mode  # bit for bit: each frame's error is its own
         if mode == "procrustes":  # the errors and one block's temporaries; aligning every frame at once took 8x
@@ -110,6 +113,57 @@ def test_a_kept_result_shares_what_repeats_and_stores_no_nan_arrays():
     glove_joints = kept.methods["glove"][1]
     assert glove_joints.shape == (50, cv.N_HD_JOINTS, 3) and glove_joints.strides == (0, 0, 0)  # one NaN, viewed
     assert np.shares_memory(kept.methods["glove"][0], track.methods["glove"][0])  # partly finite: kept as it is
+
+
+def test_joining_a_tracks_blocks_lets_each_go_once_joined():
+    (result,) = _results(6000, sessions=1)
+    whole = result.track
+    fields = ("timestamps", "dofs", "joints", "dof_confidence", "joint_confidence", "shares", "depth_confidence")
+    total = sum(getattr(whole, f).nbytes for f in fields) + sum(a.nbytes for arrays in whole.methods.values() for a in arrays)
+
+    def blocks():
+        cut = lambda a, i: np.array(a[i : i + 600])  # noqa: E731 - each block's own arrays, as tracking stacks them
+        return [
+            FusedTrack(
+                *(cut(getattr(whole, f), i) for f in fields),
+                {m: tuple(cut(a, i) for a in arrays) for m, arrays in whole.methods.items()},
+            )
+            for i in range(0, len(whole), 600)
+        ]
+
+    tracemalloc.start()
+    try:
+        parts = blocks()
+        joined = FusedTrack.concatenate(parts)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert parts == []  # handed over
+    assert peak < 1.3 * total, peak / total  # the blocks and the whole at once: 2
+    for f in fields:
+        np.testing.assert_array_equal(getattr(joined, f), getattr(whole, f))
+    for m in METHODS:
+        for a, b in zip(joined.methods[m], whole.methods[m]):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_a_kept_depth_pose_holds_only_what_its_sequence_keeps():
+    rng = np.random.default_rng(2)
+    fit = np.zeros(10_000)  # stands for the model fit a pose carries
+    poses = [
+        DepthPose(
+            rng.normal(size=(cv.N_HD_JOINTS, 3)), rng.random(cv.N_HD_JOINTS), True, {"network": 3.0, "total": 9.5}, fit=fit
+        ),
+        DepthPose(rng.normal(size=(cv.N_HD_JOINTS, 3)), rng.random(cv.N_HD_JOINTS), True, {}, network_joints=np.ones((21, 3))),
+        DepthPose.not_found("hand lost"),
+    ]
+    kept = [KeptPose.of(p) for p in poses]
+    assert not any(any(r is fit or isinstance(r, dict) for r in k) for k in kept)
+    a, b = DepthPoseSequence.from_poses(poses), DepthPoseSequence.from_poses(kept)
+    for name in ("joints", "confidence", "hand_found", "timings_ms", "reasons", "network_joints"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    np.testing.assert_array_equal(a.timings_ms, [9.5, np.nan, np.nan])
+    np.testing.assert_array_equal(b.network_joints[1], 1.0)
 
 
 @pytest.mark.slow

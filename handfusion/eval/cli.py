@@ -29,6 +29,7 @@ _INPUT_ERRORS = (FileNotFoundError, ValueError, KeyError)
 def _cmd_evaluate(args) -> int:
     from functools import partial
 
+    from ..memory import release_freed_memory
     from ..scale.runner import PiecesFailed, run_pieces
     from .depth_cache import default_folder
     from .sessions import (
@@ -56,6 +57,9 @@ def _cmd_evaluate(args) -> int:
     serial = args.scheduler is None and (workers == 1 or len(paths) == 1)
 
     def report(name, value):
+        # What received it (the transfer's buffers) goes back to the system before the next result
+        # comes: the results of every recording are held here until the summary.
+        release_freed_memory()
         result, seconds = value
         duration = float(result.track.timestamps[-1] - result.track.timestamps[0]) if len(result.track) else 0.0
         _write(f"{name}: {len(result.track)} ticks ({duration:.0f} s) tracked in {seconds:.1f} s")

@@ -41,7 +41,15 @@ assert min(ANGLE_COLUMNS.values()) >= 0  # every label is an articulation DOF
 
 def joint_errors(pred, truth) -> np.ndarray:
     """``(..., J)`` mm Euclidean distance per joint of ``(..., J, 3)`` arrays; NaN where either is NaN."""
-    return np.linalg.norm(np.asarray(pred, float) - np.asarray(truth, float), axis=-1)
+    pred, truth = np.broadcast_arrays(np.asarray(pred, float), np.asarray(truth, float))
+    if pred.ndim < 3 or len(pred) <= _BLOCK_FRAMES:
+        return np.linalg.norm(pred - truth, axis=-1)
+    # A block of frames at a time: the difference and its square are three times the errors' size
+    # each, for every frame at once; each joint's distance is its own.
+    out = np.empty(pred.shape[:-1])
+    for i in range(0, len(pred), _BLOCK_FRAMES):
+        out[i : i + _BLOCK_FRAMES] = np.linalg.norm(pred[i : i + _BLOCK_FRAMES] - truth[i : i + _BLOCK_FRAMES], axis=-1)
+    return out
 
 
 def root_relative(joints, root: int = cv.WRIST) -> np.ndarray:
@@ -84,7 +92,7 @@ def procrustes_align(pred, truth, scale: bool = True) -> np.ndarray:
 
 
 #: Frames :func:`mpjpe` takes at a time.
-_BLOCK_FRAMES = 2048
+_BLOCK_FRAMES = 512
 
 
 def _frame_errors(pred, truth, mode: str) -> np.ndarray:

@@ -182,7 +182,7 @@ def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool, wri
         return None
     out = {"frames": int(has.sum())}
     if positions:
-        p, g = joints[has], truth_joints[has]
+        p, g = (joints, truth_joints) if has.all() else (joints[has], truth_joints[has])  # no copy of every frame
         err = joint_errors(p, g)
         out.update(
             mpjpe_mm=mpjpe(p, g),
@@ -289,8 +289,8 @@ def summarise(results) -> dict:
         if not any(s.any() for _, s in sel):
             continue
         out["frames"][kind] = int(sum(s.sum() for _, s in sel))
-        truth_d = np.concatenate([r.truth_dofs[s] for r, s in sel])
-        truth_j = np.concatenate([r.truth_joints[s] for r, s in sel])
+        truth_d = _pooled([r.truth_dofs for r, _ in sel], sel)
+        truth_j = _pooled([r.truth_joints for r, _ in sel], sel)
         # One method's pooled outputs at a time beside the fused ones (all of them at once were the
         # peak of an evaluation's memory); the same numbers as pooling them all first.
         fused = _pooled_outputs(sel, "fused")
@@ -313,7 +313,19 @@ def summarise(results) -> dict:
 
 def _pooled_outputs(selections, method: str) -> tuple[np.ndarray, np.ndarray]:
     """``(dofs, joints)`` of ``method`` over the selected ticks of each ``(result, mask)`` of ``selections``."""
-    return tuple(np.concatenate([r.outputs(method)[i][s] for r, s in selections]) for i in (0, 1))
+    return tuple(_pooled([r.outputs(method)[i] for r, _ in selections], selections) for i in (0, 1))
+
+
+def _pooled(arrays, selections) -> np.ndarray:
+    """The rows of each of ``arrays`` its ``(result, mask)`` of ``selections`` selects, one session
+    after another: ``np.concatenate([a[mask], ...])`` written in place, without each session's copy."""
+    counts = [int(np.count_nonzero(s)) for _, s in selections]
+    out = np.empty((sum(counts), *arrays[0].shape[1:]), np.result_type(*arrays))
+    start = 0
+    for a, (_, s), n in zip(arrays, selections, counts):
+        np.compress(s, a, axis=0, out=out[start : start + n])
+        start += n
+    return out
 
 
 def format_summary(summary: dict) -> str:
