@@ -204,6 +204,7 @@ def _serve(preload: list[str]) -> None:
     sys.stdout = sys.stderr  # a job's prints must not enter the results' pipe
     for name in preload:  # what the fits use, imported before the first job arrives
         importlib.import_module(name)
+    from handfusion.memory import release_freed_memory  # the worker only: this module imports nothing of the package
 
     while (head := _read_exactly(inbox, 2 * _HEADER.size)) is not None:
         job, size = _HEADER.unpack_from(head)[0], _HEADER.unpack_from(head, _HEADER.size)[0]
@@ -221,6 +222,11 @@ def _serve(preload: list[str]) -> None:
             payload = pickle.dumps((False, RuntimeError(f"the calibration worker could not send back its result: {exc!r}")))
         outbox.write(_HEADER.pack(job) + _HEADER.pack(len(payload)) + payload)
         outbox.flush()
+        # A job's inputs and result, and the heap it freed, go back before the next job comes: the next
+        # fit starts from what is still in use, not from the largest the last one took.
+        del body, reply, payload
+        fn = args = None
+        release_freed_memory()
 
 
 if __name__ == "__main__":
