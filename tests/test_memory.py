@@ -3,6 +3,7 @@ block at a time, a kept result holds no copies, and tracking loads none of the h
 does not use.  Allocations are counted with tracemalloc (exact and repeatable, unlike the
 resident size); the bounds are in units of the data's own size, with a wide margin."""
 
+import pickle
 import subprocess
 import sys
 import textwrap
@@ -113,6 +114,20 @@ def test_a_kept_result_shares_what_repeats_and_stores_no_nan_arrays():
     glove_joints = kept.methods["glove"][1]
     assert glove_joints.shape == (50, cv.N_HD_JOINTS, 3) and glove_joints.strides == (0, 0, 0)  # one NaN, viewed
     assert np.shares_memory(kept.methods["glove"][0], track.methods["glove"][0])  # partly finite: kept as it is
+    # Sent to another process (pickled) it stays as lean: the NaN view and the shared arrays go once.
+    sent = pickle.loads(pickle.dumps(kept, protocol=pickle.HIGHEST_PROTOCOL))
+    assert np.shares_memory(sent.dofs, sent.methods["fused"][0]) and np.shares_memory(sent.joints, sent.methods["fused"][1])
+    assert sent.methods["glove"][1].strides == (0, 0, 0) and np.isnan(sent.methods["glove"][1]).all()
+    for m in METHODS:
+        for a, b in zip(sent.methods[m], track.methods[m]):
+            np.testing.assert_array_equal(a, b)
+    for name in ("timestamps", "dof_confidence", "joint_confidence", "shares", "depth_confidence"):
+        np.testing.assert_array_equal(getattr(sent, name), getattr(track, name))
+    sizes = [a.nbytes for m in METHODS for a in kept.methods[m] if a.strides[0]] + [
+        getattr(kept, f).nbytes for f in ("timestamps",)
+    ]
+    sizes += [getattr(kept, f).nbytes for f in ("dof_confidence", "joint_confidence", "shares", "depth_confidence")]
+    assert len(pickle.dumps(kept, protocol=pickle.HIGHEST_PROTOCOL)) < 1.05 * sum(sizes)  # each buffer once
 
 
 def test_joining_a_tracks_blocks_lets_each_go_once_joined():

@@ -142,6 +142,15 @@ class FusedTrack:
     def __len__(self) -> int:
         return len(self.timestamps)
 
+    def __reduce__(self):
+        # Pickled (a worker's result sent to the process that gathers them) with each buffer once: an
+        # array viewing one value (a glove's NaN joints) goes as that value and its shape, not as its
+        # n copies, and an array viewing the fused method's (the fused pose's) as a reference to it.
+        fused = self.methods.get("fused", ())
+        fields = tuple(_packed(getattr(self, f), fused) for f in _TRACK_FIELDS)
+        methods = {m: tuple(_packed(a) for a in arrays) for m, arrays in self.methods.items()}
+        return _unpacked_track, (fields, methods, self.issues, self.calibration, self.depth_poses)
+
     @classmethod
     def from_poses(cls, poses, issues=(), calibration=None, depth_poses=None) -> FusedTrack:
         poses = list(poses)
@@ -192,3 +201,32 @@ class FusedTrack:
 
         methods = {m: (cat((m, 0)), cat((m, 1))) for m in names}
         return cls(*(cat(f) for f in _TRACK_FIELDS), methods, tuple(issues), calibration, depth_poses)
+
+
+def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.__array_interface__ == b.__array_interface__
+
+
+def _packed(a, fused=()):
+    """What pickles ``a`` (:meth:`FusedTrack.__reduce__`): ``("fused", i)`` for a view of
+    ``fused[i]``, ``("value", v, shape)`` for a view of one value ``v``, else the array."""
+    if a is None:
+        return None
+    for i, f in enumerate(fused):
+        if _same_view(a, f):
+            return ("fused", i)
+    if a.size > 1 and not any(a.strides):
+        return ("value", a[(0,) * a.ndim], a.shape)
+    return a
+
+
+def _unpacked(packed, fused=()):
+    if isinstance(packed, tuple):
+        return fused[packed[1]] if packed[0] == "fused" else np.broadcast_to(packed[1], packed[2])
+    return packed
+
+
+def _unpacked_track(fields, methods, issues, calibration, depth_poses) -> FusedTrack:
+    methods = {m: tuple(_unpacked(a) for a in arrays) for m, arrays in methods.items()}
+    fused = methods.get("fused", ())
+    return FusedTrack(*(_unpacked(f, fused) for f in fields), methods, issues, calibration, depth_poses)
