@@ -26,9 +26,11 @@ def _malloc_trim():
     return trim
 
 
-def release_freed_memory() -> bool:
-    """Collect unreachable objects and hand the allocator's free pages back to the system; whether
-    the C library could (glibc). Values in use are untouched: only what nothing refers to goes."""
-    gc.collect()
+def release_freed_memory(collect: bool = True) -> bool:
+    """Collect unreachable objects (``collect``; else only what was freed already goes) and hand the
+    allocator's free pages back to the system; whether the C library could (glibc). Values in use
+    are untouched: only what nothing refers to goes."""
+    if collect:
+        gc.collect()
     trim = _malloc_trim()
     return bool(trim is not None and trim(0))

@@ -160,6 +160,15 @@ def test_joining_a_tracks_blocks_lets_each_go_once_joined():
     for m in METHODS:
         for a, b in zip(joined.methods[m], whole.methods[m]):
             np.testing.assert_array_equal(a, b)
+    # Lean blocks (as tracking stacks them) join lean: the NaN views into one, the fused pose viewing the fused method.
+    lean = whole.lean()
+    joined = FusedTrack.concatenate([b.lean() for b in blocks()])
+    assert joined.methods["glove"][1].strides == (0, 0, 0) and np.isnan(joined.methods["glove"][1]).all()
+    assert np.shares_memory(joined.dofs, joined.methods["fused"][0]) == np.shares_memory(lean.dofs, lean.methods["fused"][0])
+    for m in METHODS:
+        for a, b in zip(joined.methods[m], whole.methods[m]):
+            np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(joined.dofs, whole.dofs)
 
 
 def test_a_kept_depth_pose_holds_only_what_its_sequence_keeps():

@@ -136,19 +136,8 @@ def evaluate_recording(
 
 def _kept_track(track: FusedTrack) -> FusedTrack:
     """``track`` as a result keeps it until the summary: the same values, without the depth estimates
-    (they went to the cache, or came from it), an output that holds only NaN (a glove's joints) as a
-    read-only view of one NaN, and the fused pose's arrays shared with its ``methods["fused"]`` where equal."""
-
-    def lean(a: np.ndarray) -> np.ndarray:
-        return np.broadcast_to(np.float64(np.nan), a.shape) if a.size and np.isnan(a).all() else a
-
-    methods = {m: tuple(lean(np.asarray(a)) for a in arrays) for m, arrays in track.methods.items()}
-    dofs, joints = track.dofs, track.joints
-    if "fused" in methods:
-        fused_dofs, fused_joints = methods["fused"]
-        dofs = fused_dofs if np.array_equal(fused_dofs, dofs, equal_nan=True) else dofs
-        joints = fused_joints if np.array_equal(fused_joints, joints, equal_nan=True) else joints
-    return dataclasses.replace(track, dofs=dofs, joints=joints, methods=methods, depth_poses=None)
+    (they went to the cache, or came from it), :meth:`~handfusion.fusion.poses.FusedTrack.lean`."""
+    return dataclasses.replace(track.lean(), depth_poses=None)
 
 
 #: The streams :func:`evaluate_recording` leaves on disk: the frames, and truth it does not compare with.

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..io.recording.reader import Recording, read_recording
+from ..memory import release_freed_memory
 from ..wearable import SEGMENTS
 from .options import TrackerOptions
 from .poses import FusedTrack
@@ -72,8 +73,9 @@ def track_recording(
             estimated.append(tracker.depth_frames_taken - 1)
         lead_s = _IMU_LEAD_SHARE * options.timing.stale_s
         if len(poses) >= _BLOCK_TICKS:  # stacked as they come: pose objects cost more than their stacked numbers
-            blocks.append(FusedTrack.from_poses(poses))
+            blocks.append(FusedTrack.from_poses(poses).lean())
             poses = []
+            release_freed_memory(collect=False)  # the poses' and the ticks' freed heap
     for segment, stream in imu.items():
         sl = slice(imu_done[segment], None)
         if len(stream.timestamps[sl]):
@@ -84,7 +86,7 @@ def track_recording(
     if depth_poses is None and depth is not None:
         depth_estimates = tracker.kept_depth_poses(estimated)
     calibration = tracker.calibration_state()
-    blocks.append(FusedTrack.from_poses(poses))
+    blocks.append(FusedTrack.from_poses(poses).lean())
     del poses, tracker  # the tracker's state goes before the blocks are joined (emptying ``blocks``)
     return FusedTrack.concatenate(blocks, issues, calibration, depth_estimates)
 

@@ -3,12 +3,13 @@ what its self-calibration learnt (:class:`CalibrationState`).  Their arrays are 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .. import conventions as cv
+from ..memory import release_freed_memory
 
 if TYPE_CHECKING:  # only a name here: the poses stay importable without the IMU estimators (scipy)
     from ..sensors.imu.calibration import ArmCalibration
@@ -179,13 +180,28 @@ class FusedTrack:
             depth_poses,
         )
 
+    def lean(self) -> FusedTrack:
+        """The same values, a method's output that holds only NaN (a glove's joints) as a read-only
+        view of one NaN and the fused pose's arrays shared with ``methods["fused"]`` where equal."""
+
+        def lean(a: np.ndarray) -> np.ndarray:
+            return np.broadcast_to(np.float64(np.nan), a.shape) if a.size and np.isnan(a).all() else a
+
+        methods = {m: tuple(lean(np.asarray(a)) for a in arrays) for m, arrays in self.methods.items()}
+        dofs, joints = self.dofs, self.joints
+        if "fused" in methods:
+            fused_dofs, fused_joints = methods["fused"]
+            dofs = fused_dofs if np.array_equal(fused_dofs, dofs, equal_nan=True) else dofs
+            joints = fused_joints if np.array_equal(fused_joints, joints, equal_nan=True) else joints
+        return replace(self, dofs=dofs, joints=joints, methods=methods)
+
     @classmethod
     def concatenate(cls, tracks, issues=(), calibration=None, depth_poses=None) -> FusedTrack:
         """The ticks of ``tracks`` one after another (each with the same methods).
 
-        A ``list`` of tracks is emptied: each field's blocks are let go once joined, so that where
-        the caller keeps no other reference a recording's ticks are not held twice (blocks and
-        whole) at the end."""
+        A ``list`` of tracks is emptied: each field's blocks are let go once joined (and their heap
+        handed back, :func:`~handfusion.memory.release_freed_memory`), so that where the caller
+        keeps no other reference a recording's ticks are not held twice (blocks and whole) at the end."""
         kept = [t for t in tracks if len(t)] or list(tracks)[:1]
         if isinstance(tracks, list):
             tracks.clear()
@@ -197,10 +213,31 @@ class FusedTrack:
         del kept
 
         def cat(key):
-            return np.concatenate(parts.pop(key))
+            arrays = parts.pop(key)
+            if key in ("dofs", "joints") and "fused" in names:  # the fused pose's, viewing the fused method's
+                i = ("dofs", "joints").index(key)
+                if all(_same_view(a, t) for a, t in zip(arrays, fused_parts[i])):
+                    return methods["fused"][i]
+            if all(a.size > 1 and not any(a.strides) for a in arrays) and len({a[(0,) * a.ndim].tobytes() for a in arrays}) == 1:
+                whole = np.broadcast_to(arrays[0][(0,) * arrays[0].ndim], (sum(map(len, arrays)), *arrays[0].shape[1:]))
+            else:
+                whole = np.concatenate(arrays)
+            del arrays
+            # The blocks' pages go back as each field is joined: freed, they would stay in the heap
+            # in pieces too small for the whole fields still to come.
+            release_freed_memory(collect=False)
+            return whole
 
-        methods = {m: (cat((m, 0)), cat((m, 1))) for m in names}
-        return cls(*(cat(f) for f in _TRACK_FIELDS), methods, tuple(issues), calibration, depth_poses)
+        # The fused method first, then the fused pose (where it views it), then the rest.
+        fused_parts = tuple(list(parts.get(("fused", i), ())) for i in (0, 1))
+        methods, fields = {}, {}
+        if "fused" in names:
+            methods["fused"] = (cat(("fused", 0)), cat(("fused", 1)))
+            fields["dofs"], fields["joints"] = cat("dofs"), cat("joints")
+        fused_parts = None
+        methods = {m: methods[m] if m in methods else (cat((m, 0)), cat((m, 1))) for m in names}
+        fields = {f: fields[f] if f in fields else cat(f) for f in _TRACK_FIELDS}
+        return cls(*fields.values(), methods, tuple(issues), calibration, depth_poses)
 
 
 def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
