@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import os
+import pickle
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -73,6 +74,24 @@ def _call(fn: Callable, arg):
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)
     return fn(arg)
+
+
+def _call_sent(fn: Callable, arg) -> tuple:
+    """:func:`_call` in a Dask worker, its value sent back as ``(pickle, buffers)``: the pickle's
+    head and each array's buffer out of band (:func:`_received` rebuilds it).  A value Dask pickles
+    whole (any object of ours) costs the worker twice its arrays' size while it is sent; arrays
+    alone it sends from where they are."""
+    import numpy as np
+
+    buffers = []
+    head = pickle.dumps(_call(fn, arg), protocol=5, buffer_callback=buffers.append)
+    return head, [np.frombuffer(b.raw(), np.uint8) for b in buffers]
+
+
+def _received(sent: tuple):
+    """The value :func:`_call_sent` sent (its arrays view the received buffers)."""
+    head, buffers = sent
+    return pickle.loads(head, buffers=buffers)
 
 
 def dask_available() -> bool:
@@ -235,14 +254,14 @@ def _run_dask(client, todo, fn, retries, results, errors, bar, on_result, desc) 
     from distributed import as_completed
 
     futures = {
-        client.submit(_call, fn, arg, key=piece_key(desc, name, fn, arg), retries=retries, pure=False): name
+        client.submit(_call_sent, fn, arg, key=piece_key(desc, name, fn, arg), retries=retries, pure=False): name
         for name, arg in todo.items()
     }
     try:
         for future in as_completed(futures):
             name = futures[future]
             try:
-                result = future.result()
+                result = _received(future.result())
             except Exception as exc:  # noqa: BLE001 - a failed piece (its own error, or KilledWorker)
                 errors[name] = exc
                 if bar is not None:
