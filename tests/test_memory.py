@@ -16,6 +16,7 @@ from handfusion import conventions as cv
 from handfusion.eval import metrics
 from handfusion.eval.sessions import SessionResult, _kept_track, summarise
 from handfusion.fusion.poses import METHODS, FusedTrack
+from handfusion.scale import runner
 from handfusion.sensors.depth.pose import DepthPose, DepthPoseSequence, KeptPose
 from handfusion.sim.scenarios import PERIOD_KINDS
 
@@ -169,6 +170,21 @@ def test_joining_a_tracks_blocks_lets_each_go_once_joined():
         for a, b in zip(joined.methods[m], whole.methods[m]):
             np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(joined.dofs, whole.dofs)
+
+
+def test_a_worker_sends_a_result_as_its_arrays_buffers_without_copying_them():
+    (result,) = _results(400, sessions=1)
+    result = SessionResult(result.name, result.period, result.truth_joints, result.truth_dofs, _kept_track(result.track))
+    head, buffers = runner._call_sent(lambda r: (r, 1.5), result)
+    assert len(head) < 4000  # the arrays are not in the pickle
+    assert any(np.shares_memory(b, result.truth_joints) for b in buffers)  # sent from where they are
+    assert any(np.shares_memory(b, result.track.methods["depth"][1]) for b in buffers)
+    back, seconds = runner._received((head, [b.copy() for b in buffers]))  # as received: other memory
+    assert seconds == 1.5 and back.name == result.name
+    np.testing.assert_array_equal(back.truth_joints, result.truth_joints)
+    for m in METHODS:
+        for a, b in zip(back.track.methods[m], result.track.methods[m]):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_a_kept_depth_pose_holds_only_what_its_sequence_keeps():
