@@ -3,12 +3,13 @@ what its self-calibration learnt (:class:`CalibrationState`).  Their arrays are 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .. import conventions as cv
+from ..memory import release_freed_memory
 
 if TYPE_CHECKING:  # only a name here: the poses stay importable without the IMU estimators (scipy)
     from ..sensors.imu.calibration import ArmCalibration
@@ -17,6 +18,10 @@ if TYPE_CHECKING:  # only a name here: the poses stay importable without the IMU
 MODALITIES: tuple[str, ...] = ("depth", "glove", "imu")
 #: The per-modality outputs kept for evaluation (``keep_modalities``).
 METHODS: tuple[str, ...] = ("depth", "glove", "glove_calibrated", "glove_imu", "fused")
+
+
+#: A :class:`FusedTrack`'s per-tick arrays besides its methods', in the order of its fields.
+_TRACK_FIELDS = ("timestamps", "dofs", "joints", "dof_confidence", "joint_confidence", "shares", "depth_confidence")
 
 
 def _read_only(value):
@@ -130,13 +135,22 @@ class FusedTrack:
     depth_poses: object = None
 
     def __post_init__(self):
-        for name in ("timestamps", "dofs", "joints", "dof_confidence", "joint_confidence", "shares", "depth_confidence"):
+        for name in _TRACK_FIELDS:
             object.__setattr__(self, name, _read_only(getattr(self, name)))
         object.__setattr__(self, "methods", _read_only_methods(self.methods))
         object.__setattr__(self, "issues", tuple(self.issues))
 
     def __len__(self) -> int:
         return len(self.timestamps)
+
+    def __reduce__(self):
+        # Pickled (a worker's result sent to the process that gathers them) with each buffer once: an
+        # array viewing one value (a glove's NaN joints) goes as that value and its shape, not as its
+        # n copies, and an array viewing the fused method's (the fused pose's) as a reference to it.
+        fused = self.methods.get("fused", ())
+        fields = tuple(_packed(getattr(self, f), fused) for f in _TRACK_FIELDS)
+        methods = {m: tuple(_packed(a) for a in arrays) for m, arrays in self.methods.items()}
+        return _unpacked_track, (fields, methods, self.issues, self.calibration, self.depth_poses)
 
     @classmethod
     def from_poses(cls, poses, issues=(), calibration=None, depth_poses=None) -> FusedTrack:
@@ -166,27 +180,90 @@ class FusedTrack:
             depth_poses,
         )
 
+    def lean(self) -> FusedTrack:
+        """The same values, a method's output that holds only NaN (a glove's joints) as a read-only
+        view of one NaN and the fused pose's arrays shared with ``methods["fused"]`` where equal."""
+
+        def lean(a: np.ndarray) -> np.ndarray:
+            return np.broadcast_to(np.float64(np.nan), a.shape) if a.size and np.isnan(a).all() else a
+
+        methods = {m: tuple(lean(np.asarray(a)) for a in arrays) for m, arrays in self.methods.items()}
+        dofs, joints = self.dofs, self.joints
+        if "fused" in methods:
+            fused_dofs, fused_joints = methods["fused"]
+            dofs = fused_dofs if np.array_equal(fused_dofs, dofs, equal_nan=True) else dofs
+            joints = fused_joints if np.array_equal(fused_joints, joints, equal_nan=True) else joints
+        return replace(self, dofs=dofs, joints=joints, methods=methods)
+
     @classmethod
     def concatenate(cls, tracks, issues=(), calibration=None, depth_poses=None) -> FusedTrack:
-        """The ticks of ``tracks`` one after another (each with the same methods)."""
-        tracks = [t for t in tracks if len(t)] or list(tracks)[:1]
-        if not tracks:
+        """The ticks of ``tracks`` one after another (each with the same methods).
+
+        A ``list`` of tracks is emptied: each field's blocks are let go once joined (and their heap
+        handed back, :func:`~handfusion.memory.release_freed_memory`), so that where the caller
+        keeps no other reference a recording's ticks are not held twice (blocks and whole) at the end."""
+        kept = [t for t in tracks if len(t)] or list(tracks)[:1]
+        if isinstance(tracks, list):
+            tracks.clear()
+        if not kept:
             return cls.from_poses([], issues, calibration, depth_poses)
+        names = list(kept[0].methods)
+        parts = {f: [getattr(t, f) for t in kept] for f in _TRACK_FIELDS}
+        parts.update({(m, i): [t.methods[m][i] for t in kept] for m in names for i in (0, 1)})
+        del kept
 
-        def cat(get):
-            return np.concatenate([get(t) for t in tracks])
+        def cat(key):
+            arrays = parts.pop(key)
+            if key in ("dofs", "joints") and "fused" in names:  # the fused pose's, viewing the fused method's
+                i = ("dofs", "joints").index(key)
+                if all(_same_view(a, t) for a, t in zip(arrays, fused_parts[i])):
+                    return methods["fused"][i]
+            if all(a.size > 1 and not any(a.strides) for a in arrays) and len({a[(0,) * a.ndim].tobytes() for a in arrays}) == 1:
+                whole = np.broadcast_to(arrays[0][(0,) * arrays[0].ndim], (sum(map(len, arrays)), *arrays[0].shape[1:]))
+            else:
+                whole = np.concatenate(arrays)
+            del arrays
+            # The blocks' pages go back as each field is joined: freed, they would stay in the heap
+            # in pieces too small for the whole fields still to come.
+            release_freed_memory(collect=False)
+            return whole
 
-        methods = {name: (cat(lambda t: t.methods[name][0]), cat(lambda t: t.methods[name][1])) for name in tracks[0].methods}
-        return cls(
-            cat(lambda t: t.timestamps),
-            cat(lambda t: t.dofs),
-            cat(lambda t: t.joints),
-            cat(lambda t: t.dof_confidence),
-            cat(lambda t: t.joint_confidence),
-            cat(lambda t: t.shares),
-            cat(lambda t: t.depth_confidence),
-            methods,
-            tuple(issues),
-            calibration,
-            depth_poses,
-        )
+        # The fused method first, then the fused pose (where it views it), then the rest.
+        fused_parts = tuple(list(parts.get(("fused", i), ())) for i in (0, 1))
+        methods, fields = {}, {}
+        if "fused" in names:
+            methods["fused"] = (cat(("fused", 0)), cat(("fused", 1)))
+            fields["dofs"], fields["joints"] = cat("dofs"), cat("joints")
+        fused_parts = None
+        methods = {m: methods[m] if m in methods else (cat((m, 0)), cat((m, 1))) for m in names}
+        fields = {f: fields[f] if f in fields else cat(f) for f in _TRACK_FIELDS}
+        return cls(*fields.values(), methods, tuple(issues), calibration, depth_poses)
+
+
+def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.__array_interface__ == b.__array_interface__
+
+
+def _packed(a, fused=()):
+    """What pickles ``a`` (:meth:`FusedTrack.__reduce__`): ``("fused", i)`` for a view of
+    ``fused[i]``, ``("value", v, shape)`` for a view of one value ``v``, else the array."""
+    if a is None:
+        return None
+    for i, f in enumerate(fused):
+        if _same_view(a, f):
+            return ("fused", i)
+    if a.size > 1 and not any(a.strides):
+        return ("value", a[(0,) * a.ndim], a.shape)
+    return a
+
+
+def _unpacked(packed, fused=()):
+    if isinstance(packed, tuple):
+        return fused[packed[1]] if packed[0] == "fused" else np.broadcast_to(packed[1], packed[2])
+    return packed
+
+
+def _unpacked_track(fields, methods, issues, calibration, depth_poses) -> FusedTrack:
+    methods = {m: tuple(_unpacked(a) for a in arrays) for m, arrays in methods.items()}
+    fused = methods.get("fused", ())
+    return FusedTrack(*(_unpacked(f, fused) for f in fields), methods, issues, calibration, depth_poses)
