@@ -74,6 +74,7 @@ def test_the_refiner_is_batch_first():
     np.testing.assert_allclose(batch[1, 2], refiner.apply(joints[1, 2], features[1, 2]), atol=1e-9)
 
 
+@pytest.mark.slow  # fits the refiner on simulated frames (training)
 def test_fitting_learns_the_fingertips_systematic_shortfall():
     """Votes that put every tip 6 mm short along its bone, plus 1 mm of noise on every joint: the
     fitted refiner puts the tips back (to within what the noisy bones let it know of their direction)

@@ -281,6 +281,7 @@ def test_serial_imu_board_streams_each_segment():
         _check_times(mine, rows, t + LEAD_S, clock)
 
 
+@pytest.mark.slow  # the serial glove's reconnect test is the fast one
 def test_serial_imu_board_reconnects_mid_stream():
     n = 400
     data = {}
@@ -593,6 +594,7 @@ def _small_session(path, duration_s: float = 0.6):
     return read_recording(path)
 
 
+@pytest.mark.slow  # plays a session in real time
 def test_emulated_session_records_what_the_recording_holds(tmp_path):
     """``emulate:`` sources through the live pipeline into a new recording: the same samples back."""
     from handfusion.live.pipeline import Pipeline

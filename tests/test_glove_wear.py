@@ -92,6 +92,7 @@ def _rmse(model, norm, x, y):
     return float(np.sqrt(np.mean((model.for_wear(norm).predict(x).angles - y) ** 2)))
 
 
+@pytest.mark.slow  # a normalised model on 12 simulated users, or a tracked session
 def test_the_label_fit_follows_the_true_wear_gains_from_a_few_seconds(model):
     a, b, ratio = _same_motion_two_wears(8.0)
     population = model.population_normalisation()
@@ -113,6 +114,7 @@ def test_the_label_fit_follows_the_true_wear_gains_from_a_few_seconds(model):
     assert _rmse(model, fits[1], later.readings, later.angles) < 0.8 * _rmse(model, free, later.readings, later.angles)
 
 
+@pytest.mark.slow  # a normalised model on 12 simulated users, or a tracked session
 def test_the_label_fit_is_used_only_where_it_beats_the_readings_and_a_new_wear_starts_from_it(model):
     a, b, _ = _same_motion_two_wears(10.0, seed=41)
     population = model.population_normalisation()
@@ -135,6 +137,7 @@ def test_the_label_fit_is_used_only_where_it_beats_the_readings_and_a_new_wear_s
     np.testing.assert_allclose(fit.prior.range_pf, fitted.range_pf)
 
 
+@pytest.mark.slow  # a normalised model on 12 simulated users, or a tracked session
 def test_a_stuck_or_saturated_sensor_in_the_label_window_is_named_and_left_out(model):
     a, _, _ = _same_motion_two_wears(8.0, seed=51)
     population = model.population_normalisation()
@@ -152,6 +155,7 @@ def test_a_stuck_or_saturated_sensor_in_the_label_window_is_named_and_left_out(m
     assert np.median(shift) < 0.1
 
 
+@pytest.mark.slow  # a normalised model on 12 simulated users, or a tracked session
 def test_too_little_motion_keeps_the_previous_normalisation(model):
     rec = simulate_wear(4, 8.0, np.random.default_rng(61))
     population = model.population_normalisation()
@@ -165,6 +169,7 @@ def test_too_little_motion_keeps_the_previous_normalisation(model):
     assert got is None and note == "" and fit.in_use(population) is population
 
 
+@pytest.mark.slow  # a normalised model on 12 simulated users, or a tracked session
 def test_the_tracker_starts_a_new_wear_and_is_unchanged_where_there_is_none(two_wears):
     first, second = two_wears
     options = TrackerOptions(calibration=CalibrationOptions(background=False))

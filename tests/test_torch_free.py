@@ -117,7 +117,14 @@ _WITHOUT_TORCH = textwrap.dedent(
 
 
 @pytest.mark.parametrize(
-    "command", [["train-depth", "--steps", "1"], ["calibrate-depth"], ["export-depth"], ["evaluate-depth", "--weights", "w.pt"]]
+    "command",
+    # One command in the fast set; the others (each a subprocess) with the slow ones.
+    [
+        ["train-depth", "--steps", "1"],
+        pytest.param(["calibrate-depth"], marks=pytest.mark.slow),
+        pytest.param(["export-depth"], marks=pytest.mark.slow),
+        pytest.param(["evaluate-depth", "--weights", "w.pt"], marks=pytest.mark.slow),
+    ],
 )
 def test_without_torch_the_training_commands_say_how_to_get_it(tmp_path, command):
     run = subprocess.run(
