@@ -33,6 +33,20 @@ def private_cache(tmp_path_factory):
         yield
 
 
+@pytest.fixture(scope="session")
+def wear_normalised_ridge():
+    """A ridge glove model on per-wear normalised readings, 12 simulated users of 2 wears (built once:
+    it takes seconds, and the wear tests of several modules read it)."""
+    from handfusion.sensors.glove.data import simulate_dataset
+    from handfusion.sensors.glove.train import fit_ridge_model, fit_wear_normalised
+
+    def plain_ridge(readings, angles, sensor_names=None, output_names=None, groups=None):
+        return fit_ridge_model(readings, angles, sensor_names, output_names)
+
+    x, y, wears = simulate_dataset(range(100, 112), 2, 1.5, np.random.default_rng(3))
+    return fit_wear_normalised(plain_ridge, x, y, wears)
+
+
 def shared_data(name: str) -> Path:
     """Path to a reference data folder, or skip the test with the reason."""
     path = SHARED_DATA / name

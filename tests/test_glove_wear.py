@@ -10,9 +10,8 @@ from handfusion.fusion.glove_wear import LabelFitSettings, LabelWearFit, RedonDe
 from handfusion.fusion.options import CalibrationOptions, TrackerOptions
 from handfusion.fusion.tracker import Tracker
 from handfusion.sensors.glove.calibration import CalibrationSettings
-from handfusion.sensors.glove.data import GLOVE_HZ, simulate_dataset, simulate_wear
+from handfusion.sensors.glove.data import GLOVE_HZ, simulate_wear
 from handfusion.sensors.glove.normalisation import WearNormalisation
-from handfusion.sensors.glove.train import fit_ridge_model, fit_wear_normalised
 from handfusion.sensors.glove.wear_calibration import fit_wear_to_labels
 from handfusion.sim.glove import GloveWear
 
@@ -67,14 +66,9 @@ def test_a_stuck_or_missing_sensor_does_not_hide_a_re_donning_nor_make_one(two_w
     assert d._model is not None and not d._model[2][3] and d._model[2].sum() == single.shape[1] - 1
 
 
-def _plain_ridge(readings, angles, sensor_names=None, output_names=None, groups=None):
-    return fit_ridge_model(readings, angles, sensor_names, output_names)
-
-
 @pytest.fixture(scope="module")
-def model():
-    x, y, wears = simulate_dataset(range(100, 112), 2, 1.5, np.random.default_rng(3))
-    return fit_wear_normalised(_plain_ridge, x, y, wears)
+def model(wear_normalised_ridge):
+    return wear_normalised_ridge
 
 
 def _same_motion_two_wears(seconds, seed=31, scale=None):

@@ -5,19 +5,13 @@ import pytest
 
 from handfusion.fusion.options import CalibrationOptions, TrackerOptions
 from handfusion.fusion.tracker import Tracker
-from handfusion.sensors.glove.data import GLOVE_HZ, simulate_dataset, simulate_wear
+from handfusion.sensors.glove.data import GLOVE_HZ, simulate_wear
 from handfusion.sensors.glove.normalisation import WearNormalisation
-from handfusion.sensors.glove.train import fit_ridge_model, fit_wear_normalised
-
-
-def _plain_ridge(readings, angles, sensor_names=None, output_names=None, groups=None):
-    return fit_ridge_model(readings, angles, sensor_names, output_names)
 
 
 @pytest.fixture(scope="module")
-def model():
-    x, y, wears = simulate_dataset(range(100, 112), 2, 1.5, np.random.default_rng(3))
-    return fit_wear_normalised(_plain_ridge, x, y, wears)
+def model(wear_normalised_ridge):
+    return wear_normalised_ridge
 
 
 @pytest.mark.slow
