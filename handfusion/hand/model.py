@@ -8,7 +8,7 @@ A :class:`HandModel` is an immutable value.  It is built either by :func:`defaul
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property, lru_cache
 
 import numpy as np
@@ -146,31 +146,10 @@ class HandModel:
         for f in range(len(cv.FINGERS)):
             on_last = self.centre_phalange == cv.FINGER_PHALANGES[f, 2]
             offsets[on_last, 1] *= lengths[f, 2] / old[f, 2]
-        moved = HandModel(
-            self.side,
-            self.rest_centres,
-            self.radii,
-            self.blocks,
-            self.rest_rotations,
-            trans,
-            self.centre_phalange,
-            self.dof_signs,
-            self.centre_names,
-        )
+        moved = replace(self, rest_translations=trans)
         rot, pos = moved.rest_frames
         ph = self.centre_phalange
-        centres = np.einsum("nij,nj->ni", rot[ph], offsets) + pos[ph]
-        return HandModel(
-            self.side,
-            centres,
-            self.radii,
-            self.blocks,
-            self.rest_rotations,
-            trans,
-            self.centre_phalange,
-            self.dof_signs,
-            self.centre_names,
-        )
+        return replace(moved, rest_centres=np.einsum("nij,nj->ni", rot[ph], offsets) + pos[ph])
 
 
 #: ``(P,)`` parent phalange index (-1 for the root).
