@@ -15,20 +15,10 @@ from ....camera import CAMERA_MODELS, CameraIntrinsics
 from ....hand.kinematics import forward_kinematics
 from ....hand.mapping import palm_centre
 from ....hand.rotations import matrix_from_rotvec, rotvec_from_matrix
-from ....sim.depth import (
-    ActiveStereoNoise,
-    Occluder,
-    SphereMesh,
-    StructuredLightNoise,
-    TimeOfFlightNoise,
-    capture,
-    joint_visibility,
-    render,
-)
+from ....sim.depth import ActiveStereoNoise, Occluder, SphereMesh, StructuredLightNoise, TimeOfFlightNoise, capture
 from ....sim.motion import GESTURES
-from .backgrounds import _with_background
 from .config import Frame, SceneConfig
-from .scene import _MODELS, _articulation, _orientation, window_intrinsics
+from .scene import _MODELS, _articulation, _orientation, render_window
 
 #: Resolutions a randomised camera may have: 320x240 to 1280x720 (the sensors' own modes and
 #: their common down-scaled ones).
@@ -267,13 +257,6 @@ def _synth_random_frame(rng: np.random.Generator, config: SceneConfig, window_of
         target_joint = joints[rng.integers(len(joints))]
         centre = target_joint * (1.0 - rng.uniform(30.0, 150.0) / np.linalg.norm(target_joint))
         occ.append(Occluder.sphere(centre + rng.normal(0.0, 25.0, 3) * [1, 1, 0], rng.uniform(12.0, 40.0)))
-    full = intr
-    if window_offset is not None and palm[2] + window_offset[2] > 50.0:
-        intr = window_intrinsics(intr, palm + np.asarray(window_offset, float), window_half_mm)
-    result = render(centres, model, intr, occ, forearm)
-    vis = joint_visibility(centres, model, intr, result=result)
-    exact = result.depth_mm
-    if config.backgrounds:
-        exact = _with_background(rng, config, exact, intr, full, z_far)
+    intr, vis, exact = render_window(rng, config, centres, model, intr, occ, forearm, palm, window_offset, window_half_mm, z_far)
     depth = capture(exact, intr, rng, cam.noise)
     return Frame(depth, intr, joints, vis, palm, user, cam.model, "egocentric" if egocentric else "third_person", held or "")

@@ -12,11 +12,10 @@ from ....camera import CameraIntrinsics
 from ....hand.kinematics import forward_kinematics
 from ....hand.mapping import palm_centre
 from ....hand.rotations import rotvec_from_matrix
-from ....sim.depth import DepthNoise, Occluder, capture, joint_visibility, render
-from .backgrounds import _with_background
+from ....sim.depth import DepthNoise, Occluder, capture
 from .cameras import _synth_random_frame
 from .config import SR305, Frame, SceneConfig
-from .scene import _MODELS, _articulation, _orientation, window_intrinsics
+from .scene import _MODELS, _articulation, _orientation, render_window
 
 
 def _noise(rng: np.random.Generator) -> DepthNoise:
@@ -104,14 +103,8 @@ def synth_frame(
     palm = palm0 + shift
     occ = _scene_objects(rng, centres, joints, palm, kin.rotations[cv.HAND], config)
     forearm = float(rng.uniform(150.0, 450.0))
-    full = intr
-    if window_offset is not None and palm[2] + window_offset[2] > 50.0:
-        intr = window_intrinsics(intr, palm + np.asarray(window_offset, float), window_half_mm)
-    result = render(centres, model, intr, occ, forearm)
-    vis = joint_visibility(centres, model, intr, result=result)
-    exact = result.depth_mm
-    if config.backgrounds:
-        exact = _with_background(rng, config, exact, intr, full, float(centres[:, 2].max()))
+    z_far = float(centres[:, 2].max())
+    intr, vis, exact = render_window(rng, config, centres, model, intr, occ, forearm, palm, window_offset, window_half_mm, z_far)
     depth = capture(exact, intr, rng, _noise(rng))
     return Frame(depth, intr, joints, vis, palm, user)
 

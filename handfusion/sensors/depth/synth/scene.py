@@ -1,5 +1,6 @@
 """The parts every synthetic scene shares: the user's hand model (cached per user), the drawn
-articulation and hand orientation, and the window of the image to render about a crop.
+articulation and hand orientation, the window of the image to render about a crop, and rendering
+that window with its background (:func:`render_window`).
 """
 
 from __future__ import annotations
@@ -11,8 +12,11 @@ import numpy as np
 from .... import conventions as cv
 from ....camera import CameraIntrinsics
 from ....hand.rotations import matrix_from_rotvec, rotation_y, rotation_z
+from ....sim.depth import joint_visibility, render
 from ....sim.motion import GESTURES, PALM_TO_CAMERA, couple_dip_to_pip, random_key_poses
 from ....sim.users import User
+from .backgrounds import _with_background
+from .config import SceneConfig
 
 
 class _ModelCache:
@@ -78,3 +82,31 @@ def window_intrinsics(intr: CameraIntrinsics, centre, half_mm: float, margin_px:
         intr.min_depth_mm,
         intr.max_depth_mm,
     )
+
+
+def render_window(
+    rng: np.random.Generator,
+    config: SceneConfig,
+    centres,
+    model,
+    intr: CameraIntrinsics,
+    occluders,
+    forearm_mm: float,
+    palm,
+    window_offset,
+    window_half_mm: float,
+    z_far_mm: float,
+):
+    """The scene rendered in the image window of the cube of ``window_half_mm`` about ``palm +
+    window_offset`` (the whole image when ``window_offset`` is None or the window lies behind the
+    camera), a real background behind it when ``config.backgrounds``: ``(intrinsics of what was
+    rendered, joint visibility (21,), exact depth (H, W) mm)``, the sensor noise still to add."""
+    full = intr
+    if window_offset is not None and palm[2] + window_offset[2] > 50.0:
+        intr = window_intrinsics(intr, palm + np.asarray(window_offset, float), window_half_mm)
+    result = render(centres, model, intr, occluders, forearm_mm)
+    vis = joint_visibility(centres, model, intr, result=result)
+    exact = result.depth_mm
+    if config.backgrounds:
+        exact = _with_background(rng, config, exact, intr, full, z_far_mm)
+    return intr, vis, exact
