@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 torch = pytest.importorskip("torch")
 
@@ -168,6 +172,20 @@ def test_an_export_of_other_weights_is_not_run(tmp_path):
         OnnxMaps(path, weights_fingerprint(net.state_dict()))
     stale = DepthPoseEstimator(weights_payload(net, config, {}, None), onnx=path)
     assert stale.backend == "torch" and "other weights" in stale.backend_note
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 30), st.integers(1, 30), st.floats(0.0, 1.0), st.integers(0, 2**31))
+def test_the_window_median_is_numpys_nanmedian(n, m, nan_share, seed):
+    from handfusion.sensors.depth.confidence import _row_nanmedian
+
+    rng = np.random.default_rng(seed)
+    x = np.round(rng.uniform(300.0, 700.0, (n, m)), 0)  # rounded: ties
+    x[rng.random(x.shape) < nan_share] = np.nan
+    with warnings.catch_warnings():  # all-NaN rows
+        warnings.simplefilter("ignore", RuntimeWarning)
+        expected = np.nanmedian(x, axis=1)
+    np.testing.assert_array_equal(_row_nanmedian(x), expected)
 
 
 def test_observed_depth_is_the_median_of_the_valid_window_inside_the_image():

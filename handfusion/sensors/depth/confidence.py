@@ -7,8 +7,6 @@ voted joint with the observed depth at its pixel.
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 from ... import conventions as cv
@@ -38,11 +36,18 @@ def _observed_depth(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, joints: 
     window = depth_mm[np.clip(rows, 0, h - 1)[:, :, None], np.clip(cols, 0, w - 1)[:, None, :]].astype(float)
     in_image = ((rows >= 0) & (rows < h))[:, :, None] & ((cols >= 0) & (cols < w))[:, None, :]
     window[~in_image | (window <= 0)] = np.nan
-    window = window.reshape(len(joints), -1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows: NaN is the answer
-        obs = np.nanmedian(window, axis=1)
-    return obs, inside
+    return _row_nanmedian(window.reshape(len(joints), -1)), inside
+
+
+def _row_nanmedian(x: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(x, axis=1)`` of a small ``(N, M)`` array, NaN for an all-NaN row (without its
+    warning, and without the masked-array path numpy takes for small arrays, ten times slower)."""
+    s = np.sort(x, axis=1)  # NaN sorts last
+    n = np.count_nonzero(~np.isnan(x), axis=1)
+    rows = np.arange(len(x))
+    out = (s[rows, np.maximum((n - 1) // 2, 0)] + s[rows, n // 2]) / 2.0
+    out[n == 0] = np.nan
+    return out
 
 
 def confidence_features(vote, hm2, hm3, joints, crop_half_mm: float, centre, depth_mm, intrinsics) -> np.ndarray:
