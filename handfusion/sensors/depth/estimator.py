@@ -222,6 +222,7 @@ class DepthPoseEstimator:
         fit_model: bool | None = None,
         hand_model=None,
         _features: bool = False,
+        _prepared: tuple | None = None,
     ):
         """Estimate the hand in ``depth (H, W)``: uint16 counts (or floats) of ``depth_unit_mm`` mm
         (default ``intrinsics.depth_unit_mm``; pass 1.0 for a float frame in mm), 0 = no data.
@@ -249,18 +250,27 @@ class DepthPoseEstimator:
         if prior is not None and not isinstance(prior, CropPrior):
             raise TypeError(f"estimate(prior=...) takes a CropPrior or None, got {type(prior).__name__}")
         if (self.fit_model if fit_model is None else fit_model) and not _features:
+            prepared = self._prepare_timed(depth, intrinsics, depth_unit_mm)  # once for the network and the fit
             pose = self.estimate(
-                depth, intrinsics, depth_unit_mm, previous, refine=refine, side=side, prior=prior, fit_model=False
+                depth,
+                intrinsics,
+                depth_unit_mm,
+                previous,
+                refine=refine,
+                side=side,
+                prior=prior,
+                fit_model=False,
+                _prepared=prepared,
             )
-            return self._with_fit(pose, depth, intrinsics, depth_unit_mm, previous, side, hand_model)
+            return self._with_fit(pose, prepared[0], intrinsics, previous, side, hand_model)
         if cv.check_side(side) == "left":
-            return self._estimate_left(depth, intrinsics, depth_unit_mm, previous, refine, _features, prior)
+            return self._estimate_left(depth, intrinsics, depth_unit_mm, previous, refine, _features, prior, _prepared)
         t_start = time.perf_counter()
+        if _prepared is None:
+            _prepared = self._prepare_timed(depth, intrinsics, depth_unit_mm)
+        depth_mm, why, prepare_ms = _prepared
+        t_start -= 1e-3 * prepare_ms  # the total counts the frame's preparation wherever it was done
         timings: dict = {}
-        try:
-            depth_mm, why = self._prepare(depth, intrinsics, depth_unit_mm)
-        except Exception as exc:  # noqa: BLE001 - the tracker must keep running
-            depth_mm, why = None, f"unusable frame ({type(exc).__name__}: {exc})"
         if depth_mm is None:
             timings["total"] = 1e3 * (time.perf_counter() - t_start)
             return (DepthPose.not_found(why, timings), None) if _features else DepthPose.not_found(why, timings)
@@ -286,13 +296,13 @@ class DepthPoseEstimator:
         pose = replace(pose, confidence=confidence, timings=timings)
         return (pose, features) if _features else pose
 
-    def _with_fit(self, pose: DepthPose, depth, intrinsics, depth_unit_mm, previous, side, hand_model=None) -> DepthPose:
-        """``pose`` refined by the sphere-mesh fit (unchanged, without a fit, when none was possible)."""
+    def _with_fit(self, pose: DepthPose, depth_mm, intrinsics, previous, side, hand_model=None) -> DepthPose:
+        """``pose`` refined by the sphere-mesh fit to ``depth_mm`` (the frame as :meth:`_prepare`
+        gives it; ``pose`` unchanged, without a fit, when none was possible)."""
         if not pose.hand_found:
             return pose
         t0 = time.perf_counter()
         try:
-            depth_mm, _ = self._prepare(depth, intrinsics, depth_unit_mm)
             prior = getattr(previous, "fit", None) if previous is not None and getattr(previous, "hand_found", False) else None
             user = self.hand_model if hand_model is None else hand_model
             # Fitted as the network saw it: a right hand (of the mirrored image for a left one).
@@ -321,9 +331,11 @@ class DepthPoseEstimator:
         confidence = pose.confidence * fit.confidence_factor(self.fit_config) * in_view_weights(fit.joints, intrinsics)
         return replace(pose, joints=fit.joints, confidence=confidence, timings=timings, fit=fit, network_joints=pose.joints)
 
-    def _estimate_left(self, depth, intrinsics, depth_unit_mm, previous, refine, features, crop_prior=None):
+    def _estimate_left(self, depth, intrinsics, depth_unit_mm, previous, refine, features, crop_prior=None, prepared=None):
         flip = np.array([-1.0, 1.0, 1.0])
         mirrored = np.asarray(depth)[..., ::-1] if np.ndim(depth) == 2 else depth
+        if prepared is not None and prepared[0] is not None:  # the prepared frame mirrored as the frame is
+            prepared = (np.ascontiguousarray(prepared[0][:, ::-1]), *prepared[1:])
         intr = intrinsics
         if isinstance(intrinsics, CameraIntrinsics):
             intr = replace(intrinsics, cx=intrinsics.width - 1 - intrinsics.cx)
@@ -332,7 +344,15 @@ class DepthPoseEstimator:
             prior = DepthPose(previous.joints * flip, previous.confidence, True, previous.timings, previous.centre * flip)
         mirrored_prior = crop_prior.mirrored() if isinstance(crop_prior, CropPrior) else None
         out = self.estimate(
-            mirrored, intr, depth_unit_mm, prior, refine=refine, prior=mirrored_prior, fit_model=False, _features=features
+            mirrored,
+            intr,
+            depth_unit_mm,
+            prior,
+            refine=refine,
+            prior=mirrored_prior,
+            fit_model=False,
+            _features=features,
+            _prepared=prepared,
         )
         pose, extra = out if features else (out, None)
         pose = replace(
@@ -467,6 +487,16 @@ class DepthPoseEstimator:
                 np.full((cv.N_HD_JOINTS, 3), np.nan), np.zeros(cv.N_HD_JOINTS), False, {}, centre, "no confident hand"
             ), features
         return DepthPose(np.asarray(joints, float), conf, True, {}, centre), features
+
+    @classmethod
+    def _prepare_timed(cls, depth, intrinsics, depth_unit_mm):
+        """``(depth_mm or None, why, milliseconds taken)`` of :meth:`_prepare`, which never raises here."""
+        t0 = time.perf_counter()
+        try:
+            depth_mm, why = cls._prepare(depth, intrinsics, depth_unit_mm)
+        except Exception as exc:  # noqa: BLE001 - the tracker must keep running
+            depth_mm, why = None, f"unusable frame ({type(exc).__name__}: {exc})"
+        return depth_mm, why, 1e3 * (time.perf_counter() - t0)
 
     @staticmethod
     def _prepare(depth, intrinsics, depth_unit_mm):
