@@ -2,17 +2,27 @@
 
 Prints figures; it never asserts on time.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_model_fit.py [--frames 200]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_model_fit.py [--frames 200] [--variants warm,fewer,early]
 
-Frames: held-out simulated test frames (users 0-19, 320x240, 300-700 mm) and, when present, the
-real SR305 frames in ``../shared/data/sr305_depth`` (640x480).  Measured in the same run, per frame:
+Frames: held-out simulated test frames (users 0-19, 320x240, 300-700 mm), a simulated session's
+depth stream (30 Hz, the hand moving, ``--session-frames``) and, when present, the real SR305 frames
+in ``../shared/data/sr305_depth`` (640x480).  Measured in the same run, per frame:
 
 * ``tracking``: :meth:`~handfusion.sensors.depth.estimator.DepthPoseEstimator.estimate` with the
-  previous pose as prior (simulated frames: the same frame's pose from scratch, a hand held
-  still; SR305: the previous frame of the sequence), unrefined (``fit_model=False``) and refined;
+  previous pose as prior (simulated test frames: the same frame's pose from scratch, a hand held
+  still; SR305: the previous frame's pose from scratch; the session: the previous frame's
+  tracked pose), unrefined
+  (``fit_model=False``) and refined;
 * ``from scratch``: no prior, unrefined and refined;
-* the fit's own stages (observing the hand, the iterations);
-* the ratios of refined to unrefined, which a loaded host distorts less than the times.
+* the fit's own stages (observing the hand, the iterations) and its mean number of steps;
+* ``--variants``: tracking refined again with other fit settings, in the same process: ``warm``
+  (:attr:`~handfusion.sensors.depth.model_fit.FitConfig.warm_start`: the previous fit as the start
+  where the network agrees with it), ``fewer`` (320 points there, ``agreed_max_points``),
+  ``early`` (an early stop, ``min_decrease=0.003``);
+* on the session, the joint error against its ground truth (MPJPE over found frames, PCK@20 with
+  misses) of each run, so that a faster setting's cost in accuracy shows beside its time;
+* the ratios of refined to unrefined, which a loaded host distorts less than the times, and the
+  host's load average (``os.getloadavg``) at the start and the end.
 
 Each line gives the wall-clock time per frame (the estimator's own ``timings``) and, in brackets,
 the process's CPU time per frame, which a host loaded by other jobs inflates far less.
@@ -29,7 +39,9 @@ if __name__ == "__main__":
 
 import argparse
 import platform
+import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -39,55 +51,132 @@ try:
 except ImportError:  # run from a checkout without PYTHONPATH or an install
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+#: The fit settings ``--variants`` names, as changes to the estimator's FitConfig.
+VARIANTS = {
+    "warm": {"warm_start": True},
+    "early": {"min_decrease": 0.003},
+    "fewer": {"agreed_max_points": 320},
+}
+
 
 def _stats(ms) -> str:
     ms = np.asarray(ms, float)
     return f"mean {ms.mean():6.2f} ms   p99 {np.percentile(ms, 99):6.2f} ms   ({len(ms)} frames)"
 
 
-def _run(est, frames, label):
-    """frames: list of (counts, intrinsics, unit, previous-index or None)."""
+def _load() -> str:
+    return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _accuracy(poses, truth) -> str:
+    err = np.array(
+        [np.linalg.norm(p.joints - t, axis=1) if p.hand_found else np.full(len(t), np.inf) for p, t in zip(poses, truth)]
+    )
+    found = np.isfinite(err[:, 0])
+    mpjpe = err[found].mean() if found.any() else float("nan")
+    return f"   MPJPE {mpjpe:.2f} mm, PCK@20 {np.mean(err < 20.0):.3f}, found {found.sum()}/{len(poses)}"
+
+
+def _tracking(est, frames, scratch_poses, fit, chained):
+    """Tracking along ``frames``, each frame's prior the previous frame's tracked pose (``chained``)
+    or its pose from scratch: ``(times, CPU ms per frame, observe, iterate, steps, warm, points, poses)``."""
+    track, observe, iterate, steps, warm, points, poses = [], [], [], [], [], [], []
+    c0 = time.process_time()
+    for k, (counts, intr, unit, prev) in enumerate(frames):
+        prior = scratch_poses[k] if prev is None else (poses if chained else scratch_poses)[prev]
+        p = est.estimate(counts, intr, unit, prior, fit_model=fit)
+        poses.append(p)
+        track.append(p.timings["total"])
+        if p.fit is not None:
+            observe.append(p.fit.timings["observe"])
+            iterate.append(p.fit.timings["fit"])
+            steps.append(p.fit.iterations)
+            warm.append(p.fit.warm)
+            points.append(p.fit.n_points)
+    cpu = 1e3 * (time.process_time() - c0) / len(frames)
+    return track, cpu, observe, iterate, steps, warm, points, poses
+
+
+def _run(est, frames, label, variants=(), truth=None, chained=False):
+    """frames: list of (counts, intrinsics, unit, previous-index or None: tracking takes the same
+    frame's pose from scratch); ``chained``: tracking takes the previous frame's tracked pose, else
+    its pose from scratch."""
     out = {}
+    base_config = est.fit_config
     for fit in (False, True):
-        track, scratch, observe, iterate = [], [], [], []
-        cpu = {}
-        poses = []
+        scratch, poses = [], []
         c0 = time.process_time()
-        for counts, intr, unit, _prev in frames:  # from scratch first: the priors of tracking
+        for counts, intr, unit, _prev in frames:  # from scratch first: the priors of held-still tracking
             p = est.estimate(counts, intr, unit, fit_model=fit)
             poses.append(p)
             scratch.append(p.timings["total"])
-        cpu["scratch"] = 1e3 * (time.process_time() - c0) / len(frames)
-        c0 = time.process_time()
-        for k, (counts, intr, unit, prev) in enumerate(frames):
-            prior = poses[k if prev is None else prev]
-            p = est.estimate(counts, intr, unit, prior, fit_model=fit)
-            track.append(p.timings["total"])
-            if p.fit is not None:
-                observe.append(p.fit.timings["observe"])
-                iterate.append(p.fit.timings["fit"])
-        cpu["track"] = 1e3 * (time.process_time() - c0) / len(frames)
-        out[fit] = (track, scratch, observe, iterate, cpu)
+        cpu_scratch = 1e3 * (time.process_time() - c0) / len(frames)
+        out[fit] = (scratch, cpu_scratch, poses, _tracking(est, frames, poses, fit, chained))
+    runs = {}
+    for name in variants:
+        est.fit_config = replace(base_config, **VARIANTS[name])
+        try:
+            runs[name] = _tracking(est, frames, out[True][2], True, chained)
+        finally:
+            est.fit_config = base_config
     print(f"\n{label}")
     for fit in (False, True):
-        track, scratch, observe, iterate, cpu = out[fit]
+        scratch, cpu_scratch, _, (track, cpu_track, *_rest, poses) = out[fit]
         name = "refined  " if fit else "unrefined"
-        print(f"  tracking      {name}  {_stats(track)}   [CPU {cpu['track']:.2f} ms]")
-        print(f"  from scratch  {name}  {_stats(scratch)}   [CPU {cpu['scratch']:.2f} ms]")
-    (t0, s0, *_, c0), (t1, s1, *_, c1) = out[False], out[True]
+        print(f"  tracking      {name}  {_stats(track)}   [CPU {cpu_track:.2f} ms]")
+        if truth is not None:
+            print(_accuracy(poses, truth))
+        print(f"  from scratch  {name}  {_stats(scratch)}   [CPU {cpu_scratch:.2f} ms]")
+    (s0, cs0, _, (t0, ct0, *_)), (s1, cs1, _, (t1, ct1, *_)) = out[False], out[True]
     print(
-        f"  refined / unrefined: tracking {np.mean(t1) / np.mean(t0):.2f}x [CPU {c1['track'] / c0['track']:.2f}x], "
-        f"from scratch {np.mean(s1) / np.mean(s0):.2f}x [CPU {c1['scratch'] / c0['scratch']:.2f}x]"
+        f"  refined / unrefined: tracking {np.mean(t1) / np.mean(t0):.2f}x [CPU {ct1 / ct0:.2f}x], "
+        f"from scratch {np.mean(s1) / np.mean(s0):.2f}x [CPU {cs1 / cs0:.2f}x]"
     )
-    _, _, observe, iterate, _ = out[True]
+    _, _, observe, iterate, steps, _, _, _ = out[True][3]
     if observe:
-        print(f"  fit stages: observe the hand mean {np.mean(observe):.2f} ms, iterations mean {np.mean(iterate):.2f} ms")
+        print(
+            f"  fit stages: observe the hand mean {np.mean(observe):.2f} ms, iterations mean {np.mean(iterate):.2f} ms "
+            f"({np.mean(steps):.2f} steps)"
+        )
+    for name, (track, cpu, observe, iterate, steps, warm, points, poses) in runs.items():
+        print(
+            f"  tracking      {name:9s}  {_stats(track)}   [CPU {cpu:.2f} ms]   {np.mean(track) / np.mean(t0):.2f}x unrefined "
+            f"[CPU {cpu / ct0:.2f}x]; fit: observe {np.mean(observe):.2f} ms, iterations {np.mean(iterate):.2f} ms "
+            f"({np.mean(steps):.2f} steps, warm {100 * np.mean(warm):.0f} %, {np.mean(points):.0f} points)"
+        )
+        if truth is not None:
+            print(_accuracy(poses, truth))
+
+
+def _session(n_frames: int, seed: int = 3):
+    """A simulated session's depth frames (the hand visible and moving, 30 Hz) and true joints."""
+    from handfusion.camera import intrinsics_from_metadata
+    from handfusion.io.recording.reader import read_recording
+    from handfusion.sim.scenarios import Scenario
+    from handfusion.sim.session import SessionConfig, simulate_session
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "session.mcap"
+        duration = n_frames / 30.0
+        simulate_session(SessionConfig(duration, Scenario.from_name("visible", duration), seed, user=23), path)
+        rec = read_recording(path)
+        intr = intrinsics_from_metadata(rec.metadata)
+        depth = np.asarray(rec["depth"]["depth"])
+        truth = np.asarray(rec["truth/depth"]["joints"])
+    frames = [(depth[k], intr, intr.depth_unit_mm, k - 1 if k else None) for k in range(len(depth))]
+    return frames, truth
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=200)
+    parser.add_argument("--session-frames", type=int, default=150, help="simulated session frames (0: none)")
+    parser.add_argument("--variants", default="", help=f"comma-separated, of {', '.join(VARIANTS)}")
     args = parser.parse_args(argv)
+    variants = [v for v in args.variants.split(",") if v]
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown:
+        parser.error(f"--variants: unknown {', '.join(unknown)} (known: {', '.join(VARIANTS)})")
 
     from handfusion.sensors.depth.estimator import DepthPoseEstimator
     from handfusion.sensors.depth.files import SR305_INTRINSICS, read_depth_png
@@ -96,13 +185,24 @@ def main(argv=None) -> int:
     est = DepthPoseEstimator.default()
     print(
         f"handfusion model-fit benchmark: one thread ({platform.processor() or platform.machine()}), "
-        f"network run by {est.backend}, fit {est.fit_config.iterations} iterations, <= {est.fit_config.max_points} points"
+        f"network run by {est.backend}, fit {est.fit_config.iterations} iterations, <= {est.fit_config.max_points} points; "
+        f"{_load()}"
     )
     synth = [synth_frame(frame_rng(4242, i), SceneConfig.test()) for i in range(args.frames)]
     frames = [(f.depth, f.intrinsics, f.intrinsics.depth_unit_mm, None) for f in synth]
     for counts, intr, unit, _ in frames[:3]:  # warm up (compiled kernels)
         est.estimate(counts, intr, unit, fit_model=True)
-    _run(est, frames, f"simulated test frames ({len(frames)}, 320x240)")
+    _run(est, frames, f"simulated test frames ({len(frames)}, 320x240, tracking a hand held still)", variants)
+    if args.session_frames > 0:
+        session, truth = _session(args.session_frames)
+        _run(
+            est,
+            session,
+            f"simulated session ({len(session)} frames, 30 Hz, 320x240, tracking a moving hand)",
+            variants,
+            truth,
+            True,
+        )
     root = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "sr305_depth"
     seqs = sorted(d for d in root.glob("*") if d.is_dir()) if root.is_dir() else []
     real = []
@@ -111,7 +211,8 @@ def main(argv=None) -> int:
         for k, p in enumerate(pngs):
             real.append((read_depth_png(p), SR305_INTRINSICS, 0.125, len(real) - 1 if k else None))
     if real:
-        _run(est, real, f"real SR305 frames ({len(real)}, 640x480, tracking along each sequence)")
+        _run(est, real, f"real SR305 frames ({len(real)}, 640x480, tracking along each sequence)", variants)
+    print(f"\n{_load()}")
     return 0
 
 

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from handfusion import conventions as cv
@@ -116,6 +116,102 @@ def test_the_temporal_prior_holds_the_previous_pose_where_the_data_is_silent():
     )
     art = cv.ARTICULATION
     assert np.abs(held.dofs[art] - start[art]).mean() < 0.5 * np.abs(free.dofs[art] - start[art]).mean()
+
+
+def _tracked_frame(gesture: str = "relaxed", seed: int = 7):
+    """A rendered frame, the network's joints about it (a perturbed pose) and a previous fit (the
+    true pose moved a little, as between two frames): ``(model, dofs, kin, depth, joints, previous)``."""
+    model, dofs, kin, depth = _pose(gesture)
+    rng = np.random.default_rng(seed)
+    start = dofs.copy()
+    start[cv.ARTICULATION] += rng.normal(0.0, 0.1, len(cv.ARTICULATION))
+    start[cv.GLOBAL_TRANSLATION] += rng.normal(0.0, 3.0, 3)
+    previous = dofs.copy()
+    previous[cv.ARTICULATION] += rng.normal(0.0, 0.05, len(cv.ARTICULATION))
+    previous[cv.GLOBAL_TRANSLATION] += rng.normal(0.0, 2.0, 3)
+    return model, dofs, kin, depth, forward_kinematics(start, model).joints, previous
+
+
+@pytest.mark.parametrize("gesture", ["open", "relaxed", "count_2"])
+def test_a_warm_start_from_the_previous_fit_converges_to_the_cold_start_fit(gesture):
+    model, dofs, kin, depth, joints, previous = _tracked_frame(gesture)
+    cold = fit_hand_model(depth, INTR, joints, model=model, previous_dofs=previous)
+    config = replace(FitConfig(), warm_start=True, warm_iterations=5)
+    warm = fit_hand_model(depth, INTR, joints, model=model, previous_dofs=previous, config=config)
+    assert warm.warm and not cold.warm and 1 <= warm.iterations <= 5
+    # Both near the true pose, and near each other: one minimum found from either start.
+    for fit in (cold, warm):
+        assert np.linalg.norm(fit.joints - kin.joints, axis=1).mean() < 3.0
+    assert np.linalg.norm(warm.joints - cold.joints, axis=1).mean() < 2.0
+    assert abs(warm.e3d_mm - cold.e3d_mm) < 0.5
+
+
+def test_a_previous_fit_the_network_disagrees_with_is_no_warm_start():
+    model, dofs, kin, depth, joints, previous = _tracked_frame()
+    previous[cv.GLOBAL_TRANSLATION] += [25.0, 0.0, 0.0]  # the network's joints 25 mm away from it
+    config = replace(FitConfig(), warm_start=True, agree_mm=10.0)
+    fit = fit_hand_model(depth, INTR, joints, model=model, previous_dofs=previous, config=config)
+    cold = fit_hand_model(depth, INTR, joints, model=model, previous_dofs=previous)
+    assert not fit.warm and fit.iterations == cold.iterations == FitConfig().iterations
+    np.testing.assert_array_equal(fit.dofs, cold.dofs)  # the cold start's fit, step for step
+    # Agreeing within a wider tolerance, the same previous fit is the start.
+    wide = fit_hand_model(depth, INTR, joints, model=model, previous_dofs=previous, config=replace(config, agree_mm=60.0))
+    assert wide.warm
+
+
+def test_a_frame_the_network_agrees_on_with_the_previous_fit_is_fitted_on_fewer_points():
+    model, dofs, kin, depth, joints, previous = _tracked_frame("open")
+    config = replace(FitConfig(), agree_mm=60.0, agreed_max_points=160)
+    full = fit_hand_model(depth, INTR, joints, model=model, previous_dofs=previous)
+    fewer = fit_hand_model(depth, INTR, joints, model=model, previous_dofs=previous, config=config)
+    assert full.n_points > 300 and not full.agreed
+    assert fewer.agreed and not fewer.warm and 100 < fewer.n_points <= 160
+    assert np.linalg.norm(fewer.joints - kin.joints, axis=1).mean() < 3.0
+    # Without a previous fit (from scratch) nothing agrees: every point.
+    scratch = fit_hand_model(depth, INTR, joints, model=model, config=config)
+    assert not scratch.agreed and scratch.n_points == full.n_points
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    st.sampled_from([0.0, 0.003, 0.05, 1.0]),
+    st.integers(1, 6),
+    st.booleans(),
+    st.sampled_from([448, 160]),
+    st.integers(0, 3),
+)
+def test_the_fit_never_ends_above_the_energy_of_its_start(min_decrease, iterations, warm, warm_points, seed):
+    from handfusion.hand.angles import angles_from_joints
+    from handfusion.sensors.depth.fit_energy import residuals, within_limits
+    from handfusion.sensors.depth.model_fit import observe_hand, posed_centres
+
+    model, dofs, kin, depth, joints, previous = _tracked_frame("relaxed", seed)
+    config = replace(
+        FitConfig(),
+        iterations=iterations,
+        min_decrease=min_decrease,
+        warm_start=warm,
+        agree_mm=60.0,  # the previous fit the start whenever asked for
+        warm_iterations=iterations,
+        warm_min_decrease=min_decrease,
+        agreed_max_points=warm_points,
+    )
+    fit = fit_hand_model(depth, INTR, joints, model=model, previous_dofs=previous, config=config)
+    assert fit.warm == warm and fit.agreed == (warm or warm_points != config.max_points)
+    assert fit.iterations <= iterations
+    start = within_limits(previous if warm else angles_from_joints(joints, "fixed", model))
+    centres, _ = posed_centres(start, model)
+    hand = observe_hand(depth, INTR, centres, model, replace(config, max_points=warm_points))
+    assert len(hand.points) == fit.n_points
+    start_w = config.joint_prior_weight * 1.25
+
+    def energy(d):
+        r, _ = residuals(d, posed_centres(d, model)[0], model, hand, INTR, config, joints, np.full(21, start_w), previous)
+        return float(r @ r)
+
+    assert energy(fit.dofs) <= energy(start)
+    if min_decrease >= 1.0:  # any accepted step buys too little: the first one accepted is the last
+        assert fit.iterations == 1 or energy(fit.dofs) == energy(start)
 
 
 def test_the_template_is_scaled_to_the_joints_bone_lengths():

@@ -24,6 +24,11 @@ class FitConfig:
     (``silhouette_slack``: edge dropout at fingertips), the depth conflict's tolerance
     ``front_tolerance_mm``; the temporal prior per radian and per mm of the previous fit's DOFs;
     the network-joint prior's weight (times ``0.25 + confidence``).
+
+    While tracking, where the previous fit's joints (posed on this frame's model) lie within
+    ``agree_mm`` of the network's on average, the fit takes at most ``agreed_max_points`` points,
+    and with ``warm_start`` it starts from the previous fit's DOFs instead of the network's joints,
+    running ``warm_iterations`` steps with the early stop ``warm_min_decrease``.
     """
 
     iterations: int = 5
@@ -31,6 +36,11 @@ class FitConfig:
     #: every iteration; measured in the README, where early stops cost accuracy on real frames).
     min_decrease: float = 0.0
     max_points: int = 448
+    agree_mm: float = 10.0
+    agreed_max_points: int = 448
+    warm_start: bool = False
+    warm_iterations: int = 3
+    warm_min_decrease: float = 0.0
     silhouette_samples: int = 512
     gate_mm: float = 30.0
     crop_half_mm: float = 125.0
@@ -70,6 +80,11 @@ class ModelFit:
         n_points: observed hand points used.
         start_joints: ``(21, 3)`` mm, the joints the fit started from (the network's).
         timings: milliseconds of observing the hand (``observe``) and of the iterations (``fit``).
+        agreed: the network's joints agreed with the previous fit's (:attr:`FitConfig.agree_mm`).
+        warm: the fit started from the previous fit (:attr:`FitConfig.warm_start`; then
+            ``e3d_start_mm`` and ``e2d_start_px`` are the previous fit's on this frame, not the
+            network joints').
+        iterations: the steps tried (accepted or not).
     """
 
     dofs: np.ndarray
@@ -84,6 +99,9 @@ class ModelFit:
     n_points: int
     start_joints: np.ndarray
     timings: dict = field(default_factory=dict)
+    agreed: bool = False
+    warm: bool = False
+    iterations: int = 0
 
     def confidence_factor(self, config: FitConfig = FitConfig()) -> np.ndarray:
         """``(21,)`` in (0, 1], the product of two falls ``1 / (1 + (max(x - free, 0) / scale)^2)``:

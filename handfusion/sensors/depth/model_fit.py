@@ -22,7 +22,10 @@ There is no collision term (fingers may interpenetrate).
 Correspondences are fixed per iteration; the Jacobian is analytic (:mod:`.fit_energy`: the
 centres' derivatives along the kinematic chain and the envelope theorem, a point's distance to a
 block moving with the block's closest point along the normal).  The iterations may stop early, once
-a step no longer lowers the energy by a ``min_decrease`` share (off by default).
+a step no longer lowers the energy by a ``min_decrease`` share (off by default).  While tracking,
+where the network's joints agree with the previous fit's, the fit may take fewer points and start
+from the previous fit (:class:`FitConfig` ``agreed_max_points``, ``warm_start``; both off by
+default: measured, in the README, as costing accuracy).
 
 The fit's rooms: :mod:`.fit_result` (its values: :class:`FitConfig`, :class:`ObservedHand`,
 :class:`ModelFit`, the mirror images), :mod:`.fit_geometry` (the sphere mesh: distance kernel,
@@ -45,6 +48,7 @@ behind the hand fall away).
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 from numba import njit
@@ -203,18 +207,34 @@ def fit_hand_model(
     model = model_for_joints(joints, side) if model is None else model
     conf = np.ones(cv.N_HD_JOINTS) if confidence is None else np.clip(np.asarray(confidence, float), 0.0, 1.0)
     start_w = config.joint_prior_weight * (0.25 + conf)
-    dofs = angles_from_joints(joints, "fixed", model)
-    if not np.all(np.isfinite(dofs)):
-        return None
-    dofs = within_limits(dofs)
     prev = None if previous_dofs is None else np.asarray(previous_dofs, float)[: cv.N_DOF]
-    if prev is not None and not np.all(np.isfinite(prev)):
+    if prev is not None and not (prev.shape == (cv.N_DOF,) and np.all(np.isfinite(prev))):
         prev = None
-    centres, dc = posed_centres(dofs, model)
-    hand = observe_hand(depth_mm, intrinsics, centres, model, config)
+    geo = _geometry(model)
+    agreed = False
+    if prev is not None and (config.warm_start or config.agreed_max_points != config.max_points):
+        # The previous fit where the network agrees with it: a frame that moved little.
+        d_prev = within_limits(prev)
+        c_prev, dc_prev = posed_centres(d_prev, model, derivatives=config.warm_start)
+        agreed = float(np.linalg.norm(c_prev[geo.joint_centres] - joints, axis=1).mean()) <= config.agree_mm
+    warm = agreed and config.warm_start
+    if warm:  # the angle extraction and the first steps from the network's joints would mostly find it again
+        dofs, centres, dc = d_prev, c_prev, dc_prev
+    else:
+        dofs = angles_from_joints(joints, "fixed", model)
+        if not np.all(np.isfinite(dofs)):
+            return None
+        dofs = within_limits(dofs)
+        centres, dc = posed_centres(dofs, model)
+    if agreed and config.agreed_max_points != config.max_points:
+        hand = observe_hand(depth_mm, intrinsics, centres, model, replace(config, max_points=config.agreed_max_points))
+    else:
+        hand = observe_hand(depth_mm, intrinsics, centres, model, config)
     t1 = time.perf_counter()
     if hand is None:
         return None
+    iterations = config.warm_iterations if warm else config.iterations
+    min_decrease = config.warm_min_decrease if warm else config.min_decrease
     r, parts = residuals(dofs, centres, model, hand, intrinsics, config, joints, start_w, prev)
     start_err = errors(parts[0], parts[7])
     energy = float(r @ r)
@@ -222,7 +242,9 @@ def fit_hand_model(
     hess = g = None
     limit = np.where(np.arange(len(dofs)) < 3, config.max_step_mm, config.max_step_rad)
     eye = np.eye(len(dofs))
-    for _ in range(config.iterations):
+    tried = 0
+    while tried < iterations:
+        tried += 1
         if hess is None:  # at a new point: its derivatives (closed form) and normal equations
             if dc is None:
                 _, dc = posed_centres(dofs, model)
@@ -238,7 +260,7 @@ def fit_hand_model(
         r_trial, parts_trial = residuals(trial, c_trial, model, hand, intrinsics, config, joints, start_w, prev)
         e_trial = float(r_trial @ r_trial)
         if e_trial < energy:
-            converged = energy - e_trial < config.min_decrease * energy
+            converged = energy - e_trial < min_decrease * energy
             dofs, centres, r, parts, energy = trial, c_trial, r_trial, parts_trial, e_trial
             dc = hess = None
             lam = max(lam / 3.0, 1e-7)
@@ -250,7 +272,6 @@ def fit_hand_model(
     e3d, e2d = errors(dist, offset)
     # Per joint: the data distances of the points nearest a block its sphere belongs to, and its
     # own sample's distance outside the silhouette (in mm at its depth).
-    geo = _geometry(model)
     n = len(model.centre_names)
     owner = np.zeros((len(dist), n), bool)
     held = (w > 0).ravel()
@@ -275,4 +296,7 @@ def fit_hand_model(
         len(dist),
         joints,
         {"observe": 1e3 * (t1 - t0), "fit": 1e3 * (t2 - t1)},
+        agreed,
+        warm,
+        tried,
     )
