@@ -210,6 +210,32 @@ def test_the_analytic_jacobian_matches_finite_differences():
         np.testing.assert_allclose(jac[n_pts + 2 * k + 1], scale[k] * proj[k, 1], rtol=1e-4, atol=1e-6)
 
 
+@settings(max_examples=10, deadline=None)
+@given(
+    st.sampled_from(["open", "count_2", "relaxed"]),
+    st.floats(-0.8, 0.8),
+    st.floats(-6.0, 6.0),
+    st.booleans(),
+    st.sampled_from([0.0, 0.25, 1.0]),
+)
+def test_the_compiled_residuals_are_the_numpy_expressions_bit_for_bit(gesture, roll, shift_mm, tracking, slack):
+    from handfusion.sensors.depth.fit_energy import residuals_reference
+
+    model, dofs, start, kin, hand = _scene(gesture, roll=roll)
+    config = replace(FitConfig(), silhouette_slack=slack)
+    moved = start.copy()
+    moved[cv.GLOBAL_TRANSLATION] += [shift_mm, -shift_mm, 0.5 * shift_mm]  # samples outside the silhouette too
+    start_w = np.random.default_rng(5).uniform(0.05, 0.2, cv.N_HD_JOINTS)
+    prev = start - 0.03 if tracking else None
+    c, _ = posed_centres(moved, model)
+    r, parts = residuals(moved, c, model, hand, INTR, config, kin.joints, start_w, prev)
+    r_ref, parts_ref = residuals_reference(moved, c, model, hand, INTR, config, kin.joints, start_w, prev)
+    np.testing.assert_array_equal(r, r_ref)
+    for got, want in zip(parts, parts_ref):
+        np.testing.assert_array_equal(got, want)
+    assert np.any(parts[7] != 0.0) and np.any(parts[4] < 1.0)  # pulled samples and Huber-weighted points
+
+
 @pytest.mark.parametrize("tracking", [False, True])
 def test_the_normal_equations_are_the_dense_products(tracking):
     model, dofs, start, kin, hand = _scene("open", roll=-0.4)

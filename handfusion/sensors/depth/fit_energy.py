@@ -99,7 +99,108 @@ def temporal_scale(config: FitConfig) -> np.ndarray:
 
 
 def residuals(dofs, centres, model, hand, intrinsics, config, start_joints, start_w, prev):
-    """Stacked residuals (mm) at ``centres`` and the pieces the Jacobian needs."""
+    """Stacked residuals (mm) at ``centres`` and the pieces the Jacobian needs: ``(r, (dist, idx,
+    w, nrm, huber, samples, mm_per_px, offset, conflict, excess))``.
+
+    The data distances by :func:`~.fit_geometry.surface_distance`, everything else in one compiled
+    pass (the numpy expressions of :func:`residuals_reference`, whose dozens of small array
+    operations cost more than the arithmetic)."""
+    geo = _geometry(model)
+    dist, idx, w, nrm = surface_distance(hand.points, centres, model.radii, geo)
+    c = np.ascontiguousarray(centres, dtype=np.float64)
+    n_c, n_s, n_j = len(c), len(geo.segments), len(geo.joint_centres)
+    n_k = n_c + n_s
+    has_prev = prev is not None
+    n_t = len(dofs) if has_prev else 0
+    r = np.empty(len(dist) + 3 * n_k + 3 * n_j + n_t)
+    huber = np.empty(len(dist))
+    samples = np.empty((n_k, 3))
+    radii_s = np.empty(n_k)
+    offset = np.zeros((n_k, 2))
+    conflict = np.zeros(n_k)
+    mm_per_px = np.empty(n_k)
+    excess = np.empty(n_k)
+    _residual_kernel(
+        dist,
+        float(config.huber_mm),
+        c,
+        np.asarray(model.radii, dtype=np.float64),
+        geo.segments,
+        hand.mask,
+        hand.window_mm,
+        int(hand.origin[0]),
+        int(hand.origin[1]),
+        np.ascontiguousarray(hand.silhouette_px, dtype=np.float64),
+        float(intrinsics.fx),
+        float(intrinsics.fy),
+        float(intrinsics.cx),
+        float(intrinsics.cy),
+        int(intrinsics.width),
+        int(intrinsics.height),
+        float(config.front_tolerance_mm),
+        float(config.silhouette_slack),
+        float(config.silhouette_weight),
+        geo.joint_centres.astype(np.int64),
+        np.ascontiguousarray(start_joints, dtype=np.float64),
+        np.asarray(start_w, dtype=np.float64),
+        temporal_scale(config) if has_prev else np.zeros(0),
+        np.asarray(dofs, dtype=np.float64),
+        np.asarray(prev, dtype=np.float64) if has_prev else np.zeros(0),
+        r,
+        huber,
+        samples,
+        radii_s,
+        offset,
+        conflict,
+        mm_per_px,
+        excess,
+    )
+    return r, (dist, idx, w, nrm, huber, samples, mm_per_px, offset, conflict, excess)
+
+
+@njit(cache=True)
+def _residual_kernel(
+    dist, huber_mm, c, radii, seg, mask, window, u0, v0, sil, fx, fy, cx, cy, width, height, tol, slack, sil_w,
+    jc, start_joints, start_w, tscale, dofs, prev, r, huber, samples, radii_s, offset, conflict, mm_per_px, excess,
+):  # fmt: skip
+    n_p, n_c = dist.shape[0], c.shape[0]
+    n_k = samples.shape[0]
+    for i in range(n_p):
+        a = abs(dist[i])
+        huber[i] = 1.0 if a <= huber_mm else np.sqrt(huber_mm / (a if a > 1e-9 else 1e-9))
+        r[i] = huber[i] * dist[i]
+    for k in range(n_k):  # the samples: every centre, then every segment's midpoint
+        if k < n_c:
+            samples[k, 0], samples[k, 1], samples[k, 2] = c[k, 0], c[k, 1], c[k, 2]
+            radii_s[k] = radii[k]
+        else:
+            s0, s1 = seg[k - n_c, 0], seg[k - n_c, 1]
+            for a in range(3):
+                samples[k, a] = 0.5 * (c[s0, a] + c[s1, a])
+            radii_s[k] = 0.5 * (radii[s0] + radii[s1])
+    _silhouette_kernel(samples, radii_s, mask, window, u0, v0, sil, fx, fy, cx, cy, width, height, tol, offset, conflict)
+    for k in range(n_k):
+        mm_per_px[k] = samples[k, 2] / fx
+        # A sphere whose centre lies within its own radius of the silhouette still overlaps it (edge
+        # erosion and dropout at fingertips would otherwise bend the last joints): the excess is pulled.
+        gap = np.sqrt(offset[k, 0] * offset[k, 0] + offset[k, 1] * offset[k, 1])
+        over = gap - radii_s[k] / mm_per_px[k] * slack
+        excess[k] = (over if over > 0.0 else 0.0) / (gap if gap > 1e-9 else 1e-9)
+        pull = excess[k] * mm_per_px[k]
+        r[n_p + 2 * k] = sil_w * offset[k, 0] * pull
+        r[n_p + 2 * k + 1] = sil_w * offset[k, 1] * pull
+        r[n_p + 2 * n_k + k] = sil_w * conflict[k]
+    p = n_p + 3 * n_k
+    for j in range(jc.shape[0]):  # the network-joint prior
+        for a in range(3):
+            r[p + 3 * j + a] = (c[jc[j], a] - start_joints[j, a]) * start_w[j]
+    p += 3 * jc.shape[0]
+    for d in range(tscale.shape[0]):  # the temporal prior
+        r[p + d] = tscale[d] * (dofs[d] - prev[d])
+
+
+def residuals_reference(dofs, centres, model, hand, intrinsics, config, start_joints, start_w, prev):
+    """:func:`residuals` as numpy expressions (the compiled pass's reference: the same values bit for bit)."""
     geo = _geometry(model)
     dist, idx, w, nrm = surface_distance(hand.points, centres, model.radii, geo)
     a = np.abs(dist)

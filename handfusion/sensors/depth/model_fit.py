@@ -179,7 +179,9 @@ def model_for_joints(joints, side: str = "right", calibrated: HandModel | None =
     if calibrated is not None:
         return calibrated
     template = default_hand(side)
-    ratio = np.nanmedian(phalange_lengths_from_joints(np.asarray(joints, float)) / template.phalange_lengths)
+    ratios = (phalange_lengths_from_joints(np.asarray(joints, float)) / template.phalange_lengths).ravel()
+    ratios = ratios[~np.isnan(ratios)]  # np.nanmedian's value, without its slow path for small arrays
+    ratio = float(np.median(ratios)) if len(ratios) else float("nan")
     s = float(np.clip(np.round((ratio if np.isfinite(ratio) else 1.0) / 0.02) * 0.02, 0.8, 1.25))
     return default_hand(side, REFERENCE_LENGTH_MM * s, REFERENCE_BREADTH_MM * s)
 
