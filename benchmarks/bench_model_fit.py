@@ -11,8 +11,8 @@ in ``../shared/data/sr305_depth`` (640x480).  Measured in the same run, per fram
 * ``tracking``: :meth:`~handfusion.sensors.depth.estimator.DepthPoseEstimator.estimate` with the
   previous pose as prior (simulated test frames: the same frame's pose from scratch, a hand held
   still; SR305: the previous frame's pose from scratch; the session: the previous frame's
-  tracked pose), unrefined
-  (``fit_model=False``) and refined;
+  tracked pose), unrefined (``fit_model=False``) and refined; where the prior found no hand the
+  frame is searched from scratch, so the line adds the p99 over the frames with a found prior;
 * ``from scratch``: no prior, unrefined and refined;
 * the fit's own stages (observing the hand, the iterations) and its mean number of steps;
 * ``--variants``: tracking refined again with other fit settings, in the same process: ``warm``
@@ -59,9 +59,15 @@ VARIANTS = {
 }
 
 
-def _stats(ms) -> str:
+def _stats(ms, held=None) -> str:
+    """Mean and p99; with ``held`` (per frame: the prior had found the hand) also the p99 over those
+    frames alone (the others search the frame from scratch)."""
     ms = np.asarray(ms, float)
-    return f"mean {ms.mean():6.2f} ms   p99 {np.percentile(ms, 99):6.2f} ms   ({len(ms)} frames)"
+    out = f"mean {ms.mean():6.2f} ms   p99 {np.percentile(ms, 99):6.2f} ms   ({len(ms)} frames)"
+    held = None if held is None else np.asarray(held, bool)
+    if held is not None and held.any() and not held.all():
+        out += f"   p99 {np.percentile(ms[held], 99):6.2f} ms of the {held.sum()} with a found prior"
+    return out
 
 
 def _load() -> str:
@@ -79,12 +85,14 @@ def _accuracy(poses, truth) -> str:
 
 def _tracking(est, frames, scratch_poses, fit, chained):
     """Tracking along ``frames``, each frame's prior the previous frame's tracked pose (``chained``)
-    or its pose from scratch: ``(times, CPU ms per frame, observe, iterate, steps, warm, points, poses)``."""
-    track, observe, iterate, steps, warm, points, poses = [], [], [], [], [], [], []
+    or its pose from scratch: ``(times, CPU ms per frame, observe, iterate, steps, warm, points, poses,
+    held)`` (``held``: the prior had found the hand)."""
+    track, observe, iterate, steps, warm, points, poses, held = [], [], [], [], [], [], [], []
     c0 = time.process_time()
     for k, (counts, intr, unit, prev) in enumerate(frames):
         prior = scratch_poses[k] if prev is None else (poses if chained else scratch_poses)[prev]
         p = est.estimate(counts, intr, unit, prior, fit_model=fit)
+        held.append(bool(prior.hand_found))
         poses.append(p)
         track.append(p.timings["total"])
         if p.fit is not None:
@@ -94,7 +102,7 @@ def _tracking(est, frames, scratch_poses, fit, chained):
             warm.append(p.fit.warm)
             points.append(p.fit.n_points)
     cpu = 1e3 * (time.process_time() - c0) / len(frames)
-    return track, cpu, observe, iterate, steps, warm, points, poses
+    return track, cpu, observe, iterate, steps, warm, points, poses, held
 
 
 def _run(est, frames, label, variants=(), truth=None, chained=False):
@@ -121,9 +129,9 @@ def _run(est, frames, label, variants=(), truth=None, chained=False):
             est.fit_config = base_config
     print(f"\n{label}")
     for fit in (False, True):
-        scratch, cpu_scratch, _, (track, cpu_track, *_rest, poses) = out[fit]
+        scratch, cpu_scratch, _, (track, cpu_track, *_rest, poses, held) = out[fit]
         name = "refined  " if fit else "unrefined"
-        print(f"  tracking      {name}  {_stats(track)}   [CPU {cpu_track:.2f} ms]")
+        print(f"  tracking      {name}  {_stats(track, held)}   [CPU {cpu_track:.2f} ms]")
         if truth is not None:
             print(_accuracy(poses, truth))
         print(f"  from scratch  {name}  {_stats(scratch)}   [CPU {cpu_scratch:.2f} ms]")
@@ -132,15 +140,15 @@ def _run(est, frames, label, variants=(), truth=None, chained=False):
         f"  refined / unrefined: tracking {np.mean(t1) / np.mean(t0):.2f}x [CPU {ct1 / ct0:.2f}x], "
         f"from scratch {np.mean(s1) / np.mean(s0):.2f}x [CPU {cs1 / cs0:.2f}x]"
     )
-    _, _, observe, iterate, steps, _, _, _ = out[True][3]
+    _, _, observe, iterate, steps, _, _, _, _ = out[True][3]
     if observe:
         print(
             f"  fit stages: observe the hand mean {np.mean(observe):.2f} ms, iterations mean {np.mean(iterate):.2f} ms "
             f"({np.mean(steps):.2f} steps)"
         )
-    for name, (track, cpu, observe, iterate, steps, warm, points, poses) in runs.items():
+    for name, (track, cpu, observe, iterate, steps, warm, points, poses, held) in runs.items():
         print(
-            f"  tracking      {name:9s}  {_stats(track)}   [CPU {cpu:.2f} ms]   {np.mean(track) / np.mean(t0):.2f}x unrefined "
+            f"  tracking      {name:9s}  {_stats(track, held)}   [CPU {cpu:.2f} ms]   {np.mean(track) / np.mean(t0):.2f}x unrefined "
             f"[CPU {cpu / ct0:.2f}x]; fit: observe {np.mean(observe):.2f} ms, iterations {np.mean(iterate):.2f} ms "
             f"({np.mean(steps):.2f} steps, warm {100 * np.mean(warm):.0f} %, {np.mean(points):.0f} points)"
         )
