@@ -15,7 +15,9 @@ in ``../shared/data/sr305_depth`` (640x480).  Measured in the same run, per fram
   frame is searched from scratch, so the line adds the p99 over the frames with a found prior;
 * ``from scratch``: no prior, unrefined and refined;
 * the fit's own stages (observing the hand, the iterations) and its mean number of steps;
-* ``--variants``: tracking refined again with other fit settings, in the same process: ``warm``
+* ``--variants``: tracking refined again with other fit settings beside the default, the settings
+  taking turns on every frame (each its own track) so that the host's load falls on all alike:
+  ``warm``
   (:attr:`~handfusion.sensors.depth.model_fit.FitConfig.warm_start`: the previous fit as the start
   where the network agrees with it), ``fewer`` (320 points there, ``agreed_max_points``),
   ``early`` (an early stop, ``min_decrease=0.003``);
@@ -120,13 +122,17 @@ def _run(est, frames, label, variants=(), truth=None, chained=False):
             scratch.append(p.timings["total"])
         cpu_scratch = 1e3 * (time.process_time() - c0) / len(frames)
         out[fit] = (scratch, cpu_scratch, poses, _tracking(est, frames, poses, fit, chained))
-    runs = {}
-    for name in variants:
-        est.fit_config = replace(base_config, **VARIANTS[name])
-        try:
-            runs[name] = _tracking(est, frames, out[True][2], True, chained)
-        finally:
-            est.fit_config = base_config
+    runs = (
+        _interleaved(
+            est,
+            frames,
+            out[True][2],
+            {"default": base_config, **{n: replace(base_config, **VARIANTS[n]) for n in variants}},
+            chained,
+        )
+        if variants
+        else {}
+    )
     print(f"\n{label}")
     for fit in (False, True):
         scratch, cpu_scratch, _, (track, cpu_track, *_rest, poses, held) = out[fit]
@@ -146,14 +152,49 @@ def _run(est, frames, label, variants=(), truth=None, chained=False):
             f"  fit stages: observe the hand mean {np.mean(observe):.2f} ms, iterations mean {np.mean(iterate):.2f} ms "
             f"({np.mean(steps):.2f} steps)"
         )
-    for name, (track, cpu, observe, iterate, steps, warm, points, poses, held) in runs.items():
-        print(
-            f"  tracking      {name:9s}  {_stats(track, held)}   [CPU {cpu:.2f} ms]   {np.mean(track) / np.mean(t0):.2f}x unrefined "
-            f"[CPU {cpu / ct0:.2f}x]; fit: observe {np.mean(observe):.2f} ms, iterations {np.mean(iterate):.2f} ms "
-            f"({np.mean(steps):.2f} steps, warm {100 * np.mean(warm):.0f} %, {np.mean(points):.0f} points)"
-        )
-        if truth is not None:
-            print(_accuracy(poses, truth))
+    if runs:
+        print("  tracking refined, the fit's settings interleaved frame by frame (each its own track):")
+        ref = runs["default"]
+        for name, run in runs.items():
+            print(
+                f"    {name:9s}  {_stats(run['ms'], run['held'])}   [CPU {run['cpu']:.2f} ms]   "
+                f"{np.mean(run['ms']) / np.mean(ref['ms']):.3f}x default [CPU {run['cpu'] / ref['cpu']:.3f}x]; "
+                f"fit {np.mean(run['fit_ms']):.2f} ms, {np.mean(run['steps']):.2f} steps, "
+                f"warm {100 * np.mean(run['warm']):.0f} %, {np.mean(run['points']):.0f} points"
+            )
+            if truth is not None:
+                print("  " + _accuracy(run["poses"], truth))
+
+
+def _interleaved(est, frames, scratch_poses, configs: dict, chained: bool) -> dict:
+    """Tracking refined along ``frames`` under each of ``configs`` (name -> FitConfig), the configs
+    taking turns on every frame, so that a host's load falls on all of them alike."""
+    runs = {
+        n: {"ms": [], "cpu": 0.0, "fit_ms": [], "steps": [], "warm": [], "points": [], "poses": [], "held": []} for n in configs
+    }
+    base = est.fit_config
+    try:
+        for k, (counts, intr, unit, prev) in enumerate(frames):
+            for name, config in configs.items():
+                run = runs[name]
+                prior = scratch_poses[k] if prev is None else (run["poses"] if chained else scratch_poses)[prev]
+                est.fit_config = config
+                c0 = time.process_time()
+                p = est.estimate(counts, intr, unit, prior, fit_model=True)
+                run["cpu"] += time.process_time() - c0
+                run["ms"].append(p.timings["total"])
+                run["held"].append(bool(prior.hand_found))
+                run["poses"].append(p)
+                if p.fit is not None:
+                    run["fit_ms"].append(p.timings["fit"])
+                    run["steps"].append(p.fit.iterations)
+                    run["warm"].append(p.fit.warm)
+                    run["points"].append(p.fit.n_points)
+    finally:
+        est.fit_config = base
+    for run in runs.values():
+        run["cpu"] = 1e3 * run["cpu"] / len(frames)
+    return runs
 
 
 def _session(n_frames: int, seed: int = 3):
