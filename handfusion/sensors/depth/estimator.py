@@ -251,17 +251,8 @@ class DepthPoseEstimator:
             raise TypeError(f"estimate(prior=...) takes a CropPrior or None, got {type(prior).__name__}")
         if (self.fit_model if fit_model is None else fit_model) and not _features:
             prepared = self._prepare_timed(depth, intrinsics, depth_unit_mm)  # once for the network and the fit
-            pose = self.estimate(
-                depth,
-                intrinsics,
-                depth_unit_mm,
-                previous,
-                refine=refine,
-                side=side,
-                prior=prior,
-                fit_model=False,
-                _prepared=prepared,
-            )
+            kw = {"refine": refine, "side": side, "prior": prior, "fit_model": False, "_prepared": prepared}
+            pose = self.estimate(depth, intrinsics, depth_unit_mm, previous, **kw)
             return self._with_fit(pose, prepared[0], intrinsics, previous, side, hand_model)
         if cv.check_side(side) == "left":
             return self._estimate_left(depth, intrinsics, depth_unit_mm, previous, refine, _features, prior, _prepared)
@@ -343,17 +334,8 @@ class DepthPoseEstimator:
         if previous is not None and getattr(previous, "hand_found", False):
             prior = DepthPose(previous.joints * flip, previous.confidence, True, previous.timings, previous.centre * flip)
         mirrored_prior = crop_prior.mirrored() if isinstance(crop_prior, CropPrior) else None
-        out = self.estimate(
-            mirrored,
-            intr,
-            depth_unit_mm,
-            prior,
-            refine=refine,
-            prior=mirrored_prior,
-            fit_model=False,
-            _features=features,
-            _prepared=prepared,
-        )
+        kw = {"refine": refine, "prior": mirrored_prior, "fit_model": False, "_features": features, "_prepared": prepared}
+        out = self.estimate(mirrored, intr, depth_unit_mm, prior, **kw)
         pose, extra = out if features else (out, None)
         pose = replace(
             pose, joints=pose.joints * flip, centre=pose.centre * flip, other_hand_centre=pose.other_hand_centre * flip
