@@ -210,8 +210,13 @@ def test_the_fit_never_ends_above_the_energy_of_its_start(min_decrease, iteratio
         return float(r @ r)
 
     assert energy(fit.dofs) <= energy(start)
-    if min_decrease >= 1.0:  # any accepted step buys too little: the first one accepted is the last
-        assert fit.iterations == 1 or energy(fit.dofs) == energy(start)
+    # An early stop ends where the same fit without one, run for as many steps, ends.
+    k = fit.iterations
+    plain = replace(config, iterations=k, warm_iterations=k, min_decrease=0.0, warm_min_decrease=0.0)
+    same = fit_hand_model(depth, INTR, joints, model=model, previous_dofs=previous, config=plain)
+    np.testing.assert_array_equal(fit.dofs, same.dofs)
+    if min_decrease >= 1.0 and k < iterations:  # any accepted step buys too little: it was step k
+        assert energy(fit.dofs) < energy(start)
 
 
 def test_the_template_is_scaled_to_the_joints_bone_lengths():
