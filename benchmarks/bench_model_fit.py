@@ -3,6 +3,7 @@
 Prints figures; it never asserts on time.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_model_fit.py [--frames 200] [--variants warm,fewer,early]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_model_fit.py --parts [--frames 40]
 
 Frames: held-out simulated test frames (users 0-19, 320x240, 300-700 mm), a simulated session's
 depth stream (30 Hz, the hand moving, ``--session-frames``) and, when present, the real SR305 frames
@@ -216,11 +217,89 @@ def _session(n_frames: int, seed: int = 3):
     return frames, truth
 
 
+def _parts(est, n_frames: int, rounds: int = 15) -> int:
+    """CPU time of pieces against their numpy forms, the two taking turns ``rounds`` times (a loaded
+    host's spells fall on both): the fit's residuals (``residuals`` against ``residuals_reference``,
+    over the fits of tracking ``n_frames`` simulated frames), the frame's preparation and the
+    confidence's window median."""
+    import warnings
+
+    import handfusion.sensors.depth.estimator as estimator_module
+    import handfusion.sensors.depth.fit_energy as fe
+    import handfusion.sensors.depth.model_fit as mf
+    from handfusion.sensors.depth.confidence import _row_nanmedian
+    from handfusion.sensors.depth.files import SR305_INTRINSICS
+    from handfusion.sensors.depth.synth import SceneConfig, frame_rng, synth_frame
+
+    print(f"handfusion model-fit benchmark, parts: {_load()}")
+    calls, fit = [], mf.fit_hand_model
+
+    def capture(*a, **k):
+        calls.append((a, k))
+        return fit(*a, **k)
+
+    frames = [synth_frame(frame_rng(4242, i), SceneConfig.test()) for i in range(n_frames)]
+    estimator_module.fit_hand_model = capture
+    try:
+        for f in frames:
+            p = est.estimate(f.depth, f.intrinsics, fit_model=True)
+            est.estimate(f.depth, f.intrinsics, p, fit_model=True)
+    finally:
+        estimator_module.fit_hand_model = fit
+    tracked = calls[1::2]
+    rng = np.random.default_rng(0)
+    window = rng.uniform(300.0, 700.0, (21, 25))
+    window[rng.random(window.shape) < 0.3] = np.nan
+    sr = rng.integers(1000, 8000, SR305_INTRINSICS.shape).astype(np.uint16)
+
+    def nanmedian():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            np.nanmedian(window, axis=1)
+
+    def fits(residuals):
+        def run():
+            mf.residuals = residuals
+            try:
+                for a, k in tracked:
+                    fit(*a, **k)
+            finally:
+                mf.residuals = fe.residuals
+
+        return run
+
+    pieces = {
+        "a tracking fit, compiled residuals": (fits(fe.residuals), len(tracked)),
+        "a tracking fit, numpy residuals": (fits(fe.residuals_reference), len(tracked)),
+        "preparing a 320x240 frame": (lambda: est._prepare(frames[0].depth, frames[0].intrinsics, None), 1),
+        "preparing a 640x480 frame": (lambda: est._prepare(sr, SR305_INTRINSICS, 0.125), 1),
+        "window median, np.nanmedian (21x25)": (nanmedian, 1),
+        "window median, sorted rows (21x25)": (lambda: _row_nanmedian(window), 1),
+    }
+    times = {name: [] for name in pieces}
+    for _ in range(rounds):
+        for name, (fn, per) in pieces.items():
+            repeat = 1 if per > 1 else 200
+            c0 = time.process_time()
+            for _ in range(repeat):
+                fn()
+            times[name].append(1e3 * (time.process_time() - c0) / (repeat * per))
+    for name, t in times.items():
+        print(f"  {name:38s} CPU median {np.median(t):7.4f} ms   min {np.min(t):7.4f} ms   ({rounds} rounds)")
+    print(_load())
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=200)
     parser.add_argument("--session-frames", type=int, default=150, help="simulated session frames (0: none)")
     parser.add_argument("--variants", default="", help=f"comma-separated, of {', '.join(VARIANTS)}")
+    parser.add_argument(
+        "--parts",
+        action="store_true",
+        help="only time the fit's compiled residuals and the frame's preparation against their numpy forms",
+    )
     args = parser.parse_args(argv)
     variants = [v for v in args.variants.split(",") if v]
     unknown = [v for v in variants if v not in VARIANTS]
@@ -232,6 +311,8 @@ def main(argv=None) -> int:
     from handfusion.sensors.depth.synth import SceneConfig, frame_rng, synth_frame
 
     est = DepthPoseEstimator.default()
+    if args.parts:
+        return _parts(est, max(args.frames, 10))
     print(
         f"handfusion model-fit benchmark: one thread ({platform.processor() or platform.machine()}), "
         f"network run by {est.backend}, fit {est.fit_config.iterations} iterations, <= {est.fit_config.max_points} points; "
