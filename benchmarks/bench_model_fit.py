@@ -232,21 +232,15 @@ def _parts(est, n_frames: int, rounds: int = 15) -> int:
     from handfusion.sensors.depth.synth import SceneConfig, frame_rng, synth_frame
 
     print(f"handfusion model-fit benchmark, parts: {_load()}")
-    calls, fit = [], mf.fit_hand_model
-
-    def capture(*a, **k):
-        calls.append((a, k))
-        return fit(*a, **k)
-
+    tracked, fit = [], mf.fit_hand_model
     frames = [synth_frame(frame_rng(4242, i), SceneConfig.test()) for i in range(n_frames)]
-    estimator_module.fit_hand_model = capture
-    try:
-        for f in frames:
-            p = est.estimate(f.depth, f.intrinsics, fit_model=True)
+    for f in frames:  # each frame's tracking fit, its prior the pose from scratch
+        p = est.estimate(f.depth, f.intrinsics, fit_model=True)
+        estimator_module.fit_hand_model = lambda *a, **k: tracked.append((a, k)) or fit(*a, **k)
+        try:
             est.estimate(f.depth, f.intrinsics, p, fit_model=True)
-    finally:
-        estimator_module.fit_hand_model = fit
-    tracked = calls[1::2]
+        finally:
+            estimator_module.fit_hand_model = fit
     rng = np.random.default_rng(0)
     window = rng.uniform(300.0, 700.0, (21, 25))
     window[rng.random(window.shape) < 0.3] = np.nan
