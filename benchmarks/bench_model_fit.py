@@ -238,7 +238,7 @@ def _parts(est, n_frames: int, rounds: int = 15) -> int:
         p = est.estimate(f.depth, f.intrinsics, fit_model=True)
         estimator_module.fit_hand_model = lambda *a, **k: tracked.append((a, k)) or fit(*a, **k)
         try:
-            est.estimate(f.depth, f.intrinsics, p, fit_model=True)
+            est.estimate(f.depth, f.intrinsics, previous=p, fit_model=True)
         finally:
             estimator_module.fit_hand_model = fit
     rng = np.random.default_rng(0)
