@@ -160,9 +160,16 @@ def _calibration_errors(state: CalibrationState | None, metadata: dict) -> dict:
         out.update(
             upper_arm_error_mm=float(arm.upper_arm_mm - user.upper_arm_mm),
             forearm_error_mm=float(arm.forearm_mm - user.forearm_mm),
-            shoulder_error_mm=float(np.linalg.norm(np.asarray(arm.shoulder_mm) - user.shoulder_mm)),
+            # A shoulder that moves with the arm's posture (a swaying trunk): where it is on average over the labels.
+            shoulder_error_mm=float(np.linalg.norm(_mean_shoulder(arm) - user.shoulder_mm)),
         )
     return out
+
+
+def _mean_shoulder(arm) -> np.ndarray:
+    """``(3,)`` mm: the calibration's shoulder, averaged over its labels' postures where it moves with them."""
+    mean = [arm.report.get(f"mean_shoulder_{axis}_mm") for axis in "xyz"]
+    return np.asarray(arm.shoulder_mm if not arm.moves_shoulder or None in mean else mean, float)
 
 
 def _method_metrics(dofs, joints, truth_dofs, truth_joints, positions: bool, wrist: bool = False) -> dict | None:

@@ -2,12 +2,14 @@
 
 With a calibration (:mod:`.calibration`), each IMU's sensor-to-earth rotation becomes its
 segment's frame in the camera, ``G_i B_i(t) M_i^T``; the wrist is
-``shoulder + L1 y_upper + L2 y_forearm`` and the elbow ``shoulder + L1 y_upper``.  That is what the
+``shoulder + L1 y_upper + L2 y_forearm`` and the elbow ``shoulder + L1 y_upper``, the shoulder moving
+with the arm's posture where the calibration found the trunk moving
+(:meth:`~.calibration.ArmCalibration.shoulder_at`).  That is what the
 tracker uses when the camera cannot see the hand.
 
 Optionally anchored: the mean wrist offset and hand-rotation offset between the depth labels
 and this chain over the last ``anchor_s`` seconds of confident labels before each time are added,
-which follows a shoulder that moved (the torso) and slow filter drift.  The simulator's
+which follows a shoulder that moved (the torso) and slow filter drift.  The synthetic sessions'
 shoulder is fixed, so there the anchor only adds the labels' noise; see the benchmark.
 """
 
@@ -131,7 +133,8 @@ def _chain(tracks: Mapping, calibration: ArmCalibration, t: np.ndarray) -> dict:
     hand, c_h, tr_h = _segment(tracks, "hand", calibration, t)
     fore, c_f, tr_f = _segment(tracks, "forearm", calibration, t)
     upper, c_u, tr_u = _segment(tracks, "upper_arm", calibration, t)
-    elbow = calibration.shoulder_mm + calibration.upper_arm_mm * upper[:, :, 1]
+    shoulder = calibration.shoulder_at(upper[:, :, 1], fore[:, :, 1])  # moves with the posture (a swaying trunk)
+    elbow = shoulder + calibration.upper_arm_mm * upper[:, :, 1]
     wrist = elbow + calibration.forearm_mm * fore[:, :, 1]
     return {
         "hand": hand,

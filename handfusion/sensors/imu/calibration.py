@@ -22,7 +22,15 @@ and the wrist ``w_j`` (mm).  What each IMU's filter gives: its sensor-to-earth r
   (``(A_j R_rest e_x) . (F_j e_z) = 0``), and the elbow is a hinge, so the forearm's long axis is
   perpendicular to the upper arm's X (``(U_j e_x) . (F_j e_y) = 0``).
 
-Assumed: the shoulder does not move while calibrating (seated user), the depth labels are
+* **Trunk motion**: a user who sways or leans moves the shoulder, and a still-shoulder fit takes that
+  motion for arm length (on a recorded trunk's 250 mm sway, lengths 200 mm too long).  A second fit lets
+  the shoulder follow the arm's posture, ``s(t) = s + K [y_u; y_f]`` (``K (3, 6)`` mm, prior sd
+  ``trunk_sd_mm``: a reaching arm leans the trunk), its lengths held to the prior; it is taken only
+  where it explains the labels much better (:data:`TRUNK_GAIN_MIN_MM`), so a still shoulder keeps the
+  still fit.  ``K`` and the lengths share the posture's isotropic part: with a moving trunk the lengths
+  stay within about ``length_sd_mm`` of the prior.
+
+Assumed: the shoulder moves with the arm's posture only (above), the depth labels are
 unbiased with the noise given in :class:`ArmPrior`, and the nominal mountings are right to about
 ``mounting_sd_deg``.  The refinement is ``scipy.optimize.least_squares`` on all of it at once
 (17 unknowns; a few thousand residuals).
@@ -48,6 +56,14 @@ from . import frames
 from ._geometry import rotation_angle
 
 _EX, _EY, _EZ = np.eye(3)
+#: The fit with trunk motion (module docstring) is tried where the still-shoulder fit leaves a wrist rms
+#: above this many ``wrist_sd_mm`` (the labels' own noise), and taken where it lowers that rms by at least
+#: :data:`TRUNK_GAIN_MIN_MM` and to at most :data:`TRUNK_GAIN_MAX_RATIO` of it.
+TRUNK_TRY_ABOVE_SD = 2.0
+TRUNK_GAIN_MIN_MM = 2.0
+TRUNK_GAIN_MAX_RATIO = 0.9
+#: The trunk gain's features: the upper arm's and the forearm's long axes (camera frame), 6 numbers.
+TRUNK_FEATURES = 6
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,7 +113,8 @@ class ArmPrior:
     """What is assumed before calibrating (mm, degrees) and the depth labels' noise.
 
     Segment lengths: anthropometric means (upper arm 0.186 H, forearm 0.146 H at a stature H of
-    1.67 m).  Shoulder: a seated user whose right shoulder is 18 cm to the camera's left, 20 cm
+    1.67 m).  ``trunk_sd_mm``: the prior sd of each entry of the trunk gain ``K`` (mm per unit of a
+    segment direction; module docstring).  Shoulder: a seated user whose right shoulder is 18 cm to the camera's left, 20 cm
     below its axis and 79 cm away (mirrored in x for a left arm).
     """
 
@@ -111,6 +128,7 @@ class ArmPrior:
     wrist_sd_mm: float = 5.0
     hand_sd_deg: float = 3.0
     elbow_hinge_sd_deg: float = 2.0
+    trunk_sd_mm: float = 300.0
 
     @classmethod
     def for_side(cls, side: str, **kwargs) -> ArmPrior:
@@ -141,6 +159,8 @@ class ArmCalibration:
             earth-to-camera rotation is ``E @ earth_to_camera`` (identity for the hand).
         mountings: per segment ``(3, 3)`` sensor-to-segment rotation.
         upper_arm_mm, forearm_mm: segment lengths.  shoulder_mm: ``(3,)``.
+        trunk_gain: ``(3, 6)`` mm: the shoulder at a posture is ``shoulder_mm + trunk_gain @ [y_u; y_f]``
+            (the two long axes, camera frame; :meth:`shoulder_at`); zero for a still shoulder.
         calibrated: False for the nominal (uncalibrated) values.
         report: fit diagnostics (frames used, rms residuals).
         issues: what could not be calibrated, and why.
@@ -155,10 +175,15 @@ class ArmCalibration:
     calibrated: bool = False
     report: Mapping[str, float] = field(default_factory=dict)
     issues: tuple[str, ...] = ()
+    trunk_gain: np.ndarray = field(default_factory=lambda: np.zeros((3, TRUNK_FEATURES)))
 
     def __post_init__(self):
         object.__setattr__(self, "earth_to_camera", np.array(self.earth_to_camera, float))
         object.__setattr__(self, "shoulder_mm", np.array(self.shoulder_mm, float))
+        gain = np.array(self.trunk_gain, float)
+        if gain.shape != (3, TRUNK_FEATURES) or not np.isfinite(gain).all():
+            raise ValueError(f"ArmCalibration.trunk_gain must be a finite (3, {TRUNK_FEATURES}) array, got shape {gain.shape}")
+        object.__setattr__(self, "trunk_gain", gain)
         object.__setattr__(self, "imu_corrections", _frozen(self.imu_corrections))
         object.__setattr__(self, "mountings", _frozen(self.mountings))
         object.__setattr__(self, "report", MappingProxyType(dict(self.report)))
@@ -179,8 +204,22 @@ class ArmCalibration:
                 self.calibrated,
                 dict(self.report),
                 self.issues,
+                self.trunk_gain,
             ),
         )
+
+    @cached_property
+    def moves_shoulder(self) -> bool:
+        """Whether the shoulder follows the arm's posture (a non-zero :attr:`trunk_gain`)."""
+        return bool(np.any(self.trunk_gain))
+
+    def shoulder_at(self, upper_axis, forearm_axis) -> np.ndarray:
+        """``(..., 3)`` mm: the shoulder at the segments' long axes ``upper_axis``, ``forearm_axis`` ``(..., 3)``
+        (camera frame, unit)."""
+        if not self.moves_shoulder:
+            return np.broadcast_to(self.shoulder_mm, np.broadcast_shapes(np.shape(upper_axis), np.shape(forearm_axis)))
+        features = np.concatenate([np.asarray(upper_axis, float), np.asarray(forearm_axis, float)], axis=-1)
+        return self.shoulder_mm + features @ self.trunk_gain.T
 
     @classmethod
     def nominal(cls, nominal_mountings: Mapping[str, np.ndarray], prior: ArmPrior = ArmPrior()) -> ArmCalibration:
@@ -219,6 +258,7 @@ class ArmCalibration:
             "calibrated": self.calibrated,
             "report": dict(self.report),
             "issues": list(self.issues),
+            "trunk_gain": self.trunk_gain.tolist(),
         }
 
     @classmethod
@@ -233,6 +273,7 @@ class ArmCalibration:
             bool(d.get("calibrated", True)),
             d.get("report", {}),
             tuple(d.get("issues", ())),
+            d.get("trunk_gain", np.zeros((3, TRUNK_FEATURES))),
         )
 
 
@@ -381,39 +422,64 @@ def _fit_arm(labels: DepthLabels, rot_u, rot_f, nominal, prior: ArmPrior, model:
     sd_w, sd_j, sd_e = prior.wrist_sd_mm, math.radians(prior.hand_sd_deg), math.radians(prior.elbow_hinge_sd_deg)
     sd_off, sd_mount = math.radians(prior.imu_offset_sd_deg), math.radians(prior.mounting_sd_deg)
 
+    n_still = 17  # s, l1, l2, e_u, e_f, the two mounting turns; then the trunk gain's 18 with trunk motion
+
     def unpack(p):
         s, l1, l2 = p[:3], p[3], p[4]
         e_u, e_f = matrix_from_rotvec(p[5:8]), matrix_from_rotvec(p[8:11])
         mt_u, mt_f = start_t[0] @ matrix_from_rotvec(p[11:14]), start_t[1] @ matrix_from_rotvec(p[14:17])
-        return s, l1, l2, e_u, e_f, mt_u, mt_f
+        gain = p[n_still:].reshape(3, TRUNK_FEATURES) if len(p) > n_still else None
+        return s, l1, l2, e_u, e_f, mt_u, mt_f, gain
 
-    def residuals(p):
-        s, l1, l2, e_u, e_f, mt_u, mt_f = unpack(p)
+    def positions(p):
+        s, l1, l2, e_u, e_f, mt_u, mt_f, gain = unpack(p)
         upper = e_u @ rot_u @ mt_u  # (n, 3, 3) segment frames, camera
         fore = e_f @ rot_f @ mt_f
-        pos = (wrist - s - l1 * upper[:, :, 1] - l2 * fore[:, :, 1]) / sd_w
+        pos = wrist - s - l1 * upper[:, :, 1] - l2 * fore[:, :, 1]
+        if gain is not None:
+            pos = pos - np.concatenate([upper[:, :, 1], fore[:, :, 1]], axis=1) @ gain.T
+        return pos, upper, fore
+
+    def residuals(p):
+        s, l1, l2, e_u, e_f, mt_u, mt_f, gain = unpack(p)
+        pos, upper, fore = positions(p)
         joint = np.einsum("ni,ni->n", flex_axis, fore[:, :, 2]) / sd_j
         hinge = np.einsum("ni,ni->n", upper[:, :, 0], fore[:, :, 1]) / sd_e
         mount_dev = np.concatenate([rotvec_from_matrix(nom_t[0].T @ mt_u), rotvec_from_matrix(nom_t[1].T @ mt_f)])
-        priors = np.concatenate(
-            [
-                (s - np.asarray(prior.shoulder_mm)) / prior.shoulder_sd_mm,
-                (np.array([l1, l2]) - [prior.upper_arm_mm, prior.forearm_mm]) / prior.length_sd_mm,
-                p[5:11] / sd_off,
-                mount_dev / sd_mount,
-            ]
-        )
-        return np.concatenate([pos.ravel(), joint, hinge, priors])
+        priors = [
+            (s - np.asarray(prior.shoulder_mm)) / prior.shoulder_sd_mm,
+            (np.array([l1, l2]) - [prior.upper_arm_mm, prior.forearm_mm]) / prior.length_sd_mm,
+            p[5:11] / sd_off,
+            mount_dev / sd_mount,
+        ]
+        if gain is not None:
+            priors.append(gain.ravel() / prior.trunk_sd_mm)
+        return np.concatenate([(pos / sd_w).ravel(), joint, hinge, *priors])
 
     p0 = np.concatenate([s0, lengths0, np.zeros(12)])
     scale = np.concatenate([[50.0] * 3, [20.0] * 2, [0.02] * 12])
     sol = least_squares(residuals, p0, x_scale=scale, method="trf", max_nfev=200)
-    s, l1, l2, e_u, e_f, mt_u, mt_f = unpack(sol.x)
-    upper, fore = e_u @ rot_u @ mt_u, e_f @ rot_f @ mt_f
-    pos = wrist - s - l1 * upper[:, :, 1] - l2 * fore[:, :, 1]
+    still_rms = _rms(positions(sol.x)[0])
+    x, trunk = sol.x, None
+    if still_rms > TRUNK_TRY_ABOVE_SD * sd_w:
+        # The shoulder may move with the arm's posture: fitted again from the still fit's rotations, the
+        # lengths back at the prior (a still fit that took trunk motion for length is no start).
+        p1 = np.concatenate([sol.x[:3], [prior.upper_arm_mm, prior.forearm_mm], sol.x[5:n_still], np.zeros(3 * TRUNK_FEATURES)])
+        moving = least_squares(
+            residuals, p1, x_scale=np.concatenate([scale, [20.0] * (3 * TRUNK_FEATURES)]), method="trf", max_nfev=200
+        )
+        trunk_rms = _rms(positions(moving.x)[0])
+        if still_rms - trunk_rms >= TRUNK_GAIN_MIN_MM and trunk_rms <= TRUNK_GAIN_MAX_RATIO * still_rms:
+            x, sol, trunk = moving.x, moving, trunk_rms
+    s, l1, l2, e_u, e_f, mt_u, mt_f, gain = unpack(x)
+    pos, upper, fore = positions(x)
+    mean_shoulder = s if gain is None else s + np.concatenate([upper[:, :, 1], fore[:, :, 1]], axis=1).mean(axis=0) @ gain.T
     report = {
         "arm_frames": len(wrist),
-        "wrist_rms_mm": float(np.sqrt(np.mean(np.sum(pos**2, 1)))),
+        "wrist_rms_mm": _rms(pos),
+        **{f"mean_shoulder_{axis}_mm": float(v) for axis, v in zip("xyz", mean_shoulder)},
+        "still_shoulder_wrist_rms_mm": still_rms,
+        "trunk_motion": float(trunk is not None),
         "wrist_joint_rms_deg": math.degrees(
             float(np.sqrt(np.mean(np.arcsin(np.clip(np.einsum("ni,ni->n", flex_axis, fore[:, :, 2]), -1, 1)) ** 2)))
         ),
@@ -428,8 +494,14 @@ def _fit_arm(labels: DepthLabels, rot_u, rot_f, nominal, prior: ArmPrior, model:
         "upper_arm_mm": float(l1),
         "forearm_mm": float(l2),
         "shoulder_mm": s,
+        "trunk_gain": np.zeros((3, TRUNK_FEATURES)) if gain is None else gain,
         "report": report,
     }
+
+
+def _rms(offsets) -> float:
+    """Root mean square length of ``offsets (n, 3)``."""
+    return float(np.sqrt(np.mean(np.sum(np.square(offsets), axis=1))))
 
 
 def mounting_errors_deg(calibration: ArmCalibration, true_mountings: Mapping[str, np.ndarray]) -> dict:
