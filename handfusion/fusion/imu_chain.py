@@ -5,6 +5,11 @@ the hand from the three IMUs' orientations.  Confident depth frames consistent w
 offset between the camera's hand frame and the chain's over the last ``anchor_s`` corrects the chain's
 wrist (and, before the arm is calibrated, its rotation), and how fast that offset moves while the camera
 sees the hand tells how fast the un-anchored chain will go wrong once it does not.
+
+The anchored chain's shoulder is tracked (:mod:`~handfusion.sensors.imu.shoulder`): each consistent depth
+frame measures it (its wrist less the chain's arm vector), the upper-arm IMU's acceleration carries it
+between frames, and once the frames stop it settles where the anchors' mean offset puts it (the anchored
+chain as it was).  A swaying trunk no longer drags the anchored wrist half a second behind.
 """
 
 from __future__ import annotations
@@ -17,8 +22,9 @@ import numpy as np
 
 from ..hand.rotations import nearest_rotation
 from ..sensors.imu.calibration import ArmCalibration, ArmPrior
+from ..sensors.imu.shoulder import ShoulderFilter, shoulder_acceleration
 from ..sensors.imu.streaming import OrientationFilter
-from ..wearable import SEGMENTS
+from ..wearable import DEFAULT_PLACEMENTS, SEGMENTS
 from .admission import TIME_EPS_S
 
 #: s of anchor offsets averaged (against depth noise) to see how fast the offset moves.
@@ -37,6 +43,10 @@ _CHAIN_CACHE_SIZE = 4
 #: An un-anchored calibrated chain's wrist error, in units of ``imu_wrist_sigma_mm`` (its shoulder and arm
 #: lengths are off by a centimetre or two).
 _UNANCHORED_WRIST_FACTOR = 3
+#: s of the tracked shoulder's past positions kept (a depth frame's time is read at the tick after it).
+_SHOULDER_HISTORY_S = 1.0
+#: The upper-arm IMU's offset from the elbow in its segment's frame (mm) when the session names none.
+DEFAULT_UPPER_ARM_OFFSET_MM = next(p.offset_mm for p in DEFAULT_PLACEMENTS if p.segment == "upper_arm")
 
 
 class ChainReading(NamedTuple):
@@ -136,9 +146,10 @@ class ImuChain:
 
     ``noise``: the IMU chain's error model (:class:`~.options.NoiseOptions`); ``imu``: its
     :class:`~.options.ImuOptions`; ``nominal_mountings``: ``{segment: (3, 3)}`` (the chain is there only
-    with all three); ``side``: the arm's side."""
+    with all three); ``side``: the arm's side; ``upper_arm_offset_mm``: where the upper-arm IMU sits,
+    ``(3,)`` mm from the elbow in the segment's frame (its lever arm for the shoulder's acceleration)."""
 
-    def __init__(self, noise, imu, nominal_mountings: dict, side: str):
+    def __init__(self, noise, imu, nominal_mountings: dict, side: str, upper_arm_offset_mm=DEFAULT_UPPER_ARM_OFFSET_MM):
         self.noise, self.options = noise, imu
         self.nominal_mountings = dict(nominal_mountings or {})
         self.prior = ArmPrior.for_side(side)
@@ -154,6 +165,87 @@ class ImuChain:
         self.last_label_t = -math.inf  # s, the last consistent depth frame
         self.arm_fit_t = -math.inf  # s, when the arm calibration in use was started (its labels end there)
         self._chain_cache = {}  # (time, arm) -> ChainReading; the oldest entry goes first
+        self._shoulder_cache = {}  # the same keys -> the posture model's shoulder (3,) mm that reading hung from
+        self.upper_arm_offset_mm = np.asarray(upper_arm_offset_mm, float)
+        self.shoulder = ShoulderFilter() if imu.track_shoulder else None
+        self._raw = deque()  # (t, gyro (3,), accel (3,)) of the upper-arm IMU's samples, for the shoulder
+        self._shoulder_t = -math.inf  # s, the last upper-arm sample the shoulder filter took
+        self._shoulder_restart = -math.inf  # the upper-arm AHRS's last restart the filter knows of
+        self._shoulder_last_target = None  # (t, (3,) mm) the posture model's shoulder at the last sample
+        self._shoulder_history = deque()  # (t, (3,) mm) the filter's shoulder after each sample
+
+    def take_upper_arm(self, timestamps, gyro, accel) -> None:
+        """The upper-arm IMU's samples as pushed to its AHRS (``(k,)`` s, ``(k, 3)`` rad/s, m/s^2; NaN:
+        invalid): the shoulder filter's input."""
+        if self.shoulder is None:
+            return
+        for t, w, a in zip(np.asarray(timestamps, float), np.asarray(gyro, float), np.asarray(accel, float)):
+            self._raw.append((float(t), w, a))
+
+    def _advance_shoulder(self, t_imu: float) -> None:
+        """The shoulder filter taken through the upper-arm samples after its last one up to ``t_imu`` s."""
+        f, arm = self.filters["upper_arm"], self.arm
+        raw = self._raw
+        while raw and raw[0][0] <= self._shoulder_t + TIME_EPS_S:
+            raw.popleft()
+        take = []
+        while raw and raw[0][0] <= t_imu + TIME_EPS_S:
+            take.append(raw.popleft())
+        if not take:
+            return
+        restart = f.last_restart_at(take[-1][0] + TIME_EPS_S)
+        if restart > self._shoulder_restart:  # a new AHRS: another earth frame, a new bias
+            self._shoulder_restart = restart
+            self.shoulder.reset()
+        times = np.array([x[0] for x in take])
+        rot_u, c_u = self.held["upper_arm"].at(times)
+        rot_f, c_f = self.held["forearm"].at(times)
+        gyro, accel = np.array([x[1] for x in take]), np.array([x[2] for x in take])
+        lever = arm.mountings["upper_arm"].T @ (arm.upper_arm_mm * np.array([0.0, 1.0, 0.0]) + self.upper_arm_offset_mm)
+        acc = shoulder_acceleration(times, rot_u, arm.imu_to_camera("upper_arm"), gyro, accel, lever)
+        y_u = arm.segment_rotations("upper_arm", rot_u)[:, :, 1]
+        y_f = arm.segment_rotations("forearm", rot_f)[:, :, 1]
+        # Where the anchored chain puts the shoulder: the posture model's plus the anchors' mean offset
+        # (without the camera the tracked chain becomes the anchored one).
+        target = arm.shoulder_at(y_u, y_f)
+        offset = self.anchor_mean("wrist")
+        if offset is not None:
+            target = target + offset
+        known = (c_u > 0) & np.isfinite(acc).all(axis=1)
+        last = self._shoulder_last_target
+        for k, t in enumerate(times):  # a tick takes one or two samples; each step is a few 3x3 products
+            tgt = target[k] if c_f[k] > 0 and c_u[k] > 0 else None
+            tgt_v = None
+            if tgt is not None and last is not None and 0.0 < t - last[0] <= self.shoulder.settings.max_step_s:
+                tgt_v = (tgt - last[1]) / (t - last[0])
+            last = (t, tgt) if tgt is not None else None
+            self.shoulder.predict(t, acc[k] if known[k] else None, tgt, tgt_v)
+            if self.shoulder.started:
+                self._shoulder_history.append((t, self.shoulder.position.copy()))
+        self._shoulder_last_target = last
+        self._shoulder_t = times[-1]
+        while self._shoulder_history and self._shoulder_history[0][0] < t_imu - _SHOULDER_HISTORY_S:
+            self._shoulder_history.popleft()
+
+    def _tracks_shoulder(self) -> bool:
+        """Whether the shoulder is tracked: asked for, and the arm calibration found it moving with the arm
+        (for a still shoulder the anchors' mean over ``anchor_s`` is the better estimate: on the default
+        benchmark, tracked, the fused pose out of view came out 1.0 mm worse)."""
+        return self.shoulder is not None and self.arm is not None and self.arm.calibrated and self.arm.moves_shoulder
+
+    def tracked_shoulder(self, t_imu: float) -> np.ndarray | None:
+        """``(3,)`` mm: the tracked shoulder at the upper-arm sample at or before ``t_imu`` s, or None (not
+        tracked, or not yet measured)."""
+        if self.shoulder is None or self.arm is None or not self.arm.calibrated:
+            return None
+        if t_imu > self._shoulder_t + TIME_EPS_S:
+            self._advance_shoulder(t_imu)
+        if not self.shoulder.started:
+            return None
+        for t, p in reversed(self._shoulder_history):
+            if t <= t_imu + TIME_EPS_S:
+                return p
+        return None
 
     def ready(self, t: float) -> bool:
         """Whether the arm chain may be read at ``t`` s: the hand IMU's start-up window was complete by then
@@ -185,13 +277,17 @@ class ImuChain:
             for segment, held in self.held.items():
                 r, conf[segment] = held.at_one(t_imu)
                 rot[segment] = arm.segment_rotations(segment, r)
-            wrist = arm.shoulder_mm + arm.upper_arm_mm * rot["upper_arm"][:, 1] + arm.forearm_mm * rot["forearm"][:, 1]
+            y_u, y_f = rot["upper_arm"][:, 1], rot["forearm"][:, 1]
+            shoulder = arm.shoulder_at(y_u, y_f) if arm.moves_shoulder else arm.shoulder_mm
+            wrist = shoulder + arm.upper_arm_mm * y_u + arm.forearm_mm * y_f
             cached = ChainReading(
                 rot["hand"], wrist, conf["hand"], min(conf["forearm"], conf["upper_arm"]), rot["forearm"], conf["forearm"]
             )
             if len(self._chain_cache) >= _CHAIN_CACHE_SIZE:
+                self._shoulder_cache.pop(next(iter(self._chain_cache)), None)
                 self._chain_cache.pop(next(iter(self._chain_cache)))
             self._chain_cache[key] = cached
+            self._shoulder_cache[key] = shoulder
         return cached
 
     def restarted_since_calibration(self, t: float) -> bool:
@@ -216,7 +312,10 @@ class ImuChain:
             # (about 4 deg against 9-10 deg): only an uncalibrated chain is anchored in rotation.
             rot = self.anchor_mean("rotation") @ rot
         offset = self.anchor_mean("wrist")
-        if offset is not None:
+        tracked = self.tracked_shoulder(self.imu_time(t)) if offset is not None and self._tracks_shoulder() else None
+        if tracked is not None:  # the tracked shoulder: the anchors' offset, followed between depth frames
+            wrist = wrist - self._shoulder_cache[(t, id(self.arm))] + tracked
+        elif offset is not None:
             wrist = wrist + offset
         age = max(0.0, t - self.last_label_t) if anchored else 0.0
         factor = 1.0 if self.arm.calibrated and not self.restarted_since_calibration(t) else noise.uncalibrated_imu_factor
@@ -239,6 +338,10 @@ class ImuChain:
             rot, wrist, c_h, c_w, *_ = self.chain_at(td)
             if c_h > 0:
                 self.anchors.append(Anchor(td, rotation @ rot.T, wrist_mm - wrist if c_w > 0 else None, rotation, wrist_mm))
+            if c_w > 0 and self._tracks_shoulder():
+                # The camera's wrist less the chain's arm vector: where the shoulder is.
+                self.tracked_shoulder(self.imu_time(td))  # the filter brought to the frame's time
+                self.shoulder.update(self.imu_time(td), wrist_mm - wrist + self._shoulder_cache[(td, id(self.arm))])
         while self.anchors and self.anchors[0].t < td - self.options.anchor_s:
             self.anchors.popleft()
         self._anchor_means = {}
@@ -247,6 +350,11 @@ class ImuChain:
         """Put a new arm calibration (whose labels end at ``started_t`` s) in use; the anchors' offsets are
         measured against the new chain."""
         self.arm, self.arm_fit_t = arm, started_t
+        if self.shoulder is not None:
+            # Another arm vector and earth-to-camera rotation: another shoulder, another bias in the camera
+            # frame.  The next consistent depth frame starts the filter again.
+            self.shoulder.reset()
+            self._shoulder_history.clear()
         fresh = deque()
         for a in self.anchors:
             chain_rot, chain_wrist, c_h, c_w, *_ = self.chain_at(a.t)
@@ -295,3 +403,5 @@ class ImuChain:
         """The AHRS keep no orientations before ``t`` s (the arm fit reads the labels' window, the chain the last samples)."""
         for f in self.filters.values():
             f.forget_before(t)
+        while self._raw and self._raw[0][0] < t:  # samples the shoulder filter never took (no calibrated arm)
+            self._raw.popleft()

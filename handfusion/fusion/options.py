@@ -193,16 +193,21 @@ class ImuOptions(_Checked):
         init_s: seconds of IMU data the causal AHRS gathers before its first output.
         anchor_s: seconds of confident depth frames averaged for the IMU anchor (the wrist offset
             always; the rotation offset only before the arm is calibrated, or with ``anchor_rotation``).
+        track_shoulder: the shoulder the chain hangs from is tracked from the upper-arm IMU's
+            acceleration and the depth frames (:mod:`~handfusion.sensors.imu.shoulder`), not held where
+            the arm calibration put it.
     """
 
     _PATH = "TrackerOptions.imu"
     init_s: float = 10.0
     anchor_s: float = 1.0
     anchor_rotation: bool = False
+    track_shoulder: bool = True
 
     def __post_init__(self):
         self._positive("init_s", "anchor_s")
         self._flag("anchor_rotation")
+        self._flag("track_shoulder")
 
 
 @dataclass(frozen=True)

@@ -97,6 +97,8 @@ class Tracker:
         rates_hz: nominal rate of each stream (``glove``, ``depth``, ``imu/<segment>``).
         options: :class:`~.options.TrackerOptions`.
         template: the hand model the shape estimate starts from (default: ``default_hand(side)``).
+        upper_arm_offset_mm: ``(3,)`` mm, where the upper-arm IMU sits (from the elbow, segment frame;
+            default: the standard placement): the lever arm of the shoulder's acceleration.
 
     Its stages, in the order a sample passes them (each a module of :mod:`handfusion.fusion`):
     ``admission`` (:class:`~.admission.Admission`), ``imu`` (:class:`~.imu_chain.ImuChain`), ``depth``
@@ -115,6 +117,7 @@ class Tracker:
         rates_hz=None,
         options: TrackerOptions = TrackerOptions(),
         template: HandModel | None = None,
+        upper_arm_offset_mm=None,
     ):
         self.side = cv.check_side(side)
         self.options = cfg = options
@@ -149,7 +152,9 @@ class Tracker:
         self.glove_wear = GloveWearStage.for_tracker(glove_model_in, cfg.calibration, float(rates["glove"]))
         # The stages, in the order a sample passes them.
         self.admission = Admission(cfg.admission, rates, cfg.timing.stale_s, self._issues)
-        self.imu = ImuChain(cfg.noise, cfg.imu, nominal_mountings, self.side)
+        self.imu = ImuChain(
+            cfg.noise, cfg.imu, nominal_mountings, self.side, *(() if upper_arm_offset_mm is None else (upper_arm_offset_mm,))
+        )
         self.depth = DepthStage(
             cfg.noise,
             cfg.gates,
@@ -196,6 +201,10 @@ class Tracker:
         except CalibrationError:
             mountings = None
         intr = intrinsics_from_metadata(meta) if "camera" in meta else None
+        placements = (meta.get("imus") or {}).get("placements") or []
+        offsets = [p.get("offset_mm") for p in placements if isinstance(p, dict) and p.get("segment") == "upper_arm"]
+        if offsets and "upper_arm_offset_mm" not in kwargs:
+            kwargs["upper_arm_offset_mm"] = np.asarray(offsets[0], float)
         return cls(
             side=side,
             intrinsics=intr,
@@ -366,6 +375,8 @@ class Tracker:
                 imu[invalid, :2] = np.nan  # the AHRS skips such a sample (confidence 0 there)
                 imu[no_mag, 2] = np.nan
             self.imu.filters[segment].push(u, imu[:, 0], imu[:, 1], imu[:, 2])
+            if segment == "upper_arm":
+                self.imu.take_upper_arm(u, imu[:, 0], imu[:, 1])
         return self._advance()
 
     def push_depth(self, timestamp: float, depth=None, pose=None) -> list[FusedPose]:
