@@ -229,8 +229,7 @@ class ImuChain:
 
     def _tracks_shoulder(self) -> bool:
         """Whether the shoulder is tracked: asked for, and the arm calibration found it moving with the arm
-        (for a still shoulder the anchors' mean over ``anchor_s`` is the better estimate: on the default
-        benchmark, tracked, the fused pose out of view came out 1.0 mm worse)."""
+        (for a still shoulder the anchors' mean over ``anchor_s`` is the better estimate; ``docs/fusion.md``)."""
         return self.shoulder is not None and self.arm is not None and self.arm.calibrated and self.arm.moves_shoulder
 
     def tracked_shoulder(self, t_imu: float) -> np.ndarray | None:

@@ -23,7 +23,7 @@ and the wrist ``w_j`` (mm).  What each IMU's filter gives: its sensor-to-earth r
   perpendicular to the upper arm's X (``(U_j e_x) . (F_j e_y) = 0``).
 
 * **Trunk motion**: a user who sways or leans moves the shoulder, and a still-shoulder fit takes that
-  motion for arm length (on a recorded trunk's 250 mm sway, lengths 200 mm too long).  A second fit lets
+  motion for arm length (``docs/fusion.md``, "The shoulder").  A second fit lets
   the shoulder follow the arm's posture, ``s(t) = s + K [y_u; y_f]`` (``K (3, 6)`` mm, prior sd
   ``trunk_sd_mm``: a reaching arm leans the trunk), its lengths held to the prior; it is taken only
   where it explains the labels much better (:data:`TRUNK_GAIN_MIN_MM`), so a still shoulder keeps the

@@ -1,9 +1,8 @@
 """The shoulder's motion from the upper-arm IMU: a small Kalman filter on its position, velocity and the
 accelerometer's bias, corrected by the camera while it sees the hand.
 
-The arm chain hangs the hand from the shoulder (:mod:`.arm`).  A seated user's trunk still sways (a
-recorded one by 250 mm peak to peak at 0.25-0.45 Hz), and the chain anchored to the camera's last second
-then lags the hand by a good part of that.  The upper-arm IMU feels the shoulder's acceleration: its
+The arm chain hangs the hand from the shoulder (:mod:`.arm`).  A seated user's trunk still sways, and
+the chain anchored to the camera's last second then lags the hand by a good part of that.  The upper-arm IMU feels the shoulder's acceleration: its
 specific force ``f`` turned into the camera frame by its AHRS orientation, gravity removed, less the
 lever-arm terms of its offset ``r`` from the shoulder (sensor frame, mm)::
 
@@ -15,9 +14,8 @@ lever-arm terms of its offset ``r`` from the shoulder (sensor frame, mm)::
 leaking gravity), driven by ``p'' = a_shoulder - b``.  A shoulder measurement (the camera's wrist minus
 the chain's arm vector) corrects all three.
 
-Integrated twice, what is left of ``b`` after the camera goes runs away within seconds (on the simulated
-IMUs, 30-80 mm/s^2 of slowly changing tilt leakage: half a metre in 6 s).  So the acceleration bridges
-short gaps only: once no measurement has come for ``leak_after_s`` the state is drawn towards a target
+Integrated twice, what is left of ``b`` after the camera goes (it changes as the arm turns) runs away
+within seconds (``docs/fusion.md``, "The shoulder").  So the acceleration bridges short gaps only: once no measurement has come for ``leak_after_s`` the state is drawn towards a target
 (the tracker's: where the anchored arm chain puts the shoulder) as a damped spring
 (``- w0^2 (p - target) - 2 zeta w0 (v - target')``), the acceleration left out.  While measured the
 spring is off (a spring against measurements would be read as bias).
