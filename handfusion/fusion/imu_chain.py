@@ -181,6 +181,9 @@ class ImuChain:
             return
         for t, w, a in zip(np.asarray(timestamps, float), np.asarray(gyro, float), np.asarray(accel, float)):
             self._raw.append((float(t), w, a))
+        if not self._tracks_shoulder():  # not tracked (yet): only the last samples could be wanted
+            while self._raw and self._raw[0][0] < self._raw[-1][0] - _SHOULDER_HISTORY_S:
+                self._raw.popleft()
 
     def _advance_shoulder(self, t_imu: float) -> None:
         """The shoulder filter taken through the upper-arm samples after its last one up to ``t_imu`` s."""
