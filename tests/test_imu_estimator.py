@@ -389,3 +389,18 @@ def test_a_real_hard_iron_is_kept_where_the_motion_hardly_changes_the_field_s_ma
     mag = field + offset + rng.normal(0.0, 0.4, (1000, 3))
     gated = _gate_hard_iron(HardIronFit(offset, 0.5, 500, True), mag, None)
     assert gated.accepted and abs(gated.spread_after - gated.spread_before) < 0.002
+
+
+@pytest.mark.parametrize("spacing_s", [1e-190, 1e3])
+def test_timestamps_spaced_far_outside_an_imus_rates_give_a_finite_track(spacing_s):
+    # A median spacing of 1e-190 s once sized the AHRS's windows for 1e190 Hz (an overflow); the
+    # filter runs at the nearer end of the periods it supports and the track stays finite.
+    n = 50
+    t = np.arange(n) * spacing_s
+    samples = SimpleNamespace(
+        gyro=np.zeros((n, 3)), accel=np.tile([0.0, 0.0, 9.81], (n, 1)), mag=np.tile([20.0, 0.0, -40.0], (n, 1))
+    )
+    track = track_orientations(samples, t)
+    assert np.all(np.isfinite(track.rotations))
+    rot, _ = track.at(t)
+    assert np.all(np.isfinite(rot))

@@ -47,6 +47,11 @@ from ._geometry import describe_runs, runs, slerp_at
 from .hard_iron import EARTH_FIELD_RANGE_UT, HardIronFit, fit_hard_iron
 from .methods import DEFAULT_METHOD, METHODS, make_ahrs
 
+#: Sample periods an AHRS is run at (s, 10 kHz to 1 Hz).  Timestamps whose median spacing lies
+#: outside (nearly coincident stamps, a clock in the wrong unit) run it at the nearer bound: at the
+#: spacing itself its windows would be sized by a rate of 1e189 Hz or 1e-6 Hz.
+PERIOD_RANGE_S = (1e-4, 1.0)
+
 
 @dataclass(frozen=True)
 class AhrsConfig:
@@ -390,7 +395,7 @@ def _track(gyro, accel, mag, t, finite_t, valid, mag_ok, config: AhrsConfig, nam
     """:func:`track_orientations` on checked arrays with at least one valid sample."""
     n = len(t)
     tv = t[valid]
-    period = float(np.median(np.diff(tv))) if len(tv) > 1 else 0.01
+    period = float(np.clip(np.median(np.diff(tv)), *PERIOD_RANGE_S)) if len(tv) > 1 else 0.01
     rate = 1.0 / period
     hard = HardIronFit(np.zeros(3), math.nan, 0, False)
     if config.use_magnetometer and config.fit_hard_iron:
