@@ -267,3 +267,58 @@ def test_the_refiner_and_the_confidence_are_fitted_on_the_training_cameras(monke
             confidence_fit.calibrate_confidence(DepthPoseEstimator.load(DEFAULT_WEIGHTS), 20, cameras=cameras, negative_share=0.0)
     assert seen[0] == dataclasses.replace(SceneConfig.calibration(), cameras="random")
     assert seen[1] == SceneConfig.calibration()
+
+
+# --------------------------------------------------------------------------- fine-tunes: mixed cameras, --init
+
+
+def test_mixed_cameras_draw_each_frame_from_one_of_the_two_sets():
+    kinds = []
+    for i in range(40):
+        frame = synth_frame(frame_rng(3, i), SceneConfig(cameras="mixed"))
+        rng = frame_rng(3, i)
+        chosen = "random" if rng.random() < 0.5 else "sr305"  # the frame's one extra draw
+        expected = synth_frame(rng, SceneConfig(cameras=chosen))
+        np.testing.assert_array_equal(frame.depth, expected.depth)
+        np.testing.assert_array_equal(frame.joints, expected.joints)
+        assert (frame.camera != "") == (chosen == "random")  # randomised frames name their camera model
+        kinds.append(chosen)
+    assert 10 <= kinds.count("random") <= 30
+    assert all(
+        f.camera == "" for f in (synth_frame(frame_rng(3, i), SceneConfig(cameras="mixed", random_share=0.0)) for i in range(4))
+    )
+    with pytest.raises(ValueError, match="random_share"):
+        SceneConfig(cameras="mixed", random_share=1.5)
+
+
+@pytest.mark.slow
+def test_train_depth_fine_tunes_from_init_weights_on_mixed_cameras(tmp_path, capsys):
+    args = ["train-depth", "--batch", "2", "--width", "8", "--levels", "8", "--calibrate-frames", "0"]
+    args += ["--refiner-frames", "0", "--workers", "0", "--threads", "1", "--quiet"]
+    first = tmp_path / "first.pt"
+    assert main(args + ["-o", str(first), "--workdir", str(tmp_path / "a"), "--steps", "3", "--seed", "1"]) == 0
+    start = torch.load(first, weights_only=True)["state_dict"]
+    names = [n for n, _ in DenseRegressionNet(NetConfig(stem=16, width=8, levels=(8,))).named_parameters()]
+
+    def trained(name, *more):
+        out = tmp_path / f"{name}.pt"
+        assert main(args + ["-o", str(out), "--workdir", str(tmp_path / name), "--steps", "1", *more]) == 0
+        return torch.load(out, weights_only=True)
+
+    # A vanishing learning rate: the fine-tune's weights are its starting file's; a run from
+    # scratch (seed 0's initial weights, the file's were seed 1's) is far from them.
+    tuned = trained("tuned", "--init", str(first), "--cameras", "mixed", "--lr", "1e-12")
+    fresh = trained("fresh", "--lr", "1e-12")
+    for n in names:
+        torch.testing.assert_close(tuned["state_dict"][n], start[n], rtol=0, atol=1e-9)
+    assert max(float((fresh["state_dict"][n] - start[n]).abs().max()) for n in names) > 1e-4
+    config = tuned["training"]["config"]
+    assert '"cameras": "mixed"' in config and str(first) in config
+    # Another network shape, or a file that is no weights file: one line, exit 2.
+    capsys.readouterr()
+    refused = args + ["-o", str(tmp_path / "x.pt"), "--workdir", str(tmp_path / "x"), "--steps", "1"]
+    assert main(refused + ["--width", "16", "--init", str(first)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("handfusion train-depth: error:") and "first.pt" in err[-1] and "network" in err[-1]
+    assert main(refused + ["--init", str(tmp_path / "none.pt")]) == 2
+    assert "none.pt" in capsys.readouterr().err.strip().splitlines()[-1]

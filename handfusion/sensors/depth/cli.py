@@ -49,6 +49,7 @@ def _cmd_train(args) -> int:
         cameras=args.cameras,
         backgrounds=args.backgrounds,
         background_unit_mm=args.background_unit,
+        init=args.init,
     )
     if args.data and (args.cameras != "sr305" or args.backgrounds):
         raise InputError(
@@ -83,6 +84,14 @@ def _cmd_train(args) -> int:
             f.write(text + "\n")
 
     workdir.mkdir(parents=True, exist_ok=True)
+    if args.init and not args.resume:  # a missing, foreign or differently shaped file ends here, in one line
+        from .network import DenseRegressionNet
+        from .training import init_weights
+
+        try:
+            init_weights(DenseRegressionNet(config.net), config, args.init)
+        except (OSError, ValueError) as exc:
+            raise InputError(str(exc)) from None
     train(
         config,
         workdir,
@@ -167,10 +176,15 @@ def add_commands(subparsers) -> None:
     )
     p.add_argument(
         "--cameras",
-        choices=("sr305", "random"),
+        choices=("sr305", "random", "mixed"),
         default="sr305",
-        help="training cameras: sr305 (SR300/SR305, the shipped model's data; default) or random (a "
-        "randomised real camera, viewpoint and held object per frame, docs/training.md)",
+        help="training cameras: sr305 (SR300/SR305, the shipped model's data; default), random (a "
+        "randomised real camera, viewpoint and held object per frame, docs/training.md) or mixed (half each)",
+    )
+    p.add_argument(
+        "--init",
+        metavar="WEIGHTS",
+        help="start from this trained network's weights (same network shape; a fine-tune: give a lower --lr)",
     )
     p.add_argument(
         "--backgrounds",
@@ -231,9 +245,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--workers", type=positive_int, help="processes estimating the frames (default: the machine's cores)")
     p.add_argument(
         "--cameras",
-        choices=("sr305", "random"),
+        choices=("sr305", "random", "mixed"),
         default="sr305",
-        help="the frames to fit on (default sr305; random for a network trained with --cameras random)",
+        help="the frames to fit on (default sr305; random or mixed for a network trained with those --cameras)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     # A weights file that is not a depth model raises ModelFileError; its parts' own checks, ValueError.

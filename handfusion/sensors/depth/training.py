@@ -54,9 +54,10 @@ class TrainConfig:
     checkpoint_minutes: float = 3.0
     net: NetConfig = field(default_factory=lambda: NetConfig(stem=16, width=48, levels=(64, 96, 96)))
     crop: CropConfig = field(default_factory=CropConfig)
-    cameras: str = "sr305"  # SceneConfig.cameras: "sr305" (the shipped model's data) or "random"
+    cameras: str = "sr305"  # SceneConfig.cameras: "sr305" (the shipped model's data), "random" or "mixed"
     backgrounds: str | None = None  # a folder of real depth PNGs composited behind the hands
     background_unit_mm: float = 0.125
+    init: str | None = None  # a trained network's weights file the run starts from (a fine-tune), else seeded random weights
 
     def scene(self) -> SceneConfig:
         """The training frames' :class:`~.synth.SceneConfig` (the default: the shipped model's)."""
@@ -73,7 +74,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
-        d = dict(d)
+        d = {"init": None, **d}  # checkpoints written before fine-tunes existed
         d["net"] = NetConfig.from_dict(d["net"])
         d["crop"] = CropConfig(**d["crop"])
         d["jitter_mm"] = tuple(d["jitter_mm"])
@@ -237,6 +238,22 @@ def fit_refiner_and_confidence(
         log(f"confidence calibrated on {calibrate_frames} frames: {report}")
 
 
+def init_weights(model: DenseRegressionNet, config: TrainConfig, path) -> None:
+    """Load the network weights of the weights file ``path`` into ``model`` (of shape ``config.net``);
+    a file of another network shape or crop: ValueError naming both."""
+    from .estimator import read_weights
+
+    payload = read_weights(Path(path))  # a missing or foreign file: FileNotFoundError / ValueError naming it
+    theirs = NetConfig.from_dict(payload["net"])
+    if theirs != config.net:
+        raise ValueError(f"{path}: the starting weights are a network of {theirs}, this run trains {config.net}")
+    if payload["crop"] != asdict(config.crop):
+        raise ValueError(
+            f"{path}: the starting weights were trained on crops {payload['crop']}, this run makes {asdict(config.crop)}"
+        )
+    model.load_state_dict(payload["state_dict"])
+
+
 def train(
     config: TrainConfig,
     workdir,
@@ -271,6 +288,9 @@ def train(
     ckpt_path = workdir / "checkpoint.pt"
     torch.manual_seed(config.seed)  # the starting weights too derive from the seed: a run is reproducible
     model = DenseRegressionNet(config.net)
+    if config.init and not resume:
+        init_weights(model, config, config.init)
+        log(f"starting from the weights of {config.init}")
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     step, elapsed, history = 0, 0.0, []
     if resume:

@@ -15,7 +15,8 @@ a resolution from 320x240 to 1280x720 with jittered intrinsics, that family's no
 the camera's range, and an egocentric (head-mounted, the arm entering from below or the side, a
 desk underneath) or a third-person viewpoint (the arm reaching back to a torso and head behind
 the hand, sometimes a desk), a forearm and upper arm leaving the image, and often a held
-cylinder, box or ball (:func:`random_camera`, ``docs/simulator.md``).  ``backgrounds``: real depth
+cylinder, box or ball (:func:`random_camera`, ``docs/simulator.md``); ``"mixed"`` draws per frame
+which of the two (``random_share`` randomised).  ``backgrounds``: real depth
 frames whose hand-free parts are composited behind the simulated hand.
 
 Its parts, by concern: ``config`` (:class:`SceneConfig`, :class:`Frame`, the user split),

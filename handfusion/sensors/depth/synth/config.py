@@ -27,7 +27,7 @@ FIRST_CALIBRATION_USER = 500
 SR305 = _SR305_MODEL.intrinsics
 
 #: What ``SceneConfig.cameras`` may name.
-CAMERA_SETS = ("sr305", "random")
+CAMERA_SETS = ("sr305", "random", "mixed")
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,8 @@ class SceneConfig:
         whole_hand_in_view: redraw the viewpoint until every joint projects inside the image.
         cameras: ``"sr305"`` (SR300 / SR305 as above) or ``"random"`` (:func:`random_camera`; then
             ``distance_mm``, ``sr305_share``, ``distractors`` and ``tables`` are not used: the
-            viewpoint sets the distance and the scene).
+            viewpoint sets the distance and the scene) or ``"mixed"`` (per frame one of the two,
+            ``random_share`` of them randomised: a fine-tune that keeps the SR305 scenes in view).
         egocentric_share, held_object_share: with ``"random"``, the share of head-mounted views and
             of hands holding a cylinder, box or ball.
         backgrounds: 16-bit depth PNGs (``background_unit_mm`` per count) whose hand-free part is
@@ -65,11 +66,12 @@ class SceneConfig:
     backgrounds: tuple[str, ...] = ()
     background_unit_mm: float = 0.125
     background_share: float = 0.5
+    random_share: float = 0.5
 
     def __post_init__(self):
         if self.cameras not in CAMERA_SETS:
             raise ValueError(f"SceneConfig.cameras must be one of {CAMERA_SETS}, got {self.cameras!r}")
-        for name in ("egocentric_share", "held_object_share", "background_share", "sr305_share"):
+        for name in ("egocentric_share", "held_object_share", "background_share", "sr305_share", "random_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"SceneConfig.{name} must be a share in [0, 1], got {getattr(self, name)}")
         object.__setattr__(self, "backgrounds", tuple(str(b) for b in self.backgrounds))

@@ -5,6 +5,8 @@ SR305 scenes here: distance, distractors, occluders and noise; randomised camera
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from .... import conventions as cv
@@ -75,6 +77,8 @@ def synth_frame(
     about ``palm + window_offset`` projects to is rendered (much faster for training crops);
     the frame's intrinsics are then that window's.
     """
+    if config.cameras == "mixed":  # one draw picks the frame's camera set; the frame then draws as that set's would
+        config = replace(config, cameras="random" if rng.random() < config.random_share else "sr305")
     if config.cameras == "random":
         return _synth_random_frame(rng, config, window_offset, window_half_mm)
     intr = SR305 if rng.random() < config.sr305_share else CameraIntrinsics.sr300_like()
