@@ -106,6 +106,11 @@ def report(rows: list[dict], threshold: float) -> str:
                 f"cropped at the true palm {int((oracle >= threshold).sum())} of {len(rs)} confident "
                 f"(MPJPE {stats(rs, 'oracle_mpjpe')} mm)"
             )
+    for e3d, e2d in ((5.0, 0.5), (7.0, 1.0)):
+        fits = [r for r in unconfident if r.get("e3d", np.inf) < e3d and r.get("e2d", np.inf) < e2d]
+        lines.append(
+            f"misses the fit explains (E3D < {e3d:g} mm, E2D < {e2d:g} px): {len(fits)}, MPJPE {stats(fits, 'mpjpe')} mm"
+        )
     oracle = np.array([r.get("oracle_conf", 0.0) for r in rows])
     lines.append(f"all frames cropped at the true palm: {np.mean(oracle >= threshold):.0%} confident")
     fitted = [r for r in rows if "e3d" in r]
