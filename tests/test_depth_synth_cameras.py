@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -322,3 +323,24 @@ def test_train_depth_fine_tunes_from_init_weights_on_mixed_cameras(tmp_path, cap
     assert err[-1].startswith("handfusion train-depth: error:") and "first.pt" in err[-1] and "network" in err[-1]
     assert main(refused + ["--init", str(tmp_path / "none.pt")]) == 2
     assert "none.pt" in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_the_shipped_mixed_cameras_model_finds_more_hands_on_the_random_set_than_the_default():
+    from handfusion.sensors.depth.estimator import DepthPoseEstimator
+    from handfusion.sensors.depth.evaluate import run_eval
+    from handfusion.sensors.depth.runtime import SHIPPED_MODELS, weights_file
+
+    assert weights_file("mixed-cameras") == SHIPPED_MODELS["mixed-cameras"]
+    assert weights_file("some/file.pt") == Path("some/file.pt")
+    mixed = DepthPoseEstimator.load(weights_file("mixed-cameras"))
+    default = run_eval(DepthPoseEstimator.default(), n_frames=40, seed=777, cameras="random")
+    tuned = run_eval(mixed, n_frames=40, seed=777, cameras="random")
+    assert tuned.found.sum() >= default.found.sum() + 5
+    # Where both find the hand, the tuned model is not worse on the joints.
+    both = tuned.found & default.found
+    assert np.median(tuned.errors[both]) <= np.median(default.errors[both]) + 2.0
+
+
+def test_weights_takes_a_shipped_models_name_on_the_command_line(capsys):
+    assert main(["eval-depth", "--frames", "2", "--weights", "mixed-cameras"]) == 0
+    assert "held-out test: 2 frames" in capsys.readouterr().out

@@ -25,6 +25,16 @@ def _intrinsics(text: str) -> tuple[float, float, float, float]:
     return values  # type: ignore[return-value]
 
 
+#: ``--weights``' help; the names are :data:`.runtime.SHIPPED_MODELS`'.
+WEIGHTS_HELP = "weights file, or a shipped model: default (SR300/SR305 frames; the default) or mixed-cameras (docs/training.md)"
+
+
+def _weights(text: str) -> Path:
+    from .runtime import weights_file
+
+    return weights_file(text)
+
+
 def _levels(text: str) -> tuple[int, ...]:
     try:
         values = tuple(int(v) for v in text.split(","))
@@ -232,7 +242,7 @@ def add_commands(subparsers) -> None:
         help="fit the pose refiner and calibrate the confidence of a trained depth "
         "network on simulated frames (rewrites its weights file)",
     )
-    p.add_argument("--weights", help="weights file (default: the shipped model)")
+    p.add_argument("--weights", type=_weights, help=WEIGHTS_HELP)
     # As many frames as the shipped refiner's: refitting the shipped weights (the default file) keeps them as good.
     p.add_argument(
         "--refiner-frames",
@@ -254,7 +264,7 @@ def add_commands(subparsers) -> None:
     p.set_defaults(run=_cmd_calibrate, input_errors=(ValueError,))
 
     p = subparsers.add_parser("export-depth", help="export a trained depth network for ONNX Runtime (WEIGHTS.onnx beside it)")
-    p.add_argument("--weights", help="weights file (default: the shipped model)")
+    p.add_argument("--weights", type=_weights, help=WEIGHTS_HELP)
     p.set_defaults(run=_cmd_export, input_errors=(ValueError,))
 
     p = subparsers.add_parser("estimate-depth", help="hand pose (21 joints, mm) and confidence from depth frames")
@@ -263,7 +273,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--intrinsics", type=_intrinsics, help="fx,fy,cx,cy of the PNGs (default: SR305, 476.007 px)")
     p.add_argument("--depth-unit", type=positive_float, help="mm per depth count of the PNGs (default 0.125)")
     p.add_argument("--overlay", help="folder for one PNG per frame with the skeleton drawn on the depth")
-    p.add_argument("--weights", help="weights file (default: the shipped model)")
+    p.add_argument("--weights", type=_weights, help=WEIGHTS_HELP)
     p.add_argument("--no-tracking", action="store_true", help="localise every frame afresh (no previous-pose prior)")
     p.add_argument("--hand", choices=("right", "left"), help="the hand in view (default: a recording's, else right)")
     p.add_argument("--no-fit", action="store_true", help="the network's joints as they are (no sphere-mesh fit to the depth)")
@@ -282,7 +292,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--hand", choices=("right", "left"), help="the hand in view (default: the annotation's, else right)")
     p.add_argument("--json", help="write the figures and per-frame results to this JSON file")
     p.add_argument("--overlay", help="folder for one PNG per frame: the fitted model's silhouette and the skeleton on the depth")
-    p.add_argument("--weights", help="weights file (default: the shipped model)")
+    p.add_argument("--weights", type=_weights, help=WEIGHTS_HELP)
     p.add_argument("--no-tracking", action="store_true", help="localise every frame afresh (no previous-pose prior)")
     p.add_argument(
         "--no-calibration",
@@ -294,7 +304,7 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser("evaluate-depth", help="accuracy and confidence on held-out simulated users")
     p.add_argument("--frames", type=positive_int, default=500, help="test frames (default 500)")
     p.add_argument("--seed", type=int, default=12345)
-    p.add_argument("--weights", help="weights file (default: the shipped model)")
+    p.add_argument("--weights", type=_weights, help=WEIGHTS_HELP)
     p.add_argument(
         "--cameras",
         choices=("sr305", "random"),

@@ -50,6 +50,7 @@ from .pose import DepthPose, DepthPoseSequence
 from .refine import PoseRefiner
 from .runtime import (
     RUNTIME_FORMAT,
+    SHIPPED_MODELS,
     TRAIN_EXTRA_HINT,
     WEIGHTS_FORMAT,
     NetConfig,
@@ -62,7 +63,9 @@ from .voting import mean_shift, pixel_votes
 
 #: The weights that ship with the package; beside them the network exported to ONNX and the
 #: runtime file (:mod:`.runtime`), which are what tracking loads.
-DEFAULT_WEIGHTS = Path(__file__).with_name("default_depth_model.pt")
+DEFAULT_WEIGHTS = SHIPPED_MODELS["default"]
+
+
 #: From scratch, a blob whose hand-likeness score is within this of the first confident one's is tried
 #: too (a second hand: the network's confidence picks the requested side, docs/localisation.md).
 OTHER_HAND_SCORE = 1.0

@@ -94,6 +94,20 @@ class OnnxMaps:
         return self.session.run(None, {"depth": np.ascontiguousarray(images, np.float32)})[0]
 
 
+#: The package's depth models by name (``--weights NAME``): ``default`` (trained on SR300/SR305 frames)
+#: and ``mixed-cameras`` (the default fine-tuned on half SR305-style, half randomised real-camera
+#: frames; its runtime file only, torch-free; ``docs/training.md``).
+SHIPPED_MODELS = {
+    "default": Path(__file__).with_name("default_depth_model.pt"),
+    "mixed-cameras": Path(__file__).with_name("mixed_cameras_depth_model.npz"),
+}
+
+
+def weights_file(name_or_path) -> Path:
+    """The weights file a ``--weights`` value names: a shipped model's name or a path."""
+    return SHIPPED_MODELS.get(str(name_or_path), Path(name_or_path))
+
+
 def runtime_path(path) -> Path:
     """The runtime file of the model ``path`` names (its ``.pt``, ``.onnx`` or ``.npz``)."""
     return Path(path).with_suffix(".npz")
