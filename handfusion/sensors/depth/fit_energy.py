@@ -23,6 +23,23 @@ from .fit_geometry import _geometry, surface_distance
 from .fit_result import FitConfig, ObservedHand
 
 
+def _view_arguments(hand, intrinsics) -> tuple:
+    """The observed hand's silhouette window and the camera, as the compiled kernels take them."""
+    return (
+        hand.mask,
+        hand.window_mm,
+        int(hand.origin[0]),
+        int(hand.origin[1]),
+        np.ascontiguousarray(hand.silhouette_px, dtype=np.float64),
+        float(intrinsics.fx),
+        float(intrinsics.fy),
+        float(intrinsics.cx),
+        float(intrinsics.cy),
+        int(intrinsics.width),
+        int(intrinsics.height),
+    )
+
+
 def model_samples(centres, model: HandModel) -> tuple[np.ndarray, np.ndarray]:
     """``(K, 3)`` mm the model's samples (every centre, then every segment's midpoint) posed at
     ``centres (n, 3)``, and ``(K,)`` their radii."""
@@ -46,17 +63,7 @@ def silhouette_terms(samples, radii_s, hand: ObservedHand, intrinsics: CameraInt
     _silhouette_kernel(
         s,
         np.ascontiguousarray(radii_s, dtype=np.float64),
-        hand.mask,
-        hand.window_mm,
-        int(hand.origin[0]),
-        int(hand.origin[1]),
-        np.ascontiguousarray(hand.silhouette_px, dtype=np.float64),
-        float(intrinsics.fx),
-        float(intrinsics.fy),
-        float(intrinsics.cx),
-        float(intrinsics.cy),
-        int(intrinsics.width),
-        int(intrinsics.height),
+        *_view_arguments(hand, intrinsics),
         float(config.front_tolerance_mm),
         offset,
         conflict,
@@ -126,17 +133,7 @@ def residuals(dofs, centres, model, hand, intrinsics, config, start_joints, star
         c,
         np.asarray(model.radii, dtype=np.float64),
         geo.segments,
-        hand.mask,
-        hand.window_mm,
-        int(hand.origin[0]),
-        int(hand.origin[1]),
-        np.ascontiguousarray(hand.silhouette_px, dtype=np.float64),
-        float(intrinsics.fx),
-        float(intrinsics.fy),
-        float(intrinsics.cx),
-        float(intrinsics.cy),
-        int(intrinsics.width),
-        int(intrinsics.height),
+        *_view_arguments(hand, intrinsics),
         float(config.front_tolerance_mm),
         float(config.silhouette_slack),
         float(config.silhouette_weight),
