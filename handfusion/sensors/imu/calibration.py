@@ -431,8 +431,9 @@ def _fit_arm(labels: DepthLabels, rot_u, rot_f, nominal, prior: ArmPrior, model:
         gain = p[n_still:].reshape(3, TRUNK_FEATURES) if len(p) > n_still else None
         return s, l1, l2, e_u, e_f, mt_u, mt_f, gain
 
-    def positions(p):
-        s, l1, l2, e_u, e_f, mt_u, mt_f, gain = unpack(p)
+    def positions(parts):
+        """The wrist labels less the chain's wrist ``(n, 3)`` mm, and the segment frames, at ``unpack(p)``."""
+        s, l1, l2, e_u, e_f, mt_u, mt_f, gain = parts
         upper = e_u @ rot_u @ mt_u  # (n, 3, 3) segment frames, camera
         fore = e_f @ rot_f @ mt_f
         pos = wrist - s - l1 * upper[:, :, 1] - l2 * fore[:, :, 1]
@@ -441,8 +442,9 @@ def _fit_arm(labels: DepthLabels, rot_u, rot_f, nominal, prior: ArmPrior, model:
         return pos, upper, fore
 
     def residuals(p):
-        s, l1, l2, e_u, e_f, mt_u, mt_f, gain = unpack(p)
-        pos, upper, fore = positions(p)
+        parts = unpack(p)
+        s, l1, l2, e_u, e_f, mt_u, mt_f, gain = parts
+        pos, upper, fore = positions(parts)
         joint = np.einsum("ni,ni->n", flex_axis, fore[:, :, 2]) / sd_j
         hinge = np.einsum("ni,ni->n", upper[:, :, 0], fore[:, :, 1]) / sd_e
         mount_dev = np.concatenate([rotvec_from_matrix(nom_t[0].T @ mt_u), rotvec_from_matrix(nom_t[1].T @ mt_f)])
@@ -459,7 +461,7 @@ def _fit_arm(labels: DepthLabels, rot_u, rot_f, nominal, prior: ArmPrior, model:
     p0 = np.concatenate([s0, lengths0, np.zeros(12)])
     scale = np.concatenate([[50.0] * 3, [20.0] * 2, [0.02] * 12])
     sol = least_squares(residuals, p0, x_scale=scale, method="trf", max_nfev=200)
-    still_rms = _rms(positions(sol.x)[0])
+    still_rms = _rms(positions(unpack(sol.x))[0])
     x, trunk = sol.x, None
     if still_rms > TRUNK_TRY_ABOVE_SD * sd_w:
         # The shoulder may move with the arm's posture: fitted again from the still fit's rotations, the
@@ -468,11 +470,12 @@ def _fit_arm(labels: DepthLabels, rot_u, rot_f, nominal, prior: ArmPrior, model:
         moving = least_squares(
             residuals, p1, x_scale=np.concatenate([scale, [20.0] * (3 * TRUNK_FEATURES)]), method="trf", max_nfev=200
         )
-        trunk_rms = _rms(positions(moving.x)[0])
+        trunk_rms = _rms(positions(unpack(moving.x))[0])
         if still_rms - trunk_rms >= TRUNK_GAIN_MIN_MM and trunk_rms <= TRUNK_GAIN_MAX_RATIO * still_rms:
             x, sol, trunk = moving.x, moving, trunk_rms
-    s, l1, l2, e_u, e_f, mt_u, mt_f, gain = unpack(x)
-    pos, upper, fore = positions(x)
+    parts = unpack(x)
+    s, l1, l2, e_u, e_f, mt_u, mt_f, gain = parts
+    pos, upper, fore = positions(parts)
     mean_shoulder = s if gain is None else s + np.concatenate([upper[:, :, 1], fore[:, :, 1]], axis=1).mean(axis=0) @ gain.T
     report = {
         "arm_frames": len(wrist),
