@@ -31,6 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from handfusion.sensors.depth.crop import palm_centre_from_joints  # noqa: E402
 from handfusion.sensors.depth.estimator import DepthPoseEstimator  # noqa: E402
+from handfusion.sensors.depth.runtime import weights_file  # noqa: E402
 from handfusion.sensors.depth.synth.config import SceneConfig  # noqa: E402
 from handfusion.sensors.depth.synth.frames import frame_rng, synth_frame  # noqa: E402
 
@@ -124,9 +125,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cameras", choices=("sr305", "random"), default="random")
     ap.add_argument("--frames", type=int, default=100)
-    ap.add_argument("--weights", help="weights file (default: the shipped model)")
+    ap.add_argument("--weights", type=weights_file, help="weights file, or a shipped model's name (default, mixed-cameras)")
     args = ap.parse_args()
-    est = DepthPoseEstimator.load(Path(args.weights)) if args.weights else DepthPoseEstimator.default()
+    est = DepthPoseEstimator.load(args.weights) if args.weights else DepthPoseEstimator.default()
     print(report(frame_rows(est, args.frames, args.cameras), est.found_threshold))
 
 
