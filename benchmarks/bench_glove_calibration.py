@@ -1,6 +1,7 @@
 """Glove self-calibration on unseen simulated users: uncalibrated, calibrated and oracle error.
 
-For the ridge baseline and the layout network shipped in the package: per-DOF angle MAE (degrees)
+For the ridge baseline and the layout network shipped in the package, those on raw readings
+and those on per-wear normalised readings: per-DOF angle MAE (degrees)
 on a later window of the same wearing, the ratios against the targets of issue 5 (calibrated
 <= 1.3 x oracle, <= 0.5 x uncalibrated), the same without drift tracking, the error versus
 calibration time (0-120 s of depth labels) and batched inference speed on one core.  Never asserts.
@@ -33,14 +34,17 @@ def main(argv=None) -> int:
 
     from handfusion.sensors.glove.cli import main as glove_main
 
-    extra = [
-        *(["--model", args.model] if args.model else []),
-        *(["--ridge", args.ridge] if args.ridge else []),
-        *(["--no-drift-tracking"] if args.no_drift_tracking else []),
-    ]
-    return glove_main(
-        ["evaluate-glove", "--users", str(args.users), "--wears", str(args.wears), "--seed", str(args.seed), *extra]
-    )
+    common = ["evaluate-glove", "--users", str(args.users), "--wears", str(args.wears), "--seed", str(args.seed)]
+    common += ["--no-drift-tracking"] if args.no_drift_tracking else []
+    if args.model or args.ridge:
+        return glove_main(
+            [*common, *(["--model", args.model] if args.model else []), *(["--ridge", args.ridge] if args.ridge else [])]
+        )
+    # The shipped models: on raw readings (the default), then on per-wear normalised readings.
+    print("== the shipped models on raw readings (the default) ==")
+    code = glove_main(common)
+    print("\n== the shipped models on per-wear normalised readings (GloveModel.default(normalised=True)) ==")
+    return code or glove_main([*common, "--normalised"])
 
 
 if __name__ == "__main__":

@@ -118,6 +118,17 @@ def test_evaluate_command_on_a_short_session(tmp_path):
     again = run("evaluate", str(session), "--json", str(tmp_path / "again.json"), "--quiet", *cache)
     assert again.returncode == 0, again.stderr
     assert json.loads((tmp_path / "again.json").read_text())["scenarios"] == summary["scenarios"]
+    # The shipped glove model named as a file is the default's: the same figures.
+    from handfusion.sensors.glove.model import DEFAULT_MODEL_PATH
+
+    named = run(
+        "evaluate", str(session), "--glove-model", str(DEFAULT_MODEL_PATH), "--json", str(tmp_path / "n.json"), "--quiet", *cache
+    )
+    assert named.returncode == 0, named.stderr
+    assert json.loads((tmp_path / "n.json").read_text())["scenarios"] == summary["scenarios"]
+    (tmp_path / "not_a_model.npz").write_text("no")
+    bad_model = run("evaluate", str(session), "--glove-model", str(tmp_path / "not_a_model.npz"), "--quiet", *cache)
+    assert bad_model.returncode == 2 and "not_a_model.npz" in bad_model.stderr and "Traceback" not in bad_model.stderr
     bad = run("evaluate", str(tmp_path / "missing.mcap"))
     assert bad.returncode == 2 and "missing.mcap" in bad.stderr and "Traceback" not in bad.stderr
 

@@ -31,6 +31,7 @@ from handfusion.hand.model import default_hand
 from handfusion.hand.rotations import matrix_from_rotvec, rotvec_from_matrix
 from handfusion.io.recording import read_recording
 from handfusion.sensors.depth.estimator import DepthPose, DepthPoseSequence
+from handfusion.sensors.glove.model import GloveModel
 from handfusion.sim.session import SessionConfig, simulate_session
 
 from conftest import dofs_within_limits, unit_poses
@@ -236,12 +237,13 @@ def _samples(rec, depth):
 
 
 def _track(
-    rec, depth_pose=lambda t, pose: pose, imu_until_s=np.inf, imu_gap_s=(np.inf, np.inf), depth=None, options=FAST
+    rec, depth_pose=lambda t, pose: pose, imu_until_s=np.inf, imu_gap_s=(np.inf, np.inf), depth=None, options=FAST, **kwargs
 ) -> tuple[Tracker, FusedTrack]:
     """Stream a session through a tracker as the devices deliver it (:func:`_samples`); ``depth_pose``
     may alter each depth pose, IMU packets starting at or after ``imu_until_s``, or within ``imu_gap_s``
-    (start, stop), never arrive; ``depth``: the depth poses (default :func:`stand_in_depth`)."""
-    tracker = Tracker.for_recording(rec, options=options)
+    (start, stop), never arrive; ``depth``: the depth poses (default :func:`stand_in_depth`); other
+    keyword arguments go to the :class:`Tracker`."""
+    tracker = Tracker.for_recording(rec, options=options, **kwargs)
     poses = []
     for _, kind, payload in _samples(rec, stand_in_depth(rec) if depth is None else depth):
         if kind == "glove":
@@ -260,6 +262,25 @@ def test_streaming_gives_the_batch_result(session, batch):
     np.testing.assert_allclose(stream.joints, batch.joints, atol=1e-9)
     np.testing.assert_allclose(stream.dofs, batch.dofs, atol=1e-9)
     np.testing.assert_allclose(stream.shares, batch.shares, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_streaming_gives_the_batch_result_with_a_per_wear_normalised_glove(session):
+    # The wear normaliser's first measurement (10 s in) and the label fit change what the ticks
+    # read; a glove running ahead of the ticks must not change when.
+    model = GloveModel.default(normalised=True)
+    batch = track_recording(session, depth_poses=stand_in_depth(session), options=FAST, glove_model=model)
+    tracker, stream = _track(session, glove_model=model)
+    assert tracker.wear_normaliser is not None and tracker.wear_normaliser.measured_on_wear
+    np.testing.assert_array_equal(stream.timestamps, batch.timestamps)
+    np.testing.assert_allclose(stream.joints, batch.joints, atol=1e-9)
+    np.testing.assert_allclose(stream.dofs, batch.dofs, atol=1e-9)
+    # Until the wear is measured the glove is read through the shipped model on raw readings.
+    raw = GloveModel.default().predict(session["glove"]["readings"][:60]).angles
+    first = batch.methods["glove_calibrated"][0][:30, cv.ARTICULATION]
+    glove_t = session["glove"].timestamps[:60]
+    at = np.searchsorted(glove_t, batch.timestamps[:30] + 1e-9) - 1
+    np.testing.assert_allclose(first, raw[at], atol=1e-5)  # (float32 weights, one frame against a batch)
 
 
 def test_fused_pose_is_accurate_and_uses_every_modality(session, batch):

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from handfusion.errors import GloveModelError
 from handfusion.sensors.glove import GloveCalibrator, GloveModel
 from handfusion.sensors.glove.data import depth_labels, simulate_wear
 from handfusion.sensors.glove.drift import DriftSettings, DriftTracker
@@ -17,6 +18,11 @@ FAST = DriftSettings(window_s=10.0, step_s=0.5)  # a short window keeps the synt
 @pytest.fixture(scope="module")
 def model() -> GloveModel:
     return GloveModel.default()
+
+
+def test_a_per_wear_normalised_model_is_refused_by_name():
+    with pytest.raises(GloveModelError, match="per-wear normalised"):
+        DriftTracker(GloveModel.default(normalised=True))
 
 
 @pytest.fixture(scope="module")

@@ -27,6 +27,7 @@ from handfusion.sensors.glove import (
 from handfusion.sensors.glove.calibration import run_refit
 from handfusion.sensors.glove.cli import add_commands
 from handfusion.sensors.glove.data import TRAIN_USERS, depth_labels, simulate_wear
+from handfusion.sensors.glove.normalisation import WearNormalisation
 from handfusion.sensors.glove.train import fit_ridge_model
 from handfusion.sim.glove import SensorLayout
 
@@ -74,6 +75,24 @@ def test_shipped_models_load_and_predict_sensible_angles_for_an_unseen_user(mode
     ridge = RidgeGloveModel.default()
     assert isinstance(ridge, RidgeGloveModel) and ridge.n_sensors == 44
     assert mae(ridge.predict(rec.readings[test]).angles, rec.angles[test]) < 10.0 * DEG
+
+
+def test_the_normalised_models_read_a_wear_normalised_from_its_own_readings(model, wear):
+    rec, _, test = wear
+    truth = rec.angles[test]
+    raw_error = mae(model.predict(rec.readings[test]).angles, truth)
+    for shipped in (GloveModel.default(normalised=True), RidgeGloveModel.default(normalised=True)):
+        assert shipped.wear_normalised and shipped.sensor_response() is not None and shipped.n_sensors == 44
+        with pytest.raises(GloveModelError, match="per-wear normalised"):
+            shipped.predict(rec.readings[test])  # raw pF are refused, not read as normalised ones
+        population = shipped.population_normalisation()
+        first_minute = rec.readings[rec.t < 60.0]  # no labels: the wear's readings alone
+        norm = WearNormalisation.from_readings(first_minute, expected_range_pf=population.range_pf, previous=population)
+        assert not norm.kept_previous
+        est = shipped.for_wear(norm).predict(rec.readings[test])
+        assert np.all((est.confidence >= 0) & (est.confidence <= 1)) and est.bad_sensors == ()
+        # Normalised per wear, no label seen, it reads this unseen user better than the raw layout model does.
+        assert mae(est.angles, truth) < raw_error
 
 
 @pytest.mark.slow
@@ -291,3 +310,23 @@ def test_cli_registers_the_glove_commands():
     assert (args.output, args.users, args.minutes, args.seed) == ("m.npz", 3, 0.5, 4)
     args = parser.parse_args(["evaluate-glove", "--users", "2"])
     assert args.users == 2 and callable(args.run)
+
+
+@pytest.mark.slow  # six short simulated wears, each calibrated three ways
+def test_the_glove_evaluation_reads_either_family_of_shipped_models():
+    from handfusion.sensors.glove.evaluation import EvaluationConfig, evaluate_calibration
+
+    config = EvaluationConfig(
+        users=(0, 1),
+        calibration_s=20.0,
+        test_window_s=(40.0, 60.0),
+        oracle_windows_s=((0.0, 40.0), (60.0, 80.0)),
+        curve_s=(0.0, 20.0),
+    )
+    models = {"raw": GloveModel.default(), "normalised": GloveModel.default(normalised=True)}
+    result = evaluate_calibration(models, config)
+    raw, normalised = result.models
+    assert (raw.name, normalised.name) == ("raw", "normalised") and normalised.frames_per_s > 0
+    # Normalised from the first 20 s of readings, no label, it reads these unseen users better than the raw model does.
+    assert normalised.uncalibrated.mean() < raw.uncalibrated.mean()
+    assert np.all(np.isfinite(normalised.calibrated)) and np.all(np.isfinite(normalised.oracle))

@@ -35,6 +35,33 @@ def test_two_wears_of_the_same_motion_normalise_alike():
     assert not na.faults and not na.kept_previous
 
 
+def test_a_sensor_that_barely_moved_keeps_the_previous_range_and_the_wear_is_not_measured():
+    from handfusion.sensors.glove.wear_normaliser import WearNormaliser
+
+    stretch, _ = _motion(1800, 7)
+    gain, offset = np.full(S, 40.0), np.full(S, 300.0)
+    previous = WearNormalisation.from_readings(_wear(stretch, gain, offset))
+    still = stretch.copy()
+    still[:, :2] = 0.3 + 0.1 * (stretch[:, :2] - 0.5)  # two sensors' joints hardly move (a tenth of the range)
+    x = _wear(still, gain, offset + 5.0)  # a new wear, its offsets 5 pF up
+    norm = WearNormalisation.from_readings(x, expected_range_pf=previous.range_pf, previous=previous)
+    # The moving sensors are measured (their new offset included); the still ones keep their range,
+    # and their midrange moves only as far as their readings need to lie within it.
+    np.testing.assert_allclose(norm.midrange_pf[2:], previous.midrange_pf[2:] + 5.0, atol=1e-9)
+    np.testing.assert_array_equal(norm.range_pf[:2], previous.range_pf[:2])
+    lo, hi = np.percentile(x[:, :2], [2, 98], axis=0)
+    assert np.all(norm.midrange_pf[:2] - norm.range_pf[:2] / 2 <= lo + 1e-9)
+    assert np.all(norm.midrange_pf[:2] + norm.range_pf[:2] / 2 >= hi - 1e-9)
+    assert norm.measured_share == pytest.approx(4 / 6) and not norm.kept_previous
+    # Their percentiles would have taken a tenth of the range for the whole: readings ten times too large.
+    plain = WearNormalisation.from_readings(x)
+    assert np.all(plain.range_pf[:2] < 0.15 * previous.range_pf[:2])
+    # Streaming, such a wear is followed but not taken as measured.
+    streamed = WearNormaliser(previous, _online(), previous.range_pf)
+    streamed.push(x)
+    assert streamed.measured_on_wear and not streamed.measured
+
+
 def test_faulty_sensors_are_named_and_do_not_touch_the_others():
     stretch, _ = _motion(1000, 1)
     x = _wear(stretch, np.full(S, 40.0), np.full(S, 300.0), noise=0.3)
@@ -128,13 +155,13 @@ def _stream(seconds, seed, rate=30.0):
 
 
 def _online(rate=30.0):
-    from handfusion.sensors.glove.normalisation import OnlineNormalisationSettings
+    from handfusion.sensors.glove.wear_normaliser import OnlineNormalisationSettings
 
     return OnlineNormalisationSettings(rate_hz=rate, window_s=30.0, min_window_s=10.0, step_s=1.0)
 
 
 def test_streaming_measures_the_wear_and_notes_nothing_more():
-    from handfusion.sensors.glove.normalisation import WearNormaliser
+    from handfusion.sensors.glove.wear_normaliser import WearNormaliser
 
     x = _wear(_stream(90, 20), np.linspace(20, 50, S), np.linspace(250, 400, S), noise=0.2)
     norm = WearNormaliser(WearNormalisation.identity(S), _online())
@@ -145,7 +172,7 @@ def test_streaming_measures_the_wear_and_notes_nothing_more():
 
 
 def test_a_re_donning_is_detected_and_the_new_wear_normalised():
-    from handfusion.sensors.glove.normalisation import WearNormaliser
+    from handfusion.sensors.glove.wear_normaliser import WearNormaliser
 
     stretch = _stream(120, 21)
     gain1, off1 = np.full(S, 40.0), np.full(S, 300.0)
@@ -155,7 +182,7 @@ def test_a_re_donning_is_detected_and_the_new_wear_normalised():
     norm.push(x[:1801])  # the last update of the first wear is at frame 1800
     before = norm.normalisation
     norm.push(x[1801 : 1800 + 90])  # 3 s after
-    assert norm.wear == 1 and len(norm.notes) == 1 and "re-donned" in norm.notes[0]
+    assert norm.wear == 1 and norm.notes == [] and norm.jump == f"{S} of {S} sensors' readings jumped"
     np.testing.assert_allclose(norm.normalisation.range_pf, before.range_pf)  # ranges wait for the motion
     norm.push(x[1890:])
     expected = WearNormalisation.from_readings(x[-900:])
@@ -164,7 +191,7 @@ def test_a_re_donning_is_detected_and_the_new_wear_normalised():
 
 
 def test_slow_drift_is_followed_not_taken_for_a_re_donning():
-    from handfusion.sensors.glove.normalisation import WearNormaliser
+    from handfusion.sensors.glove.wear_normaliser import WearNormaliser
 
     stretch = _stream(180, 22)
     drift = np.linspace(0.0, 15.0, len(stretch))[:, None]  # pF over 3 min, the range is about 24 pF
@@ -178,7 +205,7 @@ def test_slow_drift_is_followed_not_taken_for_a_re_donning():
 
 
 def test_streaming_is_chunk_invariant_and_a_stuck_sensor_is_no_re_donning():
-    from handfusion.sensors.glove.normalisation import WearNormaliser
+    from handfusion.sensors.glove.wear_normaliser import WearNormaliser
 
     x = _wear(_stream(60, 23), np.full(S, 40.0), np.full(S, 300.0), 0.2)
     x[900:, 3] = 0.0  # disconnected half-way
@@ -192,7 +219,7 @@ def test_streaming_is_chunk_invariant_and_a_stuck_sensor_is_no_re_donning():
 
 
 def test_a_held_grip_is_not_taken_for_drift():
-    from handfusion.sensors.glove.normalisation import WearNormaliser
+    from handfusion.sensors.glove.wear_normaliser import WearNormaliser
 
     x = _wear(_stream(90, 24), np.full(S, 40.0), np.full(S, 300.0), 0.2)
     grip = np.median(x[:1500], axis=0)  # an object held mid-range for the last 40 s

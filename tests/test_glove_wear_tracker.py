@@ -25,9 +25,13 @@ def test_a_re_donning_mid_session_is_noted_and_the_new_wear_normalised(model):
     seen = []
     for k, r in enumerate(readings):  # one sample at a time, as a live glove
         tracker.push_glove(k / GLOVE_HZ, r)
-        seen.append(tracker._glove[-1][1])
-    assert tracker.wear_normaliser.wear == 1
-    assert any("re-donned" in line for line in tracker.issues)
+        seen.append(tracker._glove_reading(tracker._glove[-1])[0])
+    # One new wear, whichever test found it first: the normaliser, the detector and the notes agree.
+    assert tracker.wear_normaliser.wear == 1 and tracker.glove_wear.detector.wear == 1 and tracker.glove_wears == 2
+    assert [line for line in tracker.issues if "re-donned" in line] == [
+        line for line in tracker.issues if "glove re-donned (wear 2)" in line
+    ]
+    assert any("glove re-donned (wear 2)" in line for line in tracker.issues)
     # What the model reads late in the second wear is as good as the second wear normalised offline.
     late = slice(len(readings) - 600, None)
     offline = model.for_wear(WearNormalisation.from_readings(second.readings[-1800:] + 40.0))

@@ -10,16 +10,26 @@ from ..errors import ExitCode, InputError
 from ..scale.cli import add_cluster_arguments
 
 
-def evaluate_piece(path: str, progress: bool = False, depth_cache: str | None = None) -> tuple:
+def evaluate_piece(path: str, progress: bool = False, depth_cache: str | None = None, glove_model: str | None = None) -> tuple:
     """One recording evaluated (a worker's task): ``(SessionResult, seconds)``; ``depth_cache`` a
-    :class:`~.depth_cache.DepthPoseCache` folder, or None for none."""
+    :class:`~.depth_cache.DepthPoseCache` folder, or None for none; ``glove_model`` a glove model
+    file for the tracker (None: the shipped one)."""
+    from ..sensors.glove.model import load_glove_model
     from .depth_cache import DepthPoseCache
     from .sessions import evaluate_recording
 
     start = time.perf_counter()
     cache = DepthPoseCache(depth_cache) if depth_cache is not None else None
-    result = evaluate_recording(path, progress=progress, depth_cache=cache)
+    model = load_glove_model(glove_model_file(glove_model)) if glove_model is not None else None
+    result = evaluate_recording(path, progress=progress, depth_cache=cache, glove_model=model)
     return result, time.perf_counter() - start
+
+
+def glove_model_file(value: str) -> Path:
+    """``--glove-model``: a shipped model's name (``default``, ``normalised``) or a file."""
+    from ..sensors.glove.model import DEFAULT_MODEL_PATH, NORMALISED_MODEL_PATH
+
+    return {"default": DEFAULT_MODEL_PATH, "normalised": NORMALISED_MODEL_PATH}.get(value, Path(value))
 
 
 #: What a failed recording is when it is the input's fault (exit code 2, as for one recording).
@@ -43,6 +53,10 @@ def _cmd_evaluate(args) -> int:
         write_json,
     )
 
+    if args.glove_model:
+        from ..sensors.glove.model import load_glove_model
+
+        load_glove_model(glove_model_file(args.glove_model))  # a bad file is named before any session is simulated
     if args.target is None:
         what = "the default benchmark" if args.scenario == "benchmark" else f"the {args.scenario} benchmark"
         print(f"simulating {what} into {args.benchmark_dir} (reused when already there)")
@@ -70,7 +84,7 @@ def _cmd_evaluate(args) -> int:
         cache = None if args.no_depth_cache else str(args.depth_cache or default_folder())
         run = run_pieces(
             pieces,
-            partial(evaluate_piece, progress=serial and not args.quiet, depth_cache=cache),
+            partial(evaluate_piece, progress=serial and not args.quiet, depth_cache=cache, glove_model=args.glove_model),
             scheduler=args.scheduler,
             workers=workers,
             retries=args.retries,
@@ -200,6 +214,12 @@ def add_commands(subparsers) -> None:
         default="both",
         help="with --motion: the arm "
         "hanging from the recorded wrist (the trunk moving as recorded), from the mean shoulder, or one session of each",
+    )
+    p.add_argument(
+        "--glove-model",
+        metavar="FILE.npz",
+        help="the tracker's glove model: a layout model from train-glove, or 'normalised' (the shipped "
+        "model on per-wear normalised readings; default: the shipped one on raw readings)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_cluster_arguments(p)

@@ -96,11 +96,13 @@ def evaluate_recording(
     depth_poses=None,
     progress: bool = False,
     depth_cache: DepthPoseCache | None = None,
+    glove_model=None,
 ) -> SessionResult:
     """Track a simulated recording and line its truth up with the output ticks.
 
     ``depth_cache``: where the tracker's depth estimates of the recording are kept for the next
-    evaluation (and taken from, when ``depth_poses`` is not given)."""
+    evaluation (and taken from, when ``depth_poses`` is not given); ``glove_model``: the tracker's
+    :class:`~handfusion.sensors.glove.model.GloveModel` (None: the shipped one)."""
     # The frames read as the tracker takes them; the truth of the IMUs and of the camera is not compared here.
     rec = read_recording(path, on_disk=_LEFT_ON_DISK)
     if "truth/glove" not in rec.streams:
@@ -109,7 +111,7 @@ def evaluate_recording(
         depth_poses = depth_cache.get(path, options.search_every)
         if depth_poses is not None and len(depth_poses.hand_found) != len(rec["depth"].timestamps):
             depth_poses = None  # not this recording's frames after all
-    track = track_recording(rec, depth_poses=depth_poses, options=options, progress=progress)
+    track = track_recording(rec, depth_poses=depth_poses, options=options, progress=progress, glove_model=glove_model)
     if depth_cache is not None and track.depth_poses is not None:
         depth_cache.put(path, options.search_every, track.depth_poses)
     truth = rec["truth/glove"]

@@ -34,6 +34,7 @@ import numpy as np
 
 from .. import conventions as cv
 from ..hand.angles import angles_from_joints
+from ..sensors.glove.model import GloveModel
 from ..sensors.glove.normalisation import WearNormalisation
 from ..sensors.glove.wear_calibration import fit_wear_to_labels, label_agreement
 
@@ -120,6 +121,12 @@ class RedonDetector:
             self._frames += stop - start
             start = stop
         return found
+
+    def start_wear(self) -> None:
+        """A re-donning told otherwise (the wear normaliser's jump test): a new wear from the next
+        frame on, whose cross-sensor model waits for ``min_fit_s`` of it."""
+        self.wear += 1
+        self._wear_start, self._model, self._above = self._frames, None, 0
 
     def _rows(self, n: int) -> np.ndarray:
         n = min(n, len(self._ring), self._frames - self._wear_start)
@@ -224,6 +231,12 @@ class LabelWearFit:
         drift = np.nan_to_num(label_free.midrange_pf - self._free_at_fit)
         return WearNormalisation(self.fitted.midrange_pf + drift, self.fitted.range_pf, self.fitted.faults, self.fitted.frames)
 
+    def rebase(self, label_free: WearNormalisation) -> None:
+        """The readings-only normalisation was measured on this wear for the first time: its step from
+        the one before is the wear the labelled fit has learnt already, not drift to follow."""
+        if self.fitted is not None:
+            self._free_at_fit = np.array(label_free.midrange_pf)
+
     def add(self, readings, labels, confidence) -> None:
         self._x.extend(np.atleast_2d(readings))
         self._y.extend(np.atleast_2d(labels))
@@ -274,15 +287,16 @@ class LabelWearFit:
 
 
 class GloveWearStage:
-    """The tracker's glove wears: ``push(t, raw readings (S,))`` says whether a new wear began
-    (:class:`RedonDetector`); with a :class:`LabelWearFit`, ``add_label`` and ``calibrate`` fit the
-    wear's normalisation to the camera's labels and ``normalisation`` gives the one to read through.
+    """The tracker's glove wears: ``push(t, raw readings (S,))`` gives the time a new wear began
+    where :class:`RedonDetector` found one (``restart_detector`` where one was found otherwise),
+    ``new_wear`` starts the label fit again; with a :class:`LabelWearFit`, ``add_label`` and ``calibrate`` fit the wear's normalisation to the
+    camera's labels and ``normalisation`` gives the one to read through.
 
     Made by :meth:`for_tracker` (None where neither part is on or possible)."""
 
     def __init__(self, detector: RedonDetector | None, label_fit: LabelWearFit | None):
         self.detector, self.label_fit = detector, label_fit
-        self.notes: list[str] = []
+        self.notes: list[str] = []  # the label fit's
         self._raw = deque()  # (t, raw readings) of the last second, for the label fit
         self._pending = []  # (DepthObservation, raw readings) since the last calibration tick
 
@@ -296,23 +310,27 @@ class GloveWearStage:
         label_fit = LabelWearFit(model) if fit else None
         return None if detector is None and label_fit is None else cls(detector, label_fit)
 
-    def push(self, t: float, readings) -> bool:
-        """A glove sample at ``t`` s (raw pF, ``(S,)``): whether a new wear was found with it."""
+    def push(self, t: float, readings) -> float | None:
+        """A glove sample at ``t`` s (raw pF, ``(S,)``): the time the new wear began (s) where the
+        detector found one with it, else None."""
         if self.label_fit is not None:
             self._raw.append((t, np.asarray(readings, float)))
             while self._raw and self._raw[0][0] < t - _RAW_KEEP_S:
                 self._raw.popleft()
         if self.detector is None or not self.detector.push(readings):
-            return False
-        began = t - self.detector.wear_frames / self.detector.settings.rate_hz
-        self.notes.append(
-            f"{t:.1f} s: glove re-donned (wear {self.detector.wear + 1}): its sensors no longer read as one "
-            f"wear since {began:.1f} s; the old wear's labels dropped, its calibration kept as the start"
-        )
+            return None
+        return t - self.detector.wear_frames / self.detector.settings.rate_hz
+
+    def restart_detector(self) -> None:
+        """A new wear found otherwise: the detector starts on it."""
+        if self.detector is not None:
+            self.detector.start_wear()
+
+    def new_wear(self, began: float) -> None:
+        """A new wear begun at ``began`` s: the label fit starts again (its labels since then kept)."""
         if self.label_fit is not None:
             self.label_fit.new_wear()
             self._pending = [p for p in self._pending if p[0].time_s >= began]
-        return True
 
     def add_label(self, obs, t_reading: float | None) -> None:
         """A label (a confident depth observation) for the label fit, with the raw reading at ``t_reading``."""
@@ -340,9 +358,31 @@ class GloveWearStage:
             if note:
                 self.notes.append(note)
 
+    def rebase(self, label_free: WearNormalisation) -> None:
+        """:meth:`LabelWearFit.rebase`, where there is a label fit."""
+        if self.label_fit is not None:
+            self.label_fit.rebase(label_free)
+
+    @property
+    def fitted(self) -> bool:
+        """Whether the glove is read through a normalisation fitted to this wear's labels."""
+        return self.label_fit is not None and self.label_fit.fitted is not None
+
     def normalisation(self, label_free: WearNormalisation) -> WearNormalisation:
         """The normalisation to read the glove through, given the readings-only one in use."""
         return label_free if self.label_fit is None else self.label_fit.in_use(label_free)
 
 
-__all__ = ["GloveWearStage", "LabelFitSettings", "LabelWearFit", "RedonDetector", "RedonSettings"]
+def raw_companion(glove_model: GloveModel) -> GloveModel | None:
+    """For a glove model on per-wear normalised readings, the shipped model on raw readings where it
+    reads the same glove: what reads the glove until a wear's normalisation is known (it was trained
+    across the wears' spread; the normalised model read through the training wears' median
+    normalisation is worse there, ``docs/fusion.md``, "The glove's wear")."""
+    if not glove_model.wear_normalised:
+        return None
+    raw = GloveModel.default()
+    same = raw.sensor_names == glove_model.sensor_names and raw.output_names == glove_model.output_names
+    return raw if same else None
+
+
+__all__ = ["GloveWearStage", "LabelFitSettings", "LabelWearFit", "RedonDetector", "RedonSettings", "raw_companion"]

@@ -137,6 +137,9 @@ class NoiseOptions(_Checked):
             ``uncalibrated_imu_factor`` multiplies both before the first arm calibration.
         inconsistent_depth_factor: multiplies the angles' errors of a depth frame the IMU chain's gate
             rejected (its palm is doubtful, so are angles measured from it).
+        unsettled_glove_factor: multiplies the glove's errors while a glove model on per-wear
+            normalised readings reads the wear through a normalisation not measured on it (the first
+            seconds of a session, or of a re-donned wear) and not fitted to its labels.
     """
 
     _PATH = "TrackerOptions.noise"
@@ -151,6 +154,7 @@ class NoiseOptions(_Checked):
     imu_drift_mm_per_s: float = 1.5
     uncalibrated_imu_factor: float = 4.0
     inconsistent_depth_factor: float = 3.0
+    unsettled_glove_factor: float = 3.0
 
     def __post_init__(self):
         self._positive(*(f.name for f in fields(self) if not f.name.startswith("imu_drift")))
@@ -230,10 +234,12 @@ class CalibrationOptions(_Checked):
         background: the glove refit and the arm calibration run in a worker process (on a thread where
             there is none) and take effect six calibration ticks later (False: in the tick, which then
             waits for them, up to half a second on a 2-core machine).
-        glove_redon: whether a re-donning of the glove, told from its readings
-            (:class:`~.glove_wear.RedonDetector`), starts a new wear: the calibrator's labels of the
-            old wear are dropped (its mapping kept as where the new one starts), the drift tracker
-            starts again, a line goes to the notes.
+        glove_redon: whether a re-donning of the glove is told from its sensors' cross-pattern
+            (:class:`~.glove_wear.RedonDetector`; with a per-wear normalised glove model, a jump of
+            most sensors is taken for one either way). A new wear, however found: the
+            calibrator's labels of the old wear are dropped (its mapping kept as where the new one
+            starts), the label fit, the drift tracker and the wear normaliser start again, a line
+            goes to the notes.
         glove_label_wear: with a glove model on per-wear normalised readings that carries a sensor
             response, whether the wear's normalisation is fitted to the camera's labels where that beats
             the readings alone (:class:`~.glove_wear.LabelWearFit`); the calibrator (``glove``) is then

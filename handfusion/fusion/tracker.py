@@ -52,12 +52,12 @@ from ..hand.rotations import matrix_from_quaternion, matrix_from_rotvec, quatern
 from ..sensors.depth.pose import DepthPose, DepthPoseSequence
 from ..sensors.glove.drift import DriftSettings, DriftTracker
 from ..sensors.glove.model import GloveModel, confidence_from_sigma
-from ..sensors.glove.normalisation import OnlineNormalisationSettings, WearNormaliser
+from ..sensors.glove.wear_normaliser import OnlineNormalisationSettings, WearNormaliser
 from ..sensors.imu.calibration import CalibrationError, nominal_mountings
 from ..wearable import SEGMENTS
 from .admission import TICK_EPS, TIME_EPS_S, Admission, check_depth_pose, check_imu, check_numbers, check_times
 from .depth_observations import DepthStage, moved_to
-from .glove_wear import GloveWearStage
+from .glove_wear import GloveWearStage, raw_companion
 from .handover import HandOver, merge_articulation, merge_global, modality_refs
 from .imu_chain import ImuChain
 from .issues import IssueLog
@@ -123,6 +123,7 @@ class Tracker:
         self.options = cfg = options
         template = default_hand(self.side) if template is None else template
         glove_model = glove_model_in = GloveModel.default() if glove_model is None else glove_model
+        self._glove_fallback = raw_companion(glove_model)
         self._nominal_hz = {
             "glove": cfg.timing.glove_hz,
             "depth": cfg.timing.depth_hz,
@@ -147,7 +148,10 @@ class Tracker:
             if cfg.calibration.glove_drift and self.wear_normaliser is None
             else None
         )
-        self._glove = deque()  # (t, readings) of the last seconds
+        # (t, readings, the wear's readings-only normalisation or None, whether measured on the wear) of the last seconds
+        self._glove = deque()
+        self._wear_events = deque()  # (t, kind, payload) of glove samples, for the tick at or after t
+        self.glove_wears = 1  # wears of the glove so far (re-donnings + 1), as the ticks have seen them
         # Re-donnings of the glove, and (a per-wear normalised model) the wear's normalisation from the labels.
         self.glove_wear = GloveWearStage.for_tracker(glove_model_in, cfg.calibration, float(rates["glove"]))
         # The stages, in the order a sample passes them.
@@ -168,7 +172,7 @@ class Tracker:
             depth_unit_mm,
         )
         # With the wear's normalisation fitted to the labels, the calibrator on top only made the glove
-        # worse (docs/fusion.md, "Re-donning the glove"): it is left off.
+        # worse (docs/fusion.md, "The glove's wear"): it is left off.
         calibration = cfg.calibration
         if self.glove_wear is not None and self.glove_wear.label_fit is not None:
             calibration = dataclasses.replace(calibration, glove="off")
@@ -324,38 +328,82 @@ class Tracker:
             )
         keep, u = self._admit("glove", t)
         if keep[0] and not self.admission.frozen("glove", r[None])[0]:
-            if self.glove_wear is not None and self.glove_wear.push(float(u[0]), r):
-                self._new_glove_wear()
+            tg = float(u[0])
+            began = self.glove_wear.push(tg, r) if self.glove_wear is not None else None
+            if began is not None:
+                self._glove_wear_found(tg, began, "its sensors no longer read as one wear")
             if self.glove_drift is not None:
                 r = self.glove_drift.push(r)
-            if self.wear_normaliser is not None:
-                r = self._normalise_glove(r)
-            self._glove.append((float(u[0]), r))
+            label_free, measured = self._follow_wear(tg, r) if self.wear_normaliser is not None else (None, True)
+            self._glove.append((tg, r, label_free, measured))
             while self._glove and self._glove[0][0] < u[0] - _GLOVE_KEEP_S:
                 self._glove.popleft()
         return self._advance()
 
-    def _new_glove_wear(self) -> None:
-        """The glove was put on again (:class:`~.glove_wear.RedonDetector`): a new wear for the
-        calibrator, the drift tracker and the wear normaliser; the calibration so far is where it starts."""
-        self._issues.note(self.glove_wear.notes[-1], "glove re-donned")
-        self.self_calibration.new_glove_wear()
+    # What a glove sample changes is of two kinds.  The sample-driven state (drift tracker, wear
+    # normaliser, re-donning detector) moves as the samples come; what the ticks read (the calibrator,
+    # the label fit) changes at the first tick at or after the sample, through ``_wear_events``, so
+    # that streaming and batch give the same poses however far the glove runs ahead of the ticks.
+
+    def _glove_wear_found(self, t: float, began: float, why: str, found_by_normaliser: bool = False) -> None:
+        """The glove was put on again at ``began`` s, found with the sample at ``t`` s by the re-donning
+        detector or by the wear normaliser's jump test: the sample-driven stages start a new wear now,
+        the calibrator and the label fit at the next tick (:meth:`_apply_wear_events`)."""
         if self.glove_drift is not None:
             self.glove_drift = DriftTracker(self.glove_model, self.glove_drift.settings)
-        if self.wear_normaliser is not None:
-            self.wear_normaliser.start_wear()
+        if found_by_normaliser and self.glove_wear is not None:
+            self.glove_wear.restart_detector()
+        elif self.wear_normaliser is not None and not found_by_normaliser:
+            self.wear_normaliser.start_wear(t - began)
+        self._wear_events.append((t, "new wear", (began, why)))
 
-    def _normalise_glove(self, readings) -> np.ndarray:
-        """``(S,)`` pF in the reference wear's frame: this wear's normalised readings mapped onto the
-        training wears' median normalisation (NaN for a sensor the wear's normalisation left out)."""
+    def _follow_wear(self, t: float, readings) -> tuple:
+        """The wear normaliser given the raw sample at ``t`` s: ``(its readings-only normalisation,
+        whether it was measured on this wear)`` after it."""
         norm = self.wear_normaliser
-        seen = len(norm.notes)
+        seen, wear, measured = len(norm.notes), norm.wear, norm.measured_on_wear
         norm.push(readings)
         for line in norm.notes[seen:]:
             self._issues.note(line, "glove wear")
+        if norm.wear > wear:
+            self._glove_wear_found(t, t - norm.settings.redon_s, norm.jump, found_by_normaliser=True)
+        elif norm.measured_on_wear and not measured:
+            self._wear_events.append((t, "measured", norm.normalisation))
+        return norm.normalisation, norm.measured
+
+    def _apply_wear_events(self, t: float) -> None:
+        """The glove's wear events of the samples up to the tick ``t`` s, in their order."""
+        while self._wear_events and self._wear_events[0][0] <= t + TIME_EPS_S:
+            te, kind, payload = self._wear_events.popleft()
+            if kind == "measured":
+                # The readings-only normalisation's step to this wear's own is the wear the label fit
+                # has learnt already, not drift to follow.
+                if self.glove_wear is not None:
+                    self.glove_wear.rebase(payload)
+                continue
+            began, why = payload
+            self.glove_wears += 1
+            self._issues.note(
+                f"{te:.1f} s: glove re-donned (wear {self.glove_wears}): {why} since {began:.1f} s; "
+                "the old wear's labels dropped, its calibration kept as the start",
+                "glove re-donned",
+            )
+            self.self_calibration.new_glove_wear()
+            if self.glove_wear is not None:
+                self.glove_wear.new_wear(began)
+
+    def _glove_reading(self, entry) -> tuple[np.ndarray, bool]:
+        """A kept glove sample as the model reads it: ``(readings (S,) pF, settled)``.  A per-wear
+        normalised model's: the wear's normalised readings mapped onto the training wears' median
+        normalisation (NaN for a sensor the normalisation left out), through the label fit in effect
+        now; settled is whether that normalisation was measured on the wear or fitted to its labels."""
+        _, r, label_free, measured = entry
+        if label_free is None:
+            return r, True
         ref = self._glove_reference
-        wear = norm.normalisation if self.glove_wear is None else self.glove_wear.normalisation(norm.normalisation)
-        return ref.midrange_pf + ref.range_pf * wear.apply(readings)
+        wear = label_free if self.glove_wear is None else self.glove_wear.normalisation(label_free)
+        fitted = self.glove_wear is not None and self.glove_wear.fitted
+        return ref.midrange_pf + ref.range_pf * wear.apply(r), measured or fitted
 
     def push_imu(self, segment: str, timestamp, gyro, accel, mag) -> list[FusedPose]:
         """IMU samples of ``segment`` (``hand``, ``forearm``, ``upper_arm``): one or ``(k,)`` timestamps,
@@ -433,12 +481,14 @@ class Tracker:
 
     def _tick(self, t: float) -> FusedPose:
         """The fused pose at the tick ``t`` s (module docstring, steps 1-5)."""
+        self._apply_wear_events(t)
         self._consume_depth(t)
         cal = self.self_calibration
         if cal.due(t):
-            if self.glove_wear is not None and self.wear_normaliser is not None:
+            entry = self._glove_entry(t)
+            if self.glove_wear is not None and entry is not None and entry[2] is not None:
                 seen = len(self.glove_wear.notes)
-                self.glove_wear.calibrate(cal.model, self.wear_normaliser.normalisation, cal.calibrator.settings)
+                self.glove_wear.calibrate(cal.model, entry[2], cal.calibrator.settings)
                 for line in self.glove_wear.notes[seen:]:
                     self._issues.note(f"{t:.1f} s: {line}", "glove label wear")
             if cal.run(t):
@@ -484,19 +534,31 @@ class Tracker:
         depth = self.depth.current
         if depth is not None and not t - depth.time_s <= self.options.timing.depth_max_age_s + TIME_EPS_S:
             depth = None
-        readings = self._glove_at(t)
-        glove = self.self_calibration.calibrator.predict(readings[None]) if readings is not None else None
+        entry = self._glove_entry(t)
+        readings, settled = self._glove_reading(entry) if entry is not None else (None, True)
+        if readings is not None and not settled and self._glove_fallback is not None:
+            glove = self._glove_fallback.predict(entry[1][None])
+        else:
+            glove = self.self_calibration.calibrator.predict(readings[None]) if readings is not None else None
         if glove is not None and not glove.sensor_ok.any():
             glove = None  # every sensor missing, dead or saturated: the model's prior is no measurement
+        elif glove is not None and not settled and self._glove_fallback is None:
+            sigma = glove.sigma * self.options.noise.unsettled_glove_factor
+            glove = dataclasses.replace(glove, sigma=sigma, confidence=confidence_from_sigma(sigma))
         imu = self.imu.pose(t)
         moved = moved_to(t, depth, imu, self.imu, self.options.propagate_depth) if depth is not None else None
         return depth, moved, readings, glove, imu
 
     def _glove_at(self, t: float):
-        """The latest glove readings at or before ``t`` (None if none recent enough)."""
-        for tg, r in reversed(self._glove):
-            if tg <= t + TIME_EPS_S:
-                return r if t - tg <= self.options.timing.glove_max_age_s else None
+        """The latest glove readings at or before ``t`` as the model reads them (None if none recent enough)."""
+        entry = self._glove_entry(t)
+        return None if entry is None else self._glove_reading(entry)[0]
+
+    def _glove_entry(self, t: float):
+        """The latest kept glove sample at or before ``t`` (None if none recent enough)."""
+        for entry in reversed(self._glove):
+            if entry[0] <= t + TIME_EPS_S:
+                return entry if t - entry[0] <= self.options.timing.glove_max_age_s else None
         return None
 
     def _pose(self, t, out, depth, moved, readings, glove, imu, articulation, hand) -> FusedPose:

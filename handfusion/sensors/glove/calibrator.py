@@ -125,6 +125,10 @@ class GloveCalibrator:
         self.model = GloveModel.default() if model is None else model
         if not isinstance(self.model, GloveModel):
             raise TypeError(f"GloveCalibrator needs a GloveModel, got {type(self.model).__name__}")
+        if self.model.wear_normalised:
+            raise GloveModelError(
+                "the calibrator reads raw pF; for a per-wear normalised model give it model.for_wear(normalisation)"
+            )
         self.settings = settings
         s, d = self.model.n_sensors, self.model.n_outputs
         self._mapping = _Mapping.base(self.model)

@@ -24,24 +24,26 @@ def _cmd_train_glove(args) -> int:
     from dataclasses import replace
 
     from .data import TRAIN_USERS
-    from .model import DEFAULT_MODEL_PATH, DEFAULT_RIDGE_PATH
+    from .model import DEFAULT_MODEL_PATH, DEFAULT_RIDGE_PATH, NORMALISED_MODEL_PATH, NORMALISED_RIDGE_PATH
     from .train import LayoutConfig, train_default_models
 
     first = TRAIN_USERS.start
     users = range(first, first + args.users)
     config = replace(LayoutConfig(), epochs=args.epochs)
-    out = Path(args.output) if args.output else DEFAULT_MODEL_PATH
-    ridge_out = ridge_path_for(out) if args.output else DEFAULT_RIDGE_PATH
+    normalised = not args.raw
+    shipped = (NORMALISED_MODEL_PATH, NORMALISED_RIDGE_PATH) if normalised else (DEFAULT_MODEL_PATH, DEFAULT_RIDGE_PATH)
+    out = Path(args.output) if args.output else shipped[0]
+    ridge_out = ridge_path_for(out) if args.output else shipped[1]
     if args.data:
-        run = _train_on_data(args.data, args.seed, config, progress=not args.quiet, normalised=args.normalised)
+        run = _train_on_data(args.data, args.seed, config, progress=not args.quiet, normalised=normalised)
     else:
         print(
             f"training glove models on users {users.start}-{users.stop - 1}, {args.wears} wearings each, "
-            f"{args.minutes:g} min per wearing (seed {args.seed}"
-            f"{'; readings normalised per wear' if args.normalised else ''})"
+            f"{args.minutes:g} min per wearing (seed {args.seed}; "
+            f"{'readings normalised per wear' if normalised else 'raw readings'})"
         )
         run = train_default_models(
-            users, args.wears, args.minutes, args.seed, progress=not args.quiet, config=config, normalised=args.normalised
+            users, args.wears, args.minutes, args.seed, progress=not args.quiet, config=config, normalised=normalised
         )
     run.layout.save(out)
     run.ridge.save(ridge_out)
@@ -78,8 +80,8 @@ def _cmd_glove_eval(args) -> int:
             f"--users: at most {TRAIN_USERS.start} users: users {TRAIN_USERS.start}-{TRAIN_USERS.stop - 1} "
             "trained the shipped models"
         )
-    layout = load_glove_model(args.model, 44) if args.model else GloveModel.default()
-    ridge = load_glove_model(args.ridge, 44) if args.ridge else RidgeGloveModel.default()
+    layout = load_glove_model(args.model, 44) if args.model else GloveModel.default(normalised=args.normalised)
+    ridge = load_glove_model(args.ridge, 44) if args.ridge else RidgeGloveModel.default(normalised=args.normalised)
     config = EvaluationConfig(users=tuple(range(args.users)), wears_per_user=args.wears, seed=args.seed)
     drift = None if args.no_drift_tracking else DriftSettings(rate_hz=GLOVE_HZ)
     result = evaluate_calibration({"ridge": ridge, "layout": layout}, config, progress=not args.quiet, drift=drift)
@@ -93,7 +95,7 @@ def add_commands(subparsers) -> None:
     p.add_argument(
         "-o",
         "--output",
-        help="layout model to write (.npz; default: the model shipped in the package); "
+        help="layout model to write (.npz; default: the package's shipped normalised model, or with --raw its default one); "
         "the ridge baseline goes beside it as <name>_ridge.npz",
     )
     p.add_argument("--users", type=positive_int, default=100, help="training users, from user 100 on (default 100)")
@@ -107,9 +109,10 @@ def add_commands(subparsers) -> None:
         help="train on the wearings prepared by glove-dataset in DIR (--users, --wears and --minutes are then the data's)",
     )
     p.add_argument(
-        "--normalised",
+        "--raw",
         action="store_true",
-        help="train on per-wear normalised readings (each wearing by its own; see docs/fusion.md)",
+        help="train on raw readings (default: per-wear normalised readings, each wearing by its own; "
+        "see docs/fusion.md); without -o, writes the package's default models (raw) instead of its normalised ones",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(run=_cmd_train_glove)
@@ -120,6 +123,11 @@ def add_commands(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--model", help="layout model file (default: the shipped one)")
     p.add_argument("--ridge", help="ridge model file (default: the shipped one)")
+    p.add_argument(
+        "--normalised",
+        action="store_true",
+        help="the shipped models on per-wear normalised readings (default: the ones on raw readings)",
+    )
     p.add_argument(
         "--no-drift-tracking",
         action="store_true",

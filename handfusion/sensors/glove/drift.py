@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...errors import GloveModelError
 from .model import GloveModel
 
 
@@ -71,6 +72,11 @@ class DriftTracker:
     """
 
     def __init__(self, model: GloveModel, settings: DriftSettings = DriftSettings()):
+        if model.wear_normalised:
+            raise GloveModelError(
+                "the drift tracker reads raw pF through a model on raw readings; for a per-wear normalised "
+                "model give it model.for_wear(normalisation) (the Tracker's wear normaliser follows drift itself)"
+            )
         self.model = model
         self.settings = settings
         s = model.n_sensors

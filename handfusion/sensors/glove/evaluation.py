@@ -259,7 +259,10 @@ def evaluate_calibration(
                 oracle=np.array(r["orc"]),
                 curve=np.array(r["curve"]).T,
                 spearman=rho,
-                frames_per_s=inference_speed(model, speed_frames),
+                # (a per-wear normalised model reads pF through a wear's normalisation: the same cost)
+                frames_per_s=inference_speed(
+                    model.for_wear(model.population_normalisation()) if model.wear_normalised else model, speed_frames
+                ),
                 oracle_past=np.array(r["past"]),
                 without_drift=np.array(r["raw"]) if r["raw"] else None,
             )

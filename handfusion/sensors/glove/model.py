@@ -44,10 +44,14 @@ from .normalisation import SensorResponse, WearNormalisation
 
 #: The predicted error (rad) at which confidence is ``exp(-1/2)`` (about 0.61).
 CONFIDENCE_SCALE_RAD = float(np.radians(6.0))
-#: The model that ships with the package (trained by ``handfusion train-glove``).
+#: The model that ships with the package (trained by ``handfusion train-glove --raw``): it reads raw pF.
 DEFAULT_MODEL_PATH = Path(__file__).with_name("default_glove_model.npz")
 #: The ridge baseline trained on the same data.
 DEFAULT_RIDGE_PATH = Path(__file__).with_name("default_glove_ridge.npz")
+#: The same recipe on per-wear normalised readings (``handfusion train-glove``): read a wear through
+#: :meth:`GloveModel.for_wear`, or give it to the tracker, which follows the wear itself.
+NORMALISED_MODEL_PATH = Path(__file__).with_name("normalised_glove_model.npz")
+NORMALISED_RIDGE_PATH = Path(__file__).with_name("normalised_glove_ridge.npz")
 FILE_FORMAT = "handfusion.glove_model"
 FILE_VERSION = 1
 #: Sensor-check codes (:attr:`SensorCheck.code`).
@@ -330,6 +334,13 @@ class GloveModel:
 
     def standardise(self, readings) -> tuple[np.ndarray, SensorCheck]:
         """``z (n, S)`` standardised readings (0 where flagged) and the :class:`SensorCheck`."""
+        if self.wear_normalised:
+            # Raw pF read as normalised ones would give angles without meaning.
+            raise GloveModelError(
+                "this glove model reads per-wear normalised readings: read a wear through "
+                "model.for_wear(WearNormalisation.from_readings(readings of the wear)), let the Tracker "
+                "follow the wear, or use a model on raw readings (GloveModel.default())"
+            )
         x = self._as_readings(readings)
         check = self.check(x)
         z = ((x if check.all_ok else np.where(check.ok, x, self.input_mean)) - self.input_mean) / self.input_scale
@@ -427,13 +438,14 @@ class GloveModel:
         return path
 
     @classmethod
-    def default(cls) -> GloveModel:
-        """The model shipped with the package for the 44-sensor reference glove.
+    def default(cls, normalised: bool = False) -> GloveModel:
+        """The model shipped with the package for the 44-sensor reference glove: on raw readings, or
+        with ``normalised`` the one on per-wear normalised readings.
 
         ``GloveModel.default()`` and ``LayoutGloveModel.default()`` give the layout network,
         ``RidgeGloveModel.default()`` the ridge baseline.
         """
-        return _default_model("ridge" if cls.kind == "ridge" else "layout")
+        return _default_model("ridge" if cls.kind == "ridge" else "layout", normalised)
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -676,13 +688,19 @@ def load_glove_model(path, n_sensors: int | None = None) -> GloveModel:
 _DEFAULT: dict[str, GloveModel] = {}
 
 
-def _default_model(kind: str) -> GloveModel:
-    if kind not in _DEFAULT:
-        path = DEFAULT_RIDGE_PATH if kind == "ridge" else DEFAULT_MODEL_PATH
+def _default_model(kind: str, normalised: bool = False) -> GloveModel:
+    key = f"{kind}{'/normalised' if normalised else ''}"
+    if key not in _DEFAULT:
+        if normalised:
+            path = NORMALISED_RIDGE_PATH if kind == "ridge" else NORMALISED_MODEL_PATH
+        else:
+            path = DEFAULT_RIDGE_PATH if kind == "ridge" else DEFAULT_MODEL_PATH
         if not path.is_file():
-            raise GloveModelError(f"the shipped glove model {path} is missing; train one with `handfusion train-glove`")
-        _DEFAULT[kind] = load_glove_model(path)
-    return _DEFAULT[kind]
+            raise GloveModelError(
+                f"the shipped glove model {path} is missing; train one with `handfusion train-glove{'' if normalised else ' --raw'}`"
+            )
+        _DEFAULT[key] = load_glove_model(path)
+    return _DEFAULT[key]
 
 
 #: Output names of the reference glove's models: the articulation DOFs.

@@ -23,7 +23,7 @@ expects) keeps the previous wear's normalisation and says so.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
@@ -51,6 +51,10 @@ class NormalisationSettings:
         min_gain_evidence: a labelled window (:meth:`WearNormalisation.from_labels`) has too little
             motion when its poses tell the wear's common gain less precisely than this many times
             the training wears' spread of gains does (a hand held still tells the offsets only).
+        min_coverage: with a previous normalisation, a sensor whose range is under this share of the
+            expected one did not move through its range (its joints hardly moved): its range stays
+            the previous one, and its midrange moves from the previous one only as far as the
+            window's readings need to lie within that range.
     """
 
     min_frames: int = 30
@@ -58,6 +62,7 @@ class NormalisationSettings:
     min_motion: float = 0.3
     stuck_share: float = 0.05
     min_gain_evidence: float = 1.0
+    min_coverage: float = 0.4
 
     def __post_init__(self):
         if int(self.min_frames) < 2:
@@ -77,6 +82,8 @@ class WearNormalisation:
         faults: ``{sensor index: "missing" | "stuck" | "saturated" | "disconnected"}``.
         frames: frames in the window.
         note: why the window was not used (too little motion or too few frames), or "".
+        measured_share: the share of the usable sensors whose range the window measured (the
+            others hardly moved: ``NormalisationSettings.min_coverage``).
     """
 
     midrange_pf: np.ndarray
@@ -84,6 +91,7 @@ class WearNormalisation:
     faults: Mapping[int, str] = field(default_factory=dict)
     frames: int = 0
     note: str = ""
+    measured_share: float = 1.0
 
     def __post_init__(self):
         object.__setattr__(self, "midrange_pf", frozen_array(self.midrange_pf))
@@ -174,7 +182,7 @@ class WearNormalisation:
             faults.setdefault(int(i), "stuck")
         midrange = np.where(bad, np.nan, 0.5 * (lo + hi))
         spread = np.where(bad, np.nan, spread)
-        note = ""
+        note, measured_share = "", 1.0
         usable_frames = int(finite[:, ~bad].all(axis=1).sum()) if (~bad).any() else 0
         if usable_frames < settings.min_frames:
             note = f"too few frames to normalise on ({usable_frames} < {settings.min_frames})"
@@ -189,9 +197,20 @@ class WearNormalisation:
             motion = float(np.nanmedian(spread / expected)) if (~bad).any() else 0.0
             if not motion >= settings.min_motion:
                 note = f"too little motion to normalise on (median sensor range {motion:.0%} of the expected)"
+            elif previous is not None:
+                # A sensor's gain varies between wears by a fifth or so; a range far below the expected
+                # is a joint that did not move, and its percentiles would blow its readings up.
+                little = ~bad & (spread < settings.min_coverage * expected) & np.isfinite(previous.range_pf)
+                if little.any():
+                    span = previous.range_pf
+                    centre = np.clip(previous.midrange_pf, hi - 0.5 * span, lo + 0.5 * span)
+                    midrange, spread = np.where(little, centre, midrange), np.where(little, span, spread)
+                    measured_share = 1.0 - little.sum() / max((~bad).sum(), 1)
         if note and previous is not None:
-            return cls(previous.midrange_pf, previous.range_pf, previous.faults, n, note + "; the earlier normalisation kept")
-        return cls(midrange, spread, faults, n, note)
+            return cls(
+                previous.midrange_pf, previous.range_pf, previous.faults, n, note + "; the earlier normalisation kept", 0.0
+            )
+        return cls(midrange, spread, faults, n, note, 0.0 if note else measured_share)
 
     @classmethod
     def from_labels(
@@ -410,166 +429,10 @@ def normalise_wears(readings, wears, settings: NormalisationSettings = Normalisa
     return u, norms
 
 
-@dataclass(frozen=True)
-class OnlineNormalisationSettings:
-    """How :class:`WearNormaliser` follows a wear while streaming.
-
-    Attributes:
-        rate_hz: the glove's frame rate, Hz.
-        window_s: the trailing window of the wear's readings the normalisation is measured on, s
-            (it slides: slow drift is followed).
-        min_window_s: a new wear's first normalisation waits for this much of it, s.
-        step_s: the normalisation is re-measured (and a re-donning looked for) this often, s.
-        redon_s: the stretch of recent readings whose median is checked for a jump, s.
-        redon_ranges: a sensor has jumped when that median lies further than this many of its ranges
-            from its midrange (natural motion keeps it within half a range).
-        redon_share: a re-donning is a jump of at least this share of the usable sensors.
-        min_coverage: once the wear has a normalisation, a later window replaces it only if its
-            median sensor range is at least this share of the one in use: a hand holding an object
-            or at rest for much of the window does not move through its range, which is no drift.
-        window: the checks of each window (:class:`NormalisationSettings`).
-    """
-
-    rate_hz: float = 60.0
-    window_s: float = 60.0
-    min_window_s: float = 10.0
-    step_s: float = 1.0
-    redon_s: float = 1.0
-    redon_ranges: float = 1.0
-    redon_share: float = 0.5
-    min_coverage: float = 0.8
-    window: NormalisationSettings = NormalisationSettings()
-
-    def __post_init__(self):
-        if not (self.rate_hz > 0 and self.window_s > 0 and self.step_s > 0 and self.redon_s > 0):
-            raise ValueError(f"OnlineNormalisationSettings need positive rate and durations, got {self}")
-        if not (0 < self.min_window_s <= self.window_s and self.redon_s <= self.window_s):
-            raise ValueError(f"min_window_s and redon_s must lie in (0, window_s], got {self}")
-        if not (self.redon_ranges > 0 and 0 < self.redon_share <= 1):
-            raise ValueError(f"redon_ranges must be positive and redon_share in (0, 1], got {self}")
-
-    def frames(self, seconds: float) -> int:
-        return max(int(round(seconds * self.rate_hz)), 1)
-
-
-class WearNormaliser:
-    """A glove's per-wear normalisation followed while streaming: ``push(readings (n, S) pF)``.
-
-    :attr:`normalisation` is the one in use: ``initial`` (e.g. the model's
-    :meth:`~.model.GloveModel.population_normalisation`, or a user's last wear) until
-    ``min_window_s`` of the wear has been seen with enough motion, then re-measured every
-    ``step_s`` over the trailing ``window_s`` of this wear (following slow drift).  A jump of most
-    sensors' recent median away from their normalisation is a **re-donning** (the glove taken off
-    and put on again, or a reconnect): :attr:`wear` counts up, a line goes to :attr:`notes`, the
-    offsets move with the jump at once and the ranges are kept until the new wear has been seen for
-    ``min_window_s``.  :attr:`version` counts the normalisations adopted.
-
-    Chunk-invariant: the same readings give the same states however they are split into pushes.
-    """
-
-    def __init__(
-        self,
-        initial: WearNormalisation,
-        settings: OnlineNormalisationSettings = OnlineNormalisationSettings(),
-        expected_range_pf=None,
-    ):
-        self.settings = settings
-        self.expected_range_pf = None if expected_range_pf is None else np.asarray(expected_range_pf, float)
-        self.normalisation = initial
-        self.wear = 0
-        self.version = 0
-        self.notes: list[str] = []
-        self._ring = np.full((settings.frames(settings.window_s), initial.n_sensors), np.nan)
-        self._frames = 0  # frames pushed so far
-        self._wear_start = 0  # the frame this wear began at
-        self._measured = False  # whether this wear has a normalisation of its own yet
-
-    def push(self, readings) -> None:
-        """Readings ``(n, S)`` pF (or ``(S,)``), in time order; NaN for a missing reading."""
-        x = np.atleast_2d(np.asarray(readings, float))
-        if x.ndim != 2 or x.shape[1] != self.normalisation.n_sensors:
-            raise ValueError(f"glove readings must be (n, {self.normalisation.n_sensors}) pF, got shape {np.shape(readings)}")
-        step, start = self.settings.frames(self.settings.step_s), 0
-        while start < len(x):  # runs between updates: one a step of readings, not per frame
-            k = self._frames
-            if k % step == 0 and k > 0:
-                self._update()  # from the frames before k
-            stop = min(len(x), start + step - k % step)
-            self._ring[np.arange(k, k + stop - start) % len(self._ring)] = x[start:stop]
-            self._frames += stop - start
-            start = stop
-
-    def _wear_rows(self, seconds: float) -> np.ndarray:
-        """This wear's frames of the last ``seconds`` (at most the window), oldest first."""
-        n = min(self.settings.frames(seconds), len(self._ring), self._frames - self._wear_start)
-        return self._ring[np.arange(self._frames - n, self._frames) % len(self._ring)]
-
-    def _update(self) -> None:
-        cfg, norm = self.settings, self.normalisation
-        recent = self._wear_rows(cfg.redon_s)
-        use = norm.usable
-        # Only a wear with a normalisation of its own can be left: before that, readings far from the
-        # initial normalisation are this wear differing from it.
-        if self._measured and len(recent) >= cfg.frames(cfg.redon_s) and use.any():
-            with np.errstate(all="ignore"):
-                median = np.nanmedian(recent, axis=0)
-                moved = np.abs(median - norm.midrange_pf) / norm.range_pf
-            jumped = use & np.isfinite(moved) & (moved > cfg.redon_ranges)
-            if jumped.sum() >= cfg.redon_share * use.sum():
-                self._redon(median, jumped)
-                return
-        seen = self._frames - self._wear_start
-        if seen < cfg.frames(cfg.min_window_s):
-            return
-        if self._measured:
-            window, expected = replace(cfg.window, min_motion=cfg.min_coverage), norm.range_pf
-        else:
-            window, expected = cfg.window, self.expected_range_pf
-        fresh = WearNormalisation.from_readings(self._wear_rows(cfg.window_s), window, expected, norm)
-        if fresh.kept_previous:
-            if not self._measured and fresh.note not in self.notes[-1:]:
-                self.notes.append(f"{self._frames / cfg.rate_hz:.1f} s: glove normalisation: {fresh.note}")
-            return
-        self.normalisation, self._measured = fresh, True
-        self.version += 1
-
-    def start_wear(self) -> bool:
-        """A re-donning told otherwise (e.g. the sensors' cross-pattern, :mod:`handfusion.fusion.glove_wear`):
-        a new wear as a jump starts one; False (nothing done) while this wear has no normalisation of
-        its own yet (a new wear has begun already)."""
-        if not self._measured:
-            return False
-        with np.errstate(all="ignore"):
-            median = np.nanmedian(self._wear_rows(self.settings.redon_s), axis=0)
-        self._redon(median, self.normalisation.usable)
-        return True
-
-    def _redon(self, median, jumped) -> None:
-        cfg, norm = self.settings, self.normalisation
-        t = self._frames / cfg.rate_hz
-        self.wear += 1
-        self.notes.append(
-            f"{t:.1f} s: glove re-donned (wear {self.wear + 1}): {int(jumped.sum())} of "
-            f"{int(norm.usable.sum())} sensors jumped; normalisation starts again"
-        )
-        # The offsets move with the jump now (the recent median against the one before it); the ranges
-        # wait for the new wear's motion.
-        before = self._wear_rows(cfg.window_s)[: -cfg.frames(cfg.redon_s)]
-        with np.errstate(all="ignore"):
-            reference = np.nanmedian(before, axis=0) if len(before) else norm.midrange_pf
-        shift = np.where(np.isfinite(median) & np.isfinite(reference), median - reference, 0.0)
-        self.normalisation = WearNormalisation(norm.midrange_pf + shift, norm.range_pf, norm.faults, norm.frames)
-        self.version += 1
-        self._wear_start = self._frames - self.settings.frames(cfg.redon_s)
-        self._measured = False
-
-
 __all__ = [
     "NormalisationSettings",
-    "OnlineNormalisationSettings",
     "PERCENTILES",
     "SensorResponse",
     "WearNormalisation",
-    "WearNormaliser",
     "normalise_wears",
 ]
