@@ -108,7 +108,7 @@ def _cmd_glove_benchmark(args) -> int:
         raise InputError("benchmark-glove needs a DATA_DIR or --simulated (not both)")
     dataset = simulated_dataset(seed=args.seed) if args.simulated else None
     results = run_benchmark(
-        args.data_dir or "simulated glove", args.calibration_seconds, CURVE_SECONDS if args.curve else (), dataset
+        args.data_dir or "simulated glove", args.calibration_seconds, CURVE_SECONDS if args.curve else (), dataset, args.pools
     )
     print(format_results(results, args.calibration_seconds))
     if args.json:
@@ -199,6 +199,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=non_negative_int, default=0, help="of --simulated")
     p.add_argument("--calibration-seconds", type=positive_float, default=20.0)
     p.add_argument("--curve", action="store_true", help="also the calibrated RMSE after 2, 5, 10, 20 and 40 s of calibration")
+    p.add_argument(
+        "--pools",
+        action="store_true",
+        help="also the calibrated RMSE with fewer of the other subjects to train on (every pool of each size)",
+    )
     p.add_argument("--json", help="write the results as JSON here")
     p.set_defaults(run=_cmd_glove_benchmark)
 

@@ -204,3 +204,20 @@ def test_a_biased_channel_costs_little_after_five_seconds(dataset):
 
     assert rmse(wrong) < 1.2 * rmse(clean)
     assert rmse(wrong) < 0.2 * float(np.sqrt(np.mean((wrong.label_free.predict(xs).angles - truth) ** 2)))
+
+
+@pytest.mark.slow  # five calibrations of three simulated subjects
+def test_the_pool_sizes_are_the_leave_out_runs_averaged():
+    from handfusion.eval.glove_benchmark import format_results, simulated_dataset
+
+    dataset = simulated_dataset(subjects=3, recordings=3, seconds=40.0)
+    result = evaluate_hand(dataset, "simulated1", "right", calibration_s=20.0, pools=True)
+    alone = [
+        evaluate_hand({"simulated1": dataset["simulated1"], o: dataset[o]}, "simulated1", "right", 20.0).scores["calibrated"][
+            "rmse"
+        ]
+        for o in ("simulated2", "simulated3")
+    ]
+    assert result.pools == pytest.approx({1: np.mean(alone), 2: result.scores["calibrated"]["rmse"]}, rel=1e-12)
+    assert "by the number of other subjects trained on" in format_results([result], 20.0)
+    assert result.to_json()["calibrated_rmse_by_training_subjects"]["1"] == result.pools[1]

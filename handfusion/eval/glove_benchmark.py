@@ -36,6 +36,7 @@ as for wears whose motion differs, and leaves the rest to the labels.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from itertools import combinations
 from pathlib import Path
 
 import numpy as np
@@ -122,6 +123,7 @@ class HandResult:
     evaluation_frames: int
     scores: dict  # method -> channel_scores
     curve: dict = field(default_factory=dict)  # calibration s -> calibrated channel_scores
+    pools: dict = field(default_factory=dict)  # training subjects -> calibrated RMSE, mean over the pools of that size
 
     def to_json(self) -> dict:
         out = {m: self.scores[m] for m in METHODS} | {
@@ -130,15 +132,23 @@ class HandResult:
         }
         if self.curve:
             out["curve"] = {f"{t:g}": v for t, v in self.curve.items()}
+        if self.pools:
+            out["calibrated_rmse_by_training_subjects"] = {str(k): v for k, v in self.pools.items()}
         return out
 
 
-def evaluate_hand(dataset, subject: str, hand: str, calibration_s: float, curve_s=()) -> HandResult:
+def evaluate_hand(
+    dataset, subject: str, hand: str, calibration_s: float, curve_s=(), pools: bool = False, train_subjects=None
+) -> HandResult:
     """Train on the other subjects, calibrate on this subject's first seconds, evaluate the rest.
 
-    ``curve_s``: further calibration times (s) whose calibrated scores go to :attr:`HandResult.curve`.
+    ``curve_s``: further calibration times (s) whose calibrated scores go to :attr:`HandResult.curve`;
+    ``pools``: also the calibrated RMSE with 1, 2, ... of the other subjects to train on (the mean
+    over every pool of that size; :attr:`HandResult.pools`); ``train_subjects``: only these train.
     """
-    others = [r for s, hands in dataset.items() if s != subject for r in hands[hand]]
+    others = [
+        r for s, hands in dataset.items() if s != subject and (train_subjects is None or s in train_subjects) for r in hands[hand]
+    ]
     own = dataset[subject][hand]
     if not others:
         raise ValueError(f"{subject} {hand}: no other subject to train on")
@@ -181,17 +191,30 @@ def evaluate_hand(dataset, subject: str, hand: str, calibration_s: float, curve_
     }
     scores = {m: channel_scores(predictions[m], truth) for m in METHODS}
     curve = {float(t): channel_scores(calibrated(t)[2], truth) for t in curve_s}
-    return HandResult(subject, hand, frames, len(truth), scores, curve)
+    by_size = {}
+    if pools:
+        names = [s for s in dataset if s != subject and dataset[s][hand]]
+        for k in range(1, len(names)):  # (all of them: the scores above)
+            rmse = [
+                evaluate_hand(dataset, subject, hand, calibration_s, train_subjects=pool).scores["calibrated"]["rmse"]
+                for pool in combinations(names, k)
+            ]
+            by_size[k] = float(np.mean(rmse))
+        by_size[len(names)] = scores["calibrated"]["rmse"]
+    return HandResult(subject, hand, frames, len(truth), scores, curve, by_size)
 
 
-def run_benchmark(data_dir, calibration_s: float = 20.0, curve_s=(), dataset=None) -> list[HandResult]:
-    """Every subject and hand found in ``data_dir`` (or the given ``dataset``; ``curve_s``: see
-    :func:`evaluate_hand`)."""
+def run_benchmark(data_dir, calibration_s: float = 20.0, curve_s=(), dataset=None, pools: bool = False) -> list[HandResult]:
+    """Every subject and hand found in ``data_dir`` (or the given ``dataset``; ``curve_s`` and
+    ``pools``: see :func:`evaluate_hand`)."""
     dataset = load_dataset(data_dir) if dataset is None else dataset
     if len(dataset) < 2:
         raise ValueError(f"{data_dir}: needs at least two subjects (train on the others)")
     return [
-        evaluate_hand(dataset, s, hand, calibration_s, curve_s) for s in dataset for hand in ("right", "left") if dataset[s][hand]
+        evaluate_hand(dataset, s, hand, calibration_s, curve_s, pools)
+        for s in dataset
+        for hand in ("right", "left")
+        if dataset[s][hand]
     ]
 
 
@@ -283,4 +306,19 @@ def format_results(results: list[HandResult], calibration_s: float) -> str:
                 f"{r.subject:<10}{r.hand:<7}"
                 + "".join(f"{r.curve[t]['rmse']:>9.4f} ({r.curve[t]['rmse'] / oracle:4.2f})" for t in times)
             )
+    sizes = sorted({k for r in results for k in r.pools})
+    if sizes:
+        rows += [
+            "",
+            "calibrated RMSE (and / oracle) by the number of other subjects trained on (mean over the pools of that size):",
+            f"{'subject':<10}{'hand':<7}" + "".join(f"{k:>16d}" for k in sizes),
+        ]
+        for r in results:
+            oracle = r.scores["oracle"]["rmse"]
+            rows.append(
+                f"{r.subject:<10}{r.hand:<7}"
+                + "".join(f"{r.pools[k]:>9.4f} ({r.pools[k] / oracle:4.2f})" if k in r.pools else f"{'-':>16}" for k in sizes)
+            )
+        means = [np.mean([r.pools[k] for r in results if k in r.pools]) for k in sizes]
+        rows.append(f"{'mean':<17}" + "".join(f"{m:>16.4f}" for m in means))
     return "\n".join(rows)
