@@ -289,8 +289,9 @@ class LabelWearFit:
 class GloveWearStage:
     """The tracker's glove wears: ``push(t, raw readings (S,))`` gives the time a new wear began
     where :class:`RedonDetector` found one (``restart_detector`` where one was found otherwise),
-    ``new_wear`` starts the label fit again; with a :class:`LabelWearFit`, ``add_label`` and ``calibrate`` fit the wear's normalisation to the
-    camera's labels and ``normalisation`` gives the one to read through.
+    ``new_wear`` starts the label fit again; with a :class:`LabelWearFit`, ``add_label`` and
+    ``calibrate`` fit the wear's normalisation to the camera's labels and ``normalisation`` gives
+    the one to read through.
 
     Made by :meth:`for_tracker` (None where neither part is on or possible)."""
 

@@ -51,10 +51,10 @@ class NormalisationSettings:
         min_gain_evidence: a labelled window (:meth:`WearNormalisation.from_labels`) has too little
             motion when its poses tell the wear's common gain less precisely than this many times
             the training wears' spread of gains does (a hand held still tells the offsets only).
-        min_coverage: with a previous normalisation, a sensor whose range is under this share of the
-            expected one did not move through its range (its joints hardly moved): its range stays
-            the previous one, and its midrange moves from the previous one only as far as the
-            window's readings need to lie within that range.
+        min_sensor_coverage: with a previous normalisation, a sensor whose range is under this
+            share of the expected one did not move through its range (its joints hardly moved): its
+            range stays the previous one, and its midrange moves from the previous one only as far
+            as the window's readings need to lie within that range.
     """
 
     min_frames: int = 30
@@ -62,7 +62,7 @@ class NormalisationSettings:
     min_motion: float = 0.3
     stuck_share: float = 0.05
     min_gain_evidence: float = 1.0
-    min_coverage: float = 0.4
+    min_sensor_coverage: float = 0.4
 
     def __post_init__(self):
         if int(self.min_frames) < 2:
@@ -83,7 +83,7 @@ class WearNormalisation:
         frames: frames in the window.
         note: why the window was not used (too little motion or too few frames), or "".
         measured_share: the share of the usable sensors whose range the window measured (the
-            others hardly moved: ``NormalisationSettings.min_coverage``).
+            others hardly moved: ``NormalisationSettings.min_sensor_coverage``).
     """
 
     midrange_pf: np.ndarray
@@ -200,7 +200,7 @@ class WearNormalisation:
             elif previous is not None:
                 # A sensor's gain varies between wears by a fifth or so; a range far below the expected
                 # is a joint that did not move, and its percentiles would blow its readings up.
-                little = ~bad & (spread < settings.min_coverage * expected) & np.isfinite(previous.range_pf)
+                little = ~bad & (spread < settings.min_sensor_coverage * expected) & np.isfinite(previous.range_pf)
                 if little.any():
                     span = previous.range_pf
                     centre = np.clip(previous.midrange_pf, hi - 0.5 * span, lo + 0.5 * span)
