@@ -98,6 +98,46 @@ def test_working_range_ends_of_two_cameras(camera, z_mm):
     assert locate_hand(counts.astype(np.float32) * np.float32(intr.depth_unit_mm), intr, near_only) is None
 
 
+def _open_hand(intr, z_mm: float, forearm_mm: float = 300.0):
+    """``(exact depth (H, W) mm, palm (3,) mm)``: user 2's open hand, palm to the camera, its palm centre at
+    ``(0, 0, z_mm)``, with ``forearm_mm`` of forearm (noise-free)."""
+    from handfusion.hand.kinematics import forward_kinematics
+    from handfusion.hand.mapping import palm_centre
+    from handfusion.hand.rotations import rotvec_from_matrix
+    from handfusion.sim.motion import GESTURES, PALM_TO_CAMERA
+    from handfusion.sim.users import User
+
+    model = User.from_index(2).hand_model()
+    dofs = np.zeros(cv.N_DOF)
+    dofs[cv.ARTICULATION] = GESTURES["open"]
+    dofs[cv.GLOBAL_ROTATION] = rotvec_from_matrix(PALM_TO_CAMERA)
+    kin = forward_kinematics(dofs, model)
+    palm = palm_centre(kin.centres, kin.rotations[cv.HAND], kin.translations[cv.HAND], model)
+    shift = np.array([0.0, 0.0, z_mm]) - palm
+    exact = render(kin.centres + shift, model, intr, forearm_length_mm=forearm_mm).depth_mm.astype(np.float32)
+    return exact, palm + shift
+
+
+def test_a_hand_seen_in_a_third_of_its_pixels_is_still_one_blob():
+    """A structured-light camera at a metre sees about a third of a hand's pixels (the randomised
+    set's SR300 / SR305 frames at 1-1.4 m): with 70 % of the pixels of a hand at 1 m and of the wall
+    300 mm behind it dropped at random, the localiser still finds the hand as one blob of about the
+    dense frame's area with a candidate where the dense frame's is (the grid's sample alone broke it
+    into fragments below the minimum area)."""
+    intr = SR300.intrinsics  # 640 x 480: every 4th pixel is sampled
+    exact, palm = _open_hand(intr, 1000.0)
+    exact = np.where(exact > 0, exact, 1300.0).astype(np.float32)
+    dense = locate_hands(exact, intr)
+    assert len(dense) == 1
+    reach = min(np.linalg.norm(c - palm) for c in dense[0].candidates) + 20.0
+    for seed in range(5):
+        sparse = np.where(np.random.default_rng(seed).random(intr.shape) < 0.3, exact, 0.0).astype(np.float32)
+        blobs = locate_hands(sparse, intr)
+        assert len(blobs) == 1, seed
+        assert abs(blobs[0].area_mm2 / dense[0].area_mm2 - 1.0) < 0.25, seed
+        assert min(np.linalg.norm(c - palm) for c in blobs[0].candidates) < reach, seed
+
+
 def test_crop_prior_places_the_palm_from_the_wrist_and_rotation(scenes):
     """The prior's palm from the true wrist and hand rotation lies within 15 mm of the true palm
     (the template's offset against each user's hand), and mirroring twice gives the prior back."""
