@@ -14,7 +14,8 @@ from handfusion.sim.depth.hard_scenes import CASES, hard_scenes
 
 #: A crop centre this close to the true palm centre puts the whole hand in the 250 mm cube.
 HIT_MM = 40.0
-#: Centres the estimator gives a first network pass from scratch (DepthPoseEstimator.max_candidates).
+#: Centres the estimator gives a first network pass from scratch before the less likely ones (it
+#: tries up to DepthPoseEstimator.max_candidates while none is confident).
 BUDGET = 3
 
 
@@ -69,53 +70,40 @@ def test_body_closer_than_the_hand_does_not_take_the_body(scenes):
         assert np.linalg.norm(blob.centre - f.palm) < HIT_MM
 
 
+def _open_hand(intr, z_mm: float, forearm_mm: float = 300.0, occluders=()):
+    """``(exact depth (H, W) mm, palm (3,) mm)``: user 2's open hand, palm to the camera, its palm centre at
+    ``(0, 0, z_mm)``, with ``forearm_mm`` of forearm and ``occluders`` (noise-free)."""
+    from handfusion.hand.kinematics import forward_kinematics
+    from handfusion.hand.mapping import palm_centre
+    from handfusion.hand.rotations import rotvec_from_matrix
+    from handfusion.sim.motion import GESTURES, PALM_TO_CAMERA
+    from handfusion.sim.users import User
+
+    model = User.from_index(2).hand_model()
+    dofs = np.zeros(cv.N_DOF)
+    dofs[cv.ARTICULATION] = GESTURES["open"]
+    dofs[cv.GLOBAL_ROTATION] = rotvec_from_matrix(PALM_TO_CAMERA)
+    kin = forward_kinematics(dofs, model)
+    palm = palm_centre(kin.centres, kin.rotations[cv.HAND], kin.translations[cv.HAND], model)
+    shift = np.array([0.0, 0.0, z_mm]) - palm
+    exact = render(kin.centres + shift, model, intr, occluders, forearm_length_mm=forearm_mm).depth_mm
+    return exact.astype(np.float32), palm + shift
+
+
 @pytest.mark.parametrize("camera,z_mm", [(KINECT_V2, 1900.0), (SR300, 250.0)])
 def test_working_range_ends_of_two_cameras(camera, z_mm):
     """A hand with its forearm alone in view at the ends of the 0.2-2 m range is found: at 1.9 m on
     a 512x424 time-of-flight camera (about 45 grid pixels of hand) and at 0.25 m on an SR300."""
-    from handfusion.hand.kinematics import forward_kinematics
-    from handfusion.hand.mapping import palm_centre
-    from handfusion.hand.rotations import rotvec_from_matrix
-    from handfusion.sim.motion import GESTURES, PALM_TO_CAMERA
-    from handfusion.sim.users import User
-
     intr = camera.intrinsics
-    model = User.from_index(2).hand_model()
-    dofs = np.zeros(cv.N_DOF)
-    dofs[cv.ARTICULATION] = GESTURES["open"]
-    dofs[cv.GLOBAL_ROTATION] = rotvec_from_matrix(PALM_TO_CAMERA)
-    kin = forward_kinematics(dofs, model)
-    palm = palm_centre(kin.centres, kin.rotations[cv.HAND], kin.translations[cv.HAND], model)
-    shift = np.array([0.0, 0.0, z_mm]) - palm
-    exact = render(kin.centres + shift, model, intr, forearm_length_mm=300.0).depth_mm
+    exact, palm = _open_hand(intr, z_mm)
     noise = DepthNoise(disparity_step_px=0.0) if camera is KINECT_V2 else DepthNoise()
     counts = capture(exact, intr, np.random.default_rng(3), noise)
     blob = locate_hand(counts.astype(np.float32) * np.float32(intr.depth_unit_mm), intr)
     assert blob is not None
-    assert np.linalg.norm(blob.centre - (palm + shift)) < HIT_MM
+    assert np.linalg.norm(blob.centre - palm) < HIT_MM
     # Outside the default range the same hand is not searched for.
     near_only = LocaliserConfig(max_depth_mm=z_mm - 300.0) if z_mm > 1000 else LocaliserConfig(min_depth_mm=z_mm + 200.0)
     assert locate_hand(counts.astype(np.float32) * np.float32(intr.depth_unit_mm), intr, near_only) is None
-
-
-def _open_hand(intr, z_mm: float, forearm_mm: float = 300.0):
-    """``(exact depth (H, W) mm, palm (3,) mm)``: user 2's open hand, palm to the camera, its palm centre at
-    ``(0, 0, z_mm)``, with ``forearm_mm`` of forearm (noise-free)."""
-    from handfusion.hand.kinematics import forward_kinematics
-    from handfusion.hand.mapping import palm_centre
-    from handfusion.hand.rotations import rotvec_from_matrix
-    from handfusion.sim.motion import GESTURES, PALM_TO_CAMERA
-    from handfusion.sim.users import User
-
-    model = User.from_index(2).hand_model()
-    dofs = np.zeros(cv.N_DOF)
-    dofs[cv.ARTICULATION] = GESTURES["open"]
-    dofs[cv.GLOBAL_ROTATION] = rotvec_from_matrix(PALM_TO_CAMERA)
-    kin = forward_kinematics(dofs, model)
-    palm = palm_centre(kin.centres, kin.rotations[cv.HAND], kin.translations[cv.HAND], model)
-    shift = np.array([0.0, 0.0, z_mm]) - palm
-    exact = render(kin.centres + shift, model, intr, forearm_length_mm=forearm_mm).depth_mm.astype(np.float32)
-    return exact, palm + shift
 
 
 def test_a_hand_seen_in_a_third_of_its_pixels_is_still_one_blob():
@@ -208,6 +196,24 @@ def test_estimator_finds_the_hand_behind_a_closer_body_and_in_egocentric_views(e
             assert pose.crop_source.startswith("blob")
             ok += _palm_error(pose, f.palm) < HIT_MM
         assert ok >= 3, f"{case}: {ok}/4"
+
+
+def test_a_hand_behind_three_closer_hand_sized_boxes_is_found_from_scratch(estimator):
+    """Three boxes of a hand's size, 170 mm nearer than the hand, rank first (as hand-like, nearer);
+    the network is confident on none of them, so the estimator goes on to the fourth candidate,
+    the hand (three crops at most gave no hand)."""
+    from handfusion.sensors.depth.crop import palm_centre_from_joints
+    from handfusion.sim.depth import Occluder
+
+    intr = SR300.intrinsics
+    boxes = [Occluder.box([x, y, 380.0], (50.0, 50.0, 30.0)) for x, y in ((-150.0, -90.0), (150.0, -90.0), (-150.0, 90.0))]
+    exact, palm = _open_hand(intr, 550.0, forearm_mm=200.0, occluders=boxes)
+    depth = capture(exact, intr, np.random.default_rng(0), DepthNoise()).astype(np.float32) * np.float32(intr.depth_unit_mm)
+    ranked = _ranked(locate_hands(depth, intr))
+    assert [np.linalg.norm(c - palm) < HIT_MM for c in ranked[:4]] == [False, False, False, True]
+    pose = estimator.estimate(depth, intr, 1.0)
+    assert pose.hand_found and pose.crop_source == "blob:4th"
+    assert np.linalg.norm(palm_centre_from_joints(pose.joints) - palm) < HIT_MM
 
 
 def test_a_prior_picks_the_requested_of_two_hands(estimator, scenes):

@@ -127,8 +127,10 @@ class DepthPoseEstimator:
         self.bandwidth_mm = 40.0
         self.n_start = 3  # as accurate as 5 starts (evaluate-depth, previous model: 12.48 against 12.56 mm), 40 % less shifting
         #: Candidate crops (:func:`~.crop.locate_hands`, likeliest first) given a first network pass
-        #: from scratch at most; the first confident one is kept (else the most confident).
-        self.max_candidates = 3
+        #: from scratch at most; the first confident one is kept (else the most confident).  The
+        #: passes stop at the first confident one, so the later ones cost only frames where the
+        #: likelier crops were not (a hand behind a few hand-sized closer things).
+        self.max_candidates = 6
         self.iterations = 10
         #: Fit the sphere-mesh hand to the observed depth after the network (:mod:`.model_fit`);
         #: its joints then replace the network's and its local errors lower their confidence.
