@@ -90,10 +90,11 @@ def _open_hand(intr, z_mm: float, forearm_mm: float = 300.0, occluders=()):
     return exact.astype(np.float32), palm + shift
 
 
-@pytest.mark.parametrize("camera,z_mm", [(KINECT_V2, 1900.0), (SR300, 250.0)])
+@pytest.mark.parametrize("camera,z_mm", [(KINECT_V2, 1900.0), (SR300, 250.0), (SR300, 200.0)])
 def test_working_range_ends_of_two_cameras(camera, z_mm):
-    """A hand with its forearm alone in view at the ends of the 0.2-2 m range is found: at 1.9 m on
-    a 512x424 time-of-flight camera (about 45 grid pixels of hand) and at 0.25 m on an SR300."""
+    """A hand with its forearm alone in view at the ends of the 0.2-2 m range of palm centres is
+    found: at 1.9 m on a 512x424 time-of-flight camera (about 45 grid pixels of hand) and at 0.25
+    and 0.2 m on an SR300 (at 0.2 m the hand's front is at the camera's 150 mm limit)."""
     intr = camera.intrinsics
     exact, palm = _open_hand(intr, z_mm)
     noise = DepthNoise(disparity_step_px=0.0) if camera is KINECT_V2 else DepthNoise()

@@ -142,7 +142,7 @@ class LocaliserConfig:
         target_width_px: the frame is subsampled to about this width for the search.
     """
 
-    min_depth_mm: float = 200.0
+    min_depth_mm: float = 150.0
     max_depth_mm: float = 2000.0
     bands_mm: tuple[float, ...] = (200.0, 150.0, 110.0)
     step_mm: float = 20.0
