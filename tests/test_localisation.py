@@ -217,6 +217,27 @@ def test_a_hand_behind_three_closer_hand_sized_boxes_is_found_from_scratch(estim
     assert np.linalg.norm(palm_centre_from_joints(pose.joints) - palm) < HIT_MM
 
 
+def test_the_second_pass_does_not_lose_a_hand_the_first_crop_was_confident_of(estimator):
+    """From scratch the crop is re-centred on the first pass's palm; on the randomised-camera set
+    (seed 12345, frames 11 and 21 among these) that second pass was at times less confident, below
+    the threshold, and the hand was reported missing although the first crop had it."""
+    from handfusion.sensors.depth.synth.config import SceneConfig
+    from handfusion.sensors.depth.synth.frames import frame_rng, synth_frame
+
+    checked = 0
+    for i in range(25):
+        fr = synth_frame(frame_rng(12345, i), SceneConfig.test_random())
+        depth = _mm(fr)
+        ranked = _ranked(locate_hands(depth, fr.intrinsics, estimator.localiser))
+        first = estimator._one(depth, fr.intrinsics, ranked[0], {}) if ranked else None
+        if first is None or first[1].mean() < estimator.found_threshold:
+            continue
+        checked += 1
+        pose = estimator.estimate(fr.depth, fr.intrinsics, fit_model=False)
+        assert pose.hand_found, (i, pose.reason)
+    assert checked >= 5
+
+
 def test_a_prior_picks_the_requested_of_two_hands(estimator, scenes):
     """With the IMU-like prior on the right hand, the right hand is estimated (crop source 'prior')
     and the other hand is reported; while tracking the previous pose is the source."""

@@ -5,7 +5,8 @@ Pipeline: localise (the previous pose's palm centre while tracking; else an exte
 :func:`~.crop.locate_hands`, a few tried in their order until the network is confident;
 :attr:`DepthPose.crop_source` says which), crop the 250 mm cube (:func:`~.crop.crop_hand`), run
 the network, vote and mean-shift (:mod:`.voting`), correct the voted joints (:mod:`.refine`); without a prior
-a second pass re-crops about the palm centre of the first pass's joints.  The confidence is a
+a second pass re-crops about the palm centre of the first pass's joints (kept unless it loses a
+hand the first pass was confident of).  The confidence is a
 logistic function of vote statistics (weight at the mode, share of the weight within the
 bandwidth, spread, heat-map peaks) and of the agreement of each voted joint with the observed
 depth at its pixel, calibrated on simulated frames of users seen neither in training nor in the
@@ -462,10 +463,11 @@ class DepthPoseEstimator:
         return self._finish(depth_mm, intrinsics, best, timings, passes)
 
     def _finish(self, depth_mm, intrinsics, best, timings, passes: int):
-        """``passes - 1`` passes re-cropped about the palm of ``best`` (a :meth:`_one` result); ``(DepthPose, features)``."""
+        """``passes - 1`` passes re-cropped about the palm of ``best`` (a :meth:`_one` result), each
+        replacing the last unless it loses a hand the last was confident of; ``(DepthPose, features)``."""
         for _ in range(passes - 1):
             r = self._one(depth_mm, intrinsics, palm_centre_from_joints(best[0]), timings)
-            if r is None:
+            if r is None or (float(r[1].mean()) < self.found_threshold <= float(best[1].mean())):
                 break
             best = r
         joints, conf, features, centre = best
