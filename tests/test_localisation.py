@@ -127,6 +127,23 @@ def test_a_hand_seen_in_a_third_of_its_pixels_is_still_one_blob():
         assert min(np.linalg.norm(c - palm) for c in blobs[0].candidates) < reach, seed
 
 
+def test_a_hand_holding_a_rod_across_it_is_a_candidate():
+    """A 500 mm rod held 40 mm in front of the palm turns the blob's long axis across the hand:
+    both ends of the blob are the rod's, 170 mm from the palm; the blob's nearest part (the rod and
+    the hand behind it) is a candidate too, on the hand (the randomised set's held cylinders in
+    front of a torso, seed 12345 frame 4)."""
+    from handfusion.sim.depth import Occluder
+
+    intr = SR300.intrinsics
+    _, palm = _open_hand(intr, 700.0)
+    rod = Occluder.capsule(palm + [-250.0, 0.0, -40.0], palm + [250.0, 0.0, -40.0], 20.0)
+    exact, _ = _open_hand(intr, 700.0, forearm_mm=250.0, occluders=[rod])
+    depth = capture(exact, intr, np.random.default_rng(0), DepthNoise()).astype(np.float32) * np.float32(intr.depth_unit_mm)
+    blobs = locate_hands(depth, intr)
+    assert len(blobs) == 1 and len(blobs[0].candidates) <= BUDGET
+    assert min(np.linalg.norm(c - palm) for c in blobs[0].candidates) < HIT_MM
+
+
 def test_crop_prior_places_the_palm_from_the_wrist_and_rotation(scenes):
     """The prior's palm from the true wrist and hand rotation lies within 15 mm of the true palm
     (the template's offset against each user's hand), and mirroring twice gives the prior back."""

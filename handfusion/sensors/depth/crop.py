@@ -455,7 +455,9 @@ def _cut_at_wrist(points, blob, attach, px_area: float, config: LocaliserConfig)
     is the arm, the other the hand (``attached`` True), measured along the line from there to the
     blob's furthest point; without that, along the long axis, the nearer end (by 60 mm or more: a
     free arm recedes behind its hand), else the wider end is likelier.  A long
-    blob gives both ends, the likelier first; a blob no longer than a hand one candidate."""
+    blob gives both ends, the likelier first, then its nearest part (points within 60 mm of its 5th
+    depth percentile) where that is more than 60 mm from both (a hand reaching out in front of its
+    arm, a held rod across it); a blob no longer than a hand one candidate."""
     p = points[blob].astype(float)
     # A large blob (a body) is read on every k-th of its pixels (each counting k pixels' area).
     k = max(1, -(-len(p) // 1500))
@@ -504,6 +506,12 @@ def _cut_at_wrist(points, blob, attach, px_area: float, config: LocaliserConfig)
     out = [(c, _area(p[e], px_area)) for c, e in ((_settle(p[e], config), e) for e in ends) if c is not None]
     if attached and palm is not None and (not out or np.linalg.norm(palm[0] - out[0][0]) > 40.0):
         out.insert(0, palm)  # something touches the hand beyond it (an object, a box on the desk)
+    # The nearest part too, last: a hand reaching out in front of its arm (a T of arm, held object
+    # and body where neither end is the hand).
+    front = p[:, 2] <= np.percentile(p[:, 2], 5) + 60.0
+    c = _settle(p[front], config)
+    if c is not None and all(np.linalg.norm(c - o) > 60.0 for o, _ in out):
+        out.append((c, _area(p[front], px_area)))
     if not out:
         return None
     return [c for c, _ in out], [a for _, a in out], attached
