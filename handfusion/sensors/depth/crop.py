@@ -259,15 +259,14 @@ def locate_hands(
 ) -> list[Blob]:
     """Hand-like blobs in ``depth_mm (H, W)`` mm, the likeliest first, each with its forearm cut off.
 
-    On a grid subsampled to about ``target_width_px`` (a sample without depth takes the nearest depth seen
-    in its block; shapes and centres come from the samples that saw depth): pixels in the working range;
-    large planes (desk, wall, a torso's front) removed (RANSAC); surfaces split at depth jumps; a surface
-    larger than a hand cut to its closest depth band; each blob's hand end found (:func:`_cut_at_wrist`:
-    the end away from where the blob continues — the image border, a surface too near the camera, the
-    rest of the body it was cut from, a plane it meets without a depth jump — else the nearer or the
-    wider end; then its nearest part); each end scored by hand-likeness (the hand part's metric area
-    against ``hand_area_mm2``, a blob continuing as an arm, nearness).  ``near (3,)`` mm (a prior palm
-    centre) favours blobs within about ``near_radius_mm`` of it.
+    On a grid subsampled to about ``target_width_px`` (a sample without depth takes the nearest depth
+    seen in its block; shapes and centres come from the samples that saw depth): pixels in the working range; large planes
+    (desk, wall, a torso's front) removed (RANSAC); surfaces split at depth jumps; a surface larger
+    than a hand cut to its closest depth band; each blob's hand end found (:func:`_cut_at_wrist`: the
+    end away from where the blob continues — the image border, a surface too near the camera, the rest
+    of the body it was cut from, a plane it meets without a depth jump — else the nearer or the wider end); each end scored by hand-likeness (the hand
+    part's metric area against ``hand_area_mm2``, a blob continuing as an arm, nearness).  ``near
+    (3,)`` mm (a prior palm centre) favours blobs within about ``near_radius_mm`` of it.
     ``exclude``: blobs found before to leave out.
     """
     step = max(1, int(round(intrinsics.width / config.target_width_px)))
@@ -322,26 +321,30 @@ def locate_hands(
 
 
 def _grid_depth(depth_mm, step: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(depth (h, w) float32 mm, seen (h, w) bool)``: ``depth_mm`` at the centre of each ``step x step``
-    block, a sample without depth taking the nearest depth seen in its block (structured light at a
-    metre sees a third of a hand's pixels); ``seen``: the sample itself had depth."""
+    """``(depth (h, w) float32 mm, seen (h, w) bool)``: ``depth_mm`` sampled at the centre of every
+    ``step x step`` block, where the sample has no depth the nearest depth seen in its block (a
+    structured-light camera at a metre or more sees a third of a hand's pixels: sampled alone, the
+    hand falls apart); ``seen``: the sample itself had depth."""
     full = np.asarray(depth_mm, np.float32)
-    z = np.where(full > 0, full, np.float32(np.inf))  # 0 and NaN: no depth, never the nearest
-    d = z[step // 2 :: step, step // 2 :: step]
-    seen = np.isfinite(d)
-    if step > 1 and not seen.all():
-        h, w = d.shape
-        z = z[: h * step, : w * step]
-        rows = z[0::step].copy()  # the blocks' minima: strided minima down the rows, then across the columns
-        for k in range(1, step):
-            r = z[k::step]
-            np.minimum(rows[: len(r)], r, out=rows[: len(r)])
-        near = rows[:, 0::step].copy()
-        for k in range(1, step):
-            c = rows[:, k::step]
-            np.minimum(near[:, : c.shape[1]], c, out=near[:, : c.shape[1]])
-        d = np.where(seen, d, near)
-    return np.where(np.isfinite(d), d, 0.0).astype(np.float32), seen
+    d = full[step // 2 :: step, step // 2 :: step]
+    d = np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float32)
+    seen = d > 0
+    if step == 1 or seen.all():
+        return d, seen
+    h, w = d.shape
+    with np.errstate(invalid="ignore"):
+        z = np.where(full > 0, full, np.inf)[: h * step, : w * step]  # no depth (0, NaN): never the nearest
+    # The block minima as step strided minima down the rows, then step across the columns.
+    rows = z[0::step].copy()
+    for k in range(1, step):
+        r = z[k::step]
+        np.minimum(rows[: len(r)], r, out=rows[: len(r)])
+    near = rows[:, 0::step].copy()
+    for k in range(1, step):
+        c = rows[:, k::step]
+        np.minimum(near[:, : c.shape[1]], c, out=near[:, : c.shape[1]])
+    d = np.where(seen, d, np.where(np.isfinite(near), near, 0.0)).astype(np.float32)
+    return d, seen
 
 
 def _planes(points, ok, px_area: float, config: LocaliserConfig) -> np.ndarray:
@@ -508,7 +511,8 @@ def _cut_at_wrist(points, blob, attach, px_area: float, config: LocaliserConfig)
     out = [(c, _area(p[e], px_area)) for c, e in ((_settle(p[e], config), e) for e in ends) if c is not None]
     if attached and palm is not None and (not out or np.linalg.norm(palm[0] - out[0][0]) > 40.0):
         out.insert(0, palm)  # something touches the hand beyond it (an object, a box on the desk)
-    # The nearest part too, last: a hand reaching out in front of its arm (neither end the hand).
+    # The nearest part too, last: a hand reaching out in front of its arm (a T of arm, held object
+    # and body where neither end is the hand).
     front = p[:, 2] <= np.percentile(p[:, 2], 5) + 60.0
     c = _settle(p[front], config)
     if c is not None and all(np.linalg.norm(c - o) > 60.0 for o, _ in out):
