@@ -329,21 +329,16 @@ def _grid_depth(depth_mm, step: int) -> tuple[np.ndarray, np.ndarray]:
     d = full[step // 2 :: step, step // 2 :: step]
     d = np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float32)
     seen = d > 0
-    if step == 1 or seen.all():
+    holes = np.flatnonzero(~seen)
+    if step == 1 or not len(holes):
         return d, seen
-    h, w = d.shape
-    with np.errstate(invalid="ignore"):
-        z = np.where(full > 0, full, np.inf)[: h * step, : w * step]  # no depth (0, NaN): never the nearest
-    # The block minima as step strided minima down the rows, then step across the columns.
-    rows = z[0::step].copy()
-    for k in range(1, step):
-        r = z[k::step]
-        np.minimum(rows[: len(r)], r, out=rows[: len(r)])
-    near = rows[:, 0::step].copy()
-    for k in range(1, step):
-        c = rows[:, k::step]
-        np.minimum(near[:, : c.shape[1]], c, out=near[:, : c.shape[1]])
-    d = np.where(seen, d, np.where(np.isfinite(near), near, 0.0)).astype(np.float32)
+    hv, hu = np.unravel_index(holes, d.shape)
+    off = np.arange(step)
+    rows = np.minimum(hv[:, None] * step + off, full.shape[0] - 1)
+    cols = np.minimum(hu[:, None] * step + off, full.shape[1] - 1)
+    block = full[rows[:, :, None], cols[:, None, :]]
+    block = np.where(np.isfinite(block) & (block > 0), block, np.inf).min(axis=(1, 2))
+    d.flat[holes] = np.where(np.isfinite(block), block, 0.0)
     return d, seen
 
 
