@@ -107,26 +107,6 @@ def test_working_range_ends_of_two_cameras(camera, z_mm):
     assert locate_hand(counts.astype(np.float32) * np.float32(intr.depth_unit_mm), intr, near_only) is None
 
 
-def test_a_hand_seen_in_a_third_of_its_pixels_is_still_one_blob():
-    """A structured-light camera at a metre sees about a third of a hand's pixels (the randomised
-    set's SR300 / SR305 frames at 1-1.4 m): with 70 % of the pixels of a hand at 1 m and of the wall
-    300 mm behind it dropped at random, the localiser still finds the hand as one blob of about the
-    dense frame's area with a candidate where the dense frame's is (the grid's sample alone broke it
-    into fragments below the minimum area)."""
-    intr = SR300.intrinsics  # 640 x 480: every 4th pixel is sampled
-    exact, palm = _open_hand(intr, 1000.0)
-    exact = np.where(exact > 0, exact, 1300.0).astype(np.float32)
-    dense = locate_hands(exact, intr)
-    assert len(dense) == 1
-    reach = min(np.linalg.norm(c - palm) for c in dense[0].candidates) + 20.0
-    for seed in range(5):
-        sparse = np.where(np.random.default_rng(seed).random(intr.shape) < 0.3, exact, 0.0).astype(np.float32)
-        blobs = locate_hands(sparse, intr)
-        assert len(blobs) == 1, seed
-        assert abs(blobs[0].area_mm2 / dense[0].area_mm2 - 1.0) < 0.25, seed
-        assert min(np.linalg.norm(c - palm) for c in blobs[0].candidates) < reach, seed
-
-
 def test_a_hand_holding_a_rod_across_it_is_a_candidate():
     """A 500 mm rod held 40 mm in front of the palm turns the blob's long axis across the hand:
     both ends of the blob are the rod's, 170 mm from the palm; the blob's nearest part (the rod and

@@ -259,8 +259,7 @@ def locate_hands(
 ) -> list[Blob]:
     """Hand-like blobs in ``depth_mm (H, W)`` mm, the likeliest first, each with its forearm cut off.
 
-    On a grid subsampled to about ``target_width_px`` (a sample without depth takes the nearest depth
-    seen in its block; shapes and centres come from the samples that saw depth): pixels in the working range; large planes
+    On a grid subsampled to about ``target_width_px``: pixels in the working range; large planes
     (desk, wall, a torso's front) removed (RANSAC); surfaces split at depth jumps; a surface larger
     than a hand cut to its closest depth band; each blob's hand end found (:func:`_cut_at_wrist`: the
     end away from where the blob continues — the image border, a surface too near the camera, the rest
@@ -270,7 +269,8 @@ def locate_hands(
     ``exclude``: blobs found before to leave out.
     """
     step = max(1, int(round(intrinsics.width / config.target_width_px)))
-    d, seen = _grid_depth(depth_mm, step)
+    d = np.asarray(depth_mm, np.float32)[step // 2 :: step, step // 2 :: step]
+    d = np.where(np.isfinite(d), d, 0.0).astype(np.float32)
     ok = (d >= config.min_depth_mm) & (d <= config.max_depth_mm)
     if int(ok.sum()) < 20:
         return []
@@ -303,8 +303,7 @@ def locate_hands(
     for region, parent, z_med, area in regions:
         rest = parent & ~region
         touch = strong | ndimage.binary_dilation(rest, structure=eight) if rest.any() else strong
-        # Its shape and centres from the samples that saw it (the filled ones joined it only).
-        cut = _cut_at_wrist(points, region & seen, (touch, weak), px_area, config) if (region & seen).sum() >= 5 else None
+        cut = _cut_at_wrist(points, region, (touch, weak), px_area, config)
         if cut is None:
             continue
         centres, hand_areas, attached = cut
@@ -318,28 +317,6 @@ def locate_hands(
         blobs.append(Blob(centres[0], region, step, float(area), tuple(centres), tuple(scores)))
     blobs.sort(key=lambda b: -max(b.scores))
     return blobs
-
-
-def _grid_depth(depth_mm, step: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(depth (h, w) float32 mm, seen (h, w) bool)``: ``depth_mm`` sampled at the centre of every
-    ``step x step`` block, where the sample has no depth the nearest depth seen in its block (a
-    structured-light camera at a metre or more sees a third of a hand's pixels: sampled alone, the
-    hand falls apart); ``seen``: the sample itself had depth."""
-    full = np.asarray(depth_mm, np.float32)
-    d = full[step // 2 :: step, step // 2 :: step]
-    d = np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float32)
-    seen = d > 0
-    holes = np.flatnonzero(~seen)
-    if step == 1 or not len(holes):
-        return d, seen
-    hv, hu = np.unravel_index(holes, d.shape)
-    off = np.arange(step)
-    rows = np.minimum(hv[:, None] * step + off, full.shape[0] - 1)
-    cols = np.minimum(hu[:, None] * step + off, full.shape[1] - 1)
-    block = full[rows[:, :, None], cols[:, None, :]]
-    block = np.where(np.isfinite(block) & (block > 0), block, np.inf).min(axis=(1, 2))
-    d.flat[holes] = np.where(np.isfinite(block), block, 0.0)
-    return d, seen
 
 
 def _planes(points, ok, px_area: float, config: LocaliserConfig) -> np.ndarray:
