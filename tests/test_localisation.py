@@ -14,7 +14,8 @@ from handfusion.sim.depth.hard_scenes import CASES, hard_scenes
 
 #: A crop centre this close to the true palm centre puts the whole hand in the 250 mm cube.
 HIT_MM = 40.0
-#: Centres the estimator gives a first network pass from scratch (DepthPoseEstimator.max_candidates).
+#: Centres the estimator gives a first network pass from scratch before the less likely ones (it
+#: tries up to DepthPoseEstimator.max_candidates while none is confident).
 BUDGET = 3
 
 
@@ -69,17 +70,15 @@ def test_body_closer_than_the_hand_does_not_take_the_body(scenes):
         assert np.linalg.norm(blob.centre - f.palm) < HIT_MM
 
 
-@pytest.mark.parametrize("camera,z_mm", [(KINECT_V2, 1900.0), (SR300, 250.0)])
-def test_working_range_ends_of_two_cameras(camera, z_mm):
-    """A hand with its forearm alone in view at the ends of the 0.2-2 m range is found: at 1.9 m on
-    a 512x424 time-of-flight camera (about 45 grid pixels of hand) and at 0.25 m on an SR300."""
+def _open_hand(intr, z_mm: float, forearm_mm: float = 300.0, occluders=()):
+    """``(exact depth (H, W) mm, palm (3,) mm)``: user 2's open hand, palm to the camera, its palm centre at
+    ``(0, 0, z_mm)``, with ``forearm_mm`` of forearm and ``occluders`` (noise-free)."""
     from handfusion.hand.kinematics import forward_kinematics
     from handfusion.hand.mapping import palm_centre
     from handfusion.hand.rotations import rotvec_from_matrix
     from handfusion.sim.motion import GESTURES, PALM_TO_CAMERA
     from handfusion.sim.users import User
 
-    intr = camera.intrinsics
     model = User.from_index(2).hand_model()
     dofs = np.zeros(cv.N_DOF)
     dofs[cv.ARTICULATION] = GESTURES["open"]
@@ -87,15 +86,42 @@ def test_working_range_ends_of_two_cameras(camera, z_mm):
     kin = forward_kinematics(dofs, model)
     palm = palm_centre(kin.centres, kin.rotations[cv.HAND], kin.translations[cv.HAND], model)
     shift = np.array([0.0, 0.0, z_mm]) - palm
-    exact = render(kin.centres + shift, model, intr, forearm_length_mm=300.0).depth_mm
+    exact = render(kin.centres + shift, model, intr, occluders, forearm_length_mm=forearm_mm).depth_mm
+    return exact.astype(np.float32), palm + shift
+
+
+@pytest.mark.parametrize("camera,z_mm", [(KINECT_V2, 1900.0), (SR300, 250.0), (SR300, 200.0)])
+def test_working_range_ends_of_two_cameras(camera, z_mm):
+    """A hand with its forearm alone in view at the ends of the 0.2-2 m range of palm centres is
+    found: at 1.9 m on a 512x424 time-of-flight camera (about 45 grid pixels of hand) and at 0.25
+    and 0.2 m on an SR300 (at 0.2 m the hand's front is at the camera's 150 mm limit)."""
+    intr = camera.intrinsics
+    exact, palm = _open_hand(intr, z_mm)
     noise = DepthNoise(disparity_step_px=0.0) if camera is KINECT_V2 else DepthNoise()
     counts = capture(exact, intr, np.random.default_rng(3), noise)
     blob = locate_hand(counts.astype(np.float32) * np.float32(intr.depth_unit_mm), intr)
     assert blob is not None
-    assert np.linalg.norm(blob.centre - (palm + shift)) < HIT_MM
+    assert np.linalg.norm(blob.centre - palm) < HIT_MM
     # Outside the default range the same hand is not searched for.
     near_only = LocaliserConfig(max_depth_mm=z_mm - 300.0) if z_mm > 1000 else LocaliserConfig(min_depth_mm=z_mm + 200.0)
     assert locate_hand(counts.astype(np.float32) * np.float32(intr.depth_unit_mm), intr, near_only) is None
+
+
+def test_a_hand_holding_a_rod_across_it_is_a_candidate():
+    """A 500 mm rod held 40 mm in front of the palm turns the blob's long axis across the hand:
+    both ends of the blob are the rod's, 170 mm from the palm; the blob's nearest part (the rod and
+    the hand behind it) is a candidate too, on the hand (the randomised set's held cylinders in
+    front of a torso, seed 12345 frame 4)."""
+    from handfusion.sim.depth import Occluder
+
+    intr = SR300.intrinsics
+    _, palm = _open_hand(intr, 700.0)
+    rod = Occluder.capsule(palm + [-250.0, 0.0, -40.0], palm + [250.0, 0.0, -40.0], 20.0)
+    exact, _ = _open_hand(intr, 700.0, forearm_mm=250.0, occluders=[rod])
+    depth = capture(exact, intr, np.random.default_rng(0), DepthNoise()).astype(np.float32) * np.float32(intr.depth_unit_mm)
+    blobs = locate_hands(depth, intr)
+    assert len(blobs) == 1 and len(blobs[0].candidates) <= BUDGET
+    assert min(np.linalg.norm(c - palm) for c in blobs[0].candidates) < HIT_MM
 
 
 def test_crop_prior_places_the_palm_from_the_wrist_and_rotation(scenes):
@@ -168,6 +194,45 @@ def test_estimator_finds_the_hand_behind_a_closer_body_and_in_egocentric_views(e
             assert pose.crop_source.startswith("blob")
             ok += _palm_error(pose, f.palm) < HIT_MM
         assert ok >= 3, f"{case}: {ok}/4"
+
+
+def test_a_hand_behind_three_closer_hand_sized_boxes_is_found_from_scratch(estimator):
+    """Three boxes of a hand's size, 170 mm nearer than the hand, rank first (as hand-like, nearer);
+    the network is confident on none of them, so the estimator goes on to the fourth candidate,
+    the hand (three crops at most gave no hand)."""
+    from handfusion.sensors.depth.crop import palm_centre_from_joints
+    from handfusion.sim.depth import Occluder
+
+    intr = SR300.intrinsics
+    boxes = [Occluder.box([x, y, 380.0], (50.0, 50.0, 30.0)) for x, y in ((-150.0, -90.0), (150.0, -90.0), (-150.0, 90.0))]
+    exact, palm = _open_hand(intr, 550.0, forearm_mm=200.0, occluders=boxes)
+    depth = capture(exact, intr, np.random.default_rng(0), DepthNoise()).astype(np.float32) * np.float32(intr.depth_unit_mm)
+    ranked = _ranked(locate_hands(depth, intr))
+    assert [np.linalg.norm(c - palm) < HIT_MM for c in ranked[:4]] == [False, False, False, True]
+    pose = estimator.estimate(depth, intr, 1.0)
+    assert pose.hand_found and pose.crop_source == "blob:4th"
+    assert np.linalg.norm(palm_centre_from_joints(pose.joints) - palm) < HIT_MM
+
+
+def test_the_second_pass_does_not_lose_a_hand_the_first_crop_was_confident_of(estimator):
+    """From scratch the crop is re-centred on the first pass's palm; on the randomised-camera set
+    (seed 12345, frames 11 and 21 among these) that second pass was at times less confident, below
+    the threshold, and the hand was reported missing although the first crop had it."""
+    from handfusion.sensors.depth.synth.config import SceneConfig
+    from handfusion.sensors.depth.synth.frames import frame_rng, synth_frame
+
+    checked = 0
+    for i in range(25):
+        fr = synth_frame(frame_rng(12345, i), SceneConfig.test_random())
+        depth = _mm(fr)
+        ranked = _ranked(locate_hands(depth, fr.intrinsics, estimator.localiser))
+        first = estimator._one(depth, fr.intrinsics, ranked[0], {}) if ranked else None
+        if first is None or first[1].mean() < estimator.found_threshold:
+            continue
+        checked += 1
+        pose = estimator.estimate(fr.depth, fr.intrinsics, fit_model=False)
+        assert pose.hand_found, (i, pose.reason)
+    assert checked >= 5
 
 
 def test_a_prior_picks_the_requested_of_two_hands(estimator, scenes):

@@ -5,7 +5,8 @@ Pipeline: localise (the previous pose's palm centre while tracking; else an exte
 :func:`~.crop.locate_hands`, a few tried in their order until the network is confident;
 :attr:`DepthPose.crop_source` says which), crop the 250 mm cube (:func:`~.crop.crop_hand`), run
 the network, vote and mean-shift (:mod:`.voting`), correct the voted joints (:mod:`.refine`); without a prior
-a second pass re-crops about the palm centre of the first pass's joints.  The confidence is a
+a second pass re-crops about the palm centre of the first pass's joints (kept unless it loses a
+hand the first pass was confident of).  The confidence is a
 logistic function of vote statistics (weight at the mode, share of the weight within the
 bandwidth, spread, heat-map peaks) and of the agreement of each voted joint with the observed
 depth at its pixel, calibrated on simulated frames of users seen neither in training nor in the
@@ -127,8 +128,10 @@ class DepthPoseEstimator:
         self.bandwidth_mm = 40.0
         self.n_start = 3  # as accurate as 5 starts (evaluate-depth, previous model: 12.48 against 12.56 mm), 40 % less shifting
         #: Candidate crops (:func:`~.crop.locate_hands`, likeliest first) given a first network pass
-        #: from scratch at most; the first confident one is kept (else the most confident).
-        self.max_candidates = 3
+        #: from scratch at most; the first confident one is kept (else the most confident).  The
+        #: passes stop at the first confident one, so the later ones cost only frames where the
+        #: likelier crops were not (a hand behind a few hand-sized closer things).
+        self.max_candidates = 6
         self.iterations = 10
         #: Fit the sphere-mesh hand to the observed depth after the network (:mod:`.model_fit`);
         #: its joints then replace the network's and its local errors lower their confidence.
@@ -460,10 +463,11 @@ class DepthPoseEstimator:
         return self._finish(depth_mm, intrinsics, best, timings, passes)
 
     def _finish(self, depth_mm, intrinsics, best, timings, passes: int):
-        """``passes - 1`` passes re-cropped about the palm of ``best`` (a :meth:`_one` result); ``(DepthPose, features)``."""
+        """``passes - 1`` passes re-cropped about the palm of ``best`` (a :meth:`_one` result), each
+        replacing the last unless it loses a hand the last was confident of; ``(DepthPose, features)``."""
         for _ in range(passes - 1):
             r = self._one(depth_mm, intrinsics, palm_centre_from_joints(best[0]), timings)
-            if r is None:
+            if r is None or (float(r[1].mean()) < self.found_threshold <= float(best[1].mean())):
                 break
             best = r
         joints, conf, features, centre = best
