@@ -1,10 +1,12 @@
 """The glove estimator: stretch-sensor readings to the 20 articulation DOFs, calibrated by the camera.
 
 * :mod:`.model`: :class:`GloveModel` (:class:`RidgeGloveModel`, :class:`LayoutGloveModel`), readings
-  ``(n, S)`` pF to angles ``(n, D)`` rad with a confidence per angle; the shipped model is
-  :meth:`GloveModel.default`.
+  ``(n, S)`` pF to angles ``(n, D)`` rad with a confidence per angle; the shipped models are
+  :meth:`GloveModel.default` (raw readings) and ``GloveModel.default(normalised=True)`` (per-wear
+  normalised readings, read through :meth:`GloveModel.for_wear`).
 * :mod:`.normalisation`: :class:`WearNormalisation`, each sensor's offset and scale for this wear
-  from the readings alone (models trained on normalised readings serve any wear).
+  from the readings alone (models trained on normalised readings serve any wear);
+  :mod:`.wear_normaliser` follows it while streaming.
 * :mod:`.calibration`: :class:`GloveCalibrator`, online self-calibration for one user and wearing;
   :func:`calibrate_wear`, a wear normalised and then calibrated from a labelled window.
 * :mod:`.drift`: :class:`DriftTracker`, the sensors' drift followed without labels (the floor of
