@@ -66,3 +66,27 @@ def test_a_simulated_session_can_re_don_the_glove(tmp_path):
     assert np.median(np.abs(redonned[after] - plain[after])) > 5 * np.median(np.abs(redonned[before] - plain[before]))
     with pytest.raises(ValueError, match="glove_redon_s"):
         SessionConfig(duration_s=6.0, glove_redon_s=(7.0,))
+
+
+def test_until_the_wear_is_measured_the_raw_model_reads_the_glove_or_the_errors_count_more():
+    import dataclasses
+
+    from handfusion.sensors.glove.model import GloveModel
+
+    wear = simulate_wear(1, 5.0, np.random.default_rng(13))  # under the normaliser's first 10 s
+    options = TrackerOptions(calibration=CalibrationOptions(background=False))
+    shipped = GloveModel.default(normalised=True)
+    renamed = dataclasses.replace(shipped, sensor_names=tuple(f"sensor {i}" for i in range(shipped.n_sensors)))
+    for glove_model in (shipped, renamed):
+        tracker = Tracker(glove_model=glove_model, options=options)
+        for k, r in enumerate(wear.readings):
+            tracker.push_glove(k / GLOVE_HZ, r)
+        t = (len(wear.readings) - 1) / GLOVE_HZ
+        _, _, readings, glove, _ = tracker._observe(t)
+        assert not tracker.wear_normaliser.measured
+        if glove_model is shipped:  # the reference glove's sensors: the shipped raw model reads the raw sample
+            np.testing.assert_array_equal(glove.angles, GloveModel.default().predict(wear.readings[-1][None]).angles)
+        else:  # another glove: its own model, through the training wears' median, its errors counted more
+            own = tracker.self_calibration.calibrator.predict(readings[None])
+            np.testing.assert_array_equal(glove.angles, own.angles)
+            np.testing.assert_allclose(glove.sigma, options.noise.unsettled_glove_factor * own.sigma)
