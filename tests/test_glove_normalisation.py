@@ -364,3 +364,12 @@ def test_a_faulty_sensor_in_a_labelled_window_is_named_and_does_not_poison_the_o
     for i in (0, 2, 5):
         assert abs(norm.range_pf[i] / clean.range_pf[i] - 1) < 0.05
         assert abs(norm.midrange_pf[i] - clean.midrange_pf[i]) < 0.05 * clean.range_pf[i]
+
+
+def test_coverage_settings_out_of_range_are_refused_by_name():
+    from handfusion.sensors.glove.wear_normaliser import OnlineNormalisationSettings
+
+    with pytest.raises(ValueError, match="min_sensor_coverage"):
+        NormalisationSettings(min_sensor_coverage=-0.1)
+    with pytest.raises(ValueError, match="min_measured_share"):
+        OnlineNormalisationSettings(min_measured_share=1.5)

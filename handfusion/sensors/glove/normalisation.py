@@ -69,8 +69,10 @@ class NormalisationSettings:
             raise ValueError(f"min_frames must be at least 2, got {self.min_frames}")
         if not 0.0 < self.fault_share < 1.0:
             raise ValueError(f"fault_share must lie in (0, 1), got {self.fault_share}")
-        if not self.min_motion >= 0.0:
-            raise ValueError(f"min_motion must be non-negative, got {self.min_motion}")
+        if not (self.min_motion >= 0.0 and self.min_sensor_coverage >= 0.0):
+            raise ValueError(
+                f"min_motion and min_sensor_coverage must be non-negative, got {self.min_motion}, {self.min_sensor_coverage}"
+            )
 
 
 @dataclass(frozen=True, eq=False)

@@ -52,8 +52,8 @@ class OnlineNormalisationSettings:
             raise ValueError(f"OnlineNormalisationSettings need positive rate and durations, got {self}")
         if not (0 < self.min_window_s <= self.window_s and self.redon_s <= self.window_s):
             raise ValueError(f"min_window_s and redon_s must lie in (0, window_s], got {self}")
-        if not (self.redon_ranges > 0 and 0 < self.redon_share <= 1):
-            raise ValueError(f"redon_ranges must be positive and redon_share in (0, 1], got {self}")
+        if not (self.redon_ranges > 0 and 0 < self.redon_share <= 1 and 0 <= self.min_measured_share <= 1):
+            raise ValueError(f"redon_ranges must be positive, redon_share in (0, 1] and min_measured_share in [0, 1], got {self}")
 
     def frames(self, seconds: float) -> int:
         return max(int(round(seconds * self.rate_hz)), 1)
