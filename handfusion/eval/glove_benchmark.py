@@ -270,6 +270,20 @@ def results_json(results: list[HandResult]) -> dict:
     return out
 
 
+def _against_oracle(results, title: str, columns, rmse, label: str) -> list[str]:
+    """A titled table of calibrated RMSE (and / oracle) per subject and hand, a column per ``columns``
+    (headed by ``label.format(column)``); ``rmse(result, column)``, None for an empty cell."""
+    rows = ["", title, f"{'subject':<10}{'hand':<7}" + "".join(f"{label.format(c):>16}" for c in columns)]
+    for r in results:
+        oracle = r.scores["oracle"]["rmse"]
+        cells = [rmse(r, c) for c in columns]
+        rows.append(
+            f"{r.subject:<10}{r.hand:<7}"
+            + "".join(f"{v:>9.4f} ({v / oracle:4.2f})" if v is not None else f"{'-':>16}" for v in cells)
+        )
+    return rows
+
+
 def format_results(results: list[HandResult], calibration_s: float) -> str:
     """The table (RMSE and R² per method, calibrated / oracle) and, if measured, the convergence curve."""
     rows = [
@@ -295,30 +309,18 @@ def format_results(results: list[HandResult], calibration_s: float) -> str:
     rows.append("methods from best to worst: " + " < ".join(ranking(results)))
     times = sorted({t for r in results for t in r.curve})
     if times:
-        rows += [
-            "",
-            "calibrated RMSE (and / oracle) after s of calibration:",
-            f"{'subject':<10}{'hand':<7}" + "".join(f"{t:>16g}" for t in times),
-        ]
-        for r in results:
-            oracle = r.scores["oracle"]["rmse"]
-            rows.append(
-                f"{r.subject:<10}{r.hand:<7}"
-                + "".join(f"{r.curve[t]['rmse']:>9.4f} ({r.curve[t]['rmse'] / oracle:4.2f})" for t in times)
-            )
+        rows += _against_oracle(
+            results, "calibrated RMSE (and / oracle) after s of calibration:", times, lambda r, t: r.curve[t]["rmse"], "{:g}"
+        )
     sizes = sorted({k for r in results for k in r.pools})
     if sizes:
-        rows += [
-            "",
+        rows += _against_oracle(
+            results,
             "calibrated RMSE (and / oracle) by the number of other subjects trained on (mean over the pools of that size):",
-            f"{'subject':<10}{'hand':<7}" + "".join(f"{k:>16d}" for k in sizes),
-        ]
-        for r in results:
-            oracle = r.scores["oracle"]["rmse"]
-            rows.append(
-                f"{r.subject:<10}{r.hand:<7}"
-                + "".join(f"{r.pools[k]:>9.4f} ({r.pools[k] / oracle:4.2f})" if k in r.pools else f"{'-':>16}" for k in sizes)
-            )
+            sizes,
+            lambda r, k: r.pools.get(k),
+            "{:d}",
+        )
         means = [np.mean([r.pools[k] for r in results if k in r.pools]) for k in sizes]
         rows.append(f"{'mean':<17}" + "".join(f"{m:>16.4f}" for m in means))
     return "\n".join(rows)
