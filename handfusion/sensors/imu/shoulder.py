@@ -27,7 +27,7 @@ all three (the state is a ``(3, 3)`` array: rows ``p, v, b``, columns the camera
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from scipy.linalg import expm
@@ -65,17 +65,7 @@ class ShoulderFilterSettings:
     max_step_s: float = 0.1
 
     def __post_init__(self):
-        for name in (
-            "accel_noise",
-            "bias_walk",
-            "bias_sd",
-            "position_sd",
-            "measurement_sd",
-            "leak_rad_s",
-            "leak_damping",
-            "leak_after_s",
-            "max_step_s",
-        ):
+        for name in (f.name for f in fields(self)):  # every setting is a positive number
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"ShoulderFilterSettings.{name} must be a positive number, got {v!r}")
