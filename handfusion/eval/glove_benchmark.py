@@ -137,45 +137,47 @@ class HandResult:
         return out
 
 
-def evaluate_hand(
-    dataset, subject: str, hand: str, calibration_s: float, curve_s=(), pools: bool = False, train_subjects=None
-) -> HandResult:
+def _calibrate(raw, base, first: TextileRecording, sensors, seconds: float):
+    """``base`` (normalised) calibrated on the first ``seconds`` of ``first`` (``raw`` where the window
+    cannot be normalised): ``(labelled frames, label-free angles, calibrated angles)`` at ``sensors``."""
+    early = first.complete_rows() & (first.time_s < seconds)
+    wear = calibrate_wear(
+        base,
+        first.sensors[early],
+        first.joints[early],
+        settings=_SETTINGS,
+        raw=raw,
+        raw_settings=_RAW_SETTINGS,
+        refine=REFINE,
+    )
+    return int(early.sum()), wear.label_free.predict(sensors).angles, wear.calibrator.predict(sensors).angles
+
+
+def evaluate_hand(dataset, subject: str, hand: str, calibration_s: float, curve_s=(), pools: bool = False) -> HandResult:
     """Train on the other subjects, calibrate on this subject's first seconds, evaluate the rest.
 
     ``curve_s``: further calibration times (s) whose calibrated scores go to :attr:`HandResult.curve`;
     ``pools``: also the calibrated RMSE with 1, 2, ... of the other subjects to train on (the mean
-    over every pool of that size; :attr:`HandResult.pools`); ``train_subjects``: only these train.
+    over every pool of that size; :attr:`HandResult.pools`).
     """
-    others = [
-        r for s, hands in dataset.items() if s != subject and (train_subjects is None or s in train_subjects) for r in hands[hand]
-    ]
+    names = [s for s in dataset if s != subject and dataset[s][hand]]
     own = dataset[subject][hand]
-    if not others:
+    if not names:
         raise ValueError(f"{subject} {hand}: no other subject to train on")
     if len(own) < 2:
         raise ValueError(f"{subject} {hand}: needs at least two recordings (one to calibrate on, one to evaluate)")
-    raw, base = _fit(others), _fit_normalised(others)
+
+    def models(pool):
+        others = [r for s in pool for r in dataset[s][hand]]
+        return _fit(others), _fit_normalised(others)
+
+    raw, base = models(names)
     first = own[0]
-    complete = first.complete_rows()
     evaluated = [_rows([rec]) for rec in own[1:]]
     sensors = np.concatenate([e[0] for e in evaluated])
     truth = np.concatenate([e[1] for e in evaluated])
-
-    def calibrated(seconds):
-        early = complete & (first.time_s < seconds)
-        wear = calibrate_wear(
-            base,
-            first.sensors[early],
-            first.joints[early],
-            settings=_SETTINGS,
-            raw=raw,
-            raw_settings=_RAW_SETTINGS,
-            refine=REFINE,
-        )
-        return int(early.sum()), wear.label_free.predict(sensors).angles, wear.calibrator.predict(sensors).angles
-
-    frames, normalised, cal = calibrated(calibration_s)
-    early = complete & (first.time_s < calibration_s)
+    frames, normalised, cal = _calibrate(raw, base, first, sensors, calibration_s)
+    early = first.complete_rows() & (first.time_s < calibration_s)
     raw_cal = GloveCalibrator(raw, _RAW_SETTINGS)
     raw_cal.update(first.sensors[early], first.joints[early], refit=False)
     raw_cal.update(np.empty((0, raw.n_sensors)), np.empty((0, raw.n_outputs)), refit=True)
@@ -190,13 +192,12 @@ def evaluate_hand(
         "oracle": oracle,
     }
     scores = {m: channel_scores(predictions[m], truth) for m in METHODS}
-    curve = {float(t): channel_scores(calibrated(t)[2], truth) for t in curve_s}
+    curve = {float(t): channel_scores(_calibrate(raw, base, first, sensors, t)[2], truth) for t in curve_s}
     by_size = {}
     if pools:
-        names = [s for s in dataset if s != subject and dataset[s][hand]]
         for k in range(1, len(names)):  # (all of them: the scores above)
             rmse = [
-                evaluate_hand(dataset, subject, hand, calibration_s, train_subjects=pool).scores["calibrated"]["rmse"]
+                channel_scores(_calibrate(*models(pool), first, sensors, calibration_s)[2], truth)["rmse"]
                 for pool in combinations(names, k)
             ]
             by_size[k] = float(np.mean(rmse))
