@@ -296,14 +296,23 @@ def normal_equations(centres_d, parts, r, model, intrinsics, config, start_w, ha
 @njit(cache=True)
 def _normal_kernel(idx, w, nrm, huber, dc, seg, samples, pull, push, fx, fy, jc, start_w, tscale, r, hess, g):
     n_dof, n_c = dc.shape[0], dc.shape[1]
-    row = np.empty(n_dof)
-    row2 = np.empty(n_dof)
-    ds = np.empty((n_dof, 3))
+    row = np.zeros(n_dof)
+    row2 = np.zeros(n_dof)
+    ds = np.zeros((n_dof, 3))
+    # Each centre moves with a few DOFs only (the global pose and its own digit's): a row is summed over
+    # those, the DOFs no centre of it depends on give exact zeros, which the products would only add.
+    moves = np.zeros((n_c, n_dof), np.bool_)
+    for d in range(n_dof):
+        for j in range(n_c):
+            moves[j, d] = dc[d, j, 0] != 0.0 or dc[d, j, 1] != 0.0 or dc[d, j, 2] != 0.0
+    used = np.empty(n_dof, np.int64)
     n_pts, n_s = idx.shape[0], samples.shape[0]
     for i in range(n_pts + n_s + jc.shape[0] + tscale.shape[0]):
         count = 1
         if i < n_pts:  # data: -huber n . sum_m w_m dc_m
-            for d in range(n_dof):
+            n_used = _union(moves, idx[i, 0], idx[i, 1], idx[i, 2], used)
+            for u in range(n_used):
+                d = used[u]
                 acc = 0.0
                 for m in range(3):
                     j = idx[i, m]
@@ -314,7 +323,12 @@ def _normal_kernel(idx, w, nrm, huber, dc, seg, samples, pull, push, fx, fy, jc,
             k = i - n_pts
             if pull[k] == 0.0 and push[k] == 0.0:
                 continue
-            for d in range(n_dof):
+            if k < n_c:
+                n_used = _union(moves, k, k, k, used)
+            else:
+                n_used = _union(moves, seg[k - n_c, 0], seg[k - n_c, 1], seg[k - n_c, 1], used)
+            for u in range(n_used):
+                d = used[u]
                 for a in range(3):
                     if k < n_c:
                         ds[d, a] = dc[d, k, a]
@@ -324,22 +338,26 @@ def _normal_kernel(idx, w, nrm, huber, dc, seg, samples, pull, push, fx, fy, jc,
             if pull[k] != 0.0:
                 z = samples[k, 2]
                 cu, cv_ = fx * pull[k] / z, fy * pull[k] / z
-                for d in range(n_dof):
+                for u in range(n_used):
+                    d = used[u]
                     row[d] = cu * (ds[d, 0] - samples[k, 0] / z * ds[d, 2])
                     row2[d] = cv_ * (ds[d, 1] - samples[k, 1] / z * ds[d, 2])
-                _accumulate(row, r[n_pts + 2 * k], hess, g)
-                _accumulate(row2, r[n_pts + 2 * k + 1], hess, g)
+                _accumulate(row, used, n_used, r[n_pts + 2 * k], hess, g)
+                _accumulate(row2, used, n_used, r[n_pts + 2 * k + 1], hess, g)
             if push[k] == 0.0:
                 continue
-            for d in range(n_dof):
+            for u in range(n_used):
+                d = used[u]
                 row[d] = push[k] * ds[d, 2]
             ri = r[n_pts + 2 * n_s + k]
         elif i < n_pts + n_s + jc.shape[0]:  # the network-joint prior, three rows
             j = i - n_pts - n_s
+            n_used = _union(moves, jc[j], jc[j], jc[j], used)
             for a in range(3):
-                for d in range(n_dof):
+                for u in range(n_used):
+                    d = used[u]
                     row[d] = start_w[j] * dc[d, jc[j], a]
-                _accumulate(row, r[n_pts + 3 * n_s + 3 * j + a], hess, g)
+                _accumulate(row, used, n_used, r[n_pts + 3 * n_s + 3 * j + a], hess, g)
             count = 0
         else:  # the temporal prior: diagonal
             d = i - n_pts - n_s - jc.shape[0]
@@ -348,22 +366,34 @@ def _normal_kernel(idx, w, nrm, huber, dc, seg, samples, pull, push, fx, fy, jc,
             g[d] += tscale[d] * ri
             count = 0
         if count:
-            _accumulate(row, ri, hess, g)
+            _accumulate(row, used, n_used, ri, hess, g)
     for a in range(n_dof):
         for b in range(a):
             hess[a, b] = hess[b, a]
 
 
 @njit(cache=True, inline="always")
-def _accumulate(row, ri, hess, g):
-    """hess += row row^T (its upper triangle), g += row ri."""
-    n = row.shape[0]
-    for a in range(n):
+def _union(moves, j0, j1, j2, used):
+    """The DOFs that move any of centres ``j0, j1, j2`` into ``used``, ascending; their count."""
+    n = 0
+    for d in range(moves.shape[1]):
+        if moves[j0, d] or moves[j1, d] or moves[j2, d]:
+            used[n] = d
+            n += 1
+    return n
+
+
+@njit(cache=True, inline="always")
+def _accumulate(row, used, n_used, ri, hess, g):
+    """hess += row row^T (its upper triangle), g += row ri, over the DOFs ``used[:n_used]`` (ascending)."""
+    for x in range(n_used):
+        a = used[x]
         ra = row[a]
         if ra == 0.0:
             continue
         g[a] += ra * ri
-        for b in range(a, n):
+        for y in range(x, n_used):
+            b = used[y]
             hess[a, b] += ra * row[b]
 
 
