@@ -11,6 +11,7 @@ from handfusion.errors import GloveModelError
 from handfusion.sensors.glove import GloveCalibrator, GloveModel
 from handfusion.sensors.glove.data import depth_labels, simulate_wear
 from handfusion.sensors.glove.drift import DriftSettings, DriftTracker
+from handfusion.sensors.glove.normalisation import WearNormalisation
 
 FAST = DriftSettings(window_s=10.0, step_s=0.5)  # a short window keeps the synthetic sessions short
 
@@ -69,6 +70,34 @@ def test_a_floor_move_beyond_drift_is_not_believed(model, session):
     assert np.all(np.abs(tracker.drift_pf) <= bound(model) + 1e-9)
 
 
+@pytest.fixture(scope="module")
+def wear(session):
+    """The shipped per-wear normalised model read for the session's wear, and that wear's normalisation."""
+    normalised = GloveModel.default(normalised=True)
+    population = normalised.population_normalisation()
+    _, x = session
+    norm = WearNormalisation.from_readings(x, expected_range_pf=population.range_pf, previous=population)
+    return normalised.for_wear(norm), norm
+
+
+def test_with_the_wears_normalisation_the_bound_is_a_share_of_each_sensors_range(wear, session):
+    """A per-wear normalised model's offset spread is that of wears lined up by their normalisation:
+    given the wear, an offset of a tenth of each sensor's range (beyond that spread) is followed,
+    and a jump of half the range (a held grip) is not believed beyond ``max_range_share`` of it."""
+    model, norm = wear
+    t, x = session
+    step = 0.1 * norm.range_pf
+    assert np.all(step > bound(model))  # what the model's offset spread alone would not believe
+    moved = DriftTracker(model, FAST, norm)
+    moved.push(np.where((t >= 15.0)[:, None], x + step, x))
+    np.testing.assert_allclose(moved.drift_pf, step, atol=1e-6)
+    jumped = DriftTracker(model, FAST, norm)
+    jumped.push(np.where((t >= 15.0)[:, None], x + 0.5 * norm.range_pf, x))
+    assert np.all(np.abs(jumped.drift_pf) <= FAST.max_range_share * norm.range_pf + 1e-9)
+    with pytest.raises(ValueError, match="normalisation is for 3 sensors"):
+        DriftTracker(model, FAST, WearNormalisation(np.zeros(3), np.ones(3)))
+
+
 def test_a_missing_sensor_passes_through_and_leaves_the_others_alone(model, session):
     _, x = session
     broken = x.copy()
@@ -108,6 +137,8 @@ def test_settings_are_checked():
         DriftSettings(window_s=1.0, step_s=2.0)
     with pytest.raises(ValueError, match="quantile"):
         DriftSettings(quantile=1.5)
+    with pytest.raises(ValueError, match="max_range_share"):
+        DriftSettings(max_range_share=-0.1)
 
 
 @pytest.mark.slow
@@ -126,3 +157,27 @@ def test_drift_tracking_keeps_a_calibration_right_minutes_later(model):
             cal.update(readings[labels.frames], labels.angles, labels.confidence, refit=True)
             out.append(np.abs(cal.predict(readings[test]).angles - rec.angles[test]).mean())
     assert np.mean(with_drift) < 0.95 * np.mean(without)
+
+
+@pytest.mark.slow
+def test_drift_tracking_keeps_a_normalised_models_calibration_right_minutes_later():
+    """The same with the per-wear normalised model, normalised on the calibration minute's readings
+    and its drift bounded by the wear's ranges: the error falls by far more than a twentieth."""
+    normalised = GloveModel.default(normalised=True)
+    population = normalised.population_normalisation()
+    with_drift, without = [], []
+    for user in (30, 31, 32):
+        rng = np.random.default_rng([5, user])
+        rec = simulate_wear(user, 180.0, rng)
+        labels = depth_labels(rec, rng, 0.0, 60.0)
+        test = rec.window(120.0, 180.0)
+        norm = WearNormalisation.from_readings(
+            rec.readings[rec.t < 60.0], expected_range_pf=population.range_pf, previous=population
+        )
+        model = normalised.for_wear(norm)
+        corrected = DriftTracker(model, normalisation=norm).push(rec.readings)
+        for readings, out in ((corrected, with_drift), (rec.readings, without)):
+            cal = GloveCalibrator(model)
+            cal.update(readings[labels.frames], labels.angles, labels.confidence, refit=True)
+            out.append(np.abs(cal.predict(readings[test]).angles - rec.angles[test]).mean())
+    assert np.mean(with_drift) < 0.8 * np.mean(without)

@@ -13,7 +13,10 @@ so labels gathered later are in the same frame as the readings the calibration i
 change of the floor is never taken beyond ``max_offset_sd`` times the model's spread of sensor
 offsets between training wearings (:attr:`~.model.GloveModel.offset_sd`): a fist held for the
 whole window raises the floor by far more than drift could, and such a floor is not believed
-(the last correction stays).
+(the last correction stays).  For a per-wear normalised model read for a wear, whose offset spread
+says how well the normalisation lines the training wears up rather than how far a sensor drifts
+within one, the bound is instead ``max_range_share`` of each sensor's range in the wear (the wear's
+:class:`~.normalisation.WearNormalisation` given to the tracker).
 
 Chunk-invariant: the same readings give the same output however they are split into pushes (the
 floor is updated every ``step_s`` on a grid of frame counts).  Units: pF, s.
@@ -38,6 +41,8 @@ class DriftSettings:
         quantile: the low quantile taken as the floor (0.05: robust to the odd low reading).
         step_s: the floor is re-estimated this often, s.
         max_offset_sd: the largest correction, in units of the model's offset spread (per sensor).
+        max_range_share: with the wear's normalisation given, the largest correction as a share of
+            each sensor's range in the wear instead.
         rate_hz: the glove's frame rate, Hz (sets the window in frames).
     """
 
@@ -45,10 +50,13 @@ class DriftSettings:
     quantile: float = 0.05
     step_s: float = 0.5
     max_offset_sd: float = 1.0
+    max_range_share: float = 0.2
     rate_hz: float = 60.0
 
     def __post_init__(self):
-        if not (self.window_s > 0 and self.step_s > 0 and self.rate_hz > 0 and self.max_offset_sd >= 0):
+        if not (
+            self.window_s > 0 and self.step_s > 0 and self.rate_hz > 0 and self.max_offset_sd >= 0 and self.max_range_share >= 0
+        ):
             raise ValueError(f"DriftSettings need positive window, step and rate and a non-negative bound, got {self}")
         if self.step_s > self.window_s:
             raise ValueError(f"DriftSettings.step_s ({self.step_s}) must not exceed window_s ({self.window_s})")
@@ -69,9 +77,12 @@ class DriftTracker:
 
     Readings the model flags (missing, dead, saturated) do not enter the floor and pass unchanged.
     :attr:`drift_pf` is the correction in use, ``(S,)`` pF (0 until the first window is full).
+    ``normalisation``: the wear's :class:`~.normalisation.WearNormalisation` when ``model`` is a
+    per-wear normalised model read for that wear (:meth:`~.model.GloveModel.for_wear`); it sets the
+    bound on the correction (``DriftSettings.max_range_share``).
     """
 
-    def __init__(self, model: GloveModel, settings: DriftSettings = DriftSettings()):
+    def __init__(self, model: GloveModel, settings: DriftSettings = DriftSettings(), normalisation=None):
         if model.wear_normalised:
             raise GloveModelError(
                 "the drift tracker reads raw pF through a model on raw readings; for a per-wear normalised "
@@ -83,6 +94,14 @@ class DriftTracker:
         sd = np.asarray(model.offset_sd, float) * np.asarray(model.input_scale, float)
         # Without a known spread (a model trained without wearing ids) the correction is unbounded.
         self._bound = np.where(sd > 0, settings.max_offset_sd * sd, np.inf)
+        if normalisation is not None:
+            if normalisation.n_sensors != s:
+                raise ValueError(f"the normalisation is for {normalisation.n_sensors} sensors, the model for {s}")
+            # Normalised per wear, the training wears' offsets hardly differ: their spread is far below
+            # the drift of one wear (the floors of the simulated wears move by several times it within
+            # minutes), which the sensor's range in the wear bounds instead.
+            span = np.where(normalisation.usable, normalisation.range_pf, np.inf)
+            self._bound = settings.max_range_share * span
         self._ring = np.full((settings.window_frames, s), np.nan)
         self._frames = 0  # frames pushed so far
         self._reference: np.ndarray | None = None

@@ -8,8 +8,8 @@ window (minutes 2-4 by default) against the true angles.  Three mappings per mod
 * **uncalibrated**: the trained model as shipped (a model on per-wear normalised readings with the
   wear's normalisation from the calibration window's readings, no labels);
 * **calibrated**: after ``calibration_s`` seconds of depth labels (30 Hz, confidence 0.8-1), the
-  readings drift-corrected by a :class:`~.drift.DriftTracker` from the moment the glove is on (the
-  report adds the same calibration without it);
+  readings drift-corrected by a :class:`~.drift.DriftTracker` from the moment the glove is on (for
+  a normalised model bounded by the wear's ranges; the report adds the same calibration without it);
 * **oracle**: the same model family calibrated on the true angles of the same wearing, plenty of
   them (5 minutes around the test window at 30 Hz), never the test frames, on the same
   drift-corrected readings.  Because its truth
@@ -212,14 +212,13 @@ def evaluate_calibration(
             speed_frames = np.tile(rec.readings, (max(1, 100000 // len(rec.readings) + 1), 1))[:100000]
         for name, model in models.items():
             r = results[name]
-            raw = rec.readings
+            raw, wear = rec.readings, None
             if model.wear_normalised:  # normalised from the calibration window's readings, without labels
                 population = model.population_normalisation()
                 early = raw[rec.t < config.calibration_s]
-                model = model.for_wear(
-                    WearNormalisation.from_readings(early, expected_range_pf=population.range_pf, previous=population)
-                )
-            x = raw if drift is None else DriftTracker(model, drift).push(raw)  # the glove on since t = 0
+                wear = WearNormalisation.from_readings(early, expected_range_pf=population.range_pf, previous=population)
+                model = model.for_wear(wear)
+            x = raw if drift is None else DriftTracker(model, drift, wear).push(raw)  # the glove on since t = 0
             r["unc"].append(np.abs(model.predict(raw[test]).angles - truth).mean(axis=0))
             curve = []
             for t_cal in sorted({*config.curve_s, config.calibration_s}):
