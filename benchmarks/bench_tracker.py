@@ -3,6 +3,7 @@
 Prints figures; it never asserts on time.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_tracker.py [--duration 60] [--session S.mcap] [--one-core]
+        [--glove-model default|raw|normalised]
 
 Three runs over the same simulated session (mixed scenario; glove 60 Hz, IMUs 100 Hz, depth 30 Hz):
 
@@ -51,6 +52,7 @@ from handfusion.fusion.options import TrackerOptions
 from handfusion.fusion.tracker import Tracker
 from handfusion.io.recording import read_recording
 from handfusion.sensors.depth.estimator import DepthPoseEstimator
+from handfusion.sensors.glove.model import GloveModel
 from handfusion.sim.session import SessionConfig, simulate_session
 
 
@@ -64,11 +66,11 @@ def _packets(rec):
     return events
 
 
-def live_run(rec, estimator):
+def live_run(rec, estimator, glove_model=None):
     import torch
 
     torch.set_num_threads(1)
-    tracker = Tracker.for_recording(rec, depth_estimator=estimator)
+    tracker = Tracker.for_recording(rec, depth_estimator=estimator, glove_model=glove_model)
     depth = rec["depth"]["depth"]
     glove = rec["glove"]["readings"]
     imu = {s: rec[f"imu/{s}"] for s in ("hand", "forearm", "upper_arm")}
@@ -97,7 +99,14 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="simulated session length, s (default 60)")
     parser.add_argument("--session", help="an existing recording instead of simulating one")
     parser.add_argument("--one-core", action="store_true", help="pin everything, the fit worker included, to one CPU")
+    parser.add_argument(
+        "--glove-model",
+        choices=("default", "raw", "normalised"),
+        default="default",
+        help="the tracker's glove model: its default, or the shipped one on raw or on per-wear normalised readings",
+    )
     args = parser.parse_args(argv)
+    glove_model = None if args.glove_model == "default" else GloveModel.default(normalised=args.glove_model == "normalised")
     if args.one_core:  # before anything starts the worker: it inherits the affinity
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     cpus = sorted(os.sched_getaffinity(0))
@@ -110,7 +119,7 @@ def main(argv=None) -> int:
         estimator = DepthPoseEstimator.default()
         print(
             f"handfusion tracker benchmark: {span:.0f} s session ({path.name}), {platform.processor() or platform.machine()}, "
-            f"ticks on one thread, calibration fits in a worker process; CPUs {cpus}\n"
+            f"ticks on one thread, calibration fits in a worker process; CPUs {cpus}; glove model: {args.glove_model}\n"
         )
 
         start = time.perf_counter()
@@ -118,9 +127,9 @@ def main(argv=None) -> int:
         estimator.estimate_batch(rec["depth"]["depth"], intr, intr.depth_unit_mm)
         network_s = time.perf_counter() - start
 
-        live_s, latency, n_poses, depth_poses = live_run(rec, estimator)
+        live_s, latency, n_poses, depth_poses = live_run(rec, estimator, glove_model)
         start = time.perf_counter()
-        track_recording(rec, depth_poses=depth_poses, options=TrackerOptions(keep_modalities=False))
+        track_recording(rec, depth_poses=depth_poses, options=TrackerOptions(keep_modalities=False), glove_model=glove_model)
         batch_s = time.perf_counter() - start
 
     print(f"{'run':<44}{'wall s':>8}{'x real time':>13}")

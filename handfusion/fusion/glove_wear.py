@@ -34,7 +34,6 @@ import numpy as np
 
 from .. import conventions as cv
 from ..hand.angles import angles_from_joints
-from ..sensors.glove.model import GloveModel
 from ..sensors.glove.normalisation import WearNormalisation
 from ..sensors.glove.wear_calibration import fit_wear_to_labels, label_agreement
 
@@ -374,16 +373,4 @@ class GloveWearStage:
         return label_free if self.label_fit is None else self.label_fit.in_use(label_free)
 
 
-def raw_companion(glove_model: GloveModel) -> GloveModel | None:
-    """For a glove model on per-wear normalised readings, the shipped model on raw readings where it
-    reads the same glove: what reads the glove until a wear's normalisation is known (it was trained
-    across the wears' spread; the normalised model read through the training wears' median
-    normalisation is worse there, ``docs/fusion.md``, "The glove's wear")."""
-    if not glove_model.wear_normalised:
-        return None
-    raw = GloveModel.default()
-    same = raw.sensor_names == glove_model.sensor_names and raw.output_names == glove_model.output_names
-    return raw if same else None
-
-
-__all__ = ["GloveWearStage", "LabelFitSettings", "LabelWearFit", "RedonDetector", "RedonSettings", "raw_companion"]
+__all__ = ["GloveWearStage", "LabelFitSettings", "LabelWearFit", "RedonDetector", "RedonSettings"]

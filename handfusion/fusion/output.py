@@ -21,13 +21,13 @@ from .. import conventions as cv
 from ..hand.angles import wrist_angles
 from ..hand.kinematics import forward_kinematics
 from ..hand.reconstruction import reconstruct_joints
-from ..hand.rotations import matrix_from_quaternion, quaternion_from_matrix
+from ..hand.rotations import matrix_from_quaternion, matrix_from_rotvec, quaternion_from_matrix
 from ..sensors.glove.model import confidence_from_sigma
 from .depth_observations import DepthObservation, MovedDepth
 from .filters import OneEuroFilter, OneEuroSettings
 from .imu_chain import ImuChain, ImuPose
 from .issues import IssueLog
-from .merge import global_dofs, inverse_variance_merge, palm_joints_in_frame
+from .merge import global_dofs, inverse_variance_merge, palm_joints_in_frame, wrist_given_rotation
 
 #: A wrist position error of this size (mm) lowers the global confidence to exp(-1/2), 0.6.
 WRIST_SCALE_MM = 20.0
@@ -258,3 +258,13 @@ def rotvec_from_quaternion(q: np.ndarray) -> np.ndarray:
     if s < _SMALL_ROTATION:
         return 2.0 * q[1:]
     return (2.0 * math.atan2(s, float(q[0])) / s) * q[1:]
+
+
+def load_compiled_geometry(model) -> None:
+    """Call the compiled functions a tracker's tick uses once (``model``: its hand), so that the first tick does not load them (0.2 s
+    for a process's first numba function): a live application's first pose would be that late."""
+    palm = model.rest_joints[cv.PALM_JOINTS]
+    reconstruct_joints(palm, np.zeros(cv.N_DOF), model=model)
+    inverse_variance_merge(np.zeros((2, 1)), np.ones((2, 1)))
+    matrix_from_quaternion(quaternion_from_matrix(matrix_from_rotvec(np.zeros(3))))
+    wrist_given_rotation(palm, palm[1:] - palm[0], np.eye(3))

@@ -38,7 +38,6 @@ At each tick (see :mod:`.merge` for the rules, ``docs/fusion.md`` for the measur
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import deque
 
@@ -47,8 +46,6 @@ import numpy as np
 from .. import conventions as cv
 from ..camera import intrinsics_from_metadata
 from ..hand.model import HandModel, default_hand
-from ..hand.reconstruction import reconstruct_joints
-from ..hand.rotations import matrix_from_quaternion, matrix_from_rotvec, quaternion_from_matrix
 from ..sensors.depth.pose import DepthPose, DepthPoseSequence
 from ..sensors.glove.drift import DriftSettings, DriftTracker
 from ..sensors.glove.model import GloveModel, confidence_from_sigma
@@ -56,12 +53,12 @@ from ..sensors.glove.wear_normaliser import OnlineNormalisationSettings, WearNor
 from ..sensors.imu.calibration import CalibrationError, nominal_mountings
 from ..wearable import SEGMENTS
 from .admission import TICK_EPS, TIME_EPS_S, Admission, check_depth_pose, check_imu, check_numbers, check_times
-from .depth_observations import DepthStage, moved_to
-from .glove_wear import GloveWearStage, raw_companion
+from .depth_observations import DepthStage, glove_labels, moved_to
+from .glove_readers import GloveReaders
+from .glove_wear import GloveWearStage
 from .handover import HandOver, merge_articulation, merge_global, modality_refs
 from .imu_chain import ImuChain
 from .issues import IssueLog
-from .merge import inverse_variance_merge, wrist_given_rotation
 from .options import TrackerOptions
 from .output import (
     Confidences,
@@ -70,6 +67,7 @@ from .output import (
     Smoother,
     WristAngles,
     joint_confidence,
+    load_compiled_geometry,
     modality_poses,
     modality_shares,
     rotvec_from_quaternion,
@@ -123,7 +121,6 @@ class Tracker:
         self.options = cfg = options
         template = default_hand(self.side) if template is None else template
         glove_model = glove_model_in = GloveModel.default() if glove_model is None else glove_model
-        self._glove_fallback = raw_companion(glove_model)
         self._nominal_hz = {
             "glove": cfg.timing.glove_hz,
             "depth": cfg.timing.depth_hz,
@@ -148,7 +145,8 @@ class Tracker:
             if cfg.calibration.glove_drift and self.wear_normaliser is None
             else None
         )
-        # (t, readings, the wear's readings-only normalisation or None, whether measured on the wear) of the last seconds
+        # (t, readings, the wear's readings-only normalisation or None, whether measured on the wear, the readings
+        # as the raw companion's calibrator reads them) of the last seconds
         self._glove = deque()
         self._wear_events = deque()  # (t, kind, payload) of glove samples, for the tick at or after t
         self.glove_wears = 1  # wears of the glove so far (re-donnings + 1), as the ticks have seen them
@@ -171,12 +169,12 @@ class Tracker:
             intrinsics,
             depth_unit_mm,
         )
-        # With the wear's normalisation fitted to the labels, the calibrator on top only made the glove
-        # worse (docs/fusion.md, "The glove's wear"): it is left off.
-        calibration = cfg.calibration
-        if self.glove_wear is not None and self.glove_wear.label_fit is not None:
-            calibration = dataclasses.replace(calibration, glove="off")
-        self.self_calibration = SelfCalibration(calibration, cfg.imu, self.glove_model, template, self.imu, self._issues)
+        # What reads the glove: the model, and for a normalised one its raw companion where the wear's normalisation fails.
+        self.glove_readers = GloveReaders(self.glove_model, glove_model_in, self.glove_wear, cfg, float(rates["glove"]))
+        self.self_calibration = SelfCalibration(
+            self.glove_readers.calibration, cfg.imu, self.glove_readers.calibrated_model, template, self.imu, self._issues
+        )
+        self._scoring = []  # labels since the last calibration tick, for the readers' choice
         self._handover = HandOver(cfg.timing.output_hz, cfg.smoothing.handover_s, self._issues)
         self._smoother = Smoother(cfg.smoothing)
         self._joints = JointBuilder(
@@ -186,7 +184,7 @@ class Tracker:
         self._wrist_angles = WristAngles(cfg.noise)
         self._next_tick = None  # index of the next output tick (its time: index / output_hz)
         self._last_out = None  # the Output of the last tick
-        _load_compiled_geometry(template)
+        load_compiled_geometry(template)
 
     @classmethod
     def for_recording(cls, recording, **kwargs) -> Tracker:
@@ -335,7 +333,7 @@ class Tracker:
             if self.glove_drift is not None:
                 r = self.glove_drift.push(r)
             label_free, measured = self._follow_wear(tg, r) if self.wear_normaliser is not None else (None, True)
-            self._glove.append((tg, r, label_free, measured))
+            self._glove.append((tg, r, label_free, measured, self.glove_readers.push(r)))
             while self._glove and self._glove[0][0] < u[0] - _GLOVE_KEEP_S:
                 self._glove.popleft()
         return self._advance()
@@ -351,6 +349,7 @@ class Tracker:
         the calibrator and the label fit at the next tick (:meth:`_apply_wear_events`)."""
         if self.glove_drift is not None:
             self.glove_drift = DriftTracker(self.glove_model, self.glove_drift.settings)
+        self.glove_readers.restart_drift()
         if found_by_normaliser and self.glove_wear is not None:
             self.glove_wear.restart_detector()
         elif self.wear_normaliser is not None and not found_by_normaliser:
@@ -391,13 +390,15 @@ class Tracker:
             self.self_calibration.new_glove_wear()
             if self.glove_wear is not None:
                 self.glove_wear.new_wear(began)
+            self.glove_readers.new_wear()  # the readers' choice; their drift started again with the sample
+            self._scoring = [obs for obs in self._scoring if obs.time_s >= began]
 
     def _glove_reading(self, entry) -> tuple[np.ndarray, bool]:
         """A kept glove sample as the model reads it: ``(readings (S,) pF, settled)``.  A per-wear
         normalised model's: the wear's normalised readings mapped onto the training wears' median
         normalisation (NaN for a sensor the normalisation left out), through the label fit in effect
         now; settled is whether that normalisation was measured on the wear or fitted to its labels."""
-        _, r, label_free, measured = entry
+        _, r, label_free, measured, _ = entry
         if label_free is None:
             return r, True
         ref = self._glove_reference
@@ -485,6 +486,7 @@ class Tracker:
         self._consume_depth(t)
         cal = self.self_calibration
         if cal.due(t):
+            self._score_glove_readers()
             entry = self._glove_entry(t)
             if self.glove_wear is not None and entry is not None and entry[2] is not None:
                 seen = len(self.glove_wear.notes)
@@ -515,6 +517,17 @@ class Tracker:
         self._last_out = Output(out.wrist_mm.copy(), out.angles.copy(), out.rotation.copy(), out.quaternion)
         return self._pose(t, out, depth, moved, readings, glove, imu, articulation, hand)
 
+    def _score_glove_readers(self) -> None:
+        """The glove's readers scored on the labels since the last calibration tick, before the label fit
+        and the calibrator learn them (:class:`~.glove_readers.GloveReaderChoice`)."""
+        pending, self._scoring = self._scoring, []
+        found = [(obs, self._glove_entry(obs.time_s)) for obs in pending]
+        found = [(obs, entry) for obs, entry in found if entry is not None]
+        if found:
+            labels, conf = glove_labels([obs for obs, _ in found], self.self_calibration.model)
+            readings = [self._glove_reading(entry)[0] for _, entry in found]
+            self.glove_readers.score(self.self_calibration.calibrator, readings, [e[4] for _, e in found], labels, conf)
+
     def _consume_depth(self, t: float) -> None:
         """Depth frames up to the tick: one consistent with the IMU chain anchors it; a confident one is also a label."""
         cal = self.self_calibration
@@ -524,6 +537,8 @@ class Tracker:
             if obs.consistent and obs.palm_confidence >= self.options.gates.anchor_confidence:
                 if obs.is_label:
                     cal.add_label(obs, self._glove_at(obs.time_s))
+                    if self.glove_readers.choice is not None:
+                        self._scoring.append(obs)
                     if self.glove_wear is not None:
                         self.glove_wear.add_label(obs, obs.time_s)
                 self.imu.anchor(obs.time_s, obs.rotation, obs.wrist_mm)
@@ -536,23 +551,22 @@ class Tracker:
             depth = None
         entry = self._glove_entry(t)
         readings, settled = self._glove_reading(entry) if entry is not None else (None, True)
-        if readings is not None and not settled and self._glove_fallback is not None:
-            glove = self._glove_fallback.predict(entry[1][None])
-        else:
-            glove = self.self_calibration.calibrator.predict(readings[None]) if readings is not None else None
+        glove = None
+        if readings is not None:
+            glove = self.glove_readers.estimate(self.self_calibration.calibrator, readings, settled, entry[1], entry[4])
         if glove is not None and not glove.sensor_ok.any():
             glove = None  # every sensor missing, dead or saturated: the model's prior is no measurement
-        elif glove is not None and not settled and self._glove_fallback is None:
-            sigma = glove.sigma * self.options.noise.unsettled_glove_factor
-            glove = dataclasses.replace(glove, sigma=sigma, confidence=confidence_from_sigma(sigma))
         imu = self.imu.pose(t)
         moved = moved_to(t, depth, imu, self.imu, self.options.propagate_depth) if depth is not None else None
         return depth, moved, readings, glove, imu
 
     def _glove_at(self, t: float):
-        """The latest glove readings at or before ``t`` as the model reads them (None if none recent enough)."""
+        """The latest glove readings at or before ``t`` as the calibrator's model reads them (None if
+        none recent enough): the raw companion's drift-corrected ones where it calibrates that."""
         entry = self._glove_entry(t)
-        return None if entry is None else self._glove_reading(entry)[0]
+        if entry is None:
+            return None
+        return entry[4] if self.glove_readers.calibrates_fallback else self._glove_reading(entry)[0]
 
     def _glove_entry(self, t: float):
         """The latest kept glove sample at or before ``t`` (None if none recent enough)."""
@@ -583,13 +597,3 @@ class Tracker:
             methods = modality_poses(t, self.imu, depth, readings, glove, imu, dofs, joints, self.glove_model, cal.model)
         depth_conf = depth.joint_confidence.copy() if depth is not None else np.zeros(cv.N_HD_JOINTS)
         return FusedPose(t, dofs, joints, dof_conf, joint_confidence(dof_conf, global_conf), shares, depth_conf, methods)
-
-
-def _load_compiled_geometry(model: HandModel) -> None:
-    """Call the compiled functions a tick uses once, so that the first tick does not load them (0.2 s
-    for a process's first numba function): a live application's first pose would be that late."""
-    palm = model.rest_joints[cv.PALM_JOINTS]
-    reconstruct_joints(palm, np.zeros(cv.N_DOF), model=model)
-    inverse_variance_merge(np.zeros((2, 1)), np.ones((2, 1)))
-    matrix_from_quaternion(quaternion_from_matrix(matrix_from_rotvec(np.zeros(3))))
-    wrist_given_rotation(palm, palm[1:] - palm[0], np.eye(3))
