@@ -40,8 +40,8 @@ def main(argv=None) -> int:
         return glove_main(
             [*common, *(["--model", args.model] if args.model else []), *(["--ridge", args.ridge] if args.ridge else [])]
         )
-    # The shipped models: on raw readings (the default), then on per-wear normalised readings.
-    print("== the shipped models on raw readings (the default) ==")
+    # The shipped models: on raw readings, then on per-wear normalised readings (the tracker's default).
+    print("== the shipped models on raw readings (GloveModel.default()) ==")
     code = glove_main(common)
     print("\n== the shipped models on per-wear normalised readings (GloveModel.default(normalised=True)) ==")
     return code or glove_main([*common, "--normalised"])

@@ -119,10 +119,17 @@ def test_evaluate_command_on_a_short_session(tmp_path):
     assert again.returncode == 0, again.stderr
     assert json.loads((tmp_path / "again.json").read_text())["scenarios"] == summary["scenarios"]
     # The shipped glove model named as a file is the default's: the same figures.
-    from handfusion.sensors.glove.model import DEFAULT_MODEL_PATH
+    from handfusion.sensors.glove.model import NORMALISED_MODEL_PATH
 
     named = run(
-        "evaluate", str(session), "--glove-model", str(DEFAULT_MODEL_PATH), "--json", str(tmp_path / "n.json"), "--quiet", *cache
+        "evaluate",
+        str(session),
+        "--glove-model",
+        str(NORMALISED_MODEL_PATH),
+        "--json",
+        str(tmp_path / "n.json"),
+        "--quiet",
+        *cache,
     )
     assert named.returncode == 0, named.stderr
     assert json.loads((tmp_path / "n.json").read_text())["scenarios"] == summary["scenarios"]

@@ -184,7 +184,7 @@ def test_the_tracker_starts_a_new_wear_and_is_unchanged_where_there_is_none(two_
     assert len(tracker.self_calibration.calibrator._train) == 0
     # One wear: the detector never fires, and the poses are those of a tracker without it.
     on, off = run(first.readings), run(first.readings, redon=False)
-    assert on[0].glove_wear.detector.wear == 0 and off[0].glove_wear is None
+    assert on[0].glove_wear.detector.wear == 0 and (off[0].glove_wear is None or off[0].glove_wear.detector is None)
     np.testing.assert_array_equal(on[1], off[1])
 
 

@@ -26,10 +26,10 @@ def evaluate_piece(path: str, progress: bool = False, depth_cache: str | None = 
 
 
 def glove_model_file(value: str) -> Path:
-    """``--glove-model``: a shipped model's name (``default``, ``normalised``) or a file."""
+    """``--glove-model``: a shipped model's name (``normalised``, the tracker's default; ``raw``) or a file."""
     from ..sensors.glove.model import DEFAULT_MODEL_PATH, NORMALISED_MODEL_PATH
 
-    return {"default": DEFAULT_MODEL_PATH, "normalised": NORMALISED_MODEL_PATH}.get(value, Path(value))
+    return {"raw": DEFAULT_MODEL_PATH, "normalised": NORMALISED_MODEL_PATH}.get(value, Path(value))
 
 
 #: What a failed recording is when it is the input's fault (exit code 2, as for one recording).
@@ -218,8 +218,8 @@ def add_commands(subparsers) -> None:
     p.add_argument(
         "--glove-model",
         metavar="FILE.npz",
-        help="the tracker's glove model: a layout model from train-glove, or 'normalised' (the shipped "
-        "model on per-wear normalised readings; default: the shipped one on raw readings)",
+        help="the tracker's glove model: a layout model from train-glove, or 'raw' (the shipped model on raw "
+        "readings; default: the shipped one on per-wear normalised readings, as the tracker's)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_cluster_arguments(p)

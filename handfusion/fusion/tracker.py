@@ -120,7 +120,8 @@ class Tracker:
         self.side = cv.check_side(side)
         self.options = cfg = options
         template = default_hand(self.side) if template is None else template
-        glove_model = glove_model_in = GloveModel.default() if glove_model is None else glove_model
+        # The default: the shipped models on per-wear normalised readings (docs/fusion.md, "The glove's wear").
+        glove_model = glove_model_in = GloveModel.default(normalised=True) if glove_model is None else glove_model
         self._nominal_hz = {
             "glove": cfg.timing.glove_hz,
             "depth": cfg.timing.depth_hz,
