@@ -141,22 +141,31 @@ def test_settings_are_checked():
         DriftSettings(max_range_share=-0.1)
 
 
-@pytest.mark.slow
-def test_drift_tracking_keeps_a_calibration_right_minutes_later(model):
-    """Calibrated on the first minute, tested 1-3 minutes later: the sensors' drift since the
-    calibration is followed, and the glove's error falls (three unseen users)."""
+def _calibrated_errors(reader):
+    """Mean glove error (rad) 1-3 minutes after a calibration on the first minute's depth labels, with
+    and without drift tracking, over three unseen users; ``reader(rec)`` gives the model for the
+    wear and its drift tracker."""
     with_drift, without = [], []
     for user in (30, 31, 32):
         rng = np.random.default_rng([5, user])
         rec = simulate_wear(user, 180.0, rng)
         labels = depth_labels(rec, rng, 0.0, 60.0)
         test = rec.window(120.0, 180.0)
-        corrected = DriftTracker(model).push(rec.readings)
+        model, tracker = reader(rec)
+        corrected = tracker.push(rec.readings)
         for readings, out in ((corrected, with_drift), (rec.readings, without)):
             cal = GloveCalibrator(model)
             cal.update(readings[labels.frames], labels.angles, labels.confidence, refit=True)
             out.append(np.abs(cal.predict(readings[test]).angles - rec.angles[test]).mean())
-    assert np.mean(with_drift) < 0.95 * np.mean(without)
+    return np.mean(with_drift), np.mean(without)
+
+
+@pytest.mark.slow
+def test_drift_tracking_keeps_a_calibration_right_minutes_later(model):
+    """Calibrated on the first minute, tested 1-3 minutes later: the sensors' drift since the
+    calibration is followed, and the glove's error falls (three unseen users)."""
+    with_drift, without = _calibrated_errors(lambda rec: (model, DriftTracker(model)))
+    assert with_drift < 0.95 * without
 
 
 @pytest.mark.slow
@@ -165,19 +174,12 @@ def test_drift_tracking_keeps_a_normalised_models_calibration_right_minutes_late
     and its drift bounded by the wear's ranges: the error falls by far more than a twentieth."""
     normalised = GloveModel.default(normalised=True)
     population = normalised.population_normalisation()
-    with_drift, without = [], []
-    for user in (30, 31, 32):
-        rng = np.random.default_rng([5, user])
-        rec = simulate_wear(user, 180.0, rng)
-        labels = depth_labels(rec, rng, 0.0, 60.0)
-        test = rec.window(120.0, 180.0)
+
+    def reader(rec):
         norm = WearNormalisation.from_readings(
             rec.readings[rec.t < 60.0], expected_range_pf=population.range_pf, previous=population
         )
-        model = normalised.for_wear(norm)
-        corrected = DriftTracker(model, normalisation=norm).push(rec.readings)
-        for readings, out in ((corrected, with_drift), (rec.readings, without)):
-            cal = GloveCalibrator(model)
-            cal.update(readings[labels.frames], labels.angles, labels.confidence, refit=True)
-            out.append(np.abs(cal.predict(readings[test]).angles - rec.angles[test]).mean())
-    assert np.mean(with_drift) < 0.8 * np.mean(without)
+        return normalised.for_wear(norm), DriftTracker(normalised.for_wear(norm), normalisation=norm)
+
+    with_drift, without = _calibrated_errors(reader)
+    assert with_drift < 0.8 * without
