@@ -225,7 +225,9 @@ def simulated_dataset(
     """The smart-textile protocol on the simulated glove fitted to that glove (44 sensors, the 20
     articulation angles in rad): per subject (unseen simulated users) one wear
     (:meth:`~handfusion.sim.glove.WearSpread.smart_textile`, as the real subjects' recordings share
-    theirs) and ``recordings`` sessions of ``seconds`` of natural motion at ``rate_hz``, right hand."""
+    theirs) and ``recordings`` sessions of ``seconds`` of natural motion at ``rate_hz``, right hand;
+    every session of every subject the same gestures at the same times, as every real recording
+    of a hand carries the same joint trajectory."""
     from ..sensors.glove.data import EVAL_USERS, simulate_wear
     from ..sim.glove.electronics import GloveNoise
     from ..sim.glove.simulator import GloveSimulator
@@ -238,7 +240,8 @@ def simulated_dataset(
         wear = GloveWear.sample(rng, glove.n_sensors, WearSpread.smart_textile())
         recs = []
         for k in range(recordings):
-            rec = simulate_wear(user, seconds, rng, glove, rate_hz=rate_hz, wear=wear)
+            motion = np.random.default_rng([seed, 0x5A77, 1])  # the same trajectory each time
+            rec = simulate_wear(user, seconds, rng, glove, rate_hz=rate_hz, wear=wear, motion_rng=motion)
             n = len(rec.t)
             recs.append(
                 TextileRecording(

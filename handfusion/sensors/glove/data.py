@@ -75,19 +75,23 @@ def simulate_wear(
     rate_hz: float = GLOVE_HZ,
     scenario: str = "visible",
     wear: GloveWear | None = None,
+    motion_rng: np.random.Generator | None = None,
 ) -> WearRecording:
     """Simulate one fresh wearing of the glove by ``User.from_index(user)`` for ``duration_s`` s.
 
     The glove is put on at t = 0 (warm-up and drift start there); the hand moves through the
     gesture library (``scenario`` shapes the motion, e.g. ``"holding_object"``).  ``wear``: how the
-    glove sits (default: drawn afresh).
+    glove sits (default: drawn afresh).  ``motion_rng``: draws the motion (default ``rng``; the same
+    seed gives every user the same gestures at the same times).
     """
     if not duration_s > 0 or not rate_hz > 0:
         raise ValueError(f"duration and rate must be positive, got {duration_s} s at {rate_hz} Hz")
     glove = GloveSimulator() if glove is None else glove
     person = User.from_index(int(user))
     model = person.hand_model()
-    motion = SessionMotion.draw(person, Scenario.from_name(scenario, float(duration_s)), rng)
+    motion = SessionMotion.draw(
+        person, Scenario.from_name(scenario, float(duration_s)), rng if motion_rng is None else motion_rng
+    )
     t = np.arange(int(np.floor(duration_s * rate_hz + 1e-9))) / rate_hz
     dofs = motion.sample(t, model).dofs
     wear = GloveWear.sample(rng, n_sensors=glove.n_sensors) if wear is None else wear
