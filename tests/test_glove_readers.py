@@ -34,7 +34,7 @@ def test_each_output_is_read_by_the_reader_with_the_smaller_error_on_new_labels(
     assert choice.normalised_outputs.all()  # 50 labels: too few to judge, the normalised model reads on
     choice.score(normalised[50:], raw[50:], y[50:], np.ones((50, D)))
     np.testing.assert_array_equal(choice.normalised_outputs, first)
-    merged = choice.merged(_estimate(1.0), _estimate(2.0))
+    merged = choice.merged(_estimate(1.0), lambda: _estimate(2.0))
     np.testing.assert_array_equal(merged.angles[0], np.where(first, 1.0, 2.0))
     choice.new_wear()  # a new wear: the old wear's scores say nothing of it
     assert choice.normalised_outputs.all()

@@ -63,12 +63,12 @@ class GloveReaderChoice:
         return self._use
 
     def merged(self, normalised: GloveEstimate, raw) -> GloveEstimate:
-        """The two readers' estimates of the same frames, each output from the one that reads it (``raw``:
-        the raw companion's :class:`GloveEstimate`, or a function giving it, called only where it is read)."""
+        """The two readers' estimates of the same frames, each output from the one that reads it (``raw()``
+        gives the raw companion's :class:`GloveEstimate`, called only where one of its outputs is read)."""
         use = self.normalised_outputs
         if use.all():
             return normalised
-        raw = raw() if callable(raw) else raw
+        raw = raw()
         return GloveEstimate(
             np.where(use, normalised.angles, raw.angles),
             np.where(use, normalised.confidence, raw.confidence),

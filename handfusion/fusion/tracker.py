@@ -175,7 +175,7 @@ class Tracker:
         self.self_calibration = SelfCalibration(
             self.glove_readers.calibration, cfg.imu, self.glove_readers.calibrated_model, template, self.imu, self._issues
         )
-        self._scoring = []  # labels since the last calibration tick, for the readers' choice
+        self._scoring = []  # (label, its glove sample) since the last calibration tick, for the readers' choice
         self._handover = HandOver(cfg.timing.output_hz, cfg.smoothing.handover_s, self._issues)
         self._smoother = Smoother(cfg.smoothing)
         self._joints = JointBuilder(
@@ -392,7 +392,7 @@ class Tracker:
             if self.glove_wear is not None:
                 self.glove_wear.new_wear(began)
             self.glove_readers.new_wear()  # the readers' choice; their drift started again with the sample
-            self._scoring = [obs for obs in self._scoring if obs.time_s >= began]
+            self._scoring = [(obs, entry) for obs, entry in self._scoring if obs.time_s >= began]
 
     def _glove_reading(self, entry) -> tuple[np.ndarray, bool]:
         """A kept glove sample as the model reads it: ``(readings (S,) pF, settled)``.  A per-wear
@@ -522,12 +522,10 @@ class Tracker:
         """The glove's readers scored on the labels since the last calibration tick, before the label fit
         and the calibrator learn them (:class:`~.glove_readers.GloveReaderChoice`)."""
         pending, self._scoring = self._scoring, []
-        found = [(obs, self._glove_entry(obs.time_s)) for obs in pending]
-        found = [(obs, entry) for obs, entry in found if entry is not None]
-        if found:
-            labels, conf = glove_labels([obs for obs, _ in found], self.self_calibration.model)
-            readings = [self._glove_reading(entry)[0] for _, entry in found]
-            self.glove_readers.score(self.self_calibration.calibrator, readings, [e[4] for _, e in found], labels, conf)
+        if pending:
+            labels, conf = glove_labels([obs for obs, _ in pending], self.self_calibration.model)
+            readings = [self._glove_reading(entry)[0] for _, entry in pending]
+            self.glove_readers.score(self.self_calibration.calibrator, readings, [e[4] for _, e in pending], labels, conf)
 
     def _consume_depth(self, t: float) -> None:
         """Depth frames up to the tick: one consistent with the IMU chain anchors it; a confident one is also a label."""
@@ -537,9 +535,10 @@ class Tracker:
         for obs in self.depth.consume(t, self.imu, cal.model, cal.base_joints, upto):
             if obs.consistent and obs.palm_confidence >= self.options.gates.anchor_confidence:
                 if obs.is_label:
-                    cal.add_label(obs, self._glove_at(obs.time_s))
-                    if self.glove_readers.choice is not None:
-                        self._scoring.append(obs)
+                    entry = self._glove_entry(obs.time_s)
+                    cal.add_label(obs, None if entry is None else self._calibrator_reading(entry))
+                    if self.glove_readers.choice is not None and entry is not None:
+                        self._scoring.append((obs, entry))
                     if self.glove_wear is not None:
                         self.glove_wear.add_label(obs, obs.time_s)
                 self.imu.anchor(obs.time_s, obs.rotation, obs.wrist_mm)
@@ -561,12 +560,9 @@ class Tracker:
         moved = moved_to(t, depth, imu, self.imu, self.options.propagate_depth) if depth is not None else None
         return depth, moved, readings, glove, imu
 
-    def _glove_at(self, t: float):
-        """The latest glove readings at or before ``t`` as the calibrator's model reads them (None if
-        none recent enough): the raw companion's drift-corrected ones where it calibrates that."""
-        entry = self._glove_entry(t)
-        if entry is None:
-            return None
+    def _calibrator_reading(self, entry) -> np.ndarray:
+        """A kept glove sample as the calibrator's model reads it: the raw companion's drift-corrected
+        readings where it calibrates that, else as the glove model reads them."""
         return entry[4] if self.glove_readers.calibrates_fallback else self._glove_reading(entry)[0]
 
     def _glove_entry(self, t: float):
