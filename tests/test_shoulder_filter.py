@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from handfusion.fusion.imu_chain import ImuChain
-from handfusion.fusion.options import ImuOptions, NoiseOptions
+from handfusion.fusion.options import CalibrationOptions, ImuOptions, NoiseOptions
+from handfusion.fusion.self_calibration import next_arm_refit_s
 from handfusion.hand.rotations import matrix_from_rotvec
 from handfusion.io.recording import read_recording
 from handfusion.sensors.imu import frames
@@ -168,6 +169,27 @@ def test_the_posture_model_of_the_shoulder():
     np.testing.assert_allclose(moving.shoulder_at(y_u, np.zeros((1, 3)))[0], arm.shoulder_mm + [0.0, 50.0, 0.0])
     with pytest.raises(ValueError, match="trunk_gain"):
         ArmCalibration.from_dict({**arm.to_dict(), "trunk_gain": [[1.0]]})
+
+
+def test_a_swaying_trunks_arm_is_refitted_more_often_than_a_still_one():
+    options = CalibrationOptions(imu_refit_s=5.0, imu_refit_max_s=30.0, imu_refit_trunk_s=10.0)
+    still = ArmCalibration.nominal({s: np.eye(3) for s in SEGMENTS}, ArmPrior())
+    gain = np.zeros((3, 6))
+    gain[0, 0] = 50.0
+    swaying = dataclasses.replace(still, trunk_gain=gain)
+
+    def intervals(arm, n=5):
+        out = [options.imu_refit_s]
+        for _ in range(n):
+            out.append(next_arm_refit_s(out[-1], arm, options))
+        return out[1:]
+
+    assert intervals(still) == [10.0, 20.0, 30.0, 30.0, 30.0]
+    assert intervals(swaying) == [10.0, 10.0, 10.0, 10.0, 10.0]
+    # A trunk found late: the interval comes down to the trunk's at the next refit.
+    assert next_arm_refit_s(30.0, swaying, options) == 10.0
+    with pytest.raises(ValueError, match="imu_refit_trunk_s"):
+        CalibrationOptions(imu_refit_trunk_s=0.0)
 
 
 # --------------------------------------------------------------------------- in the arm chain

@@ -230,7 +230,8 @@ class CalibrationOptions(_Checked):
             before the calibrator learns from them and the glove model reads them.
         imu_refit_s, imu_refit_max_s: the IMU arm chain is refitted after ``imu_refit_s``, then at
             doubling intervals up to ``imu_refit_max_s``, on at most ``imu_max_labels`` labels spread
-            over the last ``imu_label_window_s``.
+            over the last ``imu_label_window_s``; where the fit found the shoulder moving with the arm's
+            posture (a swaying trunk), up to ``imu_refit_trunk_s`` (its posture model gains from each new label).
         background: the glove refit and the arm calibration run in a worker process (on a thread where
             there is none) and take effect six calibration ticks later (False: in the tick, which then
             waits for them, up to half a second on a 2-core machine).
@@ -253,6 +254,7 @@ class CalibrationOptions(_Checked):
     glove_drift: bool = True
     imu_refit_s: float = 5.0
     imu_refit_max_s: float = 30.0
+    imu_refit_trunk_s: float = 10.0
     imu_max_labels: int = 600
     imu_label_window_s: float = 90.0
     background: bool = True
@@ -262,7 +264,7 @@ class CalibrationOptions(_Checked):
     def __post_init__(self):
         if self.glove not in GLOVE_CALIBRATION:
             self._fail("glove", f"one of {GLOVE_CALIBRATION}")
-        self._positive("interval_s", "imu_refit_s", "imu_refit_max_s", "imu_label_window_s")
+        self._positive("interval_s", "imu_refit_s", "imu_refit_max_s", "imu_refit_trunk_s", "imu_label_window_s")
         self._count("glove_refit_frames")
         self._count("imu_max_labels")
         self._flag("glove_drift", "background", "glove_redon", "glove_label_wear")

@@ -16,7 +16,7 @@ from .. import conventions as cv
 from ..calibration.hand_shape import HandShapeEstimator
 from ..hand.model import HandModel
 from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator, run_refit
-from ..sensors.imu.calibration import CalibrationError, DepthLabels, calibrate_arm
+from ..sensors.imu.calibration import ArmCalibration, CalibrationError, DepthLabels, calibrate_arm
 from . import background
 from .depth_observations import DepthObservation, glove_labels
 from .imu_chain import FrozenOrientations, ImuChain
@@ -33,6 +33,15 @@ ARM_MIN_LABELS = 90
 _HISTORY_MARGIN_S = 10.0
 #: What the worker process imports before its first fit (the fits' functions and their arguments' classes).
 FIT_MODULES = (run_refit.__module__, calibrate_arm.__module__, FrozenOrientations.__module__)
+
+
+def next_arm_refit_s(interval_s: float, arm: ArmCalibration, options) -> float:
+    """s until the arm chain's next refit, the last one ``interval_s`` before and ``arm`` just put in use
+    (``options``: :class:`~.options.CalibrationOptions`): doubled, up to ``imu_refit_max_s`` (a still
+    shoulder's arm is known after the first fits) or, where ``arm`` moves the shoulder with the posture,
+    up to ``imu_refit_trunk_s`` (a swaying trunk's posture model gains from every new label)."""
+    cap = options.imu_refit_trunk_s if arm.moves_shoulder else options.imu_refit_max_s
+    return min(2.0 * interval_s, cap)
 
 
 def glove_calibration_settings(mode: str, refit_frames: int) -> CalibrationSettings:
@@ -177,7 +186,7 @@ class SelfCalibration:
             self.issues.note(f"IMU arm calibration failed ({type(exc).__name__}: {exc}); tried again later", "imu calibration")
             return
         self.chain.adopt_arm(arm, self._fit_started_t)
-        self._imu_interval = min(2.0 * self._imu_interval, self.options.imu_refit_max_s)  # only a fit that worked waits longer
+        self._imu_interval = next_arm_refit_s(self._imu_interval, arm, self.options)  # only a fit that worked waits longer
 
     def state(self) -> CalibrationState:
         """What self-calibration has learnt so far."""
