@@ -19,7 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from ..sensors.depth import estimator as depth_estimator
+from ..sensors.depth.cascade import DEFAULT_CASCADE
 from ..sensors.depth.pose import DepthPoseSequence
+from ..sensors.depth.runtime import weights_file
 
 _FIELDS = ("joints", "confidence", "hand_found", "timings_ms", "network_joints")
 #: Raised when an entry's contents change meaning, so that an entry written before is a miss.
@@ -37,7 +39,8 @@ def _estimator_identity() -> str:
     """SHA-256 of the shipped weights and the depth estimator's source: what makes its estimates."""
     h = hashlib.sha256()
     package = Path(depth_estimator.__file__).parent
-    for path in [depth_estimator.DEFAULT_WEIGHTS, *sorted(package.glob("*.py"))]:
+    shipped = [weights_file(name) for name in DEFAULT_CASCADE]  # the networks the tracker tries in turn
+    for path in [*shipped, *sorted(package.glob("*.py"))]:
         h.update(path.name.encode())
         h.update(path.read_bytes() if path.exists() else b"missing")
     return h.hexdigest()

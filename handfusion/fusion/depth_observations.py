@@ -23,8 +23,8 @@ from .. import conventions as cv
 from ..hand.angles import angles_from_joints
 from ..hand.reconstruction import merge_perpendicular, perpendicular_components
 from ..hand.rotations import rotvec_from_matrix
+from ..sensors.depth.cascade import DepthPoseCascade
 from ..sensors.depth.crop import CropPrior
-from ..sensors.depth.estimator import DepthPoseEstimator
 from ..sensors.depth.pose import DepthPose, KeptPose
 from .admission import TIME_EPS_S
 from .imu_chain import ImuChain, ImuPose
@@ -171,10 +171,11 @@ class DepthStage:
         self._behind_frames: set[int] = set()  # numbers of poses put while a frame before them waited
 
     def estimate(self, depth: np.ndarray, prior: CropPrior | None = None) -> DepthPose:
-        """The hand in one depth frame ``(H, W)`` (the shipped network, loaded on the first frame if none was
-        given); ``prior``: where another sensor puts the hand, tried where the previous pose fails."""
-        if self.estimator is None:  # the network is loaded where frames come
-            self.estimator = DepthPoseEstimator.default()
+        """The hand in one depth frame ``(H, W)`` (the shipped networks, :class:`DepthPoseCascade`, loaded on
+        the first frame if no estimator was given); ``prior``: where another sensor puts the hand, tried where
+        the previous pose fails."""
+        if self.estimator is None:  # the networks are loaded where frames come
+            self.estimator = DepthPoseCascade.default()
         if self.intrinsics is None:
             raise ValueError("depth frames need the camera's intrinsics (Tracker(intrinsics=...))")
         last = self.last_pose

@@ -88,8 +88,9 @@ class Tracker:
     Args:
         side: ``"right"`` or ``"left"``: the hand wearing the glove.
         glove_model: the glove estimator (default: the shipped model).
-        depth_estimator: a :class:`~handfusion.sensors.depth.DepthPoseEstimator` for raw depth frames
-            (loaded on the first frame if None); not needed when depth poses are pushed.
+        depth_estimator: what estimates raw depth frames (a :class:`~handfusion.sensors.depth.DepthPoseEstimator`
+            or :class:`~handfusion.sensors.depth.cascade.DepthPoseCascade`; the shipped cascade, loaded on the
+            first frame, if None); not needed when depth poses are pushed.
         intrinsics, depth_unit_mm: the depth camera.
         nominal_mountings: ``{segment: (3, 3)}`` the IMUs' design mountings (:func:`~handfusion.sensors.imu.nominal_mountings`).
         rates_hz: nominal rate of each stream (``glove``, ``depth``, ``imu/<segment>``).

@@ -111,10 +111,10 @@ def _run(sources, args, make_tracker, record_path=None) -> int:
 
 def _tracker_factory(args):
     from ..fusion.tracker import Tracker
-    from ..sensors.depth.estimator import DepthPoseEstimator
+    from ..sensors.depth.cascade import DepthPoseCascade
 
     # Loaded before the devices start: loading on the first frame stalls the stream for a second or two.
-    estimator = DepthPoseEstimator.default()
+    estimator = DepthPoseCascade.default()
     return lambda metadata, rates: Tracker.from_metadata(metadata, rates_hz=rates, depth_estimator=estimator)
 
 

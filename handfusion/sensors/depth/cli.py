@@ -26,7 +26,10 @@ def _intrinsics(text: str) -> tuple[float, float, float, float]:
 
 
 #: ``--weights``' help; the names are :data:`.runtime.SHIPPED_MODELS`'.
-WEIGHTS_HELP = "weights file, or a shipped model: default (SR300/SR305 frames; the default) or mixed-cameras (docs/training.md)"
+WEIGHTS_HELP = (
+    "weights file, or one shipped model: default (SR300/SR305 frames) or mixed-cameras (docs/training.md); "
+    "without it, the default network and, where it finds no hand, mixed-cameras"
+)
 
 
 def _weights(text: str) -> Path:
@@ -338,13 +341,13 @@ def run_estimate_command(args) -> int:
 
     import numpy as np
 
-    from .estimator import DepthPoseEstimator
+    from .cascade import load_estimator
     from .files import load_inputs, overlay_image
 
     inputs = load_inputs(args.inputs, args.intrinsics, args.depth_unit)
     if inputs.note:
         print(f"note: {inputs.note}", file=sys.stderr)
-    est = DepthPoseEstimator.load(args.weights) if args.weights else DepthPoseEstimator.default()
+    est = load_estimator(args.weights)
     out = Path(args.output)
     overlay = Path(args.overlay) if args.overlay else None
     try:

@@ -402,7 +402,7 @@ def format_summary(s: dict) -> str:
 
 def run_eval_real_command(args) -> int:
     """``handfusion evaluate-real``: see :func:`~.cli.add_commands`."""
-    from .estimator import DepthPoseEstimator
+    from .cascade import load_estimator
     from .files import DepthFileError, load_inputs
 
     inputs = load_inputs(args.inputs, args.intrinsics, args.depth_unit)
@@ -413,7 +413,7 @@ def run_eval_real_command(args) -> int:
             read_annotations(p)
     if inputs.note:
         print(f"note: {inputs.note}", file=sys.stderr)
-    est = DepthPoseEstimator.load(args.weights) if args.weights else DepthPoseEstimator.default()
+    est = load_estimator(args.weights)
     overlay = Path(args.overlay) if args.overlay else None
     try:
         if overlay is not None:

@@ -139,17 +139,20 @@ def format_report(r: EvalResult, correct_mm: float = 20.0, cameras: str = "sr305
 
 
 def run_eval_command(args) -> int:
-    from .estimator import DepthPoseEstimator
+    from .cascade import load_estimator
 
-    est = DepthPoseEstimator.load(args.weights) if args.weights else DepthPoseEstimator.default()
+    est = load_estimator(args.weights)
     fit = est.fit_model and not getattr(args, "no_fit", False)
     start = time.perf_counter()
     cameras = getattr(args, "cameras", "sr305")
     result = run_eval(est, args.frames, args.seed, progress=sys.stderr.isatty(), cameras=cameras, fit_model=fit)
     print(format_report(result, cameras=cameras))
-    tr = est.training
-    if tr:
-        print(f"\nmodel: {tr.get('steps')} steps, {tr.get('frames')} frames, {tr.get('minutes', 0):.1f} min of training")
+    # A cascade's networks each (DepthPoseCascade), else the one estimator's.
+    for name, one in zip(getattr(est, "names", ("",)), getattr(est, "estimators", (est,))):
+        tr = one.training
+        if tr:
+            label = f"model {name}" if name else "model"
+            print(f"\n{label}: {tr.get('steps')} steps, {tr.get('frames')} frames, {tr.get('minutes', 0):.1f} min of training")
     print(
         f"({time.perf_counter() - start:.1f} s; seed {args.seed}; single-threaded; network run by {est.backend}; "
         f"{'sphere-mesh fit to the depth' if fit else 'no model fit'}"

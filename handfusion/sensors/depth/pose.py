@@ -41,6 +41,8 @@ class DepthPose:
         network_joints: ``(21, 3)`` mm, the network's joints where the fit moved them to
             :attr:`joints` (None: the joints are the network's).  Unlike :attr:`fit`, what a
             :class:`DepthPoseSequence` keeps of the fit.
+        network: which of a :class:`~.cascade.DepthPoseCascade`'s networks found the hand (``'default'``,
+            ``'mixed-cameras'``); '' from one estimator alone, or when no hand was found.
     """
 
     joints: np.ndarray
@@ -53,6 +55,7 @@ class DepthPose:
     other_hand_centre: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     fit: object = None
     network_joints: np.ndarray | None = None
+    network: str = ""
 
     @property
     def joints_before_fit(self) -> np.ndarray:

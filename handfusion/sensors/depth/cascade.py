@@ -1,0 +1,91 @@
+"""Shipped networks tried in turn: the default network, then the mixed-cameras fine-tune where it finds no hand.
+
+The default network is the more accurate on what it was trained for (an SR300/SR305-like camera in
+front of an open hand at arm's length); the fine-tune finds the hand in about twice as many frames of
+other cameras, distances, egocentric views and held objects, but is less accurate on the default's
+ground (README, "Depth network on randomised real cameras").  So the default goes first on every
+frame and the fine-tune looks at the frames it finds nothing in: a frame the default finds a hand in
+is estimated exactly as by the default network alone.  (The network that found the hand in the last
+frame going first instead made the tracker's default benchmark worse: the fine-tune, once it had
+found a hand the default had missed, kept it at its lower accuracy; README.)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import replace
+from functools import lru_cache
+
+from .estimator import DepthPoseEstimator
+from .pose import DepthPose
+from .runtime import weights_file
+
+#: The shipped networks of :meth:`DepthPoseCascade.default`, in the order they are tried.
+DEFAULT_CASCADE = ("default", "mixed-cameras")
+
+
+class DepthPoseCascade:
+    """Depth pose estimators tried in turn on each frame until one finds the hand (module docstring).
+
+    ``estimators``: the :class:`~.estimator.DepthPoseEstimator` of each network; ``names``: theirs, as
+    :attr:`DepthPose.network` gives them.  :meth:`estimate` is :meth:`DepthPoseEstimator.estimate`'s:
+    its ``timings`` add up every network tried, and a frame none finds a hand in gets the first
+    network's reason."""
+
+    def __init__(self, estimators: Sequence[DepthPoseEstimator], names: Sequence[str]):
+        if not estimators or len(estimators) != len(names):
+            raise ValueError(f"DepthPoseCascade takes one name per estimator, got {len(estimators)} and {len(names)}")
+        self.estimators, self.names = tuple(estimators), tuple(str(n) for n in names)
+
+    @classmethod
+    def default(cls) -> DepthPoseCascade:
+        """The shipped networks of :data:`DEFAULT_CASCADE` (loaded once per process)."""
+        return _default_cascade()
+
+    @property
+    def backend(self) -> str:
+        """What runs the networks (the first network's, as :attr:`DepthPoseEstimator.backend`)."""
+        return self.estimators[0].backend
+
+    @property
+    def backend_note(self) -> str:
+        return self.estimators[0].backend_note
+
+    @property
+    def fit_model(self) -> bool:
+        """Whether the sphere-mesh hand is fitted after the network by default (the first network's)."""
+        return self.estimators[0].fit_model
+
+    def estimate(
+        self, depth, intrinsics, depth_unit_mm: float | None = None, previous: DepthPose | None = None, **kwargs
+    ) -> DepthPose:
+        """The hand in ``depth``, by the first network that finds it (see :meth:`DepthPoseEstimator.estimate`
+        for the arguments); :attr:`DepthPose.network` names it."""
+        first, timings = None, {}
+        for k, estimator in enumerate(self.estimators):
+            pose = estimator.estimate(depth, intrinsics, depth_unit_mm, previous, **kwargs)
+            for stage, ms in pose.timings.items():
+                timings[stage] = timings.get(stage, 0.0) + ms
+            if pose.hand_found:
+                return replace(pose, network=self.names[k], timings=timings)
+            first = pose if first is None else first
+        return replace(first, timings=timings)
+
+    # A recording's frames in order, each the last one's prior: the one estimator's, on :meth:`estimate`.
+    estimate_batch = DepthPoseEstimator.estimate_batch
+    estimate_recording = DepthPoseEstimator.estimate_recording
+
+
+def load_estimator(weights=None) -> DepthPoseCascade | DepthPoseEstimator:
+    """What a ``--weights`` value names: None, the shipped cascade (:meth:`DepthPoseCascade.default`);
+    else that one model (a path, or a shipped model's name, :data:`~.runtime.SHIPPED_MODELS`)."""
+    return DepthPoseCascade.default() if weights is None else DepthPoseEstimator.load(weights_file(weights))
+
+
+@lru_cache(maxsize=1)
+def _default_cascade() -> DepthPoseCascade:
+    estimators = [
+        DepthPoseEstimator.default() if name == "default" else DepthPoseEstimator.load(weights_file(name))
+        for name in DEFAULT_CASCADE
+    ]
+    return DepthPoseCascade(estimators, DEFAULT_CASCADE)
