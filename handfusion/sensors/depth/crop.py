@@ -20,6 +20,7 @@ import numpy as np
 from scipy import ndimage
 
 from ...camera import CameraIntrinsics
+from .grid_ops import dilate8, label_stats, settle
 
 #: H_D joints whose mean with the wrist gives the palm centre (Eq. 4 within ~2 mm).
 _MCPS = (5, 9, 13, 17)
@@ -274,9 +275,7 @@ def locate_hands(
     ok = (d >= config.min_depth_mm) & (d <= config.max_depth_mm)
     if int(ok.sum()) < 20:
         return []
-    h, w = d.shape
-    vs, us = np.meshgrid(np.arange(h) * step + step // 2, np.arange(w) * step + step // 2, indexing="ij")
-    xs, ys = intrinsics.ray_slopes(us, vs)
+    xs, ys = _grid_slopes(intrinsics, step, d.shape)
     points = np.stack([d * xs, d * ys, d], axis=-1)
     px_area = (step / intrinsics.fx) * (step / intrinsics.fy)  # mm^2 per grid pixel at z = 1 mm, times z^2
     on_plane = _planes(points, ok, px_area, config)
@@ -296,13 +295,12 @@ def locate_hands(
     # Where a blob continues (dilated once here; the masks a blob's pixels touch): the image border
     # and surfaces too near, the rest of the surface a blob was cut from, then a plane it meets
     # without a depth jump (an arm at the torso's front).
-    eight = np.ones((3, 3), bool)
-    strong = ndimage.binary_dilation(frame | too_near, structure=eight)
-    weak = ndimage.binary_dilation(on_plane & ~edge, structure=eight)
+    strong = dilate8(frame | too_near)
+    weak = dilate8(on_plane & ~edge)
     blobs = []
     for region, parent, z_med, area in regions:
         rest = parent & ~region
-        touch = strong | ndimage.binary_dilation(rest, structure=eight) if rest.any() else strong
+        touch = strong | dilate8(rest) if rest.any() else strong
         cut = _cut_at_wrist(points, region, (touch, weak), px_area, config)
         if cut is None:
             continue
@@ -317,6 +315,18 @@ def locate_hands(
         blobs.append(Blob(centres[0], region, step, float(area), tuple(centres), tuple(scores)))
     blobs.sort(key=lambda b: -max(b.scores))
     return blobs
+
+
+@lru_cache(maxsize=8)
+def _grid_slopes(intrinsics: CameraIntrinsics, step: int, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """``(h, w)`` x/z and y/z of the rays through the search grid's pixels (every ``step``-th of the
+    frame from ``step // 2``), kept per camera: the same for every frame."""
+    h, w = shape
+    vs, us = np.meshgrid(np.arange(h) * step + step // 2, np.arange(w) * step + step // 2, indexing="ij")
+    xs, ys = intrinsics.ray_slopes(us, vs)
+    xs.setflags(write=False)
+    ys.setflags(write=False)
+    return xs, ys
 
 
 def _planes(points, ok, px_area: float, config: LocaliserConfig) -> np.ndarray:
@@ -382,10 +392,7 @@ def _regions(d, usable, px_area: float, config: LocaliserConfig) -> list:
     labels, n = ndimage.label(usable, structure=eight)
     if n == 0:
         return []
-    index = np.arange(1, n + 1)
-    counts = ndimage.sum_labels(np.ones_like(d), labels, index)
-    areas = ndimage.sum_labels(d * d * px_area, labels, index)
-    means = ndimage.mean(d, labels, index)
+    counts, areas, means = label_stats(d, labels, n, px_area)
     keep = np.flatnonzero((areas >= config.min_area_mm2) & (counts >= 8))
     keep = keep[np.argsort(means[keep])][: config.max_blobs]
     out = []
@@ -406,12 +413,10 @@ def _regions(d, usable, px_area: float, config: LocaliserConfig) -> list:
             lab, m = ndimage.label(sub, structure=eight)
             if m == 0:
                 break
-            idx = np.arange(1, m + 1)
-            a = ndimage.sum_labels(d * d * px_area, lab, idx)
-            c = ndimage.sum_labels(np.ones_like(d), lab, idx)
+            c, a, mean_z = label_stats(d, lab, m, px_area)
             fit = np.flatnonzero((a >= config.min_area_mm2) & (a <= config.max_area_mm2) & (c >= 8))
             if len(fit):
-                for j in fit[np.argsort(ndimage.mean(d, lab, idx[fit]))][:2]:
+                for j in fit[np.argsort(mean_z[fit])][:2]:
                     part = lab == j + 1
                     out.append((part, comp, float(np.median(d[part])), float(a[j])))
                 break
@@ -530,17 +535,7 @@ def _area(p: np.ndarray, px_area: float) -> float:
 
 def _settle(p: np.ndarray, config: LocaliserConfig) -> np.ndarray | None:
     """The mean of the densest part of the points ``p (n, 3)``, pushed 10 mm into the hand."""
-    if len(p) < 5:
-        return None
-    centre = p.mean(0)
-    for _ in range(3):
-        near = np.linalg.norm(p - centre, axis=1) < 0.5 * config.hand_length_mm
-        if near.sum() < 5:
-            break
-        centre = p[near].mean(0)
-    centre = centre.copy()
-    centre[2] += 10.0  # the palm's middle lies behind its visible surface
-    return centre
+    return settle(p, 0.5 * config.hand_length_mm, 10.0)  # the palm's middle lies behind its visible surface
 
 
 def settle_near(

@@ -1,0 +1,63 @@
+"""The localiser's grid pieces (``grid_ops``) give what their scipy and numpy forms give, bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+from scipy import ndimage
+
+from handfusion.sensors.depth.grid_ops import dilate8, label_stats, settle, settle_reference
+
+EIGHT = np.ones((3, 3), bool)
+
+
+@given(hnp.arrays(bool, st.tuples(st.integers(1, 12), st.integers(1, 12))))
+def test_dilate8_is_scipys_square_dilation(mask):
+    assert np.array_equal(dilate8(mask), ndimage.binary_dilation(mask, structure=EIGHT))
+
+
+def test_dilate8_reaches_the_eight_neighbours_and_no_further():
+    mask = np.zeros((7, 7), bool)
+    mask[3, 3] = True
+    out = dilate8(mask)
+    assert out.sum() == 9 and out[2:5, 2:5].all()
+    corner = np.zeros((4, 4), bool)
+    corner[0, 0] = True
+    assert dilate8(corner).sum() == 4  # cut by the border, nothing wraps round
+    assert not dilate8(corner)[-1].any() and not dilate8(corner)[:, -1].any()
+
+
+@given(st.integers(0, 10_000))
+def test_label_stats_are_scipys_per_label_sums_and_means(seed):
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(150.0, 2000.0, (30, 40)).astype(np.float32)
+    labels, n = ndimage.label(rng.random((30, 40)) < 0.45, structure=EIGHT)
+    if n == 0:
+        return
+    index = np.arange(1, n + 1)
+    counts, areas, means = label_stats(d, labels, n, 3.7e-5)
+    assert np.array_equal(counts, ndimage.sum_labels(np.ones_like(d), labels, index))
+    assert np.array_equal(areas, ndimage.sum_labels(d * d * 3.7e-5, labels, index))
+    assert np.array_equal(means, ndimage.mean(d, labels, index))
+
+
+@given(st.integers(0, 10_000), st.integers(0, 1500), st.floats(5.0, 300.0), st.booleans())
+def test_settle_is_its_numpy_form_bit_for_bit(seed, n, spread_mm, rounded):
+    rng = np.random.default_rng(seed)
+    p = rng.normal(0.0, spread_mm, (n, 3)) + [20.0, -40.0, 500.0]
+    if rounded:
+        p = np.round(p)  # points on the radius exactly
+    got, want = settle(p, 95.0), settle_reference(p, 95.0)
+    assert (got is None) == (want is None) == (n < 5)
+    if want is not None:
+        assert np.array_equal(got, want)
+
+
+def test_settle_finds_the_dense_cluster_not_the_mean():
+    rng = np.random.default_rng(1)
+    hand = rng.normal([0.0, 0.0, 400.0], 15.0, (300, 3))
+    arm = rng.normal([300.0, 0.0, 450.0], 15.0, (100, 3))
+    c = settle(np.concatenate([hand, arm]), 95.0, push_mm=10.0)
+    assert np.linalg.norm(c - (hand.mean(0) + [0.0, 0.0, 10.0])) < 5.0
