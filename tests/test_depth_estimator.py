@@ -17,7 +17,7 @@ from handfusion.io.recording import read_recording  # noqa: E402
 from handfusion.sensors.depth.crop import CropConfig, crop_hand, locate_hand, palm_centre_from_joints  # noqa: E402
 from handfusion.sensors.depth.estimator import DEFAULT_WEIGHTS, DepthPoseEstimator  # noqa: E402
 from handfusion.sensors.depth.synth import N_TEST_USERS, SceneConfig, frame_rng, synth_frame  # noqa: E402
-from handfusion.sensors.depth.voting import mean_shift, mean_shift_loops, pixel_votes  # noqa: E402
+from handfusion.sensors.depth.voting import dense_vote, mean_shift, mean_shift_loops, pixel_votes  # noqa: E402
 from handfusion.sim.depth import Occluder, capture, render  # noqa: E402
 
 from conftest import shared_data  # noqa: E402
@@ -97,6 +97,24 @@ def test_mean_shift_recovers_a_known_point_exactly():
     np.testing.assert_allclose(res.joints, [target, target], atol=1e-3)
     np.testing.assert_allclose(mean_shift_loops(votes, w), res.joints, atol=1e-3)
     assert res.support[1] == pytest.approx(1.0)
+
+
+@given(st.integers(0, 10_000), st.floats(0.02, 1.0), st.sampled_from([256, 40, None]), st.integers(1, 5))
+def test_dense_vote_is_mean_shift_of_all_pixel_votes_bit_for_bit(seed, valid_share, max_votes, n_start):
+    """The estimator's vote forms only the kept votes; its modes and statistics are those of
+    ``mean_shift(*pixel_votes(...))``, whether the votes are cut to ``max_votes`` or not."""
+    rng = np.random.default_rng(seed)
+    j, s = cv.N_HD_JOINTS, 32
+    hm2 = rng.uniform(-0.2, 1.2, (j, s, s)).astype(np.float32)
+    hm3 = rng.uniform(-0.2, 1.2, (j, s, s)).astype(np.float32)
+    vec = rng.normal(0.0, 1.0, (j, 3, s, s)).astype(np.float32)
+    vec[:, :, 0, 0] = 0.0  # a zero offset vector: the norm's floor
+    points = rng.normal(0.0, 60.0, (s, s, 3)).astype(np.float32)
+    valid = rng.random((s, s)) < valid_share
+    want = mean_shift(*pixel_votes(hm2, hm3, vec, points, valid, 80.0), n_start, 10, 40.0, max_votes)
+    got = dense_vote(hm2, hm3, vec, points, valid, 80.0, n_start, 10, 40.0, max_votes)
+    for name in ("joints", "density", "total", "spread", "support"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
 
 
 def test_voting_with_ideal_maps_recovers_the_joints(test_frames):

@@ -60,7 +60,7 @@ from .runtime import (
     read_runtime_file,
     runtime_path,
 )
-from .voting import mean_shift, pixel_votes
+from .voting import dense_vote
 
 #: The weights that ship with the package; beside them the network exported to ONNX and the
 #: runtime file (:mod:`.runtime`), which are what tracking loads.
@@ -152,7 +152,8 @@ class DepthPoseEstimator:
         s = self.net_config.input_size
         self._network(np.ones((s, s), np.float32))
         j = cv.N_HD_JOINTS
-        mean_shift(np.zeros((j, 4, 3), np.float32), np.ones((j, 4), np.float32), self.n_start, 1, self.bandwidth_mm)
+        one = np.ones((j, 2, 2), np.float32)
+        dense_vote(one, one, np.ones((j, 3, 2, 2), np.float32), np.ones((2, 2, 3), np.float32), one[0] > 0, 1.0, self.n_start, 1)
         if self.refiner is not None:
             from ...hand.model import default_hand
 
@@ -196,8 +197,9 @@ class DepthPoseEstimator:
         t1 = time.perf_counter()
         hm2, hm3, vec = self._network(crop.image)
         t2 = time.perf_counter()
-        votes, weights = pixel_votes(hm2, hm3, vec, crop.points, crop.valid, self.offset_radius_mm)
-        vote = mean_shift(votes, weights, self.n_start, self.iterations, self.bandwidth_mm)
+        vote = dense_vote(
+            hm2, hm3, vec, crop.points, crop.valid, self.offset_radius_mm, self.n_start, self.iterations, self.bandwidth_mm
+        )
         joints = vote.joints + crop.centre
         t3 = time.perf_counter()
         for k, dt in (("crop", t1 - t0), ("network", t2 - t1), ("voting", t3 - t2)):

@@ -70,13 +70,64 @@ def mean_shift(
         votes = np.take_along_axis(votes, keep[..., None], axis=1)
         w = np.take_along_axis(w, keep, axis=1)
         n = max_votes
+    return _modes(votes, w, total, n_start, iterations, bandwidth_mm)
+
+
+def dense_vote(
+    hm2,
+    hm3,
+    vectors,
+    points,
+    valid,
+    radius_mm: float = 80.0,
+    n_start: int = 5,
+    iterations: int = 10,
+    bandwidth_mm: float = 40.0,
+    max_votes: int | None = 256,
+) -> VoteResult:
+    """``mean_shift(*pixel_votes(hm2, hm3, vectors, points, valid, radius_mm), n_start, iterations,
+    bandwidth_mm, max_votes)``, bit for bit, with the votes formed only for each joint's
+    ``max_votes`` heaviest pixels (the weights do not depend on the vectors): what the estimator runs."""
+    idx = np.flatnonzero(np.asarray(valid).reshape(-1))
+    j = hm3.shape[0]
+    h3 = np.clip(hm3.reshape(j, -1)[:, idx], 0.0, 1.0)
+    h2 = np.clip(hm2.reshape(j, -1)[:, idx], 0.0, 1.0)
+    w = np.clip(((h2 + 1.0) * h3).astype(np.float32), 0.0, None)
+    n = w.shape[1]
+    total = w.sum(1, dtype=np.float64)
+    if n == 0:
+        nan = np.full(j, np.nan)
+        return VoteResult(np.full((j, 3), np.nan), np.zeros(j), total, nan, np.zeros(j))
+    if max_votes is not None and n > max_votes:
+        keep = np.argpartition(-w, max_votes - 1, axis=1)[:, :max_votes]
+        w = np.take_along_axis(w, keep, axis=1)
+        votes = np.empty((j, max_votes, 3), np.float32)  # as take_along_axis lays them out
+    else:
+        keep = np.broadcast_to(np.arange(n), (j, n))
+        # Pixel-major in memory, as pixel_votes' arithmetic leaves them: numpy's sums over a
+        # vote's coordinates (the spread, the support) follow the layout.
+        votes = np.empty((n, j, 3), np.float32).transpose(1, 0, 2)
+    _votes_kernel(
+        np.ascontiguousarray(np.asarray(points, np.float32).reshape(-1, 3)),
+        np.ascontiguousarray(vectors.reshape(j, 3, -1), np.float32),
+        np.ascontiguousarray(h3, np.float32),
+        idx,
+        np.ascontiguousarray(keep),
+        np.float32(radius_mm),
+        votes,
+    )
+    return _modes(votes, w, total, n_start, iterations, bandwidth_mm)
+
+
+def _modes(votes, w, total, n_start, iterations, bandwidth_mm) -> VoteResult:
+    """:func:`mean_shift` from its votes ``(J, N, 3)`` float32 and weights ``(J, N)`` (non-negative,
+    already cut to ``max_votes``) and the total weight ``(J,)`` of all votes."""
+    j, n = w.shape
     k = min(n_start, n)
     start = np.argpartition(-w, k - 1, axis=1)[:, :k] if k < n else np.tile(np.arange(n), (j, 1))
     m = np.take_along_axis(votes, start[..., None], axis=1).astype(np.float64)  # (J, K, 3)
     h2 = float(bandwidth_mm * bandwidth_mm)
-    m, dens = _shift_kernel(
-        np.ascontiguousarray(votes, np.float64), np.ascontiguousarray(w, np.float64), np.ascontiguousarray(m), iterations, h2
-    )
+    m, dens = _shift_kernel(votes, w, m, iterations, h2)
     best = np.argmax(dens, axis=1)
     rows = np.arange(j)
     joints = m[rows, best].astype(np.float64)
@@ -94,29 +145,55 @@ def mean_shift(
 
 
 @njit(cache=True)
+def _votes_kernel(p, vec, h3, idx, keep, radius, out):
+    """Votes ``out (J, K, 3)`` float32 of the pixels ``keep (J, K)`` (into ``idx``, the valid pixels):
+    :func:`pixel_votes`' float32 arithmetic in its order (the norm ``sqrt((x^2 + y^2) + z^2)``)."""
+    n_j, n_k = keep.shape
+    one = np.float32(1.0)
+    eps = np.float32(1e-6)
+    for jj in range(n_j):
+        for kk in range(n_k):
+            i = keep[jj, kk]
+            pix = idx[i]
+            vx, vy, vz = vec[jj, 0, pix], vec[jj, 1, pix], vec[jj, 2, pix]
+            norm = np.sqrt((vx * vx + vy * vy) + vz * vz)
+            if norm < eps:
+                norm = eps
+            s = radius * (one - h3[jj, i])
+            out[jj, kk, 0] = p[pix, 0] + (vx / norm) * s
+            out[jj, kk, 1] = p[pix, 1] + (vy / norm) * s
+            out[jj, kk, 2] = p[pix, 2] + (vz / norm) * s
+
+
+@njit(cache=True)
 def _shift_kernel(votes, w, m, iterations, h2):
     """Mean shift of the starts ``m (J, K, 3)``; returns them and their densities ``(J, K)``."""
     n_j, n_k = m.shape[0], m.shape[1]
     n = votes.shape[1]
     out = m.copy()
     dens = np.zeros((n_j, n_k))
+    vx, vy, vz, vw = np.empty(n), np.empty(n), np.empty(n), np.empty(n)  # one joint's votes, in float64
     for jj in range(n_j):
+        for i in range(n):
+            vx[i], vy[i], vz[i], vw[i] = votes[jj, i, 0], votes[jj, i, 1], votes[jj, i, 2], w[jj, i]
         for kk in range(n_k):
             x, y, z = float(out[jj, kk, 0]), float(out[jj, kk, 1]), float(out[jj, kk, 2])
             done = False
             for it in range(iterations + 1):
                 sx = sy = sz = sw = 0.0
                 for i in range(n):
-                    dx = votes[jj, i, 0] - x
-                    dy = votes[jj, i, 1] - y
-                    dz = votes[jj, i, 2] - z
-                    q = 1.0 - (dx * dx + dy * dy + dz * dz) / h2
-                    if q > 0.0:
-                        k = w[jj, i] * q
-                        sx += k * votes[jj, i, 0]
-                        sy += k * votes[jj, i, 1]
-                        sz += k * votes[jj, i, 2]
-                        sw += k
+                    dx = vx[i] - x
+                    dy = vy[i] - y
+                    dz = vz[i] - z
+                    d2 = dx * dx + dy * dy + dz * dz
+                    if d2 < h2:  # else 1 - d2 / h2 <= 0: no pull (the division spared)
+                        q = 1.0 - d2 / h2
+                        if q > 0.0:
+                            k = vw[i] * q
+                            sx += k * vx[i]
+                            sy += k * vy[i]
+                            sz += k * vz[i]
+                            sw += k
                 if it == iterations or done:
                     dens[jj, kk] = sw
                     break
