@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy import ndimage
 
-from handfusion.sensors.depth.grid_ops import dilate8, label_stats, settle, settle_reference
+from handfusion.sensors.depth.grid_ops import dilate8, label_stats, median, percentile, settle, settle_reference
 
 EIGHT = np.ones((3, 3), bool)
 
@@ -61,3 +61,23 @@ def test_settle_finds_the_dense_cluster_not_the_mean():
     arm = rng.normal([300.0, 0.0, 450.0], 15.0, (100, 3))
     c = settle(np.concatenate([hand, arm]), 95.0, push_mm=10.0)
     assert np.linalg.norm(c - (hand.mean(0) + [0.0, 0.0, 10.0])) < 5.0
+
+
+@given(st.integers(0, 10_000), st.integers(1, 400), st.booleans())
+def test_percentile_and_median_are_numpys_bit_for_bit(seed, n, rounded):
+    rng = np.random.default_rng(seed)
+    x = rng.normal(0.0, 100.0, n)
+    if rounded:
+        x = np.round(x)  # ties, and quantiles falling on a value
+    for q in (5, [2, 98], 50, [0, 100], 99.5, 0):
+        np.testing.assert_array_equal(percentile(x, q), np.percentile(x, q))
+    for y in (x, x.astype(np.float32)):
+        assert median(y) == float(np.median(y))
+
+
+def test_percentile_and_median_of_known_samples():
+    x = np.array([4.0, 1.0, 3.0, 2.0])
+    assert median(x) == 2.5 and median(x[:3]) == 3.0
+    assert percentile(x, 50) == 2.5 and percentile(x, 100) == 4.0 and percentile(x, 0) == 1.0
+    np.testing.assert_array_equal(percentile(x, [25, 75]), [1.75, 3.25])
+    assert np.isnan(median(np.array([1.0, np.nan, 2.0])))

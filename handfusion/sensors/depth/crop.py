@@ -20,7 +20,7 @@ import numpy as np
 from scipy import ndimage
 
 from ...camera import CameraIntrinsics
-from .grid_ops import dilate8, label_stats, settle
+from .grid_ops import dilate8, label_stats, median, percentile, settle
 
 #: H_D joints whose mean with the wrist gives the palm centre (Eq. 4 within ~2 mm).
 _MCPS = (5, 9, 13, 17)
@@ -399,12 +399,12 @@ def _regions(d, usable, px_area: float, config: LocaliserConfig) -> list:
     for k in keep:  # a few surfaces, each on its bounding box
         comp = labels == k + 1
         if areas[k] <= config.max_area_mm2:
-            out.append((comp, comp, float(np.median(d[comp])), float(areas[k])))
+            out.append((comp, comp, median(d[comp]), float(areas[k])))
             continue
         if areas[k] <= config.wall_area_mm2:
             # Whole, too (an arm rising towards the camera is nearer than its hand: the band would
             # keep the arm); its hand end is the one away from where it leaves the image.
-            out.append((comp, comp, float(np.median(d[comp])), float(areas[k])))
+            out.append((comp, comp, median(d[comp]), float(areas[k])))
         values = d[comp]
         z_floor = float(np.partition(values, 5)[5])
         fallback = None
@@ -418,13 +418,13 @@ def _regions(d, usable, px_area: float, config: LocaliserConfig) -> list:
             if len(fit):
                 for j in fit[np.argsort(mean_z[fit])][:2]:
                     part = lab == j + 1
-                    out.append((part, comp, float(np.median(d[part])), float(a[j])))
+                    out.append((part, comp, median(d[part]), float(a[j])))
                 break
             big = int(np.argmax(a))
             fallback = (lab == big + 1, float(a[big]))
         else:
             if fallback is not None and fallback[1] <= config.wall_area_mm2:
-                out.append((fallback[0], comp, float(np.median(d[fallback[0]])), fallback[1]))
+                out.append((fallback[0], comp, median(d[fallback[0]]), fallback[1]))
     return out
 
 
@@ -450,7 +450,7 @@ def _cut_at_wrist(points, blob, attach, px_area: float, config: LocaliserConfig)
     _, _, vt = np.linalg.svd(q, full_matrices=False)
     t = q @ vt[0]
     side = q @ vt[1]
-    across = np.percentile(side, [2, 98])
+    across = percentile(side, [2, 98])
     if across[1] - across[0] < config.min_width_mm:
         return None  # a line or a strip, not a hand
     span = t.max() - t.min()
@@ -490,7 +490,7 @@ def _cut_at_wrist(points, blob, attach, px_area: float, config: LocaliserConfig)
         out.insert(0, palm)  # something touches the hand beyond it (an object, a box on the desk)
     # The nearest part too, last: a hand reaching out in front of its arm (a T of arm, held object
     # and body where neither end is the hand).
-    front = p[:, 2] <= np.percentile(p[:, 2], 5) + 60.0
+    front = p[:, 2] <= percentile(p[:, 2], 5) + 60.0
     c = _settle(p[front], config)
     if c is not None and all(np.linalg.norm(c - o) > 60.0 for o, _ in out):
         out.append((c, _area(p[front], px_area)))
@@ -517,7 +517,7 @@ def _palm_past_wrist(p, t, axis, config: LocaliserConfig, bin_mm: float = 20.0):
     np.minimum.at(lo, bins, side)
     np.maximum.at(hi, bins, side)
     width = np.where(hi >= lo, hi - lo, 0.0)
-    arm = np.median(width[1:5])  # the forearm next to where it continues
+    arm = median(width[1:5])  # the forearm next to where it continues
     if not arm > config.min_width_mm:
         return None
     wide = np.flatnonzero((width > 1.4 * arm) & (np.arange(n) >= 5))
@@ -564,7 +564,7 @@ def settle_near(
     if len(p) < 5:
         return None
     px_area = (step / intrinsics.fx) * (step / intrinsics.fy)
-    front = np.percentile(p[:, 2], 5)
+    front = percentile(p[:, 2], 5)
     p = p[p[:, 2] < front + 0.75 * config.hand_length_mm]
     if _area(p, px_area) < config.min_area_mm2:
         return None

@@ -1,5 +1,6 @@
-"""The localiser's small pieces on its search grid, each giving what the plain numpy form gives, bit
-for bit, in fewer passes: the 3x3 dilation, per-label statistics and the settled centre of a point set.
+"""The localiser's small pieces on its search grid, each giving what the plain numpy or scipy form
+gives, bit for bit, in fewer passes: the 3x3 dilation, per-label statistics, percentiles and
+medians, and the settled centre of a point set.
 
 Used by :mod:`.crop`; ``tests/test_localisation.py`` holds each equal to its numpy or scipy form.
 """
@@ -24,13 +25,63 @@ def dilate8(mask: np.ndarray) -> np.ndarray:
 
 def label_stats(d: np.ndarray, labels: np.ndarray, n: int, px_area: float):
     """``(pixel counts, areas mm^2, mean depths)``, each ``(n,)`` float, of labels ``1..n`` of
-    ``labels`` over depths ``d`` (mm; a grid pixel's area is ``px_area z^2``): what
-    ``ndimage.sum_labels`` and ``ndimage.mean`` give, one ``bincount`` each instead of theirs."""
-    flat = labels.ravel()
-    counts = np.bincount(flat, minlength=n + 1)[1:].astype(float)
-    areas = np.bincount(flat, weights=(d * d * px_area).ravel(), minlength=n + 1)[1:]
-    means = np.bincount(flat, weights=d.ravel(), minlength=n + 1)[1:] / counts
-    return counts, areas, means
+    ``labels`` over float32 depths ``d`` (mm; a grid pixel's area is ``px_area z^2``): what
+    ``ndimage.sum_labels`` and ``ndimage.mean`` give (their ``bincount``: each label's float32
+    values summed in float64 in raster order), in one pass."""
+    counts, areas, sums = np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1)
+    _label_stats_kernel(
+        np.ascontiguousarray(d, np.float32).ravel(),
+        np.ascontiguousarray(labels).ravel(),
+        np.float32(px_area),
+        counts,
+        areas,
+        sums,
+    )
+    return counts[1:], areas[1:], sums[1:] / counts[1:]
+
+
+@njit(cache=True)
+def _label_stats_kernel(d, labels, px_area, counts, areas, sums):
+    for i in range(d.shape[0]):
+        k = labels[i]
+        z = d[i]
+        counts[k] += 1.0
+        areas[k] += float(z * z * px_area)  # the float32 product, as numpy forms it
+        sums[k] += float(z)
+
+
+def percentile(x: np.ndarray, q) -> float | np.ndarray:
+    """``np.percentile(x, q)`` of a 1D float64 ``x`` (not empty) and ``q`` a number or a list of
+    them (the 'linear' method): the same order statistics and numpy's interpolation arithmetic,
+    without its generic machinery."""
+    n = len(x)
+    qs = [q] if np.ndim(q) == 0 else list(q)
+    virtual = [(n - 1) * (v / 100) for v in qs]  # numpy: (n - 1) * (q / 100), in float64
+    lo = [int(np.floor(v)) if v < n - 1 else n - 1 for v in virtual]
+    hi = [min(k + 1, n - 1) if v < n - 1 else n - 1 for k, v in zip(lo, virtual)]
+    part = np.partition(x, sorted(set(lo + hi)))
+    out = []
+    for v, a_i, b_i in zip(virtual, lo, hi):
+        a, b = float(part[a_i]), float(part[b_i])
+        g = v - a_i if v < n - 1 else v - np.floor(v)
+        diff = b - a
+        out.append(b - diff * (1 - g) if g >= 0.5 else a + diff * g)  # numpy's _lerp
+    return out[0] if np.ndim(q) == 0 else np.array(out)
+
+
+def median(x: np.ndarray) -> float:
+    """``float(np.median(x))`` of a 1D float ``x`` (not empty): the middle order statistic, or the
+    mean of the middle two in ``x``'s dtype; NaN when ``x`` holds one."""
+    n = len(x)
+    h = n // 2
+    kth = [h - 1, h, n - 1] if n % 2 == 0 else [h, n - 1]
+    part = np.partition(x, sorted(set(kth)))
+    if np.isnan(part[-1]):
+        return float("nan")
+    if n % 2:
+        return float(part[h])
+    pair = part[h - 1 : h + 1]
+    return float(pair.dtype.type(pair[0] + pair[1]) / pair.dtype.type(2))
 
 
 def settle(p: np.ndarray, radius_mm: float, push_mm: float = 10.0) -> np.ndarray | None:
