@@ -48,6 +48,7 @@ from .plausibility import (
     in_view_weights,
 )
 from .pose import DepthPose, DepthPoseSequence
+from .prepare import depth_mm
 from .refine import PoseRefiner
 from .runtime import (
     RUNTIME_FORMAT,
@@ -505,13 +506,8 @@ class DepthPoseEstimator:
         unit = intrinsics.depth_unit_mm if depth_unit_mm is None else float(depth_unit_mm)
         if not (np.isfinite(unit) and unit > 0):
             return None, f"depth_unit_mm must be positive, got {depth_unit_mm}"
-        mm = a.astype(np.float32) * np.float32(unit)
-        mm[~np.isfinite(mm)] = 0.0
-        if a.dtype.kind == "u":
-            mm[a == np.iinfo(a.dtype).max] = 0.0  # saturated counts carry no depth
-        had_depth = bool((mm > 0).any())
-        mm[(mm < 1.0) | (mm > 1e5)] = 0.0
-        if not (mm > 0).any():
+        mm, had_depth, usable = depth_mm(a, unit)  # saturated, non-finite and out-of-range depths zeroed
+        if not usable:
             if had_depth:
                 return None, f"no depth between 1 mm and 100 m at {unit:g} mm per count: depth unit?"
             return None, "no valid depth in the frame"
