@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from ...camera import CameraIntrinsics
@@ -92,27 +93,54 @@ def crop_hand(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, centre, config
     centre_px = np.array([intrinsics.fx * c[0] / c[2] + intrinsics.cx, intrinsics.fy * c[1] / c[2] + intrinsics.cy])
     scale_px = np.array([intrinsics.fx * h / c[2], intrinsics.fy * h / c[2]])
     height, width = intrinsics.shape
-
-    def sample(n: int):
-        ui, iu = _grid_pixels(centre_px[0], scale_px[0], n, width)
-        vi, iv = _grid_pixels(centre_px[1], scale_px[1], n, height)
-        z = depth_mm[vi[:, None], ui[None, :]]
-        z = np.where(iv[:, None] & iu[None, :], z, 0.0).astype(np.float32)
-        return z, ui, vi
-
-    z, _, _ = sample(config.size)
-    rel = (z - np.float32(c[2])) / np.float32(h)
-    image = np.where(z > 0, np.clip(rel, -1.0, 1.0), 1.0).astype(np.float32)
-
-    zo, ui, vi = sample(config.out_size)
-    valid = (zo > 0) & (np.abs(zo - c[2]) <= h)
+    depth_mm = np.asarray(depth_mm)
+    if not depth_mm.dtype.isnative:
+        depth_mm = depth_mm.astype(depth_mm.dtype.newbyteorder("="))
+    ui, iu = _grid_pixels(centre_px[0], scale_px[0], config.size, width)
+    vi, iv = _grid_pixels(centre_px[1], scale_px[1], config.size, height)
+    image = np.empty((config.size, config.size), np.float32)
+    _image_kernel(depth_mm, ui, iu, vi, iv, np.float32(c[2]), np.float32(h), image)
+    ui, iu = _grid_pixels(centre_px[0], scale_px[0], config.out_size, width)
+    vi, iv = _grid_pixels(centre_px[1], scale_px[1], config.out_size, height)
     xs, ys = intrinsics.ray_slopes(ui, vi)
-    points = np.empty(zo.shape + (3,), np.float32)
-    points[..., 0] = zo * xs[None, :] - c[0]
-    points[..., 1] = zo * ys[:, None] - c[1]
-    points[..., 2] = zo - c[2]
-    points[~valid] = 0.0
+    points = np.empty((config.out_size, config.out_size, 3), np.float32)
+    valid = np.empty((config.out_size, config.out_size), np.bool_)
+    _points_kernel(depth_mm, ui, iu, vi, iv, xs, ys, c, float(h), points, valid)
     return Crop(c, image, points, valid, scale_px, centre_px)
+
+
+@njit(cache=True)
+def _image_kernel(depth, ui, iu, vi, iv, cz, half, image):
+    """The network input: depth at the nearest pixels (0 outside the image) as float32, normalised
+    across the cube, ``(z - cz) / half`` clipped to [-1, 1], and 1 where there is no depth (numpy's
+    float32 arithmetic)."""
+    one = np.float32(1.0)
+    for r in range(vi.shape[0]):
+        for k in range(ui.shape[0]):
+            z = np.float32(depth[vi[r], ui[k]]) if iv[r] and iu[k] else np.float32(0.0)
+            if z > 0:
+                x = (z - cz) / half
+                image[r, k] = -one if x < -one else one if x > one else x
+            else:
+                image[r, k] = one
+
+
+@njit(cache=True)
+def _points_kernel(depth, ui, iu, vi, iv, xs, ys, c, half, points, valid):
+    """The observed points on the output grid relative to ``c`` (float64 arithmetic, stored float32)
+    and where their depth lies inside the cube (zero points elsewhere)."""
+    for r in range(vi.shape[0]):
+        for k in range(ui.shape[0]):
+            z = np.float32(depth[vi[r], ui[k]]) if iv[r] and iu[k] else np.float32(0.0)
+            zd = float(z)
+            ok = z > 0 and abs(zd - c[2]) <= half
+            valid[r, k] = ok
+            if ok:
+                points[r, k, 0] = zd * xs[k] - c[0]
+                points[r, k, 1] = zd * ys[r] - c[1]
+                points[r, k, 2] = zd - c[2]
+            else:
+                points[r, k, 0] = points[r, k, 1] = points[r, k, 2] = 0.0
 
 
 # --------------------------------------------------------------------------- localisation
