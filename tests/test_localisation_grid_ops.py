@@ -81,3 +81,33 @@ def test_percentile_and_median_of_known_samples():
     assert percentile(x, 50) == 2.5 and percentile(x, 100) == 4.0 and percentile(x, 0) == 1.0
     np.testing.assert_array_equal(percentile(x, [25, 75]), [1.75, 3.25])
     assert np.isnan(median(np.array([1.0, np.nan, 2.0])))
+
+
+def jumps_reference(d, ok, footprint_per_mm, config):
+    """The depth-jump edges as numpy forms them (the localiser before its compiled kernel)."""
+    edge = np.zeros_like(ok)
+    dz = np.where(ok, d, np.nan)
+    for a, b in (
+        ((slice(1, None), slice(None)), (slice(None, -1), slice(None))),
+        ((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+    ):
+        za, zb = dz[a], dz[b]
+        with np.errstate(invalid="ignore"):
+            thr = np.maximum(config.step_mm, config.step_footprints * footprint_per_mm * np.fmin(za, zb))
+            jump = np.abs(za - zb) > thr
+            edge[a] |= jump & (za > zb)
+            edge[b] |= jump & ~(za > zb)
+    return edge
+
+
+@given(st.integers(0, 10_000), st.integers(1, 40), st.integers(1, 50), st.floats(0.001, 0.03), st.booleans())
+def test_depth_jumps_are_their_numpy_form(seed, h, w, footprint_per_mm, rounded):
+    from handfusion.sensors.depth.crop import LocaliserConfig, _jumps
+
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(150.0, 2000.0, (h, w)).astype(np.float32)
+    if rounded:
+        d = np.round(d / 20.0) * 20.0  # steps at the threshold exactly
+    ok = rng.random((h, w)) < 0.8
+    config = LocaliserConfig()
+    assert np.array_equal(_jumps(d, ok, footprint_per_mm, config), jumps_reference(d, ok, footprint_per_mm, config))

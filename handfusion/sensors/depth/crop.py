@@ -397,20 +397,38 @@ def _planes(points, ok, px_area: float, config: LocaliserConfig) -> np.ndarray:
 
 def _jumps(d, ok, footprint_per_mm: float, config: LocaliserConfig) -> np.ndarray:
     """``(h, w)`` bool: the farther pixel of each 4-neighbour pair further apart in depth than the
-    threshold (so the nearer surface keeps its silhouette)."""
-    edge = np.zeros_like(ok)
-    dz = np.where(ok, d, np.nan)
-    for a, b in (
-        ((slice(1, None), slice(None)), (slice(None, -1), slice(None))),
-        ((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
-    ):  # vertical, then horizontal pairs
-        za, zb = dz[a], dz[b]
-        with np.errstate(invalid="ignore"):
-            thr = np.maximum(config.step_mm, config.step_footprints * footprint_per_mm * np.fmin(za, zb))
-            jump = np.abs(za - zb) > thr
-            edge[a] |= jump & (za > zb)
-            edge[b] |= jump & ~(za > zb)
+    threshold ``max(step_mm, step_footprints x footprint x the nearer depth)`` (so the nearer surface
+    keeps its silhouette); pixels outside ``ok`` take part in no pair."""
+    edge = np.zeros(ok.shape, np.bool_)
+    _jumps_kernel(
+        np.ascontiguousarray(d, np.float32),
+        np.ascontiguousarray(ok),
+        np.float32(config.step_mm),
+        np.float32(config.step_footprints * footprint_per_mm),
+        edge,
+    )
     return edge
+
+
+@njit(cache=True)
+def _jumps_kernel(d, ok, step, per_mm, edge):
+    # numpy's float32 arithmetic: the threshold max(step, per_mm * min(za, zb)), |za - zb| > it.
+    h, w = d.shape
+    for r in range(h):
+        for c in range(w):
+            if not ok[r, c]:
+                continue
+            za = d[r, c]
+            for rb, cb in ((r - 1, c), (r, c - 1)):  # the pixel above, the pixel to the left
+                if rb < 0 or cb < 0 or not ok[rb, cb]:
+                    continue
+                zb = d[rb, cb]
+                thr = max(step, per_mm * min(za, zb))
+                if abs(za - zb) > thr:
+                    if za > zb:
+                        edge[r, c] = True
+                    else:
+                        edge[rb, cb] = True
 
 
 def _regions(d, usable, px_area: float, config: LocaliserConfig) -> list:
