@@ -229,6 +229,23 @@ def test_observed_depth_is_the_median_of_the_valid_window_inside_the_image():
         np.testing.assert_allclose(obs[k], expected, rtol=1e-6, equal_nan=True)
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31), st.floats(0.0, 1.0), st.sampled_from([np.float32, np.float64, np.uint16]))
+def test_observed_depth_is_its_numpy_form_bit_for_bit(seed, hole_share, dtype):
+    from handfusion.sensors.depth.confidence import _observed_depth, _observed_depth_reference
+
+    intr = CameraIntrinsics.sr300_like()
+    rng = np.random.default_rng(seed)
+    depth = np.round(rng.uniform(300.0, 700.0, intr.shape))  # rounded: ties in the windows
+    depth[rng.random(intr.shape) < hole_share] = 0.0
+    depth = depth.astype(dtype)
+    joints = rng.normal([0.0, 0.0, 450.0], [250.0, 200.0, 300.0], (21, 3))  # some outside, some behind
+    joints[0] = np.nan
+    got, want = _observed_depth(depth, intr, joints), _observed_depth_reference(depth, intr, joints)
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
+
+
 def test_shipped_model_accuracy_on_unseen_users(estimator, test_frames):
     errors, found = [], 0
     for fr in test_frames:

@@ -8,6 +8,7 @@ voted joint with the observed depth at its pixel.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ... import conventions as cv
 from ...camera import CameraIntrinsics
@@ -23,7 +24,44 @@ def _sigmoid(x):
 
 def _observed_depth(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, joints: np.ndarray, radius: int = 2):
     """``(21,)`` median valid depth (mm) in a ``(2 r + 1)^2`` window at each joint's pixel, NaN if none;
-    and ``(21,)`` whether the joint projects inside the image."""
+    and ``(21,)`` whether the joint projects inside the image (one compiled pass; the numpy form's
+    values, bit for bit)."""
+    p = np.ascontiguousarray(joints, np.float64)
+    obs = np.empty(len(p))
+    inside = np.empty(len(p), np.bool_)
+    i = intrinsics
+    _observed_kernel(np.asarray(depth_mm), p, float(i.fx), float(i.fy), float(i.cx), float(i.cy), radius, obs, inside)
+    return obs, inside
+
+
+@njit(cache=True)
+def _observed_kernel(depth, p, fx, fy, cx, cy, radius, obs, inside):
+    h, w = depth.shape
+    vals = np.empty((2 * radius + 1) ** 2)
+    for j in range(p.shape[0]):
+        z = p[j, 2]
+        inv = 1.0 / z if z > 0 else np.nan
+        u = np.floor(fx * p[j, 0] * inv + cx + 0.5)  # as CameraIntrinsics.project, then the nearest pixel
+        v = np.floor(fy * p[j, 1] * inv + cy + 0.5)
+        inside[j] = u >= 0 and u < w and v >= 0 and v < h
+        n = 0
+        if inside[j]:
+            for r in range(int(v) - radius, int(v) + radius + 1):
+                for c in range(int(u) - radius, int(u) + radius + 1):
+                    if 0 <= r < h and 0 <= c < w:
+                        d = float(depth[r, c])
+                        if d > 0:
+                            vals[n] = d
+                            n += 1
+        if n == 0:
+            obs[j] = np.nan
+        else:
+            s = np.sort(vals[:n])
+            obs[j] = (s[(n - 1) // 2] + s[n // 2]) / 2.0
+
+
+def _observed_depth_reference(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, joints: np.ndarray, radius: int = 2):
+    """:func:`_observed_depth` in numpy (what the tests hold it to)."""
     uv = intrinsics.project(joints)
     h, w = depth_mm.shape
     with np.errstate(invalid="ignore"):
