@@ -111,3 +111,25 @@ def test_depth_jumps_are_their_numpy_form(seed, h, w, footprint_per_mm, rounded)
     ok = rng.random((h, w)) < 0.8
     config = LocaliserConfig()
     assert np.array_equal(_jumps(d, ok, footprint_per_mm, config), jumps_reference(d, ok, footprint_per_mm, config))
+
+
+@given(hnp.arrays(bool, st.tuples(st.integers(1, 20), st.integers(1, 20))))
+def test_label8_is_scipys_labelling(mask):
+    from handfusion.sensors.depth.grid_ops import label8
+
+    labels, n = label8(mask)
+    want, m = ndimage.label(mask, structure=EIGHT)
+    assert n == m and labels.dtype == want.dtype
+    assert np.array_equal(labels, want)
+
+
+def test_label8_joins_diagonals_and_numbers_in_raster_order():
+    from handfusion.sensors.depth.grid_ops import label8
+
+    mask = np.array([[0, 0, 1, 0, 1], [1, 0, 0, 1, 0], [0, 1, 0, 0, 0], [1, 0, 0, 1, 1]], bool)
+    labels, n = label8(mask)
+    # (0,2) and (0,4) meet through (1,3): one V; the left column's pixels meet diagonally
+    assert n == 3
+    assert labels[0, 2] == labels[0, 4] == labels[1, 3] == 1
+    assert labels[1, 0] == labels[2, 1] == labels[3, 0] == 2
+    assert labels[3, 3] == labels[3, 4] == 3

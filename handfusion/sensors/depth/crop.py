@@ -21,7 +21,7 @@ from numba import njit
 from scipy import ndimage
 
 from ...camera import CameraIntrinsics
-from .grid_ops import dilate8, label_stats, median, percentile, settle
+from .grid_ops import dilate8, label8, label_stats, median, percentile, settle
 
 #: H_D joints whose mean with the wrist gives the palm centre (Eq. 4 within ~2 mm).
 _MCPS = (5, 9, 13, 17)
@@ -434,8 +434,7 @@ def _jumps_kernel(d, ok, step, per_mm, edge):
 def _regions(d, usable, px_area: float, config: LocaliserConfig) -> list:
     """``[(mask, parent mask, median depth, area mm^2)]``: hand-sized connected surfaces, a larger
     surface cut to its closest depth band (its ``parent`` is the whole surface)."""
-    eight = np.ones((3, 3), bool)
-    labels, n = ndimage.label(usable, structure=eight)
+    labels, n = label8(usable)
     if n == 0:
         return []
     counts, areas, means = label_stats(d, labels, n, px_area)
@@ -456,7 +455,7 @@ def _regions(d, usable, px_area: float, config: LocaliserConfig) -> list:
         fallback = None
         for band in config.bands_mm:  # narrower bands split a hand from a body joined by the arm
             sub = comp & (d <= z_floor + band)
-            lab, m = ndimage.label(sub, structure=eight)
+            lab, m = label8(sub)
             if m == 0:
                 break
             c, a, mean_z = label_stats(d, lab, m, px_area)

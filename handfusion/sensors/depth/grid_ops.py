@@ -23,6 +23,73 @@ def dilate8(mask: np.ndarray) -> np.ndarray:
     return out
 
 
+def label8(mask: np.ndarray) -> tuple[np.ndarray, int]:
+    """``ndimage.label(mask, structure=np.ones((3, 3)))`` of a 2D bool ``mask``: int32 labels
+    ``1..n`` of its 8-connected components, numbered in the raster order of their first pixel (as
+    scipy numbers them), 0 elsewhere; and ``n``."""
+    labels = np.zeros(mask.shape, np.int32)
+    n = _label8_kernel(np.ascontiguousarray(mask, np.bool_), labels)
+    return labels, int(n)
+
+
+@njit(cache=True)
+def _find(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@njit(cache=True)
+def _label8_kernel(mask, labels):
+    h, w = mask.shape
+    parent = np.empty(h * w + 1, np.int64)
+    nxt = 1
+    for r in range(h):
+        for c in range(w):
+            if not mask[r, c]:
+                continue
+            # With the pixel above labelled the other earlier neighbours touch it too, so they
+            # are joined already; else the left (or upper left) and the upper right may need it.
+            up = labels[r - 1, c] if r > 0 else 0
+            if up:
+                labels[r, c] = up
+                continue
+            a = labels[r, c - 1] if c > 0 else 0
+            if a == 0 and r > 0 and c > 0:
+                a = labels[r - 1, c - 1]
+            b = labels[r - 1, c + 1] if r > 0 and c + 1 < w else 0
+            if a and b:
+                ra, rb = _find(parent, a), _find(parent, b)
+                if ra != rb:  # the earlier provisional label stays the root
+                    if ra < rb:
+                        parent[rb] = ra
+                    else:
+                        parent[ra] = rb
+                labels[r, c] = a
+            elif a or b:
+                labels[r, c] = a if a else b
+            else:
+                parent[nxt] = nxt
+                labels[r, c] = nxt
+                nxt += 1
+    # Final labels: consecutive in the order of each component's first pixel (its smallest
+    # provisional label is its root, and provisional labels grow in raster order).
+    final = np.zeros(nxt, np.int32)
+    n = 0
+    for i in range(1, nxt):
+        q = _find(parent, i)
+        if q == i:
+            n += 1
+            final[i] = n
+        else:
+            final[i] = final[q]  # q < i: already numbered
+    for r in range(h):
+        for c in range(w):
+            labels[r, c] = final[labels[r, c]]
+    return n
+
+
 def label_stats(d: np.ndarray, labels: np.ndarray, n: int, px_area: float):
     """``(pixel counts, areas mm^2, mean depths)``, each ``(n,)`` float, of labels ``1..n`` of
     ``labels`` over float32 depths ``d`` (mm; a grid pixel's area is ``px_area z^2``): what
