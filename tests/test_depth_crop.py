@@ -8,7 +8,15 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from handfusion.camera import CameraIntrinsics
-from handfusion.sensors.depth.crop import CropConfig, _grid_pixels, crop_hand
+from handfusion.sensors.depth.crop import CropConfig, crop_hand
+
+
+def _grid_pixels(centre_px, scale_px, n, limit):
+    """Nearest image index and in-image flag of ``n`` crop pixel centres along one axis (numpy)."""
+    a = (np.arange(n) + 0.5) * (2.0 / n) - 1.0
+    idx = np.floor(centre_px + a * scale_px + 0.5).astype(np.intp)
+    inside = (idx >= 0) & (idx < limit)
+    return np.clip(idx, 0, limit - 1), inside
 
 
 def crop_reference(depth_mm, intrinsics, centre):

@@ -76,14 +76,6 @@ class Crop:
         return (a + 1.0) * (0.5 * grid_size) - 0.5
 
 
-def _grid_pixels(centre_px: float, scale_px: float, n: int, limit: int) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest image index and in-image flag of ``n`` crop pixel centres along one axis."""
-    a = (np.arange(n) + 0.5) * (2.0 / n) - 1.0
-    idx = np.floor(centre_px + a * scale_px + 0.5).astype(np.intp)
-    inside = (idx >= 0) & (idx < limit)
-    return np.clip(idx, 0, limit - 1), inside
-
-
 def crop_hand(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, centre, config: CropConfig = CropConfig()) -> Crop:
     """Crop ``depth_mm (H, W)`` (mm, 0 = no data) to the cube about ``centre (3,)`` mm (z > 0)."""
     c = np.asarray(centre, float)
@@ -92,55 +84,64 @@ def crop_hand(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, centre, config
     h = config.half_mm
     centre_px = np.array([intrinsics.fx * c[0] / c[2] + intrinsics.cx, intrinsics.fy * c[1] / c[2] + intrinsics.cy])
     scale_px = np.array([intrinsics.fx * h / c[2], intrinsics.fy * h / c[2]])
-    height, width = intrinsics.shape
     depth_mm = np.asarray(depth_mm)
+    if depth_mm.ndim != 2 or depth_mm.shape[0] < intrinsics.height or depth_mm.shape[1] < intrinsics.width:
+        raise ValueError(f"depth must be an image of at least {intrinsics.shape}, got shape {depth_mm.shape}")
     if not depth_mm.dtype.isnative:
         depth_mm = depth_mm.astype(depth_mm.dtype.newbyteorder("="))
-    ui, iu = _grid_pixels(centre_px[0], scale_px[0], config.size, width)
-    vi, iv = _grid_pixels(centre_px[1], scale_px[1], config.size, height)
     image = np.empty((config.size, config.size), np.float32)
-    _image_kernel(depth_mm, ui, iu, vi, iv, np.float32(c[2]), np.float32(h), image)
-    ui, iu = _grid_pixels(centre_px[0], scale_px[0], config.out_size, width)
-    vi, iv = _grid_pixels(centre_px[1], scale_px[1], config.out_size, height)
-    xs, ys = intrinsics.ray_slopes(ui, vi)
     points = np.empty((config.out_size, config.out_size, 3), np.float32)
     valid = np.empty((config.out_size, config.out_size), np.bool_)
-    _points_kernel(depth_mm, ui, iu, vi, iv, xs, ys, c, float(h), points, valid)
+    i = intrinsics
+    camera = np.array([i.fx, i.fy, i.cx, i.cy, i.width, i.height], float)
+    _crop_kernel(depth_mm, centre_px, scale_px, c, float(h), camera, image, points, valid)
     return Crop(c, image, points, valid, scale_px, centre_px)
 
 
 @njit(cache=True)
-def _image_kernel(depth, ui, iu, vi, iv, cz, half, image):
-    """The network input: depth at the nearest pixels (0 outside the image) as float32, normalised
-    across the cube, ``(z - cz) / half`` clipped to [-1, 1], and 1 where there is no depth (numpy's
-    float32 arithmetic)."""
-    one = np.float32(1.0)
-    for r in range(vi.shape[0]):
-        for k in range(ui.shape[0]):
-            z = np.float32(depth[vi[r], ui[k]]) if iv[r] and iu[k] else np.float32(0.0)
-            if z > 0:
-                x = (z - cz) / half
-                image[r, k] = -one if x < -one else one if x > one else x
-            else:
-                image[r, k] = one
+def _grid(centre_px, scale_px, n, limit, idx, inside):
+    """The nearest image index ``idx`` and in-image flag of ``n`` crop pixel centres along one axis
+    (numpy's float64 arithmetic: ``floor(centre + a * scale + 0.5)``, ``a`` the centre in [-1, 1])."""
+    for k in range(n):
+        a = (k + 0.5) * (2.0 / n) - 1.0
+        f = np.floor(centre_px + a * scale_px + 0.5)
+        inside[k] = 0 <= f < limit
+        idx[k] = int(f) if inside[k] else 0
 
 
 @njit(cache=True)
-def _points_kernel(depth, ui, iu, vi, iv, xs, ys, c, half, points, valid):
-    """The observed points on the output grid relative to ``c`` (float64 arithmetic, stored float32)
-    and where their depth lies inside the cube (zero points elsewhere)."""
-    for r in range(vi.shape[0]):
-        for k in range(ui.shape[0]):
-            z = np.float32(depth[vi[r], ui[k]]) if iv[r] and iu[k] else np.float32(0.0)
-            zd = float(z)
-            ok = z > 0 and abs(zd - c[2]) <= half
-            valid[r, k] = ok
-            if ok:
-                points[r, k, 0] = zd * xs[k] - c[0]
-                points[r, k, 1] = zd * ys[r] - c[1]
-                points[r, k, 2] = zd - c[2]
-            else:
-                points[r, k, 0] = points[r, k, 1] = points[r, k, 2] = 0.0
+def _crop_kernel(depth, centre_px, scale_px, c, half, camera, image, points, valid):
+    """The network input (depth at the nearest pixels, 0 outside the image, as float32 normalised
+    across the cube: ``(z - c_z) / half`` clipped to [-1, 1], 1 without depth) and the output grid's
+    points relative to ``c`` (float64 arithmetic, stored float32) where the depth lies inside the
+    cube (zero elsewhere): numpy's arithmetic in its order.  ``camera``: fx, fy, cx, cy, width, height."""
+    fx, fy, cx, cy, width, height = camera[0], camera[1], camera[2], camera[3], camera[4], camera[5]
+    one = np.float32(1.0)
+    cz, hz = np.float32(c[2]), np.float32(half)
+    for n, out in ((image.shape[0], 0), (valid.shape[0], 1)):
+        ui, iu = np.empty(n, np.int64), np.empty(n, np.bool_)
+        vi, iv = np.empty(n, np.int64), np.empty(n, np.bool_)
+        _grid(centre_px[0], scale_px[0], n, width, ui, iu)
+        _grid(centre_px[1], scale_px[1], n, height, vi, iv)
+        for r in range(n):
+            for k in range(n):
+                z = np.float32(depth[vi[r], ui[k]]) if iv[r] and iu[k] else np.float32(0.0)
+                if out == 0:
+                    if z > 0:
+                        x = (z - cz) / hz
+                        image[r, k] = -one if x < -one else one if x > one else x
+                    else:
+                        image[r, k] = one
+                    continue
+                zd = float(z)
+                ok = z > 0 and abs(zd - c[2]) <= half
+                valid[r, k] = ok
+                if ok:
+                    points[r, k, 0] = zd * ((ui[k] - cx) / fx) - c[0]
+                    points[r, k, 1] = zd * ((vi[r] - cy) / fy) - c[1]
+                    points[r, k, 2] = zd - c[2]
+                else:
+                    points[r, k, 0] = points[r, k, 1] = points[r, k, 2] = 0.0
 
 
 # --------------------------------------------------------------------------- localisation
