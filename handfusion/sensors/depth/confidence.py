@@ -88,6 +88,11 @@ def _row_nanmedian(x: np.ndarray) -> np.ndarray:
     return out
 
 
+def _finite(x: np.ndarray, nan: float = 0.0) -> np.ndarray:
+    """``np.nan_to_num(x, nan=nan)``, without its cost where ``x`` is finite already (nearly always)."""
+    return x if np.isfinite(x).all() else np.nan_to_num(x, nan=nan)
+
+
 def confidence_features(vote, hm2, hm3, joints, crop_half_mm: float, centre, depth_mm, intrinsics) -> np.ndarray:
     """``(21, N_FEATURES)`` per-joint features of the votes and of the depth agreement."""
     j = cv.N_HD_JOINTS
@@ -96,14 +101,14 @@ def confidence_features(vote, hm2, hm3, joints, crop_half_mm: float, centre, dep
     has_obs = np.isfinite(delta)
     delta = np.where(has_obs, delta, 0.0)
     in_cube = np.all(np.abs(joints - centre) <= crop_half_mm, axis=1)
-    support = np.nan_to_num(vote.support)
-    log_density = np.log1p(np.nan_to_num(vote.density))
+    support = _finite(vote.support)
+    log_density = np.log1p(_finite(vote.density))
     f = np.stack(
         [
             support,
             log_density,
-            np.log1p(np.nan_to_num(vote.total)),
-            np.nan_to_num(vote.spread, nan=40.0) / 40.0,
+            np.log1p(_finite(vote.total)),
+            _finite(vote.spread, nan=40.0) / 40.0,
             np.clip(hm2.reshape(j, -1).max(1), 0.0, 1.5),
             np.clip(hm3.reshape(j, -1).max(1), 0.0, 1.5),
             np.clip(delta, -60.0, 60.0) / 30.0,
