@@ -17,11 +17,10 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from numba import njit
 from scipy import ndimage
 
 from ...camera import CameraIntrinsics
-from .grid_ops import dilate8, label8, label_stats, median, percentile, settle
+from .crop_kernels import crop_kernel, dilate8, jumps_kernel, label8, label_stats, median, percentile, settle
 
 #: H_D joints whose mean with the wrist gives the palm centre (Eq. 4 within ~2 mm).
 _MCPS = (5, 9, 13, 17)
@@ -94,54 +93,8 @@ def crop_hand(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, centre, config
     valid = np.empty((config.out_size, config.out_size), np.bool_)
     i = intrinsics
     camera = np.array([i.fx, i.fy, i.cx, i.cy, i.width, i.height], float)
-    _crop_kernel(depth_mm, centre_px, scale_px, c, float(h), camera, image, points, valid)
+    crop_kernel(depth_mm, centre_px, scale_px, c, float(h), camera, image, points, valid)
     return Crop(c, image, points, valid, scale_px, centre_px)
-
-
-@njit(cache=True)
-def _grid(centre_px, scale_px, n, limit, idx, inside):
-    """The nearest image index ``idx`` and in-image flag of ``n`` crop pixel centres along one axis
-    (numpy's float64 arithmetic: ``floor(centre + a * scale + 0.5)``, ``a`` the centre in [-1, 1])."""
-    for k in range(n):
-        a = (k + 0.5) * (2.0 / n) - 1.0
-        f = np.floor(centre_px + a * scale_px + 0.5)
-        inside[k] = 0 <= f < limit
-        idx[k] = int(f) if inside[k] else 0
-
-
-@njit(cache=True)
-def _crop_kernel(depth, centre_px, scale_px, c, half, camera, image, points, valid):
-    """The network input (depth at the nearest pixels, 0 outside the image, as float32 normalised
-    across the cube: ``(z - c_z) / half`` clipped to [-1, 1], 1 without depth) and the output grid's
-    points relative to ``c`` (float64 arithmetic, stored float32) where the depth lies inside the
-    cube (zero elsewhere): numpy's arithmetic in its order.  ``camera``: fx, fy, cx, cy, width, height."""
-    fx, fy, cx, cy, width, height = camera[0], camera[1], camera[2], camera[3], camera[4], camera[5]
-    one = np.float32(1.0)
-    cz, hz = np.float32(c[2]), np.float32(half)
-    for n, out in ((image.shape[0], 0), (valid.shape[0], 1)):
-        ui, iu = np.empty(n, np.int64), np.empty(n, np.bool_)
-        vi, iv = np.empty(n, np.int64), np.empty(n, np.bool_)
-        _grid(centre_px[0], scale_px[0], n, width, ui, iu)
-        _grid(centre_px[1], scale_px[1], n, height, vi, iv)
-        for r in range(n):
-            for k in range(n):
-                z = np.float32(depth[vi[r], ui[k]]) if iv[r] and iu[k] else np.float32(0.0)
-                if out == 0:
-                    if z > 0:
-                        x = (z - cz) / hz
-                        image[r, k] = -one if x < -one else one if x > one else x
-                    else:
-                        image[r, k] = one
-                    continue
-                zd = float(z)
-                ok = z > 0 and abs(zd - c[2]) <= half
-                valid[r, k] = ok
-                if ok:
-                    points[r, k, 0] = zd * ((ui[k] - cx) / fx) - c[0]
-                    points[r, k, 1] = zd * ((vi[r] - cy) / fy) - c[1]
-                    points[r, k, 2] = zd - c[2]
-                else:
-                    points[r, k, 0] = points[r, k, 1] = points[r, k, 2] = 0.0
 
 
 # --------------------------------------------------------------------------- localisation
@@ -401,7 +354,7 @@ def _jumps(d, ok, footprint_per_mm: float, config: LocaliserConfig) -> np.ndarra
     threshold ``max(step_mm, step_footprints x footprint x the nearer depth)`` (so the nearer surface
     keeps its silhouette); pixels outside ``ok`` take part in no pair."""
     edge = np.zeros(ok.shape, np.bool_)
-    _jumps_kernel(
+    jumps_kernel(
         np.ascontiguousarray(d, np.float32),
         np.ascontiguousarray(ok),
         np.float32(config.step_mm),
@@ -409,27 +362,6 @@ def _jumps(d, ok, footprint_per_mm: float, config: LocaliserConfig) -> np.ndarra
         edge,
     )
     return edge
-
-
-@njit(cache=True)
-def _jumps_kernel(d, ok, step, per_mm, edge):
-    # numpy's float32 arithmetic: the threshold max(step, per_mm * min(za, zb)), |za - zb| > it.
-    h, w = d.shape
-    for r in range(h):
-        for c in range(w):
-            if not ok[r, c]:
-                continue
-            za = d[r, c]
-            for rb, cb in ((r - 1, c), (r, c - 1)):  # the pixel above, the pixel to the left
-                if rb < 0 or cb < 0 or not ok[rb, cb]:
-                    continue
-                zb = d[rb, cb]
-                thr = max(step, per_mm * min(za, zb))
-                if abs(za - zb) > thr:
-                    if za > zb:
-                        edge[r, c] = True
-                    else:
-                        edge[rb, cb] = True
 
 
 def _regions(d, usable, px_area: float, config: LocaliserConfig) -> list:
@@ -615,3 +547,13 @@ def settle_near(
     if _area(p, px_area) < config.min_area_mm2:
         return None
     return _settle(p, config)
+
+
+def warm_up_localiser() -> None:
+    """Localise and crop once on a small synthetic frame (a forearm reaching in from the border),
+    so that the compiled kernels are loaded before a first frame needs them."""
+    intr = CameraIntrinsics(160, 120, 143.6, 143.6, 79.5, 59.5)
+    depth = np.zeros(intr.shape, np.float32)
+    depth[40:75, :110] = np.linspace(420.0, 380.0, 110, dtype=np.float32)
+    blobs = locate_hands(depth, intr, LocaliserConfig(target_width_px=80))
+    crop_hand(depth, intr, blobs[0].centre if blobs else np.array([0.0, 0.0, 400.0]))

@@ -34,8 +34,9 @@ import numpy as np
 from ... import conventions as cv
 from ...camera import CameraIntrinsics, intrinsics_from_metadata
 from ...errors import ModelFileError
-from .confidence import CORRECT_MM, N_FEATURES, _sigmoid, confidence_features
+from .confidence import CORRECT_MM, N_FEATURES, _observed_depth, _sigmoid, confidence_features
 from .crop import CropConfig, CropPrior, LocaliserConfig, crop_hand, locate_hands, palm_centre_from_joints, settle_near
+from .crop import warm_up_localiser as warm_localiser
 from .model_fit import FitConfig, fit_hand_model, mirror_model
 from .plausibility import (
     BORDER_MARGIN,
@@ -61,7 +62,7 @@ from .runtime import (
     read_runtime_file,
     runtime_path,
 )
-from .voting import dense_vote
+from .voting import dense_vote, warm_up_voting
 
 #: The weights that ship with the package; beside them the network exported to ONNX and the
 #: runtime file (:mod:`.runtime`), which are what tracking loads.
@@ -148,13 +149,15 @@ class DepthPoseEstimator:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """One network pass on an empty crop and one vote, so that the first frame costs what the
-        others do (ONNX Runtime's first run and loading the compiled voting otherwise fall on it)."""
+        """A network pass, votes, a localisation and a crop on small synthetic input, so that the first frame
+        costs what the others do (ONNX Runtime's first run and loading compiled kernels otherwise fall on it)."""
         s = self.net_config.input_size
         self._network(np.ones((s, s), np.float32))
         j = cv.N_HD_JOINTS
-        one = np.ones((j, 2, 2), np.float32)
-        dense_vote(one, one, np.ones((j, 3, 2, 2), np.float32), np.ones((2, 2, 3), np.float32), one[0] > 0, 1.0, self.n_start, 1)
+        warm_up_voting(self.n_start)
+        warm_localiser()  # and the crop
+        tiny = CameraIntrinsics(2, 2, 2.0, 2.0, 0.5, 0.5)
+        _observed_depth(self._prepare(np.ones((2, 2), np.uint16), tiny, 1.0)[0], tiny, np.ones((j, 3)))  # a uint16 frame's
         if self.refiner is not None:
             from ...hand.model import default_hand
 

@@ -119,6 +119,17 @@ def dense_vote(
     return _modes(votes, w, total, n_start, iterations, bandwidth_mm)
 
 
+def warm_up_voting(n_start: int) -> None:
+    """Vote once with fewer pixels than ``max_votes`` and once with more (their votes are laid out
+    apart, each its own compiled form), so that neither loads on a frame."""
+    rng = np.random.default_rng(0)
+    j, s = 21, 18
+    maps = rng.random((j, s, s)).astype(np.float32)
+    vec, points = rng.random((j, 3, s, s)).astype(np.float32), rng.random((s, s, 3)).astype(np.float32)
+    for share in (0.02, 1.0):
+        dense_vote(maps, maps, vec, points, rng.random((s, s)) < share, 1.0, n_start, 1)
+
+
 def _modes(votes, w, total, n_start, iterations, bandwidth_mm) -> VoteResult:
     """:func:`mean_shift` from its votes ``(J, N, 3)`` float32 and weights ``(J, N)`` (non-negative,
     already cut to ``max_votes``) and the total weight ``(J,)`` of all votes."""

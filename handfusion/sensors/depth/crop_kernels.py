@@ -1,8 +1,9 @@
-"""The localiser's small pieces on its search grid, each giving what the plain numpy or scipy form
-gives, bit for bit, in fewer passes: the 3x3 dilation, per-label statistics, percentiles and
-medians, and the settled centre of a point set.
+"""The compiled and exact pieces of :mod:`.crop`, each giving what the plain numpy or scipy form
+gives, bit for bit, in fewer passes: on the localiser's search grid the 3x3 dilation, the
+8-connected labelling, per-label statistics, the depth-jump edges, percentiles and medians and the
+settled centre of a point set; the crop's sampling of the network input and the output grid's points.
 
-Used by :mod:`.crop`; ``tests/test_localisation.py`` holds each equal to its numpy or scipy form.
+``tests/test_crop_kernels.py`` and ``tests/test_depth_crop.py`` hold each equal to its numpy or scipy form.
 """
 
 from __future__ import annotations
@@ -206,3 +207,70 @@ def _settle_kernel(p, radius, push):
         c[0], c[1], c[2] = sx / m, sy / m, sz / m
     c[2] += push
     return c
+
+
+@njit(cache=True)
+def jumps_kernel(d, ok, step, per_mm, edge):
+    # numpy's float32 arithmetic: the threshold max(step, per_mm * min(za, zb)), |za - zb| > it.
+    h, w = d.shape
+    for r in range(h):
+        for c in range(w):
+            if not ok[r, c]:
+                continue
+            za = d[r, c]
+            for rb, cb in ((r - 1, c), (r, c - 1)):  # the pixel above, the pixel to the left
+                if rb < 0 or cb < 0 or not ok[rb, cb]:
+                    continue
+                zb = d[rb, cb]
+                thr = max(step, per_mm * min(za, zb))
+                if abs(za - zb) > thr:
+                    if za > zb:
+                        edge[r, c] = True
+                    else:
+                        edge[rb, cb] = True
+
+
+@njit(cache=True)
+def _grid(centre_px, scale_px, n, limit, idx, inside):
+    """The nearest image index ``idx`` and in-image flag of ``n`` crop pixel centres along one axis
+    (numpy's float64 arithmetic: ``floor(centre + a * scale + 0.5)``, ``a`` the centre in [-1, 1])."""
+    for k in range(n):
+        a = (k + 0.5) * (2.0 / n) - 1.0
+        f = np.floor(centre_px + a * scale_px + 0.5)
+        inside[k] = 0 <= f < limit
+        idx[k] = int(f) if inside[k] else 0
+
+
+@njit(cache=True)
+def crop_kernel(depth, centre_px, scale_px, c, half, camera, image, points, valid):
+    """The network input (depth at the nearest pixels, 0 outside the image, as float32 normalised
+    across the cube: ``(z - c_z) / half`` clipped to [-1, 1], 1 without depth) and the output grid's
+    points relative to ``c`` (float64 arithmetic, stored float32) where the depth lies inside the
+    cube (zero elsewhere): numpy's arithmetic in its order.  ``camera``: fx, fy, cx, cy, width, height."""
+    fx, fy, cx, cy, width, height = camera[0], camera[1], camera[2], camera[3], camera[4], camera[5]
+    one = np.float32(1.0)
+    cz, hz = np.float32(c[2]), np.float32(half)
+    for n, out in ((image.shape[0], 0), (valid.shape[0], 1)):
+        ui, iu = np.empty(n, np.int64), np.empty(n, np.bool_)
+        vi, iv = np.empty(n, np.int64), np.empty(n, np.bool_)
+        _grid(centre_px[0], scale_px[0], n, width, ui, iu)
+        _grid(centre_px[1], scale_px[1], n, height, vi, iv)
+        for r in range(n):
+            for k in range(n):
+                z = np.float32(depth[vi[r], ui[k]]) if iv[r] and iu[k] else np.float32(0.0)
+                if out == 0:
+                    if z > 0:
+                        x = (z - cz) / hz
+                        image[r, k] = -one if x < -one else one if x > one else x
+                    else:
+                        image[r, k] = one
+                    continue
+                zd = float(z)
+                ok = z > 0 and abs(zd - c[2]) <= half
+                valid[r, k] = ok
+                if ok:
+                    points[r, k, 0] = zd * ((ui[k] - cx) / fx) - c[0]
+                    points[r, k, 1] = zd * ((vi[r] - cy) / fy) - c[1]
+                    points[r, k, 2] = zd - c[2]
+                else:
+                    points[r, k, 0] = points[r, k, 1] = points[r, k, 2] = 0.0

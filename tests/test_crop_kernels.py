@@ -1,4 +1,4 @@
-"""The localiser's grid pieces (``grid_ops``) give what their scipy and numpy forms give, bit for bit."""
+"""The localiser's compiled pieces (``crop_kernels``) give what their scipy and numpy forms give, bit for bit."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy import ndimage
 
-from handfusion.sensors.depth.grid_ops import dilate8, label_stats, median, percentile, settle, settle_reference
+from handfusion.sensors.depth.crop_kernels import dilate8, label_stats, median, percentile, settle, settle_reference
 
 EIGHT = np.ones((3, 3), bool)
 
@@ -115,7 +115,7 @@ def test_depth_jumps_are_their_numpy_form(seed, h, w, footprint_per_mm, rounded)
 
 @given(hnp.arrays(bool, st.tuples(st.integers(1, 20), st.integers(1, 20))))
 def test_label8_is_scipys_labelling(mask):
-    from handfusion.sensors.depth.grid_ops import label8
+    from handfusion.sensors.depth.crop_kernels import label8
 
     labels, n = label8(mask)
     want, m = ndimage.label(mask, structure=EIGHT)
@@ -124,7 +124,7 @@ def test_label8_is_scipys_labelling(mask):
 
 
 def test_label8_joins_diagonals_and_numbers_in_raster_order():
-    from handfusion.sensors.depth.grid_ops import label8
+    from handfusion.sensors.depth.crop_kernels import label8
 
     mask = np.array([[0, 0, 1, 0, 1], [1, 0, 0, 1, 0], [0, 1, 0, 0, 0], [1, 0, 0, 1, 1]], bool)
     labels, n = label8(mask)
