@@ -15,6 +15,8 @@ in ``../shared/data/sr305_depth`` (640x480).  Measured in the same run, per fram
   tracked pose), unrefined (``fit_model=False``) and refined; where the prior found no hand the
   frame is searched from scratch, so the line adds the p99 over the frames with a found prior;
 * ``from scratch``: no prior, unrefined and refined;
+* the estimator's stages from scratch with the fit (its ``timings``: localisation, crops, network
+  passes, voting, confidence, refiner, fit, total; a stage a frame skips counts 0 there);
 * the fit's own stages (observing the hand, the iterations) and its mean number of steps;
 * ``--variants``: tracking refined again with other fit settings beside the default, the settings
   taking turns on every frame (each its own track) so that the host's load falls on all alike:
@@ -26,6 +28,10 @@ in ``../shared/data/sr305_depth`` (640x480).  Measured in the same run, per fram
   misses) of each run, so that a faster setting's cost in accuracy shows beside its time;
 * the ratios of refined to unrefined, which a loaded host distorts less than the times, and the
   host's load average (``os.getloadavg``) at the start and the end.
+
+Before each set the objects alive are frozen out of Python's collector (``gc.freeze``): a full
+collection over the harness's frames and kept poses takes about 0.1 s and otherwise falls on
+whichever frame it happens to interrupt.
 
 Each line gives the wall-clock time per frame (the estimator's own ``timings``) and, in brackets,
 the process's CPU time per frame, which a host loaded by other jobs inflates far less.
@@ -41,6 +47,7 @@ if __name__ == "__main__":
         os.environ[_var] = "1"
 
 import argparse
+import gc
 import platform
 import tempfile
 import time
@@ -114,6 +121,10 @@ def _run(est, frames, label, variants=(), truth=None, chained=False):
     its pose from scratch."""
     out = {}
     base_config = est.fit_config
+    # The harness's own objects (frames, a simulated session, the poses kept) are moved out of the
+    # collector's reach: a full collection of them takes 0.1 s, which would land on one frame's time.
+    gc.collect()
+    gc.freeze()
     for fit in (False, True):
         scratch, poses = [], []
         c0 = time.process_time()
@@ -147,6 +158,11 @@ def _run(est, frames, label, variants=(), truth=None, chained=False):
         f"  refined / unrefined: tracking {np.mean(t1) / np.mean(t0):.2f}x [CPU {ct1 / ct0:.2f}x], "
         f"from scratch {np.mean(s1) / np.mean(s0):.2f}x [CPU {cs1 / cs0:.2f}x]"
     )
+    stages = {}
+    for p in out[True][2]:  # the estimator's own stage times, from scratch with the fit
+        for name, ms in p.timings.items():
+            stages[name] = stages.get(name, 0.0) + ms / len(frames)
+    print("  from scratch refined, per stage (wall, mean ms): " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()))
     _, _, observe, iterate, steps, _, _, _, _ = out[True][3]
     if observe:
         print(
