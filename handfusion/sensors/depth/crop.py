@@ -20,6 +20,7 @@ import numpy as np
 from scipy import ndimage
 
 from ...camera import CameraIntrinsics
+from .crop_kernels import crop_kernel, dilate8, jumps_kernel, label8, label_stats, median, percentile, settle
 
 #: H_D joints whose mean with the wrist gives the palm centre (Eq. 4 within ~2 mm).
 _MCPS = (5, 9, 13, 17)
@@ -74,14 +75,6 @@ class Crop:
         return (a + 1.0) * (0.5 * grid_size) - 0.5
 
 
-def _grid_pixels(centre_px: float, scale_px: float, n: int, limit: int) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest image index and in-image flag of ``n`` crop pixel centres along one axis."""
-    a = (np.arange(n) + 0.5) * (2.0 / n) - 1.0
-    idx = np.floor(centre_px + a * scale_px + 0.5).astype(np.intp)
-    inside = (idx >= 0) & (idx < limit)
-    return np.clip(idx, 0, limit - 1), inside
-
-
 def crop_hand(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, centre, config: CropConfig = CropConfig()) -> Crop:
     """Crop ``depth_mm (H, W)`` (mm, 0 = no data) to the cube about ``centre (3,)`` mm (z > 0)."""
     c = np.asarray(centre, float)
@@ -90,27 +83,17 @@ def crop_hand(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, centre, config
     h = config.half_mm
     centre_px = np.array([intrinsics.fx * c[0] / c[2] + intrinsics.cx, intrinsics.fy * c[1] / c[2] + intrinsics.cy])
     scale_px = np.array([intrinsics.fx * h / c[2], intrinsics.fy * h / c[2]])
-    height, width = intrinsics.shape
-
-    def sample(n: int):
-        ui, iu = _grid_pixels(centre_px[0], scale_px[0], n, width)
-        vi, iv = _grid_pixels(centre_px[1], scale_px[1], n, height)
-        z = depth_mm[vi[:, None], ui[None, :]]
-        z = np.where(iv[:, None] & iu[None, :], z, 0.0).astype(np.float32)
-        return z, ui, vi
-
-    z, _, _ = sample(config.size)
-    rel = (z - np.float32(c[2])) / np.float32(h)
-    image = np.where(z > 0, np.clip(rel, -1.0, 1.0), 1.0).astype(np.float32)
-
-    zo, ui, vi = sample(config.out_size)
-    valid = (zo > 0) & (np.abs(zo - c[2]) <= h)
-    xs, ys = intrinsics.ray_slopes(ui, vi)
-    points = np.empty(zo.shape + (3,), np.float32)
-    points[..., 0] = zo * xs[None, :] - c[0]
-    points[..., 1] = zo * ys[:, None] - c[1]
-    points[..., 2] = zo - c[2]
-    points[~valid] = 0.0
+    depth_mm = np.asarray(depth_mm)
+    if depth_mm.ndim != 2 or depth_mm.shape[0] < intrinsics.height or depth_mm.shape[1] < intrinsics.width:
+        raise ValueError(f"depth must be an image of at least {intrinsics.shape}, got shape {depth_mm.shape}")
+    if not depth_mm.dtype.isnative:
+        depth_mm = depth_mm.astype(depth_mm.dtype.newbyteorder("="))
+    image = np.empty((config.size, config.size), np.float32)
+    points = np.empty((config.out_size, config.out_size, 3), np.float32)
+    valid = np.empty((config.out_size, config.out_size), np.bool_)
+    i = intrinsics
+    camera = np.array([i.fx, i.fy, i.cx, i.cy, i.width, i.height], float)
+    crop_kernel(depth_mm, centre_px, scale_px, c, float(h), camera, image, points, valid)
     return Crop(c, image, points, valid, scale_px, centre_px)
 
 
@@ -274,9 +257,7 @@ def locate_hands(
     ok = (d >= config.min_depth_mm) & (d <= config.max_depth_mm)
     if int(ok.sum()) < 20:
         return []
-    h, w = d.shape
-    vs, us = np.meshgrid(np.arange(h) * step + step // 2, np.arange(w) * step + step // 2, indexing="ij")
-    xs, ys = intrinsics.ray_slopes(us, vs)
+    xs, ys = _grid_slopes(intrinsics, step, d.shape)
     points = np.stack([d * xs, d * ys, d], axis=-1)
     px_area = (step / intrinsics.fx) * (step / intrinsics.fy)  # mm^2 per grid pixel at z = 1 mm, times z^2
     on_plane = _planes(points, ok, px_area, config)
@@ -296,13 +277,12 @@ def locate_hands(
     # Where a blob continues (dilated once here; the masks a blob's pixels touch): the image border
     # and surfaces too near, the rest of the surface a blob was cut from, then a plane it meets
     # without a depth jump (an arm at the torso's front).
-    eight = np.ones((3, 3), bool)
-    strong = ndimage.binary_dilation(frame | too_near, structure=eight)
-    weak = ndimage.binary_dilation(on_plane & ~edge, structure=eight)
+    strong = dilate8(frame | too_near)
+    weak = dilate8(on_plane & ~edge)
     blobs = []
     for region, parent, z_med, area in regions:
         rest = parent & ~region
-        touch = strong | ndimage.binary_dilation(rest, structure=eight) if rest.any() else strong
+        touch = strong | dilate8(rest) if rest.any() else strong
         cut = _cut_at_wrist(points, region, (touch, weak), px_area, config)
         if cut is None:
             continue
@@ -317,6 +297,18 @@ def locate_hands(
         blobs.append(Blob(centres[0], region, step, float(area), tuple(centres), tuple(scores)))
     blobs.sort(key=lambda b: -max(b.scores))
     return blobs
+
+
+@lru_cache(maxsize=8)
+def _grid_slopes(intrinsics: CameraIntrinsics, step: int, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """``(h, w)`` x/z and y/z of the rays through the search grid's pixels (every ``step``-th of the
+    frame from ``step // 2``), kept per camera: the same for every frame."""
+    h, w = shape
+    vs, us = np.meshgrid(np.arange(h) * step + step // 2, np.arange(w) * step + step // 2, indexing="ij")
+    xs, ys = intrinsics.ray_slopes(us, vs)
+    xs.setflags(write=False)
+    ys.setflags(write=False)
+    return xs, ys
 
 
 def _planes(points, ok, px_area: float, config: LocaliserConfig) -> np.ndarray:
@@ -359,67 +351,58 @@ def _planes(points, ok, px_area: float, config: LocaliserConfig) -> np.ndarray:
 
 def _jumps(d, ok, footprint_per_mm: float, config: LocaliserConfig) -> np.ndarray:
     """``(h, w)`` bool: the farther pixel of each 4-neighbour pair further apart in depth than the
-    threshold (so the nearer surface keeps its silhouette)."""
-    edge = np.zeros_like(ok)
-    dz = np.where(ok, d, np.nan)
-    for a, b in (
-        ((slice(1, None), slice(None)), (slice(None, -1), slice(None))),
-        ((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
-    ):  # vertical, then horizontal pairs
-        za, zb = dz[a], dz[b]
-        with np.errstate(invalid="ignore"):
-            thr = np.maximum(config.step_mm, config.step_footprints * footprint_per_mm * np.fmin(za, zb))
-            jump = np.abs(za - zb) > thr
-            edge[a] |= jump & (za > zb)
-            edge[b] |= jump & ~(za > zb)
+    threshold ``max(step_mm, step_footprints x footprint x the nearer depth)`` (so the nearer surface
+    keeps its silhouette); pixels outside ``ok`` take part in no pair."""
+    edge = np.zeros(ok.shape, np.bool_)
+    jumps_kernel(
+        np.ascontiguousarray(d, np.float32),
+        np.ascontiguousarray(ok),
+        np.float32(config.step_mm),
+        np.float32(config.step_footprints * footprint_per_mm),
+        edge,
+    )
     return edge
 
 
 def _regions(d, usable, px_area: float, config: LocaliserConfig) -> list:
     """``[(mask, parent mask, median depth, area mm^2)]``: hand-sized connected surfaces, a larger
     surface cut to its closest depth band (its ``parent`` is the whole surface)."""
-    eight = np.ones((3, 3), bool)
-    labels, n = ndimage.label(usable, structure=eight)
+    labels, n = label8(usable)
     if n == 0:
         return []
-    index = np.arange(1, n + 1)
-    counts = ndimage.sum_labels(np.ones_like(d), labels, index)
-    areas = ndimage.sum_labels(d * d * px_area, labels, index)
-    means = ndimage.mean(d, labels, index)
+    counts, areas, means = label_stats(d, labels, n, px_area)
     keep = np.flatnonzero((areas >= config.min_area_mm2) & (counts >= 8))
     keep = keep[np.argsort(means[keep])][: config.max_blobs]
     out = []
     for k in keep:  # a few surfaces, each on its bounding box
         comp = labels == k + 1
         if areas[k] <= config.max_area_mm2:
-            out.append((comp, comp, float(np.median(d[comp])), float(areas[k])))
+            out.append((comp, comp, median(d[comp]), float(areas[k])))
             continue
         if areas[k] <= config.wall_area_mm2:
             # Whole, too (an arm rising towards the camera is nearer than its hand: the band would
             # keep the arm); its hand end is the one away from where it leaves the image.
-            out.append((comp, comp, float(np.median(d[comp])), float(areas[k])))
+            out.append((comp, comp, median(d[comp]), float(areas[k])))
         values = d[comp]
         z_floor = float(np.partition(values, 5)[5])
         fallback = None
         for band in config.bands_mm:  # narrower bands split a hand from a body joined by the arm
             sub = comp & (d <= z_floor + band)
-            lab, m = ndimage.label(sub, structure=eight)
+            lab, m = label8(sub)
             if m == 0:
                 break
-            idx = np.arange(1, m + 1)
-            a = ndimage.sum_labels(d * d * px_area, lab, idx)
-            c = ndimage.sum_labels(np.ones_like(d), lab, idx)
+            c, a, mean_z = label_stats(d, lab, m, px_area)
             fit = np.flatnonzero((a >= config.min_area_mm2) & (a <= config.max_area_mm2) & (c >= 8))
             if len(fit):
-                for j in fit[np.argsort(ndimage.mean(d, lab, idx[fit]))][:2]:
+                for j in fit[np.argsort(mean_z[fit])][:2]:
                     part = lab == j + 1
-                    out.append((part, comp, float(np.median(d[part])), float(a[j])))
+                    out.append((part, comp, median(d[part]), float(a[j])))
                 break
             big = int(np.argmax(a))
             fallback = (lab == big + 1, float(a[big]))
         else:
             if fallback is not None and fallback[1] <= config.wall_area_mm2:
-                out.append((fallback[0], comp, float(np.median(d[fallback[0]])), fallback[1]))
+                out.append((fallback[0], comp, median(d[fallback[0]]), fallback[1]))
     return out
 
 
@@ -445,7 +428,7 @@ def _cut_at_wrist(points, blob, attach, px_area: float, config: LocaliserConfig)
     _, _, vt = np.linalg.svd(q, full_matrices=False)
     t = q @ vt[0]
     side = q @ vt[1]
-    across = np.percentile(side, [2, 98])
+    across = percentile(side, [2, 98])
     if across[1] - across[0] < config.min_width_mm:
         return None  # a line or a strip, not a hand
     span = t.max() - t.min()
@@ -485,7 +468,7 @@ def _cut_at_wrist(points, blob, attach, px_area: float, config: LocaliserConfig)
         out.insert(0, palm)  # something touches the hand beyond it (an object, a box on the desk)
     # The nearest part too, last: a hand reaching out in front of its arm (a T of arm, held object
     # and body where neither end is the hand).
-    front = p[:, 2] <= np.percentile(p[:, 2], 5) + 60.0
+    front = p[:, 2] <= percentile(p[:, 2], 5) + 60.0
     c = _settle(p[front], config)
     if c is not None and all(np.linalg.norm(c - o) > 60.0 for o, _ in out):
         out.append((c, _area(p[front], px_area)))
@@ -512,7 +495,7 @@ def _palm_past_wrist(p, t, axis, config: LocaliserConfig, bin_mm: float = 20.0):
     np.minimum.at(lo, bins, side)
     np.maximum.at(hi, bins, side)
     width = np.where(hi >= lo, hi - lo, 0.0)
-    arm = np.median(width[1:5])  # the forearm next to where it continues
+    arm = median(width[1:5])  # the forearm next to where it continues
     if not arm > config.min_width_mm:
         return None
     wide = np.flatnonzero((width > 1.4 * arm) & (np.arange(n) >= 5))
@@ -530,17 +513,7 @@ def _area(p: np.ndarray, px_area: float) -> float:
 
 def _settle(p: np.ndarray, config: LocaliserConfig) -> np.ndarray | None:
     """The mean of the densest part of the points ``p (n, 3)``, pushed 10 mm into the hand."""
-    if len(p) < 5:
-        return None
-    centre = p.mean(0)
-    for _ in range(3):
-        near = np.linalg.norm(p - centre, axis=1) < 0.5 * config.hand_length_mm
-        if near.sum() < 5:
-            break
-        centre = p[near].mean(0)
-    centre = centre.copy()
-    centre[2] += 10.0  # the palm's middle lies behind its visible surface
-    return centre
+    return settle(p, 0.5 * config.hand_length_mm, 10.0)  # the palm's middle lies behind its visible surface
 
 
 def settle_near(
@@ -569,8 +542,18 @@ def settle_near(
     if len(p) < 5:
         return None
     px_area = (step / intrinsics.fx) * (step / intrinsics.fy)
-    front = np.percentile(p[:, 2], 5)
+    front = percentile(p[:, 2], 5)
     p = p[p[:, 2] < front + 0.75 * config.hand_length_mm]
     if _area(p, px_area) < config.min_area_mm2:
         return None
     return _settle(p, config)
+
+
+def warm_up_localiser() -> None:
+    """Localise and crop once on a small synthetic frame (a forearm reaching in from the border),
+    so that the compiled kernels are loaded before a first frame needs them."""
+    intr = CameraIntrinsics(160, 120, 143.6, 143.6, 79.5, 59.5)
+    depth = np.zeros(intr.shape, np.float32)
+    depth[40:75, :110] = np.linspace(420.0, 380.0, 110, dtype=np.float32)
+    blobs = locate_hands(depth, intr, LocaliserConfig(target_width_px=80))
+    crop_hand(depth, intr, blobs[0].centre if blobs else np.array([0.0, 0.0, 400.0]))

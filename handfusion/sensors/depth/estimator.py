@@ -34,8 +34,9 @@ import numpy as np
 from ... import conventions as cv
 from ...camera import CameraIntrinsics, intrinsics_from_metadata
 from ...errors import ModelFileError
-from .confidence import CORRECT_MM, N_FEATURES, _sigmoid, confidence_features
+from .confidence import CORRECT_MM, N_FEATURES, _observed_depth, _sigmoid, confidence_features
 from .crop import CropConfig, CropPrior, LocaliserConfig, crop_hand, locate_hands, palm_centre_from_joints, settle_near
+from .crop import warm_up_localiser as warm_localiser
 from .model_fit import FitConfig, fit_hand_model, mirror_model
 from .plausibility import (
     BORDER_MARGIN,
@@ -48,6 +49,7 @@ from .plausibility import (
     in_view_weights,
 )
 from .pose import DepthPose, DepthPoseSequence
+from .prepare import depth_mm
 from .refine import PoseRefiner
 from .runtime import (
     RUNTIME_FORMAT,
@@ -60,7 +62,7 @@ from .runtime import (
     read_runtime_file,
     runtime_path,
 )
-from .voting import mean_shift, pixel_votes
+from .voting import dense_vote, warm_up_voting
 
 #: The weights that ship with the package; beside them the network exported to ONNX and the
 #: runtime file (:mod:`.runtime`), which are what tracking loads.
@@ -147,12 +149,15 @@ class DepthPoseEstimator:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """One network pass on an empty crop and one vote, so that the first frame costs what the
-        others do (ONNX Runtime's first run and loading the compiled voting otherwise fall on it)."""
+        """A network pass, votes, a localisation and a crop on small synthetic input, so that the first frame
+        costs what the others do (ONNX Runtime's first run and loading compiled kernels otherwise fall on it)."""
         s = self.net_config.input_size
         self._network(np.ones((s, s), np.float32))
         j = cv.N_HD_JOINTS
-        mean_shift(np.zeros((j, 4, 3), np.float32), np.ones((j, 4), np.float32), self.n_start, 1, self.bandwidth_mm)
+        warm_up_voting(self.n_start)
+        warm_localiser()  # and the crop
+        tiny = CameraIntrinsics(2, 2, 2.0, 2.0, 0.5, 0.5)
+        _observed_depth(self._prepare(np.ones((2, 2), np.uint16), tiny, 1.0)[0], tiny, np.ones((j, 3)))  # a uint16 frame's
         if self.refiner is not None:
             from ...hand.model import default_hand
 
@@ -196,8 +201,9 @@ class DepthPoseEstimator:
         t1 = time.perf_counter()
         hm2, hm3, vec = self._network(crop.image)
         t2 = time.perf_counter()
-        votes, weights = pixel_votes(hm2, hm3, vec, crop.points, crop.valid, self.offset_radius_mm)
-        vote = mean_shift(votes, weights, self.n_start, self.iterations, self.bandwidth_mm)
+        vote = dense_vote(
+            hm2, hm3, vec, crop.points, crop.valid, self.offset_radius_mm, self.n_start, self.iterations, self.bandwidth_mm
+        )
         joints = vote.joints + crop.centre
         t3 = time.perf_counter()
         for k, dt in (("crop", t1 - t0), ("network", t2 - t1), ("voting", t3 - t2)):
@@ -503,13 +509,8 @@ class DepthPoseEstimator:
         unit = intrinsics.depth_unit_mm if depth_unit_mm is None else float(depth_unit_mm)
         if not (np.isfinite(unit) and unit > 0):
             return None, f"depth_unit_mm must be positive, got {depth_unit_mm}"
-        mm = a.astype(np.float32) * np.float32(unit)
-        mm[~np.isfinite(mm)] = 0.0
-        if a.dtype.kind == "u":
-            mm[a == np.iinfo(a.dtype).max] = 0.0  # saturated counts carry no depth
-        had_depth = bool((mm > 0).any())
-        mm[(mm < 1.0) | (mm > 1e5)] = 0.0
-        if not (mm > 0).any():
+        mm, had_depth, usable = depth_mm(a, unit)  # saturated, non-finite and out-of-range depths zeroed
+        if not usable:
             if had_depth:
                 return None, f"no depth between 1 mm and 100 m at {unit:g} mm per count: depth unit?"
             return None, "no valid depth in the frame"
