@@ -323,3 +323,77 @@ def test_readings_stay_on_the_converter_grid(unit, seed):
     assert np.all((r >= 0) & (r <= np.float32(SIM.adc.full_scale_pf)))
     codes = r.astype(float) / SIM.adc.lsb_pf
     np.testing.assert_allclose(codes, np.rint(codes), atol=1e-2)
+
+
+# --------------------------------------------------------------------------- fitted to the smart-textile glove
+
+TEXTILE = GloveSimulator.smart_textile()
+
+
+def _benchmark_motion(user, seconds=20.0, rate_hz=18.0):
+    """``(dofs, hand model)`` of ``User.from_index(user)`` replaying one trajectory, as every subject
+    of ``benchmark-glove --simulated`` does."""
+    from handfusion.sim.scenarios import Scenario
+    from handfusion.sim.session_motion import SessionMotion
+    from handfusion.sim.users import User
+
+    person = User.from_index(user)
+    model = person.hand_model()
+    motion = SessionMotion.draw(person, Scenario.from_name("visible", seconds), np.random.default_rng(7))
+    return motion.sample(np.arange(int(seconds * rate_hz)) / rate_hz, model).dofs, model
+
+
+def _swing(readings):
+    return np.percentile(readings, 98, axis=0) - np.percentile(readings, 2, axis=0)
+
+
+def test_the_smart_textile_preset_spreads_users_as_the_real_subjects_do():
+    # docs/simulator.md: the real subjects' swings are 1 : 0.80 : 0.60 of one another (log sd 0.25
+    # over subjects, ddof 1), the same on every sensor: on the sensors whose noise is under 2 % of
+    # their range the readings' sd ratio spreads by 0.002-0.003 (log sd) over them.
+    from handfusion.sim.glove import WearSpread
+
+    rng = np.random.default_rng(3)
+    logs = []
+    for user in range(200):  # each user's own hand, one wear
+        dofs, model = _benchmark_motion(user)
+        wear = GloveWear.sample(rng, TEXTILE.n_sensors, WearSpread.smart_textile())
+        logs.append(np.log(_swing(TEXTILE.clean_readings(dofs, model, wear))))
+    common = np.median(np.array(logs) - logs[0], axis=1)
+    assert np.std(common, ddof=1) == pytest.approx(0.25, abs=0.02)
+    # Two wears of one hand: one gain for every sensor, where the default glove's differ by 12 %.
+    dofs, model = _benchmark_motion(0)
+    for glove, spread, low, high in ((TEXTILE, WearSpread.smart_textile(), 0.0, 0.005), (SIM, WearSpread(), 0.1, 0.3)):
+        a, b = (glove.clean_readings(dofs, model, GloveWear.sample(rng, glove.n_sensors, spread)).std(axis=0) for _ in "ab")
+        ratio = np.log(b / a)
+        assert low <= np.std(ratio - np.median(ratio)) < high
+
+
+def test_the_smart_textile_rest_level_moves_with_the_swing():
+    # docs/simulator.md: subjects of gain 0.8 and 0.6 move each sensor's rest level by (g - 1) times
+    # its height above a pivot: the two moves correlate at 0.9996-0.9998 over the sensors, one twice
+    # the other, and what the gain leaves is 0.02-0.04 % of the level (0.08-0.11 % from one pair).
+    from handfusion.sim.glove import WearSpread
+
+    dofs, model = _benchmark_motion(0)
+    rng = np.random.default_rng(4)
+    wear = GloveWear.sample(rng, TEXTILE.n_sensors, WearSpread.smart_textile())
+
+    def rest(glove, g):
+        scaled = GloveWear(wear.gain * g, wear.offset, wear.prestrain, wear.shift_mm, wear.warmup)
+        return np.percentile(glove.clean_readings(dofs, model, scaled), 2, axis=0)
+
+    d08, d06 = rest(TEXTILE, 0.8) - rest(TEXTILE, 1.0), rest(TEXTILE, 0.6) - rest(TEXTILE, 1.0)
+    assert np.corrcoef(d08, d06)[0, 1] > 0.999
+    assert np.median(d06 / d08) == pytest.approx(2.0, rel=0.05)
+    assert np.all(d08 < 0)  # a looser fit lowers every rest level, as it lowers every swing
+    # The default glove's pre-strain does not follow the gain: its rest levels move far less.
+    assert np.median(np.abs(rest(SIM, 0.8) - rest(SIM, 1.0))) < 0.5 * np.median(np.abs(d08))
+    # Two wears as drawn: the rest level above C0 (after cross-talk) scales with the swing, and what
+    # it leaves is as small as on the real glove; the default glove's offsets leave percents.
+    for glove, spread, low, high in ((TEXTILE, WearSpread.smart_textile(), 0.0, 0.0011), (SIM, WearSpread(), 0.01, 0.1)):
+        pivot = glove.cross_talk_matrix @ glove.rest_capacitance_pf
+        a, b = (glove.clean_readings(dofs, model, GloveWear.sample(rng, glove.n_sensors, spread)) for _ in "ab")
+        g = np.median(b.std(axis=0) / a.std(axis=0))
+        level_a, level_b = (np.percentile(r, 2, axis=0) for r in (a, b))
+        assert low <= np.std(((level_b - pivot) - g * (level_a - pivot)) / level_a) < high

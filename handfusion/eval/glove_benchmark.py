@@ -220,24 +220,32 @@ def run_benchmark(data_dir, calibration_s: float = 20.0, curve_s=(), dataset=Non
 
 
 def simulated_dataset(
-    subjects: int = 3, recordings: int = 5, seconds: float = 50.0, rate_hz: float = 18.0, seed: int = 0
+    subjects: int = 3,
+    recordings: int = 5,
+    seconds: float = 50.0,
+    rate_hz: float = 18.0,
+    seed: int = 0,
+    glove=None,
+    spread=None,
 ) -> dict[str, dict[str, list[TextileRecording]]]:
     """The smart-textile protocol on the simulated glove fitted to that glove (44 sensors, the 20
     articulation angles in rad): per subject (unseen simulated users) one wear
     (:meth:`~handfusion.sim.glove.WearSpread.smart_textile`, as the real subjects' recordings share
     theirs) and ``recordings`` sessions of ``seconds`` of natural motion at ``rate_hz``, right hand;
     every session of every subject the same gestures at the same times, as every real recording
-    of a hand carries the same joint trajectory."""
+    of a hand carries the same joint trajectory.  ``glove`` (a
+    :class:`~handfusion.sim.glove.GloveSimulator`) and ``spread`` (a
+    :class:`~handfusion.sim.glove.WearSpread`): other than those presets."""
     from ..sensors.glove.data import EVAL_USERS, simulate_wear
-    from ..sim.glove.electronics import GloveNoise
     from ..sim.glove.simulator import GloveSimulator
     from ..sim.glove.wear import GloveWear, WearSpread
 
     rng = np.random.default_rng([seed, 0x5A77])
-    glove = GloveSimulator(noise=GloveNoise.smart_textile())
+    glove = GloveSimulator.smart_textile() if glove is None else glove
+    spread = WearSpread.smart_textile() if spread is None else spread
     dataset = {}
     for i, user in enumerate(EVAL_USERS[:subjects]):  # simulated subjects, each vectorised over its frames
-        wear = GloveWear.sample(rng, glove.n_sensors, WearSpread.smart_textile())
+        wear = GloveWear.sample(rng, glove.n_sensors, spread)
         recs = []
         for k in range(recordings):
             motion = np.random.default_rng([seed, 0x5A77, 1])  # the same trajectory each time

@@ -34,9 +34,9 @@ class GloveNoise:
     @classmethod
     def smart_textile(cls) -> GloveNoise:
         """Noise and drift as measured on the smart-textile glove (``docs/simulator.md``): white noise
-        1.2 % of a sensor's typical range (0.96 of 79 pF there, 0.18 of this glove's 14.6 pF), drift
-        under 0.4 % of a range over 50 s."""
-        return cls(white_pf=0.18, drift_per_sqrt_min=0.003)
+        1.6 % of a sensor's range, over its subjects (0.96 pF there; 0.21 pF of the 13 pF of this
+        glove's simulated users), drift 0.07 % of ``C0`` per sqrt(minute)."""
+        return cls(white_pf=0.21, drift_per_sqrt_min=0.0007)
 
 
 @dataclass(frozen=True)

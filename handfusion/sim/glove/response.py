@@ -71,7 +71,10 @@ class GloveFit:
 
     ``fit`` = the hand's knuckle span over that of a ``glove_breadth_mm`` default hand.  Skin-to-
     sensor coupling ``clip(coupling + coupling_per_fit (fit - 1), *coupling_limits)``; pre-strain
-    ``clip(prestrain + prestrain_per_fit (fit - 1), 0, max_prestrain)``.
+    ``clip(prestrain + prestrain_per_fit (fit - 1), 0, max_prestrain)``, added to the strain as it
+    is.  ``rest_strain``: a pre-stretch that the coupling and the wear's gain scale as they scale the
+    skin's stretch (a sensor held stretched by the fabric it is sewn into, pulled as far as the
+    glove pulls it), so a looser fit lowers its rest level with its swing.
     """
 
     glove_breadth_mm: float = 85.0
@@ -81,6 +84,14 @@ class GloveFit:
     prestrain: float = 0.04
     prestrain_per_fit: float = 0.4
     max_prestrain: float = 0.25
+    rest_strain: float = 0.0
+
+    @classmethod
+    def smart_textile(cls) -> GloveFit:
+        """How the smart-textile glove sits (``docs/simulator.md``): its subjects' rest levels move
+        with their swing (each sensor's rest level above a pivot scales with the subject's gain, and
+        lies a median 6.2 % above it), so the pre-strain is all ``rest_strain``."""
+        return cls(prestrain=0.0, prestrain_per_fit=0.0, rest_strain=0.07)
 
 
 def knuckle_span_mm(model: HandModel) -> float:

@@ -59,6 +59,15 @@ class GloveSimulator:
         if not (self.adc.full_scale_pf > 0 and 1 <= self.adc.bits <= 32):
             raise ValueError(f"bad converter: {self.adc}")
 
+    @classmethod
+    def smart_textile(cls) -> GloveSimulator:
+        """The default glove sitting, responding and read as the smart-textile glove
+        (``docs/simulator.md``): :meth:`GloveFit.smart_textile`, a response linear in the strain
+        (that glove's subjects read as one affine of one another), :meth:`GloveNoise.smart_textile`;
+        wear it with :meth:`~handfusion.sim.glove.WearSpread.smart_textile`."""
+        linear = StretchResponse(quadratic=0.0, saturation_strain=1e6)
+        return cls(response=linear, fit=GloveFit.smart_textile(), noise=GloveNoise.smart_textile())
+
     @property
     def n_sensors(self) -> int:
         return len(self.layout)
@@ -107,7 +116,8 @@ class GloveSimulator:
         self._check_wear(wear)
         coupling, prestrain = self.user_fit(model)
         stretch = self.joint_stretch_mm(dofs, model) @ self.effective_weights(wear).T
-        return coupling * wear.gain * stretch / self.layout.lengths + prestrain + wear.prestrain
+        pulled = coupling * wear.gain
+        return pulled * stretch / self.layout.lengths + pulled * self.fit.rest_strain + prestrain + wear.prestrain
 
     def capacitance_from_strain(self, strain, wear: GloveWear) -> np.ndarray:
         """``(..., S)`` pF: the static response including cross-talk, without noise."""

@@ -37,11 +37,12 @@ class WearSpread:
 
     @classmethod
     def smart_textile(cls) -> WearSpread:
-        """Wears as different as the smart-textile glove's subjects (``docs/simulator.md``): the
-        sensors' swing scaled by a common gain of spread 0.21 (log sd; 1 : 0.80 : 0.60 there), 0.03
-        per sensor about it; the rest level moved by 0.02 of itself (-1.4 % and -2.8 % there, 1.5-3 %
-        sd over sensors)."""
-        return cls(gain_sd=0.03, common_gain_sd=0.21, offset_sd=0.02)
+        """Wears as different as the smart-textile glove's subjects (``docs/simulator.md``), with
+        :meth:`~handfusion.sim.glove.GloveSimulator.smart_textile`: one gain for every sensor, of
+        log sd 0.17, which with the simulated hands' sizes makes the 0.25 measured there over
+        subjects; the rest level moved only with that gain (offsets 0.0003 of ``C0``, no pre-strain
+        of the wear's own); no placement shift."""
+        return cls(gain_sd=0.0, common_gain_sd=0.17, offset_sd=0.0003, prestrain_sd=0.0, shift_sd_mm=0.0)
 
 
 @dataclass(frozen=True, eq=False)
