@@ -228,8 +228,9 @@ def simulated_dataset(
     glove=None,
     spread=None,
 ) -> dict[str, dict[str, list[TextileRecording]]]:
-    """The smart-textile protocol on the simulated glove fitted to that glove (44 sensors, the 20
-    articulation angles in rad): per subject (unseen simulated users) one wear
+    """The smart-textile protocol on the simulated glove fitted to that glove
+    (:meth:`~handfusion.sim.glove.GloveSimulator.smart_textile`; 44 sensors, the 20 articulation
+    angles in rad): per subject (unseen simulated users) one wear
     (:meth:`~handfusion.sim.glove.WearSpread.smart_textile`, as the real subjects' recordings share
     theirs) and ``recordings`` sessions of ``seconds`` of natural motion at ``rate_hz``, right hand;
     every session of every subject the same gestures at the same times, as every real recording
