@@ -112,6 +112,8 @@ def test_the_simulated_glove_fitted_to_the_real_one_ranks_the_methods_alike():
     rmse = {m: s[m]["rmse"] for m in s}
     assert rmse["calibrated"] < rmse["normalised"] < rmse["uncalibrated"]
     assert rmse["calibrated"] < 1.3 * rmse["oracle"]
+    # As on the real hands (README, "Real glove"): the raw calibration within 1.8-3.4 times the oracle.
+    assert rmse["raw calibrated"] < 3.5 * rmse["oracle"]
 
 
 def test_cli_needs_a_folder_or_the_simulated_glove(capsys):
