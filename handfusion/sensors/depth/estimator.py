@@ -37,7 +37,7 @@ from ...errors import ModelFileError
 from .confidence import CORRECT_MM, N_FEATURES, _observed_depth, _sigmoid, confidence_features
 from .crop import CropConfig, CropPrior, LocaliserConfig, crop_hand, locate_hands, palm_centre_from_joints, settle_near
 from .crop import warm_up_localiser as warm_localiser
-from .model_fit import FitConfig, fit_hand_model, mirror_model
+from .model_fit import FitConfig, fit_hand_model, mirror_model, warm_up_fit
 from .plausibility import (
     BORDER_MARGIN,
     MAX_FOV_DEG,
@@ -149,10 +149,11 @@ class DepthPoseEstimator:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """A network pass, votes, a localisation and a crop on small synthetic input, so that the first frame
-        costs what the others do (ONNX Runtime's first run and loading compiled kernels otherwise fall on it)."""
+        """A network pass, votes, a localisation, a crop and a model fit on small synthetic input, so that the first
+        frame costs what the others do (ONNX Runtime's first run and loading compiled kernels otherwise fall on it)."""
         s = self.net_config.input_size
         self._network(np.ones((s, s), np.float32))
+        warm_up_fit(self.fit_config)
         j = cv.N_HD_JOINTS
         warm_up_voting(self.n_start)
         warm_localiser()  # and the crop

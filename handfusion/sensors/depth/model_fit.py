@@ -186,6 +186,17 @@ def model_for_joints(joints, side: str = "right", calibrated: HandModel | None =
     return default_hand(side, REFERENCE_LENGTH_MM * s, REFERENCE_BREADTH_MM * s)
 
 
+def warm_up_fit(config: FitConfig = FitConfig()) -> None:
+    """Fit the template hand, from scratch and then tracking, to a small synthetic frame (a wall just
+    behind it), so that the fit's compiled kernels load before the first frame, not on it."""
+    joints = default_hand().rest_joints + [0.0, 0.0, 400.0]
+    intrinsics = CameraIntrinsics(96, 96, 100.0, 100.0, 47.5, 47.5)
+    depth = np.full((96, 96), joints[:, 2].mean() + 10.0, np.float32)
+    fit = fit_hand_model(depth, intrinsics, joints, config=config)
+    if fit is not None:
+        fit_hand_model(depth, intrinsics, joints, previous_dofs=fit.dofs, config=config)
+
+
 def fit_hand_model(
     depth_mm,
     intrinsics: CameraIntrinsics,
