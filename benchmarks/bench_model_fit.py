@@ -14,7 +14,10 @@ in ``../shared/data/sr305_depth`` (640x480).  Measured in the same run, per fram
   still; SR305: the previous frame's pose from scratch; the session: the previous frame's
   tracked pose), unrefined (``fit_model=False``) and refined; where the prior found no hand the
   frame is searched from scratch, so the line adds the p99 over the frames with a found prior;
-* ``from scratch``: no prior, unrefined and refined;
+* ``from scratch``: no prior, unrefined and refined (two passes: the crop re-centred on the first
+  pass's palm, as ``estimate-depth`` runs a frame);
+* ``search``: from scratch with the fit in one pass (``refine=False``), as the tracker searches for
+  a lost hand (it re-crops the found hand at the next frame anyway);
 * the estimator's stages from scratch with the fit (its ``timings``: localisation, crops, network
   passes, voting, confidence, refiner, fit, total; a stage a frame skips counts 0 there);
 * the fit's own stages (observing the hand, the iterations) and its mean number of steps;
@@ -134,6 +137,14 @@ def _run(est, frames, label, variants=(), truth=None, chained=False):
             scratch.append(p.timings["total"])
         cpu_scratch = 1e3 * (time.process_time() - c0) / len(frames)
         out[fit] = (scratch, cpu_scratch, poses, _tracking(est, frames, poses, fit, chained))
+    # The tracker's search of a lost hand: from scratch in one pass (it re-crops at the next frame).
+    search, search_poses = [], []
+    c0 = time.process_time()
+    for counts, intr, unit, _prev in frames:
+        p = est.estimate(counts, intr, unit, fit_model=True, refine=False)
+        search_poses.append(p)
+        search.append(p.timings["total"])
+    cpu_search = 1e3 * (time.process_time() - c0) / len(frames)
     runs = (
         _interleaved(
             est,
@@ -153,6 +164,11 @@ def _run(est, frames, label, variants=(), truth=None, chained=False):
         if truth is not None:
             print(_accuracy(poses, truth))
         print(f"  from scratch  {name}  {_stats(scratch)}   [CPU {cpu_scratch:.2f} ms]")
+        if truth is not None:
+            print(_accuracy(out[fit][2], truth))
+    print(f"  search        refined    {_stats(search)}   [CPU {cpu_search:.2f} ms]   (one pass: the tracker's lost-hand search)")
+    if truth is not None:
+        print(_accuracy(search_poses, truth))
     (s0, cs0, _, (t0, ct0, *_)), (s1, cs1, _, (t1, ct1, *_)) = out[False], out[True]
     print(
         f"  refined / unrefined: tracking {np.mean(t1) / np.mean(t0):.2f}x [CPU {ct1 / ct0:.2f}x], "
