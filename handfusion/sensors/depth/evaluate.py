@@ -29,14 +29,14 @@ from ...eval.metrics import auroc, pck, pck_auc
 class EvalResult:
     """Per-frame results: ``errors (N, 21)`` mm (inf where no hand was found), ``confidence (N, 21)``,
     ``visibility (N, 21)``, ``found (N,)``, ``ms (N,)`` total time per frame; ``conditions``: per
-    frame ``(family, view, held object, distance bin)`` of a randomised-camera set."""
+    frame ``(family, view, held object, distance bin, camera model)`` of a randomised-camera set."""
 
     errors: np.ndarray
     confidence: np.ndarray
     visibility: np.ndarray
     found: np.ndarray
     ms: np.ndarray
-    conditions: tuple = ()  # per frame (family, view, held, distance) with randomised cameras, else empty
+    conditions: tuple = ()  # per frame (family, view, held, distance, model) with randomised cameras, else empty
 
 
 def run_eval(
@@ -70,7 +70,7 @@ def run_eval(
         if fr.camera:
             z = fr.palm[2]
             distance = "0.2-0.5 m" if z < 500.0 else "0.5-1.0 m" if z < 1000.0 else "1.0-2.0 m"
-            conditions.append((CAMERA_MODELS[fr.camera].family, fr.view, fr.held or "none", distance))
+            conditions.append((CAMERA_MODELS[fr.camera].family, fr.view, fr.held or "none", distance, fr.camera))
         pose = estimator.estimate(fr.depth, fr.intrinsics, fit_model=fit_model)
         vis[i] = fr.visibility
         ms[i] = pose.timings.get("total", np.nan)
@@ -125,15 +125,15 @@ def format_report(r: EvalResult, correct_mm: float = 20.0, cameras: str = "sr305
             f"{r.confidence[f, k].mean():6.3f} {vis[:, k].mean():8.2f}"
         )
     if r.conditions:
-        lines += ["", f"{'condition':<24} {'frames':>6} {'found':>7} {'MPJPE':>8} {'PCK@20':>7}"]
+        lines += ["", f"{'condition':<32} {'frames':>6} {'found':>7} {'MPJPE':>8} {'PCK@20':>7}"]
         cond = np.array(r.conditions, dtype=object).reshape(n, -1)
-        for col, title in ((0, "camera"), (1, "view"), (2, "held"), (3, "palm at")):
+        for col, title in ((0, "camera"), (4, "model"), (1, "view"), (2, "held"), (3, "palm at")):
             for value in sorted(set(cond[:, col])):
                 m = cond[:, col] == value
                 mf = m & f
                 mpjpe = f"{r.errors[mf].mean():8.2f}" if mf.any() else f"{'-':>8}"
                 lines.append(
-                    f"{title + ' ' + value:<24} {int(m.sum()):6d} {f[m].mean():7.1%} {mpjpe} {pck(r.errors[m], 20.0):7.3f}"
+                    f"{title + ' ' + value:<32} {int(m.sum()):6d} {f[m].mean():7.1%} {mpjpe} {pck(r.errors[m], 20.0):7.3f}"
                 )
     return "\n".join(lines)
 
