@@ -63,10 +63,9 @@ def mean_shift(
     j, n = w.shape
     total = w.sum(1, dtype=np.float64)
     if n == 0:
-        nan = np.full(j, np.nan)
-        return VoteResult(np.full((j, 3), np.nan), np.zeros(j), total, nan, np.zeros(j))
+        return _no_votes(j, total)
     if max_votes is not None and n > max_votes:
-        keep = np.argpartition(-w, max_votes - 1, axis=1)[:, :max_votes]
+        keep = _heaviest(w, max_votes)
         votes = np.take_along_axis(votes, keep[..., None], axis=1)
         w = np.take_along_axis(w, keep, axis=1)
         n = max_votes
@@ -96,10 +95,9 @@ def dense_vote(
     n = w.shape[1]
     total = w.sum(1, dtype=np.float64)
     if n == 0:
-        nan = np.full(j, np.nan)
-        return VoteResult(np.full((j, 3), np.nan), np.zeros(j), total, nan, np.zeros(j))
+        return _no_votes(j, total)
     if max_votes is not None and n > max_votes:
-        keep = np.argpartition(-w, max_votes - 1, axis=1)[:, :max_votes]
+        keep = _heaviest(w, max_votes)
         w = np.take_along_axis(w, keep, axis=1)
         votes = np.empty((j, max_votes, 3), np.float32)  # as take_along_axis lays them out
     else:
@@ -117,6 +115,17 @@ def dense_vote(
         votes,
     )
     return _modes(votes, w, total, n_start, iterations, bandwidth_mm)
+
+
+def _no_votes(j: int, total) -> VoteResult:
+    """The result for ``j`` joints without votes: NaN modes, zero density, the ``total (J,)`` weight."""
+    nan = np.full(j, np.nan)
+    return VoteResult(np.full((j, 3), np.nan), np.zeros(j), total, nan, np.zeros(j))
+
+
+def _heaviest(w, max_votes: int) -> np.ndarray:
+    """``(J, max_votes)`` the indices of each joint's heaviest votes of weights ``w (J, N)``."""
+    return np.argpartition(-w, max_votes - 1, axis=1)[:, :max_votes]
 
 
 def warm_up_voting(n_start: int) -> None:
