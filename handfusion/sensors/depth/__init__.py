@@ -1,15 +1,21 @@
 """Hand pose from one depth frame: dense 3D regression (Wan et al., CVPR 2018) with a confidence per joint.
 
-``DepthPoseEstimator.default().estimate(depth, intrinsics)`` -> :class:`DepthPose` (H_D joints in
-mm, camera frame; confidence in [0, 1] per joint).  Torch is imported on first use.
+``DepthPoseCascade.default().estimate(depth, intrinsics)`` -> :class:`DepthPose` (H_D joints in
+mm, camera frame; confidence in [0, 1] per joint): the shipped network, and the mixed-cameras
+fine-tune on the frames it finds no hand in (:mod:`.cascade`); ``DepthPoseEstimator.default()`` is
+the shipped network alone.  Torch is imported on first use.
 """
 
 from __future__ import annotations
 
-__all__ = ["DepthPose", "DepthPoseEstimator", "DEFAULT_WEIGHTS"]
+__all__ = ["DepthPose", "DepthPoseCascade", "DepthPoseEstimator", "DEFAULT_WEIGHTS"]
 
 
 def __getattr__(name):
+    if name == "DepthPoseCascade":
+        from .cascade import DepthPoseCascade
+
+        return DepthPoseCascade
     if name in __all__:
         from . import estimator
 
