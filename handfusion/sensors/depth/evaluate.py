@@ -139,7 +139,7 @@ def format_report(r: EvalResult, correct_mm: float = 20.0, cameras: str = "sr305
 
 
 def run_eval_command(args) -> int:
-    from .cascade import load_estimator
+    from .cascade import DepthPoseCascade, load_estimator
 
     est = load_estimator(args.weights)
     fit = est.fit_model and not getattr(args, "no_fit", False)
@@ -147,8 +147,8 @@ def run_eval_command(args) -> int:
     cameras = getattr(args, "cameras", "sr305")
     result = run_eval(est, args.frames, args.seed, progress=sys.stderr.isatty(), cameras=cameras, fit_model=fit)
     print(format_report(result, cameras=cameras))
-    # A cascade's networks each (DepthPoseCascade), else the one estimator's.
-    for name, one in zip(getattr(est, "names", ("",)), getattr(est, "estimators", (est,))):
+    named = zip(est.names, est.estimators) if isinstance(est, DepthPoseCascade) else [("", est)]
+    for name, one in named:
         tr = one.training
         if tr:
             label = f"model {name}" if name else "model"

@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from functools import cache
 
 import numpy as np
 from numba import njit
@@ -186,9 +187,11 @@ def model_for_joints(joints, side: str = "right", calibrated: HandModel | None =
     return default_hand(side, REFERENCE_LENGTH_MM * s, REFERENCE_BREADTH_MM * s)
 
 
+@cache
 def warm_up_fit(config: FitConfig = FitConfig()) -> None:
     """Fit the template hand, from scratch and then tracking, to a small synthetic frame (a wall just
-    behind it), so that the fit's compiled kernels load before the first frame, not on it."""
+    behind it), so that the fit's compiled kernels load before the first frame, not on it (once per
+    process and configuration: every estimator after the first finds them loaded)."""
     joints = default_hand().rest_joints + [0.0, 0.0, 400.0]
     intrinsics = CameraIntrinsics(96, 96, 100.0, 100.0, 47.5, 47.5)
     depth = np.full((96, 96), joints[:, 2].mean() + 10.0, np.float32)
