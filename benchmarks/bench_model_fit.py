@@ -261,6 +261,7 @@ def _parts(est, n_frames: int, rounds: int = 15) -> int:
     import handfusion.sensors.depth.model_fit as mf
     from handfusion.sensors.depth.confidence import _row_nanmedian
     from handfusion.sensors.depth.files import SR305_INTRINSICS
+    from handfusion.sensors.depth.prepare import prepare_frame
     from handfusion.sensors.depth.synth import SceneConfig, frame_rng, synth_frame
 
     print(f"handfusion model-fit benchmark, parts: {_load()}")
@@ -297,8 +298,8 @@ def _parts(est, n_frames: int, rounds: int = 15) -> int:
     pieces = {
         "a tracking fit, compiled residuals": (fits(fe.residuals), len(tracked)),
         "a tracking fit, numpy residuals": (fits(fe.residuals_reference), len(tracked)),
-        "preparing a 320x240 frame": (lambda: est._prepare(frames[0].depth, frames[0].intrinsics, None), 1),
-        "preparing a 640x480 frame": (lambda: est._prepare(sr, SR305_INTRINSICS, 0.125), 1),
+        "preparing a 320x240 frame": (lambda: prepare_frame(frames[0].depth, frames[0].intrinsics, None), 1),
+        "preparing a 640x480 frame": (lambda: prepare_frame(sr, SR305_INTRINSICS, 0.125), 1),
         "window median, np.nanmedian (21x25)": (nanmedian, 1),
         "window median, sorted rows (21x25)": (lambda: _row_nanmedian(window), 1),
     }

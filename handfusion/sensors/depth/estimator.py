@@ -49,7 +49,7 @@ from .plausibility import (
     in_view_weights,
 )
 from .pose import DepthPose, DepthPoseSequence
-from .prepare import depth_mm
+from .prepare import prepare_frame, prepare_frame_timed
 from .refine import PoseRefiner
 from .runtime import (
     RUNTIME_FORMAT,
@@ -158,7 +158,7 @@ class DepthPoseEstimator:
         warm_up_voting(self.n_start)
         warm_localiser()  # and the crop
         tiny = CameraIntrinsics(2, 2, 2.0, 2.0, 0.5, 0.5)
-        _observed_depth(self._prepare(np.ones((2, 2), np.uint16), tiny, 1.0)[0], tiny, np.ones((j, 3)))  # a uint16 frame's
+        _observed_depth(prepare_frame(np.ones((2, 2), np.uint16), tiny, 1.0)[0], tiny, np.ones((j, 3)))  # a uint16 frame's
         if self.refiner is not None:
             from ...hand.model import default_hand
 
@@ -263,7 +263,7 @@ class DepthPoseEstimator:
         if prior is not None and not isinstance(prior, CropPrior):
             raise TypeError(f"estimate(prior=...) takes a CropPrior or None, got {type(prior).__name__}")
         if (self.fit_model if fit_model is None else fit_model) and not _features:
-            prepared = self._prepare_timed(depth, intrinsics, depth_unit_mm)  # once for the network and the fit
+            prepared = prepare_frame_timed(depth, intrinsics, depth_unit_mm)  # once for the network and the fit
             kw = {"refine": refine, "side": side, "prior": prior, "fit_model": False, "_prepared": prepared}
             pose = self.estimate(depth, intrinsics, depth_unit_mm, previous, **kw)
             return self._with_fit(pose, prepared[0], intrinsics, previous, side, hand_model)
@@ -271,7 +271,7 @@ class DepthPoseEstimator:
             return self._estimate_left(depth, intrinsics, depth_unit_mm, previous, refine, _features, prior, _prepared)
         t_start = time.perf_counter()
         if _prepared is None:
-            _prepared = self._prepare_timed(depth, intrinsics, depth_unit_mm)
+            _prepared = prepare_frame_timed(depth, intrinsics, depth_unit_mm)
         depth_mm, why, prepare_ms = _prepared
         t_start -= 1e-3 * prepare_ms  # the total counts the frame's preparation wherever it was done
         timings: dict = {}
@@ -301,8 +301,8 @@ class DepthPoseEstimator:
         return (pose, features) if _features else pose
 
     def _with_fit(self, pose: DepthPose, depth_mm, intrinsics, previous, side, hand_model=None) -> DepthPose:
-        """``pose`` refined by the sphere-mesh fit to ``depth_mm`` (the frame as :meth:`_prepare`
-        gives it; ``pose`` unchanged, without a fit, when none was possible)."""
+        """``pose`` refined by the sphere-mesh fit to ``depth_mm`` (the frame as
+        :func:`~.prepare.prepare_frame` gives it; ``pose`` unchanged, without a fit, when none was possible)."""
         if not pose.hand_found:
             return pose
         t0 = time.perf_counter()
@@ -483,39 +483,6 @@ class DepthPoseEstimator:
                 np.full((cv.N_HD_JOINTS, 3), np.nan), np.zeros(cv.N_HD_JOINTS), False, {}, centre, "no confident hand"
             ), features
         return DepthPose(np.asarray(joints, float), conf, True, {}, centre), features
-
-    @classmethod
-    def _prepare_timed(cls, depth, intrinsics, depth_unit_mm):
-        """``(depth_mm or None, why, milliseconds taken)`` of :meth:`_prepare`, which never raises here."""
-        t0 = time.perf_counter()
-        try:
-            depth_mm, why = cls._prepare(depth, intrinsics, depth_unit_mm)
-        except Exception as exc:  # noqa: BLE001 - the tracker must keep running
-            depth_mm, why = None, f"unusable frame ({type(exc).__name__}: {exc})"
-        return depth_mm, why, 1e3 * (time.perf_counter() - t0)
-
-    @staticmethod
-    def _prepare(depth, intrinsics, depth_unit_mm):
-        """``(depth_mm float32 (H, W), '')`` or ``(None, why)``."""
-        if not isinstance(intrinsics, CameraIntrinsics):
-            return None, f"intrinsics must be CameraIntrinsics, got {type(intrinsics).__name__}"
-        problem = camera_problem(intrinsics, whole_image=False)  # a frame may be a window of the camera's image
-        if problem:
-            return None, problem
-        a = np.asarray(depth)
-        if a.dtype.kind not in "uif" or a.dtype == np.bool_:
-            return None, f"depth must be a numeric image, got dtype {a.dtype}"
-        if a.shape != intrinsics.shape:
-            return None, f"depth must have shape {intrinsics.shape}, got {a.shape}"
-        unit = intrinsics.depth_unit_mm if depth_unit_mm is None else float(depth_unit_mm)
-        if not (np.isfinite(unit) and unit > 0):
-            return None, f"depth_unit_mm must be positive, got {depth_unit_mm}"
-        mm, had_depth, usable = depth_mm(a, unit)  # saturated, non-finite and out-of-range depths zeroed
-        if not usable:
-            if had_depth:
-                return None, f"no depth between 1 mm and 100 m at {unit:g} mm per count: depth unit?"
-            return None, "no valid depth in the frame"
-        return mm, ""
 
     def estimate_batch(
         self,
