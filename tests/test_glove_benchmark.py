@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from handfusion.cli import main
-from handfusion.eval.glove_benchmark import channel_scores, evaluate_hand
-from handfusion.io.smarttextile import load_dataset
+from handfusion.eval.glove_benchmark import WindowMotion, channel_scores, evaluate_hand
+from handfusion.io.smarttextile import TextileRecording, load_dataset
 
 from conftest import shared_data
 
@@ -17,6 +17,32 @@ def test_channel_scores_against_hand_computed_values():
     assert s["rmse_per_channel"] == pytest.approx([0.1, 0.0])
     assert s["r2_per_channel"] == pytest.approx([1 - 0.03 / 2.0, 1.0])
     assert s["rmse"] == pytest.approx(np.sqrt(0.03 / 6))
+
+
+def _ramp(t, joints):
+    n = len(t)
+    return TextileRecording("ramp.csv", "ramp", "right", 1, t, np.zeros((n, 2)), np.zeros((n, 4)), joints, np.zeros((n, 4)))
+
+
+def test_the_window_motion_of_a_ramp_against_its_percentiles_worked_by_hand():
+    # Joint channels a t + b over 50 s; the first 20 s: p2 0.4 s, p98 19.6 s (the whole: 1 and 49 s).  Read
+    # back through the whole's: 25 a + b + 48 a (t - 10) / 19.2 = 2.5 a t + b, an error of 1.5 a t
+    # (rms 1.5 a 50 / sqrt 3); the window's range 19.2 / 48 = 0.4, alone (t - 25) a (1 / 0.4 - 1).
+    t = np.arange(0.0, 50.0, 0.001)
+    gains = np.array([1.0, 3.0])
+    rec = _ramp(t, t[:, None] * gains + [0.0, 7.0])
+    w = WindowMotion.of(rec, 20.0)
+    scale = np.sqrt(np.mean(gains**2))
+    assert w.common_range == pytest.approx(0.4, rel=1e-4)
+    assert w.error == pytest.approx(1.5 * scale * 50.0 / np.sqrt(3.0), rel=1e-4)
+    assert w.common_error == pytest.approx(1.5 * scale * 50.0 / np.sqrt(12.0), rel=1e-4)
+    assert w.joint_sd == pytest.approx(scale * 50.0 / np.sqrt(12.0), rel=1e-4)
+    whole = WindowMotion.of(rec, 60.0)  # the window is the whole recording: nothing to lose
+    assert (whole.error, whole.common_range, whole.common_error) == pytest.approx((0.0, 1.0, 0.0), abs=1e-9)
+    with pytest.raises(ValueError, match="ramp.csv"):
+        WindowMotion.of(rec, 0.0)
+    still = WindowMotion.of(_ramp(t, np.maximum(t - 30.0, 0.0)[:, None]), 20.0)  # no motion in the window
+    assert np.isnan([still.error, still.joint_sd, still.common_range, still.common_error]).all()
 
 
 @pytest.fixture(scope="module")

@@ -30,12 +30,15 @@ to one per-sensor affine of another's (gains about 1 : 0.8 : 0.6 for subjects 1 
 about 1 pF of noise).  So the oracle trains on the very motion it is tested on, and a
 normalisation over the same seconds of every recording (as the training wears' first seconds)
 would match motion for motion; this benchmark normalises training wears over whole recordings,
-as for wears whose motion differs, and leaves the rest to the labels.
+as for wears whose motion differs, and leaves the rest to the labels.  What that costs the
+normalised reader is the window's motion alone (:class:`WindowMotion`, from the labels): on these
+recordings the window holds fewer of the trajectory's whole-hand closures than the rest does, and
+every sensor's range comes out short alike (``docs/simulator.md``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from itertools import combinations
 from pathlib import Path
 
@@ -43,6 +46,7 @@ import numpy as np
 
 from ..io.smarttextile import JOINT_COLUMNS, SENSOR_COLUMNS, TextileRecording, load_dataset
 from ..sensors.glove.calibration import CalibrationSettings, GloveCalibrator, calibrate_wear
+from ..sensors.glove.normalisation import PERCENTILES
 from ..sensors.glove.train import fit_ridge_model, fit_wear_normalised
 
 METHODS = ("uncalibrated", "raw calibrated", "normalised", "calibrated", "oracle")
@@ -116,6 +120,56 @@ def channel_scores(predicted: np.ndarray, truth: np.ndarray) -> dict:
 
 
 @dataclass(frozen=True)
+class WindowMotion:
+    """What the calibration window's motion alone costs the label-free normalisation.
+
+    Each joint channel is normalised as the readings are (midrange and range of its percentiles,
+    :data:`~handfusion.sensors.glove.normalisation.PERCENTILES`), by the window and by the whole
+    recording (as the training wears are), and read back through the recording's: the error a
+    normalised model would make if each sensor were one joint channel, from the labels alone
+    (no glove).  Errors in the dataset's unit, RMSE over the recording's frames and channels.
+
+    Attributes:
+        error: that error.
+        joint_sd: the channels' sd over the recording (rms over channels), to compare motions.
+        common_range: the window's range over the recording's, median over the channels.
+        common_error: the error of that common range alone (every channel's range scaled by it).
+    """
+
+    error: float
+    joint_sd: float
+    common_range: float
+    common_error: float
+
+    @classmethod
+    def of(cls, recording: TextileRecording, calibration_s: float) -> WindowMotion:
+        """The first ``calibration_s`` s of ``recording`` against the whole of it (complete rows;
+        channels that do not move in the window are left out, as the normalisation keeps the
+        population's figures for such sensors; all NaN where none moves)."""
+        keep = recording.complete_rows()
+        joints, t = recording.joints[keep], recording.time_s[keep]
+        window = t < calibration_s
+        if window.sum() < 2:
+            raise ValueError(f"{recording.path}: fewer than two complete frames in the first {calibration_s:g} s")
+        lo_w, hi_w = np.percentile(joints[window], PERCENTILES, axis=0)
+        lo, hi = np.percentile(joints, PERCENTILES, axis=0)
+        moving = (hi > lo) & (hi_w > lo_w)
+        if not moving.any():
+            return cls(np.nan, np.nan, np.nan, np.nan)
+        y = joints[:, moving]
+        mid_w, span_w = 0.5 * (lo_w + hi_w)[moving], (hi_w - lo_w)[moving]
+        mid, span = 0.5 * (lo + hi)[moving], (hi - lo)[moving]
+        common = float(np.median(span_w / span))
+        back = mid + span * (y - mid_w) / span_w
+        return cls(
+            error=float(np.sqrt(np.mean((back - y) ** 2))),
+            joint_sd=float(np.sqrt(np.mean(y.std(axis=0) ** 2))),
+            common_range=common,
+            common_error=float(np.sqrt(np.mean(((y - mid) * (1.0 / common - 1.0)) ** 2))),
+        )
+
+
+@dataclass(frozen=True)
 class HandResult:
     subject: str
     hand: str
@@ -124,6 +178,7 @@ class HandResult:
     scores: dict  # method -> channel_scores
     curve: dict = field(default_factory=dict)  # calibration s -> calibrated channel_scores
     pools: dict = field(default_factory=dict)  # training subjects -> calibrated RMSE, mean over the pools of that size
+    window: WindowMotion | None = None  # what the calibration window's motion alone costs the normalisation
 
     def to_json(self) -> dict:
         out = {m: self.scores[m] for m in METHODS} | {
@@ -134,6 +189,8 @@ class HandResult:
             out["curve"] = {f"{t:g}": v for t, v in self.curve.items()}
         if self.pools:
             out["calibrated_rmse_by_training_subjects"] = {str(k): v for k, v in self.pools.items()}
+        if self.window is not None:
+            out["window_motion"] = asdict(self.window)
         return out
 
 
@@ -202,7 +259,8 @@ def evaluate_hand(dataset, subject: str, hand: str, calibration_s: float, curve_
             ]
             by_size[k] = float(np.mean(rmse))
         by_size[len(names)] = scores["calibrated"]["rmse"]
-    return HandResult(subject, hand, frames, len(truth), scores, curve, by_size)
+    window = WindowMotion.of(first, calibration_s) if frames >= 2 else None
+    return HandResult(subject, hand, frames, len(truth), scores, curve, by_size, window)
 
 
 def run_benchmark(data_dir, calibration_s: float = 20.0, curve_s=(), dataset=None, pools: bool = False) -> list[HandResult]:
@@ -320,6 +378,15 @@ def format_results(results: list[HandResult], calibration_s: float) -> str:
         + f"{mean['calibrated'][0] / mean['oracle'][0]:>12.2f}"
     )
     rows.append("methods from best to worst: " + " < ".join(ranking(results)))
+    windows = [r.window for r in results if r.window is not None and np.isfinite(r.window.error)]
+    if windows:
+        w = {k: np.mean([getattr(x, k) for x in windows]) for k in ("error", "joint_sd", "common_range", "common_error")}
+        rows.append(
+            f"the window's motion alone (each joint channel normalised by the first {calibration_s:g} s and read back through "
+            f"its whole recording's normalisation): RMSE {w['error']:.4f}, {w['error'] / w['joint_sd']:.3f} of the channels' sd "
+            f"{w['joint_sd']:.3f}; the window's range {w['common_range']:.3f} of the recording's, which alone costs "
+            f"{w['common_error']:.4f}"
+        )
     times = sorted({t for r in results for t in r.curve})
     if times:
         rows += _against_oracle(
