@@ -19,8 +19,15 @@ explains).  Per subject pair, on recording 1 of each:
 * noise: sd of (recording k - recording 1) / sqrt 2, in % of each sensor's range (median over sensors,
   mean over subjects); drift: its linear trend over the recording, in % of the range.
 
+And what the benchmark's calibration window (its first 20 s) holds of the recording's motion, from
+the joint labels alone (:class:`~handfusion.eval.glove_benchmark.WindowMotion`: the error of each
+channel normalised by the window and read back through the whole recording, in units of the
+channels' sd; the window's range over the recording's), per hand; with ``--motion-draws N``, its
+spread over the motion of the seeds 0 .. N-1 (one simulated session each).
+
     PYTHONPATH=. python benchmarks/glove_textile_fit.py [DIR]              # ../shared/data/smarttextileglove
     PYTHONPATH=. python benchmarks/glove_textile_fit.py --simulated 0 1 2 3 4
+    PYTHONPATH=. python benchmarks/glove_textile_fit.py --motion-draws 40
 """
 
 from __future__ import annotations
@@ -29,7 +36,7 @@ import argparse
 
 import numpy as np
 
-from handfusion.eval.glove_benchmark import simulated_dataset
+from handfusion.eval.glove_benchmark import WindowMotion, simulated_dataset
 from handfusion.io.smarttextile import load_dataset
 
 
@@ -117,16 +124,52 @@ def report(label: str, f: dict) -> str:
     )
 
 
+def window_report(label: str, recordings, calibration_s: float = 20.0) -> str:
+    """The window-motion figures of each subject's recording 1 (one line)."""
+    w = [WindowMotion.of(recs[0], calibration_s) for recs in recordings]
+    return (
+        f"  {label}: the first {calibration_s:g} s alone cost the normalisation "
+        + " ".join(f"{x.error / x.joint_sd:.3f}" for x in w)
+        + " of the channels' sd; their range "
+        + " ".join(f"{x.common_range:.3f}" for x in w)
+        + " of the recording's, which alone costs "
+        + " ".join(f"{x.common_error / x.joint_sd:.3f}" for x in w)
+    )
+
+
+def motion_draws(n: int, calibration_s: float = 20.0) -> str:
+    """The window-motion figures over the motion of seeds 0 .. n-1 (median, 5th and 95th percentile)."""
+    w = [
+        WindowMotion.of(simulated_dataset(subjects=1, recordings=1, seed=s)["simulated1"]["right"][0], calibration_s)
+        for s in range(n)
+    ]
+    rows = [
+        f"simulated motion, seeds 0-{n - 1}, the first {calibration_s:g} s against the session (median [5th, 95th percentile]):"
+    ]
+    for name, v in (
+        ("cost to the normalisation, of the channels' sd", [x.error / x.joint_sd for x in w]),
+        ("the window's range over the session's", [x.common_range for x in w]),
+        ("that common range alone, of the channels' sd", [x.common_error / x.joint_sd for x in w]),
+    ):
+        rows.append(f"  {name}: {np.median(v):.3f} [{np.percentile(v, 5):.3f}, {np.percentile(v, 95):.3f}]")
+    return "\n".join(rows)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("data_dir", nargs="?", default="../shared/data/smarttextileglove")
     parser.add_argument("--simulated", type=int, nargs="*", metavar="SEED", help="the simulated sessions of these seeds")
+    parser.add_argument("--motion-draws", type=int, metavar="N", help="the calibration window's motion over N simulated draws")
     args = parser.parse_args(argv)
+    if args.motion_draws:
+        print(motion_draws(args.motion_draws))
+        return
     if args.simulated is None:
         dataset = load_dataset(args.data_dir)
         for hand in ("right", "left"):
             subjects = [s for s in dataset if dataset[s][hand]]
             print(report(f"real {hand}", hand_figures([dataset[s][hand] for s in subjects])))
+            print(window_report("calibration window", [dataset[s][hand] for s in subjects]))
         return
     from handfusion.sim.glove import GloveSimulator
 
@@ -136,6 +179,7 @@ def main(argv=None):
         dataset = simulated_dataset(seed=seed)
         recordings = [dataset[s]["right"] for s in dataset]
         print(report(f"simulated seed {seed}", hand_figures(recordings)))
+        print(window_report("calibration window", recordings))
         true = hand_figures(recordings, c0)
         print(
             f"  with C0 as the pivot: rest level left by the gain {' '.join(f'{100 * x:.2f}' for x in true['left_over'])} %, "
