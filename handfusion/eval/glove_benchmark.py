@@ -189,8 +189,8 @@ class HandResult:
             out["curve"] = {f"{t:g}": v for t, v in self.curve.items()}
         if self.pools:
             out["calibrated_rmse_by_training_subjects"] = {str(k): v for k, v in self.pools.items()}
-        if self.window is not None:
-            out["window_motion"] = asdict(self.window)
+        if self.window is not None:  # NaN (no motion in the window) as null: JSON has no NaN
+            out["window_motion"] = {k: v if np.isfinite(v) else None for k, v in asdict(self.window).items()}
         return out
 
 
@@ -344,36 +344,38 @@ def results_json(results: list[HandResult]) -> dict:
 def _against_oracle(results, title: str, columns, rmse, label: str) -> list[str]:
     """A titled table of calibrated RMSE (and / oracle) per subject and hand, a column per ``columns``
     (headed by ``label.format(column)``); ``rmse(result, column)``, None for an empty cell."""
-    rows = ["", title, f"{'subject':<10}{'hand':<7}" + "".join(f"{label.format(c):>16}" for c in columns)]
+    rows = ["", title, f"{'subject':<12}{'hand':<7}" + "".join(f"{label.format(c):>16}" for c in columns)]
     for r in results:
         oracle = r.scores["oracle"]["rmse"]
         cells = [rmse(r, c) for c in columns]
         rows.append(
-            f"{r.subject:<10}{r.hand:<7}"
+            f"{r.subject:<12}{r.hand:<7}"
             + "".join(f"{v:>9.4f} ({v / oracle:4.2f})" if v is not None else f"{'-':>16}" for v in cells)
         )
     return rows
 
 
-def format_results(results: list[HandResult], calibration_s: float) -> str:
-    """The table (RMSE and R² per method, calibrated / oracle) and, if measured, the convergence curve."""
+def format_results(
+    results: list[HandResult], calibration_s: float, glove: str = "Real stretch-sensor glove (25 sensors, 21 joint channels)"
+) -> str:
+    """The table (RMSE and R² per method, calibrated / oracle) and, if measured, the convergence curve;
+    ``glove`` names the recordings in its title."""
     rows = [
-        f"Real stretch-sensor glove (25 sensors, 21 joint channels): train on other subjects, calibrate on the first "
-        f"{calibration_s:g} s of recording 1, evaluate on recordings 2+",
-        f"{'subject':<10}{'hand':<7}{'cal frames':>11}"
+        f"{glove}: train on other subjects, calibrate on the first {calibration_s:g} s of recording 1, evaluate on recordings 2+",
+        f"{'subject':<12}{'hand':<7}{'cal frames':>11}"
         + "".join(f"{m + ' RMSE':>19}{'R2':>7}" for m in METHODS)
         + f"{'cal/oracle':>12}",
     ]
     for r in results:
         s = r.scores
         rows.append(
-            f"{r.subject:<10}{r.hand:<7}{r.calibration_frames:>11}"
+            f"{r.subject:<12}{r.hand:<7}{r.calibration_frames:>11}"
             + "".join(f"{s[m]['rmse']:>19.4f}{s[m]['r2']:>7.3f}" for m in METHODS)
             + f"{s['calibrated']['rmse'] / s['oracle']['rmse']:>12.2f}"
         )
     mean = {m: (np.mean([r.scores[m]["rmse"] for r in results]), np.mean([r.scores[m]["r2"] for r in results])) for m in METHODS}
     rows.append(
-        f"{'mean':<28}"
+        f"{'mean':<30}"
         + "".join(f"{mean[m][0]:>19.4f}{mean[m][1]:>7.3f}" for m in METHODS)
         + f"{mean['calibrated'][0] / mean['oracle'][0]:>12.2f}"
     )
@@ -402,5 +404,5 @@ def format_results(results: list[HandResult], calibration_s: float) -> str:
             "{:d}",
         )
         means = [np.mean([r.pools[k] for r in results if k in r.pools]) for k in sizes]
-        rows.append(f"{'mean':<17}" + "".join(f"{m:>16.4f}" for m in means))
+        rows.append(f"{'mean':<19}" + "".join(f"{m:>16.4f}" for m in means))
     return "\n".join(rows)
