@@ -344,3 +344,24 @@ def test_the_shipped_mixed_cameras_model_finds_more_hands_on_the_random_set_than
 def test_weights_takes_a_shipped_models_name_on_the_command_line(capsys):
     assert main(["eval-depth", "--frames", "2", "--weights", "mixed-cameras"]) == 0
     assert "held-out test: 2 frames" in capsys.readouterr().out
+
+
+def test_the_depth_report_gives_the_found_share_of_the_frames_with_the_hand_visible_apart():
+    from handfusion import conventions as cv
+    from handfusion.sensors.depth.evaluate import EvalResult, format_report, visible_hand
+
+    n, j = 10, cv.N_HD_JOINTS
+    visibility = np.ones((n, j), bool)
+    visibility[:4, : j - 10] = False  # 11 of 21 hidden: under half visible in the first 4 frames
+    visibility[4, :10] = False  # 10 of 21 hidden: 11 visible, still counts as seen
+    found = np.array([True, False, False, False] + [True] * 5 + [False])
+    spread = np.arange(n * j, dtype=float).reshape(n, j) / (n * j)  # errors and confidences not constant
+    errors = np.where(found[:, None], 5.0 + spread, np.inf)
+    result = EvalResult(errors, np.where(found[:, None], 1.0 - spread, 0.0), visibility, found, np.ones(n))
+    assert visible_hand(visibility).tolist() == [False] * 4 + [True] * 6
+    text = format_report(result)
+    assert "hand found in 6 (60.0%)" in text
+    # 5 of the 6 frames with the hand visible; 1 of the 4 without.
+    assert "in 6 frames: found in 5 (83.3%); in the other 4: 25.0%" in text
+    every = format_report(EvalResult(errors, result.confidence, np.ones((n, j), bool), found, np.ones(n)))
+    assert "hand visible" not in every  # every hand visible: nothing to tell apart

@@ -10,7 +10,9 @@ and are left out of MPJPE (their number is printed).
 the same unseen users, a randomised camera per frame (structured light, active stereo, time of
 flight; 320x240 to 1280x720; 0.2–2.0 m), half of the views egocentric with the arm entering from
 the image border and a desk underneath, the others third person with a torso and head behind,
-40 % of the hands holding a cylinder, box or ball, the whole hand in the image.
+40 % of the hands holding a cylinder, box or ball, the whole hand in the image.  A held object may
+hide most of the hand: where fewer than half the joints are visible in some frames, the report
+gives the found share of the frames with the hand visible and of the others apart.
 """
 
 from __future__ import annotations
@@ -81,6 +83,15 @@ def run_eval(
     return EvalResult(errors, conf, vis, found, ms, tuple(conditions))
 
 
+#: A frame's hand counts as visible where at least this share of its joints is (in view, not occluded).
+VISIBLE_HAND_SHARE = 0.5
+
+
+def visible_hand(visibility) -> np.ndarray:
+    """``(N,)`` bool from ``visibility (N, 21)``: at least :data:`VISIBLE_HAND_SHARE` of the joints visible."""
+    return np.asarray(visibility, bool).mean(axis=-1) >= VISIBLE_HAND_SHARE
+
+
 def format_report(r: EvalResult, correct_mm: float = 20.0, cameras: str = "sr305") -> str:
     """The evaluate-depth table."""
     from scipy.stats import spearmanr
@@ -99,6 +110,13 @@ def format_report(r: EvalResult, correct_mm: float = 20.0, cameras: str = "sr305
         f"held-out test: {n} frames, users 0-{N_TEST_USERS - 1} (never trained on), {where}; "
         f"hand found in {int(f.sum())} ({f.mean():.1%})"
     ]
+    seen = visible_hand(r.visibility)
+    if not seen.all():  # a held object or the image border may hide most of the hand
+        lines.append(
+            f"hand visible (at least half its joints in view, unoccluded) in {int(seen.sum())} frames: found in "
+            f"{int(f[seen].sum())} ({f[seen].mean() if seen.any() else float('nan'):.1%}); in the other {int((~seen).sum())}: "
+            f"{f[~seen].mean():.1%}"
+        )
     if not f.any():
         return "\n".join(lines + ["no hand found in any frame"])
     vis = r.visibility[f]
