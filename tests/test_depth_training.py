@@ -167,3 +167,25 @@ def test_calibrate_depth_fits_a_refiner_and_keeps_the_network(tmp_path):
     assert main(["calibrate-depth", "--weights", str(tmp_path / "none.pt"), "--quiet"]) == 2
     (tmp_path / "junk.pt").write_text("not weights")
     assert main(["calibrate-depth", "--weights", str(tmp_path / "junk.pt"), "--quiet"]) == 2
+
+
+@pytest.mark.slow
+def test_calibrate_depth_refits_a_runtime_file_without_its_weights(tmp_path):
+    """A model shipped as its runtime file and ONNX export alone (no ``.pt``) is refitted torch-free
+    network and all: a new refiner and calibration, the same weights' fingerprint, the export still used."""
+    from handfusion.sensors.depth.estimator import DEFAULT_WEIGHTS, DepthPoseEstimator
+    from handfusion.sensors.depth.runtime import read_runtime_file, runtime_path
+
+    runtime = tmp_path / "w.npz"
+    runtime.write_bytes(runtime_path(DEFAULT_WEIGHTS).read_bytes())
+    runtime.with_suffix(".onnx").write_bytes(DEFAULT_WEIGHTS.with_suffix(".onnx").read_bytes())
+    before = read_runtime_file(runtime)
+    args = ["calibrate-depth", "--weights", str(runtime), "--refiner-frames", "60", "--calibrate-frames", "20"]
+    assert main(args + ["--workers", "1", "--quiet"]) == 0
+    after = read_runtime_file(runtime)
+    assert not (tmp_path / "w.pt").exists()
+    assert after["fingerprint"] == before["fingerprint"] and after["net"] == before["net"]
+    assert after["refiner"]["report"] != before["refiner"]["report"] and "fitted on" in after["refiner"]["report"]
+    assert 10 <= after["calibration"]["frames"] <= 20
+    est = DepthPoseEstimator.load(runtime)
+    assert est.refiner is not None and est.backend == "onnxruntime"

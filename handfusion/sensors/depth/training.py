@@ -31,7 +31,7 @@ from .cpu_layout import training_layout
 from .crop import Crop, CropConfig, crop_hand
 from .network import N_JOINTS, DenseRegressionNet, count_parameters, export_onnx, split_maps, weights_fingerprint
 from .refine import DEFAULT_FRAMES as REFINER_FRAMES
-from .runtime import WEIGHTS_FORMAT, NetConfig, write_runtime_file
+from .runtime import WEIGHTS_FORMAT, NetConfig, read_runtime_file, write_runtime_file
 from .synth.backgrounds import _backgrounds, background_files
 from .synth.config import SceneConfig
 from .synth.frames import frame_rng, synth_frame
@@ -216,25 +216,36 @@ def fit_refiner_and_confidence(
     the confidence on the refined joints, and rewrite the weights file with both (the network's
     weights, and so its ONNX export, stay as they are).  ``refiner_frames=0`` keeps the refiner
     the file has (a new network's: none), ``calibrate_frames=0`` the calibration.  ``cameras``: the
-    frames' ``SceneConfig.cameras`` (a network trained on randomised cameras is fitted on them)."""
+    frames' ``SceneConfig.cameras`` (a network trained on randomised cameras is fitted on them).
+    A runtime file (``W.npz`` beside its ONNX export; a model shipped without its ``.pt``) is
+    refitted the same way, torch-free network and all, and rewritten for the same weights."""
     from .confidence_fit import calibrate_confidence
     from .estimator import DepthPoseEstimator, read_weights
     from .refine_fit import fit_pose_refiner, refiner_examples
 
     weights_path = Path(weights_path)
-    payload = read_weights(weights_path)  # a missing or foreign file: FileNotFoundError / ValueError naming it
+    runtime = weights_path.suffix in (".npz", ".onnx")
+    # A missing or foreign file: FileNotFoundError / ValueError naming it.
+    payload = read_runtime_file(weights_path) if runtime else read_weights(weights_path)
+
+    def save():
+        if runtime:
+            write_runtime_file(payload, payload["fingerprint"], weights_path)
+        else:
+            save_weights(payload, weights_path)
+
     if refiner_frames > 0:
         t0 = time.perf_counter()
         joints, features, truth = refiner_examples(weights_path, refiner_frames, seed, workers, progress, cameras)
         refiner = fit_pose_refiner(joints, features, truth, log=log)
         payload["refiner"] = refiner.to_dict()
         log(f"pose refiner {refiner.report} ({(time.perf_counter() - t0) / 60:.1f} min, {refiner_frames} frames simulated)")
-    save_weights(payload, weights_path)
+    save()
     if calibrate_frames > 0:
         est = DepthPoseEstimator.load(weights_path)
         calibration, report = calibrate_confidence(est, calibrate_frames, progress=progress, cameras=cameras)
         payload["calibration"] = calibration
-        save_weights(payload, weights_path)
+        save()
         log(f"confidence calibrated on {calibrate_frames} frames: {report}")
 
 
