@@ -61,3 +61,34 @@ def test_an_entry_without_the_networks_joints_is_a_miss_and_none_are_kept_as_the
     unfitted = DepthPoseSequence(poses.joints, poses.confidence, poses.hand_found, poses.timings_ms)  # no fit ran
     cache.put(recording, 3, unfitted)
     np.testing.assert_array_equal(cache.get(recording, 3).network_joints, poses.joints)
+
+
+def test_a_change_to_a_shipped_runtime_file_or_export_is_a_miss(tmp_path, monkeypatch):
+    """The tracker loads each shipped network's runtime file (refiner, calibration) and ONNX export:
+    a refitted refiner alone must not find the estimates of the old one."""
+    import handfusion.eval.depth_cache as dc
+
+    files = {}
+    for name in ("default", "mixed-cameras"):
+        base = tmp_path / name / "model.pt"
+        base.parent.mkdir()
+        for suffix in (".pt", ".npz", ".onnx"):
+            base.with_suffix(suffix).write_bytes(f"{name}{suffix}".encode())
+        files[name] = base
+    monkeypatch.setattr(dc, "weights_file", lambda name: files[name])
+    recording = tmp_path / "session.mcap"
+    recording.write_bytes(b"frames")
+    cache = DepthPoseCache(tmp_path / "cache")
+
+    def identity():
+        dc._estimator_identity.cache_clear()
+        return cache.path_for(recording, 3)
+
+    first = identity()
+    assert identity() == first
+    for name, suffix in (("mixed-cameras", ".npz"), ("default", ".onnx"), ("default", ".npz")):
+        files[name].with_suffix(suffix).write_bytes(b"refitted")
+        changed = identity()
+        assert changed != first, (name, suffix)
+        first = changed
+    dc._estimator_identity.cache_clear()

@@ -21,7 +21,7 @@ import numpy as np
 from ..sensors.depth import estimator as depth_estimator
 from ..sensors.depth.cascade import DEFAULT_CASCADE
 from ..sensors.depth.pose import DepthPoseSequence
-from ..sensors.depth.runtime import weights_file
+from ..sensors.depth.runtime import runtime_path, weights_file
 
 _FIELDS = ("joints", "confidence", "hand_found", "timings_ms", "network_joints")
 #: Raised when an entry's contents change meaning, so that an entry written before is a miss.
@@ -36,10 +36,12 @@ def default_folder() -> Path:
 
 @lru_cache(maxsize=1)
 def _estimator_identity() -> str:
-    """SHA-256 of the shipped weights and the depth estimator's source: what makes its estimates."""
+    """SHA-256 of the shipped models and the depth estimator's source: what makes its estimates."""
     h = hashlib.sha256()
     package = Path(depth_estimator.__file__).parent
-    shipped = [weights_file(name) for name in DEFAULT_CASCADE]  # the networks the tracker tries in turn
+    # The networks the tracker tries in turn, as it loads them: each runtime file (its refiner and
+    # calibration) and ONNX export, whatever its .pt holds.
+    shipped = [p for name in DEFAULT_CASCADE for p in (runtime_path(weights_file(name)), weights_file(name).with_suffix(".onnx"))]
     for path in [*shipped, *sorted(package.glob("*.py"))]:
         h.update(path.name.encode())
         h.update(path.read_bytes() if path.exists() else b"missing")
