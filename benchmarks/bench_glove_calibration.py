@@ -4,7 +4,11 @@ For the ridge baseline and the layout network shipped in the package, those on r
 and those on per-wear normalised readings: per-DOF angle MAE (degrees)
 on a later window of the same wearing, the ratios against the targets of issue 5 (calibrated
 <= 1.3 x oracle, <= 0.5 x uncalibrated), the same without drift tracking, the error versus
-calibration time (0-120 s of depth labels) and batched inference speed on one core.  Never asserts.
+calibration time (0-120 s of depth labels) and batched inference speed on one core.  Last, the
+per-wear normalised models (the tracker's default) against issue 26's targets: calibrated <= 1.2 x
+their oracle and <= 0.5 x the uncalibrated glove, the shipped raw model reading the same wearings
+with nothing adapted to them (the label-free normalisation is a step of the calibration there).
+Never asserts.
 
     python benchmarks/bench_glove_calibration.py [--users 6] [--wears 1] [--seed 0] [--no-drift-tracking]
 """
@@ -40,11 +44,37 @@ def main(argv=None) -> int:
         return glove_main(
             [*common, *(["--model", args.model] if args.model else []), *(["--ridge", args.ridge] if args.ridge else [])]
         )
-    # The shipped models: on raw readings, then on per-wear normalised readings (the tracker's default).
-    print("== the shipped models on raw readings (GloveModel.default()) ==")
-    code = glove_main(common)
-    print("\n== the shipped models on per-wear normalised readings (GloveModel.default(normalised=True)) ==")
-    return code or glove_main([*common, "--normalised"])
+    import math
+
+    from handfusion.sensors.glove.data import GLOVE_HZ
+    from handfusion.sensors.glove.drift import DriftSettings
+    from handfusion.sensors.glove.evaluation import EvaluationConfig, evaluate_calibration
+    from handfusion.sensors.glove.model import GloveModel, RidgeGloveModel
+
+    config = EvaluationConfig(users=tuple(range(args.users)), wears_per_user=args.wears, seed=args.seed)
+    drift = None if args.no_drift_tracking else DriftSettings(rate_hz=GLOVE_HZ)
+    # The shipped models on raw readings, then on per-wear normalised readings (the tracker's default);
+    # the same seed simulates the same wearings for both.
+    results = {}
+    for normalised, title in (
+        (False, "raw readings (GloveModel.default())"),
+        (True, "per-wear normalised readings (GloveModel.default(normalised=True))"),
+    ):
+        models = {"ridge": RidgeGloveModel.default(normalised=normalised), "layout": GloveModel.default(normalised=normalised)}
+        results[normalised] = evaluate_calibration(models, config, progress=False, drift=drift)
+        print(("\n" if normalised else "") + f"== the shipped models on {title} ==")
+        print(results[normalised].format())
+    raw = {m.name: m for m in results[False].models}
+    print("\nissue 26, the normalised models (uncalibrated: the raw model on the same wearings, nothing adapted to them):")
+    for m in results[True].models:
+        uncalibrated = raw[m.name].uncalibrated.mean()
+        to_oracle, to_uncalibrated = m.calibrated.mean() / m.oracle.mean(), m.calibrated.mean() / uncalibrated
+        print(
+            f"  {m.name}: calibrated {math.degrees(m.calibrated.mean()):.2f} deg; / oracle {math.degrees(m.oracle.mean()):.2f}"
+            f" = {to_oracle:.3f} (target <= 1.2: {'met' if to_oracle <= 1.2 else 'NOT met'}); / uncalibrated "
+            f"{math.degrees(uncalibrated):.2f} = {to_uncalibrated:.3f} (target <= 0.5: {'met' if to_uncalibrated <= 0.5 else 'NOT met'})"
+        )
+    return 0
 
 
 if __name__ == "__main__":
