@@ -78,6 +78,15 @@ class CameraIntrinsics:
             self.max_depth_mm,
         )
 
+    def same_optics(self, other: CameraIntrinsics, rel_tol: float = 0.03) -> bool:
+        """Whether ``other`` is this camera at some resolution: the same aspect ratio, and focal
+        lengths and principal point, relative to the image's size, within ``rel_tol`` (of the size)."""
+        if abs(self.width * other.height - other.width * self.height) > rel_tol * self.width * other.height:
+            return False
+        mine = np.array([self.fx, self.cx + 0.5]) / self.width, np.array([self.fy, self.cy + 0.5]) / self.height
+        theirs = np.array([other.fx, other.cx + 0.5]) / other.width, np.array([other.fy, other.cy + 0.5]) / other.height
+        return bool(all(np.all(np.abs(a - b) <= rel_tol) for a, b in zip(mine, theirs)))
+
     @property
     def shape(self) -> tuple[int, int]:
         """``(height, width)``."""

@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from handfusion.camera import D435, SR300, SR305
 from handfusion.sensors.depth.cascade import DEFAULT_CASCADE, DepthPoseCascade, load_estimator
 from handfusion.sensors.depth.estimator import DepthPoseEstimator
 from handfusion.sensors.depth.pose import DepthPose
@@ -62,18 +63,53 @@ def test_a_frame_no_network_finds_a_hand_in_keeps_the_first_networks_reason():
         DepthPoseCascade([a, b], ["a"])
 
 
-@pytest.mark.parametrize("index", [3, 6, 32])
-def test_the_shipped_cascade_is_the_default_network_where_it_finds_the_hand_else_the_fine_tune(index):
+def test_the_networks_native_to_the_frames_camera_go_first_then_those_for_any_camera():
+    native, general = _Recorded(True, 3.0), _Recorded(True, 5.0)
+    cascade = DepthPoseCascade([native, general], ["sr305", "any"], [(SR305.intrinsics,), ()])
+    assert cascade.order(SR305.intrinsics) == (0, 1)
+    assert cascade.order(SR305.intrinsics.scaled(320, 240)) == (0, 1)  # the same optics at another resolution
+    assert cascade.order(D435.intrinsics) == (1, 0)
+    assert cascade.order(None) == (1, 0)  # not a camera: none is native to it
+    assert cascade.estimate(np.zeros((4, 4)), D435.intrinsics).network == "any" and not native.calls
+    assert cascade.estimate(np.zeros((4, 4)), SR305.intrinsics).network == "sr305" and len(general.calls) == 1
+    # Without native cameras every network is for any camera: the given order everywhere.
+    assert DepthPoseCascade([native, general], ["a", "b"]).order(D435.intrinsics) == (0, 1)
+    with pytest.raises(ValueError, match="native cameras per estimator"):
+        DepthPoseCascade([native, general], ["a", "b"], [()])
+
+
+def test_same_optics_is_one_camera_at_any_resolution_and_nothing_else():
+    sr305 = SR305.intrinsics
+    assert sr305.same_optics(sr305) and sr305.same_optics(sr305.scaled(320, 240)) and sr305.scaled(1280, 960).same_optics(sr305)
+    assert SR300.intrinsics.same_optics(SR300.intrinsics.scaled(320, 240))
+    assert not sr305.same_optics(SR300.intrinsics)  # 4:3 both, another focal length (68 against 58 degrees)
+    assert not sr305.same_optics(sr305.scaled(640, 360))  # another aspect ratio
+    assert not sr305.same_optics(replace(sr305, cx=sr305.cx + 40.0))  # the principal point 6 % of the width off
+    assert sr305.same_optics(replace(sr305, fx=sr305.fx * 1.02))  # within the 3 % of the default tolerance
+    assert not sr305.same_optics(replace(sr305, fx=sr305.fx * 1.02), rel_tol=0.01)
+    assert not sr305.same_optics(D435.intrinsics) and not D435.intrinsics.same_optics(sr305)
+
+
+@pytest.mark.parametrize("cameras, index", [("random", 3), ("random", 6), ("random", 32), ("sr305", 5)])
+def test_the_shipped_cascade_is_the_first_network_to_find_the_hand_in_the_order_of_the_frames_camera(cameras, index):
+    """On the default network's own cameras (the SR305, the SR300) it goes first and a frame it finds a
+    hand in is exactly its estimate; on other cameras the fine-tune goes first."""
     cascade = load_estimator()
     assert isinstance(cascade, DepthPoseCascade) and cascade.names == DEFAULT_CASCADE
-    frame = synth_frame(frame_rng(12345, index), SceneConfig.test_random())
+    frame = synth_frame(frame_rng(12345, index), SceneConfig.test() if cameras == "sr305" else SceneConfig.test_random())
+    native = any(c.same_optics(frame.intrinsics) for c in (SR305.intrinsics, SR300.intrinsics))
+    order = ("default", "mixed-cameras") if native else ("mixed-cameras", "default")
+    assert cascade.order(frame.intrinsics) == tuple(DEFAULT_CASCADE.index(n) for n in order)
+    if cameras == "sr305":
+        assert native
     pose = cascade.estimate(frame.depth, frame.intrinsics)
-    default = DepthPoseEstimator.default().estimate(frame.depth, frame.intrinsics)
-    if default.hand_found:
-        expected, name = default, "default"
-    else:
-        expected = load_estimator("mixed-cameras").estimate(frame.depth, frame.intrinsics)
-        name = "mixed-cameras" if expected.hand_found else ""
+    expected, name = None, ""
+    for n in order:
+        alone = DepthPoseEstimator.default() if n == "default" else load_estimator(n)
+        expected = alone.estimate(frame.depth, frame.intrinsics)
+        if expected.hand_found:
+            name = n
+            break
     assert pose.hand_found == expected.hand_found and pose.network == name
     np.testing.assert_array_equal(pose.joints, expected.joints)
     np.testing.assert_array_equal(pose.confidence, expected.confidence)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import camera
 from ..sensors.depth import estimator as depth_estimator
 from ..sensors.depth.cascade import DEFAULT_CASCADE
 from ..sensors.depth.pose import DepthPoseSequence
@@ -42,7 +43,8 @@ def _estimator_identity() -> str:
     # The networks the tracker tries in turn, as it loads them: each runtime file (its refiner and
     # calibration) and ONNX export, whatever its .pt holds.
     shipped = [p for name in DEFAULT_CASCADE for p in (runtime_path(weights_file(name)), weights_file(name).with_suffix(".onnx"))]
-    for path in [*shipped, *sorted(package.glob("*.py"))]:
+    # The estimator's code, and the cameras it routes frames by (the cascade's order, the SR30x's intrinsics).
+    for path in [*shipped, *sorted(package.glob("*.py")), Path(camera.__file__)]:
         h.update(path.name.encode())
         h.update(path.read_bytes() if path.exists() else b"missing")
     return h.hexdigest()

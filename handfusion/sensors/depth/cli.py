@@ -28,7 +28,7 @@ def _intrinsics(text: str) -> tuple[float, float, float, float]:
 #: ``--weights``' help; the names are :data:`.runtime.SHIPPED_MODELS`'.
 WEIGHTS_HELP = (
     "weights file, or one shipped model: default (SR300/SR305 frames) or mixed-cameras (docs/training.md); "
-    "without it, the default network and, where it finds no hand, mixed-cameras"
+    "without it, both in turn: on SR300/SR305 frames the default network first, on other cameras mixed-cameras first"
 )
 
 
