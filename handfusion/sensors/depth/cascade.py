@@ -7,9 +7,10 @@ ground (README, "Depth network on randomised real cameras").  So on the cameras 
 trained for (:data:`DEFAULT_NATIVE_CAMERAS`: the SR305 and the SR300, at any resolution) the
 default goes first and the fine-tune looks at the frames it finds nothing in: such a frame the
 default finds a hand in is estimated exactly as by the default network alone.  On every other
-camera the fine-tune, the more accurate there, goes first and the default looks at its misses.  (The network that found the hand in the last
-frame going first instead made the tracker's default benchmark worse: the fine-tune, once it had
-found a hand the default had missed, kept it at its lower accuracy; README.)
+camera the fine-tune, the more accurate there, goes first and the default looks at its misses.
+(The network that found the hand in the last frame going first instead made the tracker's default
+benchmark worse: the fine-tune, once it had found a hand the default had missed, kept it at its
+lower accuracy; README.)
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ class DepthPoseCascade:
     camera).  On a frame, the networks native to its camera go first, then those for any camera,
     then the rest, each group in the given order (:meth:`order`).  :meth:`estimate` is
     :meth:`DepthPoseEstimator.estimate`'s: its ``timings`` add up every network tried, and a frame
-    none finds a hand in gets the first network's reason."""
+    none finds a hand in gets the reason of the first network tried."""
 
     def __init__(
         self,
