@@ -83,9 +83,14 @@ class CameraIntrinsics:
         lengths and principal point, relative to the image's size, within ``rel_tol`` (of the size)."""
         if abs(self.width * other.height - other.width * self.height) > rel_tol * self.width * other.height:
             return False
-        mine = np.array([self.fx, self.cx + 0.5]) / self.width, np.array([self.fy, self.cy + 0.5]) / self.height
-        theirs = np.array([other.fx, other.cx + 0.5]) / other.width, np.array([other.fy, other.cy + 0.5]) / other.height
-        return bool(all(np.all(np.abs(a - b) <= rel_tol) for a, b in zip(mine, theirs)))
+        o = other.scaled(self.width, self.height)
+        pairs = (
+            (self.fx, o.fx, self.width),
+            (self.cx, o.cx, self.width),
+            (self.fy, o.fy, self.height),
+            (self.cy, o.cy, self.height),
+        )
+        return all(abs(mine - theirs) <= rel_tol * size for mine, theirs, size in pairs)
 
     @property
     def shape(self) -> tuple[int, int]:

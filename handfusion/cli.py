@@ -110,11 +110,13 @@ def _cmd_glove_benchmark(args) -> int:
     results = run_benchmark(
         args.data_dir or "simulated glove", args.calibration_seconds, CURVE_SECONDS if args.curve else (), dataset, args.pools
     )
-    glove = "Real stretch-sensor glove (25 sensors, 21 joint channels)"
+    title = {}  # the real glove's, unless simulated
     if dataset is not None:
         first = next(recs[0] for hands in dataset.values() for recs in hands.values() if recs)
-        glove = f"Simulated smart-textile glove ({first.sensors.shape[1]} sensors, {first.joints.shape[1]} articulation angles in rad)"
-    print(format_results(results, args.calibration_seconds, glove))
+        title["glove"] = (
+            f"Simulated smart-textile glove ({first.sensors.shape[1]} sensors, {first.joints.shape[1]} articulation angles in rad)"
+        )
+    print(format_results(results, args.calibration_seconds, **title))
     if args.json:
         try:
             Path(args.json).write_text(json.dumps(results_json(results), indent=1))

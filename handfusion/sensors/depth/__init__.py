@@ -1,9 +1,9 @@
 """Hand pose from one depth frame: dense 3D regression (Wan et al., CVPR 2018) with a confidence per joint.
 
 ``DepthPoseCascade.default().estimate(depth, intrinsics)`` -> :class:`DepthPose` (H_D joints in
-mm, camera frame; confidence in [0, 1] per joint): the shipped network, and the mixed-cameras
-fine-tune on the frames it finds no hand in (:mod:`.cascade`); ``DepthPoseEstimator.default()`` is
-the shipped network alone.  Torch is imported on first use.
+mm, camera frame; confidence in [0, 1] per joint): both shipped networks in turn, the one for the
+frame's camera first (the shipped network on SR300/SR305 frames, the mixed-cameras fine-tune on
+others; :mod:`.cascade`); ``DepthPoseEstimator.default()`` is the shipped network alone.  Torch is imported on first use.
 """
 
 from __future__ import annotations
