@@ -16,10 +16,10 @@ import numpy as np
 
 from handfusion import conventions as cv
 from handfusion.calibration.hand_shape import HandShapeEstimator
-from handfusion.eval.angle_table import off_plane_noise
 from handfusion.hand.kinematics import forward_kinematics
 from handfusion.hand.model import default_hand
 from handfusion.sim.motion import random_motion
+from handfusion.sim.regression_noise import off_plane_noise
 from handfusion.sim.users import User
 
 

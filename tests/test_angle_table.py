@@ -2,11 +2,12 @@ import numpy as np
 import pytest
 
 from handfusion import conventions as cv
-from handfusion.eval.angle_table import FLEXION_LABELS, SUPPLEMENT_JOINTS, angle_error_table, off_plane_noise, reproduce_table1
+from handfusion.eval.angle_table import FLEXION_LABELS, SUPPLEMENT_JOINTS, angle_error_table, reproduce_table1
 from handfusion.hand.angles import angles_from_joints
 from handfusion.hand.kinematics import forward_kinematics
 from handfusion.hand.model import default_hand
 from handfusion.sim.motion import random_motion
+from handfusion.sim.regression_noise import off_plane_noise
 
 
 @pytest.fixture(scope="module")

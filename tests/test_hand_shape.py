@@ -7,11 +7,11 @@ from hypothesis import strategies as st
 
 from handfusion import conventions as cv
 from handfusion.calibration.hand_shape import HandShapeEstimator, _nanmedian
-from handfusion.eval.angle_table import off_plane_noise
 from handfusion.hand.angles import angles_from_joints
 from handfusion.hand.kinematics import forward_kinematics
 from handfusion.hand.model import default_hand
 from handfusion.sim.motion import random_motion
+from handfusion.sim.regression_noise import off_plane_noise
 from handfusion.sim.users import User
 
 

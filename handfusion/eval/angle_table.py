@@ -21,6 +21,7 @@ from ..hand.angles import METHODS, angles_from_joints
 from ..hand.kinematics import forward_kinematics
 from ..hand.model import default_hand
 from ..sim.motion import random_motion
+from ..sim.regression_noise import off_plane_noise
 
 #: ``(15,)`` the flexion DOFs, digit by digit, proximal to distal.
 FLEXION_DOFS = cv.FLEXION.reshape(-1)
@@ -29,24 +30,6 @@ _PHALANGE_END = ("Bottom", "Middle", "Top")
 FLEXION_LABELS: tuple[str, ...] = tuple(f"{f.capitalize()} {_PHALANGE_END[k]}" for f in cv.FINGERS for k in range(3))
 #: The joints the supplement's Table 1 reports.
 SUPPLEMENT_JOINTS = ("Index Top", "Middle Bottom", "Ring Top", "Pinky Bottom", "Thumb Bottom")
-
-
-def off_plane_noise(
-    joints, plane_normals, rng: np.random.Generator, sigma_mm=(4.0, 8.0), isotropic_mm: float = 2.0
-) -> np.ndarray:
-    """Joints ``(n, 21, 3)`` displaced as a regression network displaces them (mm).
-
-    Each digit's three distal joints move along its plane normal (``plane_normals (n, 5, 3)``)
-    by N(0, σ²), σ drawn once per digit from ``sigma_mm``; every joint gets isotropic N(0, isotropic²).
-    """
-    joints = np.array(joints, float)
-    n = joints.shape[0]
-    noisy = joints + rng.normal(0.0, isotropic_mm, joints.shape) if isotropic_mm else joints
-    if sigma_mm is not None:
-        sigma = rng.uniform(*sigma_mm, size=len(cv.FINGERS))
-        offset = rng.normal(0.0, 1.0, (n, len(cv.FINGERS), 3)) * sigma[:, None]
-        noisy[:, cv.FINGER_CHAINS[:, 1:]] += offset[..., None] * plane_normals[:, :, None, :]
-    return noisy
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ readings of :class:`~handfusion.sim.glove.GloveSimulator` while the hand goes th
 :class:`~handfusion.sim.session_motion.SessionMotion`.  :func:`depth_labels` turns its truth into
 what a depth camera's joint estimator would teach the glove: angles measured by the fixed-plane
 method on joints corrupted as a regression network corrupts them
-(:func:`~handfusion.eval.angle_table.off_plane_noise`).
+(:func:`~handfusion.sim.regression_noise.off_plane_noise`).
 
 Units: s, pF, rad.  Arrays are batch-first.
 """
@@ -18,11 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ... import conventions as cv
-from ...eval.angle_table import off_plane_noise
 from ...hand.angles import angles_from_joints
 from ...hand.kinematics import forward_kinematics
 from ...sim.glove.simulator import GloveSimulator
 from ...sim.glove.wear import GloveWear
+from ...sim.regression_noise import off_plane_noise
 from ...sim.scenarios import Scenario
 from ...sim.session_motion import SessionMotion
 from ...sim.users import User
