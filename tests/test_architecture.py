@@ -47,6 +47,15 @@ RUNTIME_MODULES = (
 #: Runtime modules that still need the simulator, with the reason (none today).
 RUNTIME_NEEDS_SIM: dict[str, str] = {}
 
+#: Rooms downstream of the estimators (``sensors/``): fusion, its sinks, the viewer, evaluation,
+#: the live loop and scale-out.  An estimator importing one of them imports upward.
+DOWNSTREAM_OF_SENSORS = ("fusion", "sinks", "viz", "eval", "live", "scale")
+#: Estimator modules that still import a downstream room, with the reason.
+SENSORS_IMPORT_DOWNSTREAM: dict[str, str] = {
+    "handfusion.sensors.depth.cli": "train-depth --data reads the frames depth-dataset prepared (scale.frames.FrameShards)",
+    "handfusion.sensors.glove.cli": "train-glove --data reads the wearings glove-dataset prepared (scale.wearings)",
+}
+
 #: A module longer than this (lines of text) is split by concern, or listed in LONG_MODULES.
 MAX_MODULE_LINES = 600
 #: Modules left over MAX_MODULE_LINES, each with what makes it one piece.  A new long module fails
@@ -220,6 +229,20 @@ def test_the_bottom_modules_import_no_other_part_of_the_package():
     assert set(graph["handfusion.camera"]) == set()
     assert set(graph["handfusion.conventions"]) == set()
     assert set(graph["handfusion.wearable"]) <= {"handfusion.hand.rotations"}
+
+
+def test_the_estimators_import_no_room_downstream_of_them():
+    graph = import_graph(PACKAGE)
+    rooms = tuple(f"handfusion.{room}" for room in DOWNSTREAM_OF_SENSORS)
+    upward = {}
+    for m, targets in graph.items():
+        hits = sorted(t for t in targets if ".".join(t.split(".")[:2]) in rooms)
+        if m.startswith("handfusion.sensors.") and hits:
+            upward[m] = hits
+    unlisted = {m: t for m, t in upward.items() if m not in SENSORS_IMPORT_DOWNSTREAM}
+    assert not unlisted, f"estimator modules importing rooms downstream of them: {unlisted}"
+    gone = sorted(set(SENSORS_IMPORT_DOWNSTREAM) - set(upward))
+    assert not gone, f"these modules no longer import downstream, remove them from SENSORS_IMPORT_DOWNSTREAM: {gone}"
 
 
 @pytest.mark.parametrize("modules", [RUNTIME_MODULES], ids=["runtime"])

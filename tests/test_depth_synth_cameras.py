@@ -326,8 +326,8 @@ def test_train_depth_fine_tunes_from_init_weights_on_mixed_cameras(tmp_path, cap
 
 
 def test_the_shipped_mixed_cameras_model_finds_more_hands_on_the_random_set_than_the_default():
+    from handfusion.eval.depth_benchmark import run_eval
     from handfusion.sensors.depth.estimator import DepthPoseEstimator
-    from handfusion.sensors.depth.evaluate import run_eval
     from handfusion.sensors.depth.runtime import SHIPPED_MODELS, weights_file
 
     assert weights_file("mixed-cameras") == SHIPPED_MODELS["mixed-cameras"]
@@ -348,7 +348,7 @@ def test_weights_takes_a_shipped_models_name_on_the_command_line(capsys):
 
 def test_the_depth_report_gives_the_found_share_of_the_frames_with_the_hand_visible_apart():
     from handfusion import conventions as cv
-    from handfusion.sensors.depth.evaluate import EvalResult, format_report, visible_hand
+    from handfusion.eval.depth_benchmark import EvalResult, format_report, visible_hand
 
     n, j = 10, cv.N_HD_JOINTS
     visibility = np.ones((n, j), bool)
@@ -365,3 +365,49 @@ def test_the_depth_report_gives_the_found_share_of_the_frames_with_the_hand_visi
     assert "in 6 frames: found in 5 (83.3%); in the other 4: 25.0%" in text
     every = format_report(EvalResult(errors, result.confidence, np.ones((n, j), bool), found, np.ones(n)))
     assert "hand visible" not in every  # every hand visible: nothing to tell apart
+
+
+def test_a_joint_counts_as_measured_only_where_the_sensor_returned_its_surface():
+    from handfusion import conventions as cv
+    from handfusion.camera import CameraIntrinsics
+    from handfusion.eval.depth_benchmark import measured_joints
+
+    intr = CameraIntrinsics.sr300_like(320, 240)
+    n = cv.N_HD_JOINTS
+    u = np.where(np.arange(n) < 11, np.linspace(30, 110, n), np.linspace(210, 290, n))  # 11 left, 10 right
+    z = 505.0
+    joints = np.stack([(u - intr.cx) / intr.fx * z, np.full(n, 0.0), np.full(n, z)], axis=1)
+    visible = np.ones(n, bool)
+    visible[3] = False
+
+    def plane(z_mm):  # the left half of the image returns a plane at z_mm, the right half nothing
+        counts = np.zeros(intr.shape, np.uint16)
+        counts[:, :160] = round(z_mm / intr.depth_unit_mm)
+        return counts
+
+    left = np.arange(n) < 11
+    assert measured_joints(plane(500.0), intr, joints, visible).tolist() == (left & visible).tolist()
+    assert measured_joints(plane(470.0), intr, joints, visible).tolist() == (left & visible).tolist()  # skin 35 mm in front
+    assert not measured_joints(plane(450.0), intr, joints, visible).any()  # 55 mm in front: something else
+    assert not measured_joints(plane(540.0), intr, joints, visible).any()  # 35 mm behind: a surface behind the hand
+    assert not measured_joints(np.zeros(intr.shape, np.uint16), intr, joints, visible).any()
+
+
+def test_the_depth_report_tells_apart_the_hands_the_sensor_lost():
+    from handfusion import conventions as cv
+    from handfusion.eval.depth_benchmark import EvalResult, format_report
+
+    n, j = 10, cv.N_HD_JOINTS
+    visibility = np.ones((n, j), bool)
+    visibility[:2] = False  # two frames without the hand in view
+    measured = visibility.copy()
+    measured[2:5, :12] = False  # three more in view whose depth the sensor lost
+    found = np.array([False, False, False, True, False] + [True] * 4 + [False])
+    spread = np.arange(n * j, dtype=float).reshape(n, j) / (n * j)
+    errors = np.where(found[:, None], 5.0 + spread, np.inf)
+    result = EvalResult(errors, np.where(found[:, None], 1.0 - spread, 0.0), visibility, found, np.ones(n), (), measured)
+    text = format_report(result)
+    assert "in 8 frames: found in 5 (62.5%)" in text  # visible
+    assert "in 5 frames: found in 4 (80.0%); 3 of the frames with the hand visible lost it in the sensor (found in 1)" in text
+    same = EvalResult(errors, result.confidence, visibility, found, np.ones(n), (), visibility)
+    assert "hand measured" not in format_report(same)  # the sensor lost no hand: nothing more to tell

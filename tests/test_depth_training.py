@@ -170,7 +170,7 @@ def test_calibrate_depth_fits_a_refiner_and_keeps_the_network(tmp_path):
 
 
 @pytest.mark.slow
-def test_calibrate_depth_refits_a_runtime_file_without_its_weights(tmp_path):
+def test_calibrate_depth_refits_a_runtime_file_without_its_weights(tmp_path, capsys):
     """A model shipped as its runtime file and ONNX export alone (no ``.pt``) is refitted torch-free
     network and all: a new refiner and calibration, the same weights' fingerprint, the export still used."""
     from handfusion.sensors.depth.estimator import DEFAULT_WEIGHTS, DepthPoseEstimator
@@ -182,6 +182,7 @@ def test_calibrate_depth_refits_a_runtime_file_without_its_weights(tmp_path):
     before = read_runtime_file(runtime)
     args = ["calibrate-depth", "--weights", str(runtime), "--refiner-frames", "60", "--calibrate-frames", "20"]
     assert main(args + ["--workers", "1", "--quiet"]) == 0
+    assert f"{runtime}: pose refiner and confidence rewritten" in capsys.readouterr().out
     after = read_runtime_file(runtime)
     assert not (tmp_path / "w.pt").exists()
     assert after["fingerprint"] == before["fingerprint"] and after["net"] == before["net"]
@@ -189,3 +190,7 @@ def test_calibrate_depth_refits_a_runtime_file_without_its_weights(tmp_path):
     assert 10 <= after["calibration"]["frames"] <= 20
     est = DepthPoseEstimator.load(runtime)
     assert est.refiner is not None and est.backend == "onnxruntime"
+    keep = ["calibrate-depth", "--weights", str(runtime), "--refiner-frames", "0", "--calibrate-frames", "0", "--quiet"]
+    assert main(keep) == 0
+    assert "nothing to refit" in capsys.readouterr().out
+    assert read_runtime_file(runtime)["calibration"] == after["calibration"]

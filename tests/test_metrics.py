@@ -201,9 +201,9 @@ def test_auroc_is_the_pairwise_win_rate(scores, positives):
 
 
 def test_depth_evaluation_uses_these_metrics():
-    from handfusion.sensors.depth import evaluate
+    from handfusion.eval import depth_benchmark
 
-    assert evaluate.auroc is m.auroc and evaluate.pck is m.pck and evaluate.pck_auc is m.pck_auc
+    assert depth_benchmark.auroc is m.auroc and depth_benchmark.pck is m.pck and depth_benchmark.pck_auc is m.pck_auc
 
 
 # --------------------------------------------------------------------------- angles

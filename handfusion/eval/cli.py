@@ -1,4 +1,4 @@
-"""``handfusion evaluate`` and ``handfusion benchmark-imu``: register with :func:`add_commands`."""
+"""``handfusion evaluate``, ``handfusion evaluate-depth`` and ``handfusion benchmark-imu``: register with :func:`add_commands`."""
 
 from __future__ import annotations
 
@@ -6,8 +6,10 @@ import sys
 import time
 from pathlib import Path
 
+from ..arguments import positive_int
 from ..errors import ExitCode, InputError
 from ..scale.cli import add_cluster_arguments
+from ..sensors.depth.cli import WEIGHTS_HELP, weights_argument
 
 
 def evaluate_piece(path: str, progress: bool = False, depth_cache: str | None = None, glove_model: str | None = None) -> tuple:
@@ -146,6 +148,12 @@ def _cmd_evaluate(args) -> int:
     return code
 
 
+def _cmd_evaluate_depth(args) -> int:
+    from .depth_benchmark import run_eval_command
+
+    return run_eval_command(args)
+
+
 def _cmd_imu_benchmark(args) -> int:
     import json
 
@@ -182,7 +190,7 @@ def _write(text: str) -> None:
 
 
 def add_commands(subparsers) -> None:
-    """Register ``evaluate`` and ``benchmark-imu`` on an argparse ``subparsers``."""
+    """Register ``evaluate``, ``evaluate-depth`` and ``benchmark-imu`` on an argparse ``subparsers``."""
     p = subparsers.add_parser("evaluate", help="depth, glove, glove+IMU and fused poses against a simulated session's truth")
     p.add_argument("target", nargs="?", help="a simulated session (.mcap) or a folder of them (default: the default benchmark)")
     p.add_argument(
@@ -225,6 +233,20 @@ def add_commands(subparsers) -> None:
     add_cluster_arguments(p)
     # Finding the sessions reads their recordings and metadata, which raise ValueError and KeyError where they are not ours.
     p.set_defaults(run=_cmd_evaluate, input_errors=(ValueError, KeyError))
+
+    p = subparsers.add_parser("evaluate-depth", help="accuracy and confidence on held-out simulated users")
+    p.add_argument("--frames", type=positive_int, default=500, help="test frames (default 500)")
+    p.add_argument("--seed", type=int, default=12345)
+    p.add_argument("--weights", type=weights_argument, help=WEIGHTS_HELP)
+    p.add_argument(
+        "--cameras",
+        choices=("sr305", "random"),
+        default="sr305",
+        help="the test set: sr305 (SR300-like 320x240, 300-700 mm, the default) or random (randomised "
+        "real cameras, 0.2-2 m, egocentric and third person, held objects)",
+    )
+    p.add_argument("--no-fit", action="store_true", help="the network's joints as they are (no sphere-mesh fit to the depth)")
+    p.set_defaults(run=_cmd_evaluate_depth, input_errors=(ValueError,))
 
     from .imu_benchmark import BENCHMARK_METHODS
 

@@ -1,4 +1,6 @@
-"""``handfusion train-depth | calibrate-depth | export-depth | estimate-depth | evaluate-depth``: register with :func:`add_commands`.
+"""``handfusion train-depth | calibrate-depth | export-depth | estimate-depth | evaluate-real``: register with :func:`add_commands`.
+
+``evaluate-depth`` (held-out simulated users, with labels) is the evaluation room's: :mod:`handfusion.eval.depth_benchmark`.
 
 Errors in what the user gave (files, values) end, through ``handfusion.arguments.run_command``, in a
 one-line message naming the file and exit code 2.  Torch is imported only when a command runs.
@@ -32,7 +34,8 @@ WEIGHTS_HELP = (
 )
 
 
-def _weights(text: str) -> Path:
+def weights_argument(text: str) -> Path:
+    """``--weights``' argparse type: a weights file or a shipped model's name, as a path."""
     from .runtime import weights_file
 
     return weights_file(text)
@@ -135,7 +138,10 @@ def _cmd_calibrate(args) -> int:
         log=lambda text: print(text, flush=True),
         cameras=args.cameras,
     )
-    print(f"{weights}: refiner and confidence rewritten")
+    refitted = [
+        name for name, frames in (("pose refiner", args.refiner_frames), ("confidence", args.calibrate_frames)) if frames > 0
+    ]
+    print(f"{weights}: {' and '.join(refitted) + ' rewritten' if refitted else 'nothing to refit (both frame counts 0)'}")
     return 0
 
 
@@ -151,12 +157,6 @@ def _cmd_export(args) -> int:
     return 0
 
 
-def _cmd_eval(args) -> int:
-    from .evaluate import run_eval_command
-
-    return run_eval_command(args)
-
-
 def _cmd_eval_real(args) -> int:
     from .eval_real import run_eval_real_command
 
@@ -164,7 +164,7 @@ def _cmd_eval_real(args) -> int:
 
 
 def add_commands(subparsers) -> None:
-    """Register ``train-depth``, ``calibrate-depth``, ``export-depth``, ``estimate-depth`` and ``evaluate-depth``
+    """Register ``train-depth``, ``calibrate-depth``, ``export-depth``, ``estimate-depth`` and ``evaluate-real``
     on an argparse ``subparsers``."""
     p = subparsers.add_parser("train-depth", help="train the depth hand-pose network on simulated frames")
     p.add_argument("-o", "--output", help="weights file to write (default: the package's shipped model)")
@@ -245,7 +245,7 @@ def add_commands(subparsers) -> None:
         help="fit the pose refiner and calibrate the confidence of a trained depth "
         "network on simulated frames (rewrites its weights file)",
     )
-    p.add_argument("--weights", type=_weights, help=WEIGHTS_HELP)
+    p.add_argument("--weights", type=weights_argument, help=WEIGHTS_HELP)
     # As many frames as the shipped refiner's: refitting the shipped weights (the default file) keeps them as good.
     p.add_argument(
         "--refiner-frames",
@@ -267,7 +267,7 @@ def add_commands(subparsers) -> None:
     p.set_defaults(run=_cmd_calibrate, input_errors=(ValueError,))
 
     p = subparsers.add_parser("export-depth", help="export a trained depth network for ONNX Runtime (WEIGHTS.onnx beside it)")
-    p.add_argument("--weights", type=_weights, help=WEIGHTS_HELP)
+    p.add_argument("--weights", type=weights_argument, help=WEIGHTS_HELP)
     p.set_defaults(run=_cmd_export, input_errors=(ValueError,))
 
     p = subparsers.add_parser("estimate-depth", help="hand pose (21 joints, mm) and confidence from depth frames")
@@ -276,7 +276,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--intrinsics", type=_intrinsics, help="fx,fy,cx,cy of the PNGs (default: SR305, 476.007 px)")
     p.add_argument("--depth-unit", type=positive_float, help="mm per depth count of the PNGs (default 0.125)")
     p.add_argument("--overlay", help="folder for one PNG per frame with the skeleton drawn on the depth")
-    p.add_argument("--weights", type=_weights, help=WEIGHTS_HELP)
+    p.add_argument("--weights", type=weights_argument, help=WEIGHTS_HELP)
     p.add_argument("--no-tracking", action="store_true", help="localise every frame afresh (no previous-pose prior)")
     p.add_argument("--hand", choices=("right", "left"), help="the hand in view (default: a recording's, else right)")
     p.add_argument("--no-fit", action="store_true", help="the network's joints as they are (no sphere-mesh fit to the depth)")
@@ -295,7 +295,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--hand", choices=("right", "left"), help="the hand in view (default: the annotation's, else right)")
     p.add_argument("--json", help="write the figures and per-frame results to this JSON file")
     p.add_argument("--overlay", help="folder for one PNG per frame: the fitted model's silhouette and the skeleton on the depth")
-    p.add_argument("--weights", type=_weights, help=WEIGHTS_HELP)
+    p.add_argument("--weights", type=weights_argument, help=WEIGHTS_HELP)
     p.add_argument("--no-tracking", action="store_true", help="localise every frame afresh (no previous-pose prior)")
     p.add_argument(
         "--no-calibration",
@@ -303,20 +303,6 @@ def add_commands(subparsers) -> None:
         help="fit the template hand scaled per frame, not each sequence's shape calibrated from the network's joints",
     )
     p.set_defaults(run=_cmd_eval_real, input_errors=(ValueError,))
-
-    p = subparsers.add_parser("evaluate-depth", help="accuracy and confidence on held-out simulated users")
-    p.add_argument("--frames", type=positive_int, default=500, help="test frames (default 500)")
-    p.add_argument("--seed", type=int, default=12345)
-    p.add_argument("--weights", type=_weights, help=WEIGHTS_HELP)
-    p.add_argument(
-        "--cameras",
-        choices=("sr305", "random"),
-        default="sr305",
-        help="the test set: sr305 (SR300-like 320x240, 300-700 mm, the default) or random (randomised "
-        "real cameras, 0.2-2 m, egocentric and third person, held objects)",
-    )
-    p.add_argument("--no-fit", action="store_true", help="the network's joints as they are (no sphere-mesh fit to the depth)")
-    p.set_defaults(run=_cmd_eval, input_errors=(ValueError,))
 
 
 def main(argv=None) -> int:

@@ -12,7 +12,9 @@ flight; 320x240 to 1280x720; 0.2–2.0 m), half of the views egocentric with the
 the image border and a desk underneath, the others third person with a torso and head behind,
 40 % of the hands holding a cylinder, box or ball, the whole hand in the image.  A held object may
 hide most of the hand: where fewer than half the joints are visible in some frames, the report
-gives the found share of the frames with the hand visible and of the others apart.
+gives the found share of the frames with the hand visible and of the others apart, and of the
+frames whose hand the sensor measured (:func:`measured_joints`: a structured-light camera far away
+may return little of a hand in view).
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ... import conventions as cv
-from ...eval.metrics import auroc, pck, pck_auc
+from .. import conventions as cv
+from .metrics import auroc, pck, pck_auc
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,7 @@ class EvalResult:
     found: np.ndarray
     ms: np.ndarray
     conditions: tuple = ()  # per frame (family, view, held, distance, model) with randomised cameras, else empty
+    measured: np.ndarray | None = None  # (N, 21): visible and measured by the sensor (measured_joints); None: not known
 
 
 def run_eval(
@@ -50,15 +53,16 @@ def run_eval(
     fit_model: bool | None = None,
 ) -> EvalResult:
     """Estimate ``n_frames`` test frames (see the module docstring) of the ``cameras`` set; ``fit_model``:
-    as :meth:`~.estimator.DepthPoseEstimator.estimate` takes it (default: the estimator's)."""
-    from ...camera import CAMERA_MODELS
-    from .synth.config import SceneConfig
-    from .synth.frames import frame_rng, synth_frame
+    as :meth:`~handfusion.sensors.depth.estimator.DepthPoseEstimator.estimate` takes it (default: the estimator's)."""
+    from ..camera import CAMERA_MODELS
+    from ..sensors.depth.synth.config import SceneConfig
+    from ..sensors.depth.synth.frames import frame_rng, synth_frame
 
     scene = SceneConfig.test() if cameras == "sr305" else SceneConfig.test_random()
     errors = np.full((n_frames, cv.N_HD_JOINTS), np.inf)
     conf = np.zeros((n_frames, cv.N_HD_JOINTS))
     vis = np.zeros((n_frames, cv.N_HD_JOINTS), bool)
+    measured = np.zeros((n_frames, cv.N_HD_JOINTS), bool)
     found = np.zeros(n_frames, bool)
     ms = np.zeros(n_frames)
     conditions: list = []
@@ -75,16 +79,52 @@ def run_eval(
             conditions.append((CAMERA_MODELS[fr.camera].family, fr.view, fr.held or "none", distance, fr.camera))
         pose = estimator.estimate(fr.depth, fr.intrinsics, fit_model=fit_model)
         vis[i] = fr.visibility
+        measured[i] = measured_joints(fr.depth, fr.intrinsics, fr.joints, fr.visibility)
         ms[i] = pose.timings.get("total", np.nan)
         if pose.hand_found:
             found[i] = True
             errors[i] = np.linalg.norm(pose.joints - fr.joints, axis=1)
             conf[i] = pose.confidence
-    return EvalResult(errors, conf, vis, found, ms, tuple(conditions))
+    return EvalResult(errors, conf, vis, found, ms, tuple(conditions), measured)
 
 
 #: A frame's hand counts as visible where at least this share of its joints is (in view, not occluded).
 VISIBLE_HAND_SHARE = 0.5
+#: A visible joint counts as measured where the sensor returned depth within this lateral radius of
+#: it (mm at the joint's depth, at least one pixel) ...
+MEASURED_RADIUS_MM = 10.0
+#: ... between this far in front of the joint's centre (its skin, a finger over it, noise) and
+_MEASURED_FRONT_MM = 40.0
+#: this far behind it (noise, a time-of-flight camera's multipath): anything further is another surface.
+_MEASURED_BEHIND_MM = 25.0
+
+
+def measured_joints(depth, intrinsics, joints, visibility) -> np.ndarray:
+    """``(21,)`` bool: the ``visibility (21,)`` joints whose surface the sensor measured in the
+    captured ``depth (H, W)`` counts (0 = no data; ``intrinsics.depth_unit_mm`` each).
+
+    Visibility alone is geometric (in view, unoccluded); a structured-light camera loses thin or
+    far structures near every depth edge, so a hand can be in view and yet not in the frame.  A joint
+    ``joints (21, 3)`` mm is measured where some pixel within :data:`MEASURED_RADIUS_MM` of its
+    projection holds a depth from 40 mm in front of it to 25 mm behind it.  (Not ``evaluate-real``'s
+    :func:`~handfusion.sensors.depth.eval_real.joints_on_surface`: its median over the joint's disc
+    tests an estimate against the surface and fails a far fingertip whose disc is mostly background,
+    calling 36 of the random set's visible hands lost where the estimator found 20 of them.)"""
+    joints = np.asarray(joints, float)
+    depth_mm = np.asarray(depth, np.float32) * np.float32(intrinsics.depth_unit_mm)
+    z = joints[:, 2]
+    uv = intrinsics.project(joints)
+    radius_px = np.maximum(1.0, intrinsics.fx * MEASURED_RADIUS_MM / np.where(z > 0, z, np.inf))
+    reach = int(np.ceil(min(float(radius_px.max()), 40.0)))
+    du, dv = np.meshgrid(np.arange(-reach, reach + 1), np.arange(-reach, reach + 1))
+    near = np.hypot(du, dv).ravel()[None, :] <= radius_px[:, None]  # (21, window)
+    centre = np.nan_to_num(np.floor(uv + 0.5), nan=-1e6).astype(np.int64)
+    u = centre[:, :1] + du.ravel()[None, :]
+    v = centre[:, 1:] + dv.ravel()[None, :]
+    inside = (u >= 0) & (u < intrinsics.width) & (v >= 0) & (v < intrinsics.height)
+    seen = depth_mm[np.clip(v, 0, intrinsics.height - 1), np.clip(u, 0, intrinsics.width - 1)]
+    surface = (seen > 0) & (seen >= z[:, None] - _MEASURED_FRONT_MM) & (seen <= z[:, None] + _MEASURED_BEHIND_MM)
+    return np.asarray(visibility, bool) & np.any(near & inside & surface, axis=1)
 
 
 def visible_hand(visibility) -> np.ndarray:
@@ -99,7 +139,7 @@ def format_report(r: EvalResult, correct_mm: float = 20.0, cameras: str = "sr305
     n = len(r.found)
     f = r.found
     e_found = r.errors[f]
-    from .synth.config import N_TEST_USERS
+    from ..sensors.depth.synth.config import N_TEST_USERS
 
     where = (
         "320x240, 300-700 mm"
@@ -116,6 +156,14 @@ def format_report(r: EvalResult, correct_mm: float = 20.0, cameras: str = "sr305
             f"hand visible (at least half its joints in view, unoccluded) in {int(seen.sum())} frames: found in "
             f"{int(f[seen].sum())} ({f[seen].mean() if seen.any() else float('nan'):.1%}); in the other {int((~seen).sum())}: "
             f"{f[~seen].mean():.1%}"
+        )
+    if r.measured is not None and not np.array_equal(visible_hand(r.measured), seen):
+        got = visible_hand(r.measured)
+        lost = seen & ~got
+        lines.append(
+            f"hand measured (at least half its joints visible and in the depth the sensor returned) in {int(got.sum())} "
+            f"frames: found in {int(f[got].sum())} ({f[got].mean() if got.any() else float('nan'):.1%}); "
+            f"{int(lost.sum())} of the frames with the hand visible lost it in the sensor (found in {int(f[lost].sum())})"
         )
     if not f.any():
         return "\n".join(lines + ["no hand found in any frame"])
@@ -157,7 +205,7 @@ def format_report(r: EvalResult, correct_mm: float = 20.0, cameras: str = "sr305
 
 
 def run_eval_command(args) -> int:
-    from .cascade import DepthPoseCascade, load_estimator
+    from ..sensors.depth.cascade import DepthPoseCascade, load_estimator
 
     est = load_estimator(args.weights)
     fit = est.fit_model and not getattr(args, "no_fit", False)
