@@ -7,7 +7,9 @@ shadow grows with the disparity jump, ``k`` is then the baseline in mm).  Flat p
 of valid pixels spanning under 15 mm, a plane fitted, the residual sd by depth.  The simulated
 frames are the default hand (open, palm to the camera, random tilts) at 400-700 mm in front of a
 torso-sized box and a wall, rendered at the SR305's intrinsics and captured with
-``StructuredLightNoise()`` (its defaults, fitted to these frames: docs/cameras.md).  Never asserts.
+``StructuredLightNoise()`` (its defaults, fitted to these frames: docs/cameras.md).  Small steps:
+per depth bin, the share of steps of 5-10 / 10-20 / 20-40 mm between consecutive valid pixels of a
+row with no invalid pixel between (the model erodes every step above 10 mm at any range).  Never asserts.
 
     python benchmarks/sr305_depth_edges.py [DIR]     # DIR: SR305 sequences of PNGs (default ../shared/data/sr305_depth)
 """
@@ -26,21 +28,33 @@ SR305 = _SR305_MODEL.intrinsics
 JUMP_MM, MAX_RUN_PX = 40.0, 40
 
 
+def neighbour_pairs(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row, every pair of consecutive valid pixels at most ``MAX_RUN_PX`` apart: ``(run, z_a,
+    z_b)``, the invalid run between them (px) and their depths (mm), the left pixel's first."""
+    v, u = np.nonzero(z > 0)  # row by row, left to right
+    same_row = v[1:] == v[:-1]
+    run = u[1:] - u[:-1] - 1
+    keep = same_row & (run <= MAX_RUN_PX)
+    return run[keep], z[v[:-1], u[:-1]][keep], z[v[1:], u[1:]][keep]
+
+
 def edge_runs(z: np.ndarray, fx: float) -> np.ndarray:
     """``(n, 3)``: invalid run (px), disparity jump per mm of baseline ``fx (1/z_f - 1/z_b)``, foreground-on-the-left flag."""
-    rows = []
-    for v in range(z.shape[0]):
-        row = z[v]
-        idx = np.flatnonzero(row > 0)
-        if len(idx) < 2:
-            continue
-        a, b = idx[:-1], idx[1:]
-        za, zb = row[a], row[b]
-        run = b - a - 1
-        keep = (run <= MAX_RUN_PX) & (np.abs(za - zb) > JUMP_MM)
-        zf, zk = np.minimum(za, zb)[keep], np.maximum(za, zb)[keep]
-        rows.append(np.stack([run[keep], fx * (1.0 / zf - 1.0 / zk), (za < zb)[keep]], -1))
-    return np.concatenate(rows) if rows else np.zeros((0, 3))
+    run, za, zb = neighbour_pairs(z)
+    keep = np.abs(za - zb) > JUMP_MM
+    zf, zk = np.minimum(za, zb)[keep], np.maximum(za, zb)[keep]
+    return np.stack([run[keep], fx * (1.0 / zf - 1.0 / zk), (za < zb)[keep]], -1)
+
+
+def neighbour_steps(z: np.ndarray) -> np.ndarray:
+    """``(n, 3)``: :func:`neighbour_pairs` as the invalid run (px), the depth step (mm) and the nearer depth (mm)."""
+    run, za, zb = neighbour_pairs(z)
+    return np.stack([run, np.abs(za - zb), np.minimum(za, zb)], -1)
+
+
+#: Depth steps (mm) and depths (mm) of the edge-threshold table: whether a small step erodes, by range.
+STEP_BINS_MM = ((5, 10), (10, 20), (20, 40))
+DEPTH_BINS_MM = ((300, 550), (550, 700), (700, 900), (900, 1300))
 
 
 def flat_patches(z: np.ndarray) -> np.ndarray:
@@ -71,6 +85,15 @@ def report(name: str, frames) -> None:
             continue
         k, c = np.linalg.lstsq(np.c_[s[:, 1], np.ones(len(s))], s[:, 0], rcond=None)[0]
         print(f"  {label}: n {len(s)}, run median {np.median(s[:, 0]):.1f} px, fit run = {k:.1f} mm * fx(1/zf-1/zb) + {c:.1f} px")
+    steps = np.concatenate([neighbour_steps(z) for z in frames])
+    for zlo, zhi in DEPTH_BINS_MM:  # the model erodes above a fixed step (edge_threshold_mm), whatever the range
+        cells = []
+        for lo, hi in STEP_BINS_MM:
+            m = (steps[:, 1] >= lo) & (steps[:, 1] < hi) & (steps[:, 2] >= zlo) & (steps[:, 2] < zhi)
+            cells.append(
+                f"{lo}-{hi} mm {np.mean(steps[m, 0] == 0):.2f} (n {int(m.sum())})" if m.sum() >= 20 else f"{lo}-{hi} mm -"
+            )
+        print(f"  steps at {zlo}-{zhi} mm without a hole: " + ", ".join(cells))
     for lo, hi in ((400, 550), (550, 650), (650, 750), (750, 900), (900, 1100)):
         m = (flat[:, 0] >= lo) & (flat[:, 0] < hi)
         if m.sum() >= 10:
