@@ -68,6 +68,23 @@ def test_joints_on_the_surface_need_valid_depth_near_their_front():
     np.testing.assert_array_equal(joints_on_surface(depth, intr, joints, radii), [True, False, False, False])
 
 
+def test_a_joint_on_a_narrow_surface_counts_where_a_quarter_of_its_disc_is_that_surface():
+    """A fingertip's disc reaches past the finger's end, a far finger is narrower than the disc:
+    the joint lies on the surface though most of its disc sees the background; a joint beside the
+    finger (a sliver of it in the disc) does not."""
+    intr = CameraIntrinsics(64, 48, 60.0, 60.0, 31.5, 23.5)
+    depth = np.full(intr.shape, 900.0)  # a wall 400 mm behind
+    depth[:, 30:33] = 500.0  # a finger 3 px wide at 500 mm, columns 30-32
+    r = 40.0  # mm: 4.8 px at 500 mm, a disc 9-10 px across
+    z = 500.0 + r
+    u = np.array([31.0, 35.5, 37.0])  # on the finger's axis; its disc's edge on it; beside it
+    joints = np.column_stack([(u - intr.cx) / intr.fx * z, np.zeros(3), np.full(3, z)])
+    on = joints_on_surface(depth, intr, joints, np.full(3, r))
+    disc = np.hypot(*np.meshgrid(np.arange(64) - 31.0, np.arange(48) - 24.0)) <= r * intr.fx / z
+    assert np.median(depth[disc]) == 900.0  # the disc's median is the wall: the median would fail it
+    np.testing.assert_array_equal(on, [True, False, False])
+
+
 @pytest.fixture(scope="module")
 def sr305_run(tmp_path_factory):
     root = shared_data("sr305_depth")

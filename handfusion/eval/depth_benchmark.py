@@ -107,9 +107,9 @@ def measured_joints(depth, intrinsics, joints, visibility) -> np.ndarray:
     far structures near every depth edge, so a hand can be in view and yet not in the frame.  A joint
     ``joints (21, 3)`` mm is measured where some pixel within :data:`MEASURED_RADIUS_MM` of its
     projection holds a depth from 40 mm in front of it to 25 mm behind it.  (Not ``evaluate-real``'s
-    :func:`~handfusion.sensors.depth.eval_real.joints_on_surface`: its median over the joint's disc
-    tests an estimate against the surface and fails a far fingertip whose disc is mostly background,
-    calling 36 of the random set's visible hands lost where the estimator found 20 of them.)"""
+    :func:`~handfusion.sensors.depth.eval_real.joints_on_surface`, which tests an estimate against
+    the surface and wants a quarter of the joint's disc on it: on the true joints it calls 22 of the
+    random set's visible hands lost where the estimator found 9 of them; this test 14, found 5.)"""
     joints = np.asarray(joints, float)
     depth_mm = np.asarray(depth, np.float32) * np.float32(intrinsics.depth_unit_mm)
     z = joints[:, 2]

@@ -5,10 +5,15 @@ Label-free measures, per frame where a hand is found:
 * **E3D** (mm) and **E2D** (px) of the sphere-mesh fit (:mod:`.model_fit`), for the fitted pose
   and for its start (the network's joints);
 * **joints on the observed surface**: the share of joints whose sphere's image disc (radius
-  ``fx r_joint / z_joint`` px, at least the 5x5 window) holds valid depth whose median lies within
-  :data:`SURFACE_TOLERANCE_MM` of the sphere's front: ``|z_joint - r_joint - z_observed| <= 30 mm``
-  (a joint lies inside the finger, one radius behind the surface the camera sees; ``r_joint`` is
-  the radius of the joint's sphere in the fitted or the template hand);
+  ``fx r_joint / z_joint`` px, at least 2.5 px) holds valid depth of which at least
+  :data:`SURFACE_SUPPORT_SHARE` lies within :data:`SURFACE_TOLERANCE_MM` of the sphere's front:
+  ``|z_joint - r_joint - z_observed| <= 30 mm`` (a joint lies inside the finger, one radius behind
+  the surface the camera sees; ``r_joint`` is the radius of the joint's sphere in the fitted or
+  the template hand).  A share, not the disc's median: a fingertip's disc reaches past the finger's
+  end and a far finger is narrower than the disc, so the median of a true joint's disc is often the
+  background (on simulated frames the median failed 12 % of the visible true joints, 34 % of
+  those under 2 px; the share fails 6 %: structured light 14 %, where the sensor erodes the
+  edges, time of flight 5 %, active stereo 1 %; ``benchmarks/surface_check_ceiling.py``);
 * **bone-length plausibility**: each phalange of the network's joints against the calibrated
   hand or the template (:func:`~handfusion.hand.model.default_hand`), and the share within ±20 %;
 * the crop's source (``DepthPose.crop_source``: the previous pose, an external prior, the likeliest blob or a later one).
@@ -39,6 +44,8 @@ from ... import conventions as cv
 from ...errors import InputError
 
 SURFACE_TOLERANCE_MM = 30.0
+#: ... for at least this share of the valid depth in its image disc (module docstring).
+SURFACE_SUPPORT_SHARE = 0.25
 BONE_TOLERANCE = 0.2
 FINGER_EXTENDED_RAD = 1.0
 THUMB_EXTENDED_RAD = 0.7
@@ -97,8 +104,9 @@ def gesture_agrees(gesture: int, extended) -> bool | None:
 
 
 def joints_on_surface(depth_mm, intrinsics, joints, radii) -> np.ndarray:
-    """``(21,)`` bool: valid depth inside the joint sphere's image disc (at least its 5x5 window),
-    its median within 30 mm of the sphere's front (module docstring)."""
+    """``(21,)`` bool: of the valid depth inside the joint sphere's image disc (radius at least
+    2.5 px), at least :data:`SURFACE_SUPPORT_SHARE` within 30 mm of the sphere's front (module
+    docstring).  ``depth_mm (H, W)``, ``joints (21, 3)`` mm, ``radii (21,)`` mm."""
     d = np.asarray(depth_mm, np.float64)
     j = np.asarray(joints, float)
     h, w = d.shape
@@ -116,15 +124,12 @@ def joints_on_surface(depth_mm, intrinsics, joints, radii) -> np.ndarray:
     win = d[np.clip(rows, 0, h - 1)[:, :, None], np.clip(cols, 0, w - 1)[:, None, :]]
     inside = ((rows >= 0) & (rows < h))[:, :, None] & ((cols >= 0) & (cols < w))[:, None, :]
     disc = (step[None, :, None] ** 2 + step[None, None, :] ** 2) <= np.maximum(r_px, 2.5)[:, None, None] ** 2
-    disc |= (np.abs(step)[None, :, None] <= 2) & (np.abs(step)[None, None, :] <= 2)
-    win = np.where(inside & disc & (win > 0), win, np.nan).reshape(len(j), -1)
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # an empty disc: NaN, not on the surface
-        obs = np.nanmedian(win, axis=1)
+    valid = (inside & disc & (win > 0)).reshape(len(j), -1)
+    front = (j[:, 2] - np.asarray(radii, float))[:, None]
     with np.errstate(invalid="ignore"):
-        return ok_uv & np.isfinite(obs) & (np.abs(j[:, 2] - radii - obs) <= SURFACE_TOLERANCE_MM)
+        near = valid & (np.abs(win.reshape(len(j), -1) - front) <= SURFACE_TOLERANCE_MM)
+    support = near.sum(axis=1)
+    return ok_uv & (support > 0) & (support >= SURFACE_SUPPORT_SHARE * valid.sum(axis=1))
 
 
 @dataclass
@@ -366,7 +371,7 @@ def format_summary(s: dict) -> str:
         f"(network's joints: median {f(s['e3d_network_mm']['median'])}, p90 {f(s['e3d_network_mm']['p90'])})",
         f"E2D (px)   fitted median {f(s['e2d_px']['median'])}, p90 {f(s['e2d_px']['p90'])}   "
         f"(network's joints: median {f(s['e2d_network_px']['median'])}, p90 {f(s['e2d_network_px']['p90'])})",
-        f"joints on the observed surface (|z - r - observed| <= {SURFACE_TOLERANCE_MM:g} mm): "
+        f"joints on the observed surface (|z - r - observed| <= {SURFACE_TOLERANCE_MM:g} mm for {SURFACE_SUPPORT_SHARE:.0%} of their disc): "
         f"{f(s['on_surface'] and 100 * s['on_surface'], ' %')} reported ({f(s['on_surface_network'] and 100 * s['on_surface_network'], ' %')} network)",
         f"bones within +-{BONE_TOLERANCE:.0%} of the hand model: {f(s['bones_within_20pct'] and 100 * s['bones_within_20pct'], ' %')}; "
         f"median ratio per digit (thumb..pinky, base to tip): "
