@@ -194,3 +194,87 @@ def test_calibrate_depth_refits_a_runtime_file_without_its_weights(tmp_path, cap
     assert main(keep) == 0
     assert "nothing to refit" in capsys.readouterr().out
     assert read_runtime_file(runtime)["calibration"] == after["calibration"]
+
+
+# --------------------------------------------------------------------------- a model shipped without its .pt
+
+
+@pytest.fixture(scope="module")
+def exported_net(tmp_path_factory):
+    """A small network with batch norms far from the identity, its ONNX export, and crops to run on."""
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnxscript")
+    from handfusion.sensors.depth.network import DenseRegressionNet, export_onnx
+
+    torch.manual_seed(3)
+    net = DenseRegressionNet(NetConfig(stem=8, width=16, levels=(16, 24)))
+    with torch.no_grad():
+        for m in net.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.3, 3.0)
+                m.weight.uniform_(0.5, 2.0)
+                m.bias.uniform_(-0.3, 0.3)
+    net.eval()
+    path = export_onnx(net, tmp_path_factory.mktemp("onnx") / "net.onnx")
+    images = torch.rand(6, 1, 128, 128)
+    return net, path, images
+
+
+@pytest.mark.slow
+def test_a_network_rebuilt_from_its_export_computes_its_maps(exported_net):
+    from handfusion.sensors.depth.network import model_from_onnx
+
+    net, path, images = exported_net
+    rebuilt = model_from_onnx(path, net.config, images)
+    with torch.no_grad():
+        expected = net(images)[-1]
+        torch.testing.assert_close(rebuilt.eval()(images)[-1], expected, rtol=0, atol=1e-4)
+        # Its batch norms hold the statistics of their inputs on these crops: normalised by the batch's
+        # own statistics (training mode), the same crops give the same maps.
+        torch.testing.assert_close(rebuilt.train()(images)[-1], expected, rtol=0, atol=1e-3)
+    other = NetConfig(stem=8, width=16, levels=(16, 32))
+    with pytest.raises(ValueError, match=r"net\.onnx: not an export of a .*levels=\(16, 32\)"):
+        model_from_onnx(path, other, images)
+    garbage = path.with_name("garbage.onnx")
+    garbage.write_bytes(b"not a network")
+    with pytest.raises(ValueError, match="garbage.onnx: not an ONNX file"):
+        model_from_onnx(garbage, net.config, images)
+
+
+@pytest.mark.slow
+def test_train_depth_fine_tunes_a_runtime_file_from_its_export(tmp_path, capsys):
+    """``--init`` a model shipped as its runtime file and ONNX export alone (no ``.pt``): at a
+    vanishing learning rate the fine-tune computes the starting network's maps (to the batch norms'
+    running statistics, which two training steps move a little)."""
+    from handfusion.sensors.depth.estimator import read_weights
+    from handfusion.sensors.depth.network import DenseRegressionNet
+
+    args = ["train-depth", "--batch", "2", "--width", "8", "--levels", "8", "--calibrate-frames", "0"]
+    args += ["--refiner-frames", "0", "--workers", "0", "--threads", "1", "--quiet", "--steps", "2"]
+    first = tmp_path / "first.pt"
+    assert main(args + ["-o", str(first), "--workdir", str(tmp_path / "a"), "--seed", "1"]) == 0
+    runtime = tmp_path / "shipped.npz"
+    runtime.write_bytes(first.with_suffix(".npz").read_bytes())
+    tuned = tmp_path / "tuned.pt"
+    base = args + ["-o", str(tuned), "--workdir", str(tmp_path / "b"), "--lr", "1e-12"]
+    assert main(base + ["--init", str(runtime)]) == 2  # no export beside it: one line naming it
+    assert "shipped.onnx" in capsys.readouterr().err.strip().splitlines()[-1]
+    runtime.with_suffix(".onnx").write_bytes(first.with_suffix(".onnx").read_bytes())
+    assert main(base + ["--init", str(runtime)]) == 0
+    config = NetConfig(stem=16, width=8, levels=(8,))
+    nets = []
+    for path in (first, tuned):
+        net = DenseRegressionNet(config)
+        net.load_state_dict(read_weights(path)["state_dict"])
+        nets.append(net.eval())
+    images = training.GeneratedBatches(TrainConfig(batch=4, seed=5, net=config), training.SceneConfig())[0]["image"]
+    with torch.no_grad():
+        start, fine_tuned = (net(images)[-1] for net in nets)
+    scale = float(start.abs().max())
+    assert float((fine_tuned - start).abs().max()) < 0.01 * scale
+    fresh = tmp_path / "fresh.pt"  # the same run without --init starts from random weights
+    assert main(args + ["-o", str(fresh), "--workdir", str(tmp_path / "c"), "--lr", "1e-12"]) == 0
+    nets[1].load_state_dict(read_weights(fresh)["state_dict"])
+    with torch.no_grad():
+        assert float((nets[1](images)[-1] - start).abs().max()) > 0.1 * scale

@@ -65,7 +65,7 @@ def _cmd_train(args) -> int:
         cameras=args.cameras,
         backgrounds=args.backgrounds,
         background_unit_mm=args.background_unit,
-        init=args.init,
+        init=None if args.init is None else str(args.init),
     )
     if args.data and (args.cameras != "sr305" or args.backgrounds):
         raise InputError(
@@ -197,7 +197,9 @@ def add_commands(subparsers) -> None:
     p.add_argument(
         "--init",
         metavar="WEIGHTS",
-        help="start from this trained network's weights (same network shape; a fine-tune: give a lower --lr)",
+        type=weights_argument,
+        help="start from this trained network's weights (same network shape; a fine-tune: give a lower --lr): "
+        "a weights file, a runtime file with its ONNX export beside it, or a shipped model's name",
     )
     p.add_argument(
         "--backgrounds",

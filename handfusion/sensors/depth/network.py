@@ -133,6 +133,90 @@ def weights_fingerprint(state_dict) -> str:
     return h.hexdigest()
 
 
+def model_from_onnx(path, config: NetConfig, images: torch.Tensor) -> DenseRegressionNet:
+    """The network of an ONNX export (:func:`export_onnx`) of a ``config`` network, to train again.
+
+    The export holds each convolution with its batch norm folded in (weights ``w g / s``, bias
+    ``b - m g / s``); the statistics are gone.  Each batch norm is rebuilt from the statistics of
+    its input on ``images (B, 1, S, S)`` (crops like the training's): running mean ``m'`` and
+    variance ``v'``, scale ``sqrt(v' + eps)`` and shift ``bias + m'``.  In eval mode that is the
+    exported function exactly; in training, where a batch's own statistics normalise, it starts
+    near it (an identity batch norm would instead rescale every layer's output to unit variance).
+    ``ValueError`` naming the file where it is not an export of a ``config`` network or computes
+    other maps than the rebuilt one."""
+    import onnx
+    from onnx import numpy_helper
+
+    path = Path(path)
+    try:
+        graph = onnx.load(str(path)).graph
+    except Exception as exc:  # a truncated or foreign file: onnx raises its own kinds
+        raise ValueError(f"{path}: not an ONNX file ({exc})") from None
+    arrays = {i.name.removeprefix("model."): numpy_helper.to_array(i) for i in graph.initializer}
+    model = DenseRegressionNet(config).eval()
+    modules = dict(model.named_modules())
+    norms = {}  # batch norm name -> its folded shift
+    with torch.no_grad():
+        for name, conv in modules.items():
+            if not isinstance(conv, nn.Conv2d):
+                continue
+            parent, _, index = name.rpartition(".")
+            norm = modules.get(f"{parent}.{int(index) + 1}") if index.isdigit() else None
+            folded = isinstance(norm, nn.BatchNorm2d)
+            keys = (f"{name}.weight", f"{name}.weight_bias" if folded else f"{name}.bias")
+            for key, shape in zip(keys, (conv.weight.shape, (conv.out_channels,))):
+                if key.endswith(".bias") and conv.bias is None:
+                    continue
+                if key not in arrays or tuple(arrays[key].shape) != tuple(shape):
+                    raise ValueError(f"{path}: not an export of a {config} network (no {key} of shape {tuple(shape)})")
+            conv.weight.copy_(torch.from_numpy(arrays[keys[0]].copy()))
+            if folded:
+                norms[f"{parent}.{int(index) + 1}"] = torch.from_numpy(arrays[keys[1]].copy())
+                norm.weight.fill_(1.0)
+                norm.running_mean.zero_()
+                norm.running_var.fill_(1.0 - norm.eps)  # the identity: (x - 0) / sqrt(1 - eps + eps)
+                norm.bias.copy_(norms[f"{parent}.{int(index) + 1}"])
+            elif conv.bias is not None:
+                conv.bias.copy_(torch.from_numpy(arrays[keys[1]].copy()))
+        stats = {}
+
+        def record(name):
+            def hook(_module, args):
+                x = args[0].double()
+                stats[name] = (x.mean(dim=(0, 2, 3)), x.var(dim=(0, 2, 3), unbiased=False))
+
+            return hook
+
+        handles = [modules[n].register_forward_pre_hook(record(n)) for n in norms]
+        try:
+            exported = model(images)[-1]
+        finally:
+            for h in handles:
+                h.remove()
+        for name, shift in norms.items():
+            norm, (mean, var) = modules[name], stats[name]
+            norm.running_mean.copy_(mean.float())
+            norm.running_var.copy_(var.float())
+            norm.weight.copy_(torch.sqrt(var + norm.eps).float())
+            norm.bias.copy_((shift.double() + mean).float())
+        _check_against_onnx(path, model, images, exported)
+    return model
+
+
+def _check_against_onnx(path: Path, model: DenseRegressionNet, images: torch.Tensor, before: torch.Tensor) -> None:
+    """ValueError unless the rebuilt ``model`` computes the export's maps on ``images`` (and the
+    rebuilt batch norms kept the function: ``before``, the maps with identity norms)."""
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    expected = torch.from_numpy(session.run(None, {session.get_inputs()[0].name: images.numpy()})[0])
+    rebuilt = model(images)[-1]
+    scale = float(expected.abs().max()) or 1.0
+    for got in (before, rebuilt):
+        if got.shape != expected.shape or float((got - expected).abs().max()) > 1e-3 * scale:
+            raise ValueError(f"{path}: computes other maps than the {model.config} network rebuilt from it")
+
+
 class _LastStack(nn.Module):
     def __init__(self, model: DenseRegressionNet):
         super().__init__()

@@ -29,7 +29,7 @@ import torch
 
 from .cpu_layout import training_layout
 from .crop import Crop, CropConfig, crop_hand
-from .network import N_JOINTS, DenseRegressionNet, count_parameters, export_onnx, split_maps, weights_fingerprint
+from .network import N_JOINTS, DenseRegressionNet, count_parameters, export_onnx, model_from_onnx, split_maps, weights_fingerprint
 from .refine import DEFAULT_FRAMES as REFINER_FRAMES
 from .runtime import WEIGHTS_FORMAT, NetConfig, read_runtime_file, write_runtime_file
 from .synth.backgrounds import _backgrounds, background_files
@@ -251,10 +251,18 @@ def fit_refiner_and_confidence(
 
 def init_weights(model: DenseRegressionNet, config: TrainConfig, path) -> None:
     """Load the network weights of the weights file ``path`` into ``model`` (of shape ``config.net``);
-    a file of another network shape or crop: ValueError naming both."""
-    from .estimator import read_weights
+    a file of another network shape or crop: ValueError naming both.
 
-    payload = read_weights(Path(path))  # a missing or foreign file: FileNotFoundError / ValueError naming it
+    A model shipped without its ``.pt`` (a runtime file ``W.npz`` and its export ``W.onnx``, such
+    as ``mixed-cameras``) is rebuilt from the export (:func:`~.network.model_from_onnx`), its batch
+    norms from the statistics of this run's first batch."""
+    path = Path(path)
+    if path.suffix in (".npz", ".onnx"):
+        payload = read_runtime_file(path)  # a missing or foreign file: FileNotFoundError / ValueError naming it
+    else:
+        from .estimator import read_weights
+
+        payload = read_weights(path)
     theirs = NetConfig.from_dict(payload["net"])
     if theirs != config.net:
         raise ValueError(f"{path}: the starting weights are a network of {theirs}, this run trains {config.net}")
@@ -262,7 +270,14 @@ def init_weights(model: DenseRegressionNet, config: TrainConfig, path) -> None:
         raise ValueError(
             f"{path}: the starting weights were trained on crops {payload['crop']}, this run makes {asdict(config.crop)}"
         )
-    model.load_state_dict(payload["state_dict"])
+    if "state_dict" in payload:
+        model.load_state_dict(payload["state_dict"])
+        return
+    onnx = path.with_suffix(".onnx")
+    if not onnx.exists():
+        raise FileNotFoundError(f"{onnx}: the runtime file {path.name} needs its network's export beside it")
+    images = GeneratedBatches(config, config.scene())[0]["image"]
+    model.load_state_dict(model_from_onnx(onnx, config.net, images).state_dict())
 
 
 def train(
