@@ -57,7 +57,8 @@ class TrainConfig:
     cameras: str = "sr305"  # SceneConfig.cameras: "sr305" (the shipped model's data), "random" or "mixed"
     backgrounds: str | None = None  # a folder of real depth PNGs composited behind the hands
     background_unit_mm: float = 0.125
-    init: str | None = None  # a trained network's weights file the run starts from (a fine-tune), else seeded random weights
+    # A trained network the run starts from (a fine-tune: its .pt, or its runtime file beside its ONNX export), else seeded random weights.
+    init: str | None = None
 
     def scene(self) -> SceneConfig:
         """The training frames' :class:`~.synth.SceneConfig` (the default: the shipped model's)."""
