@@ -51,10 +51,7 @@ RUNTIME_NEEDS_SIM: dict[str, str] = {}
 #: the live loop and scale-out.  An estimator importing one of them imports upward.
 DOWNSTREAM_OF_SENSORS = ("fusion", "sinks", "viz", "eval", "live", "scale")
 #: Estimator modules that still import a downstream room, with the reason.
-SENSORS_IMPORT_DOWNSTREAM: dict[str, str] = {
-    "handfusion.sensors.depth.cli": "train-depth --data reads the frames depth-dataset prepared (scale.frames.FrameShards)",
-    "handfusion.sensors.glove.cli": "train-glove --data reads the wearings glove-dataset prepared (scale.wearings)",
-}
+SENSORS_IMPORT_DOWNSTREAM: dict[str, str] = {}
 
 #: A module longer than this (lines of text) is split by concern, or listed in LONG_MODULES.
 MAX_MODULE_LINES = 600

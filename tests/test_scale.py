@@ -18,15 +18,17 @@ import pytest
 distributed = pytest.importorskip("distributed")
 
 from handfusion.cli import main, run_command  # noqa: E402
+from handfusion.io.datasets import MANIFEST, read_manifest  # noqa: E402
 from handfusion.io.joint_files import InputError  # noqa: E402
 from handfusion.io.recording import read_recording  # noqa: E402
 from handfusion.scale import cli as scale_cli  # noqa: E402
 from handfusion.scale import runner  # noqa: E402
-from handfusion.scale.frames import FrameSet, FrameShards, make_frames  # noqa: E402
+from handfusion.scale.frames import FrameSet, make_frames  # noqa: E402
 from handfusion.scale.runner import PiecesFailed, run_pieces  # noqa: E402
 from handfusion.scale.sessions import SessionSet, session_seed, simulate_dataset, simulate_piece  # noqa: E402
-from handfusion.scale.store import MANIFEST, read_manifest  # noqa: E402
-from handfusion.scale.wearings import WearingSet, load_wearings, make_wearings, wear_seed  # noqa: E402
+from handfusion.scale.wearings import WearingSet, make_wearings, wear_seed  # noqa: E402
+from handfusion.sensors.depth.prepared_frames import FrameShards  # noqa: E402
+from handfusion.sensors.glove.prepared_wearings import load_wearings  # noqa: E402
 
 #: Four short sessions; session k depends only on the dataset seed and k.
 SESSIONS = SessionSet(4, duration_s=1.5, seed=7, first_user=3)

@@ -24,8 +24,8 @@ def add_cluster_arguments(p) -> None:
 
 
 def _build(args, build, dataset, what: str) -> int:
+    from ..io.datasets import MANIFEST
     from .runner import PiecesFailed
-    from .store import MANIFEST
 
     try:
         done = build(

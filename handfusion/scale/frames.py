@@ -4,30 +4,20 @@ Frame ``i`` is :func:`~handfusion.sensors.depth.training.training_sample` of
 ``frame_rng(seed, i)``, exactly what the on-the-fly training generates for it, so training on a
 prepared set of ``N`` frames seeded ``seed`` is step for step the on-the-fly run with that seed
 for its first ``N / batch`` steps (then it goes round the set again).  Shard ``k`` holds frames
-``[k * shard_frames, (k + 1) * shard_frames)``, each field one ``(n, ...)`` ``.npy`` array:
-
-| field | shape | dtype | |
-|---|---|---|---|
-| ``image`` | (n, 128, 128) | float32 | network input, depth normalised across the crop cube |
-| ``points`` | (n, 32, 32, 3) | float32 | mm, observed points about the crop centre |
-| ``valid`` | (n, 32, 32) | bool | output pixels with depth in the cube |
-| ``joints`` | (n, 21, 3) | float32 | mm, H_D joints about the crop centre |
-| ``grid`` | (n, 21, 2) | float32 | the joints on the output grid (column, row) |
-
-About 78 KB per frame.
+``[k * shard_frames, (k + 1) * shard_frames)``, its fields as
+:mod:`handfusion.sensors.depth.prepared_frames` reads them back; about 78 KB per frame.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 
-from ..io.joint_files import InputError
-from .store import Plan, build_dataset, read_arrays, require_complete, write_arrays
+from ..io.datasets import write_arrays
+from ..sensors.depth.prepared_frames import KIND, scene_and_crop
+from .store import Plan, build_dataset
 
-KIND = "depth training frames"
 #: SceneConfig fields of randomised cameras and real backgrounds, which these frames do not use.
 _RANDOM_CAMERA_FIELDS = (
     "cameras",
@@ -37,7 +27,6 @@ _RANDOM_CAMERA_FIELDS = (
     "background_unit_mm",
     "background_share",
 )
-FIELDS = ("image", "points", "valid", "joints", "grid")
 
 
 @dataclass(frozen=True)
@@ -76,20 +65,12 @@ class FrameSet:
         return Plan(KIND, config, pieces)
 
 
-def _scene_and_crop(config: dict):
-    from ..sensors.depth.crop import CropConfig
-    from ..sensors.depth.synth.config import SceneConfig
-
-    scene = {k: tuple(v) if isinstance(v, list) else v for k, v in config["scene"].items()}
-    return SceneConfig(**scene), CropConfig(**config["crop"])
-
-
 def frames_piece(folder: str, config: dict, piece: dict) -> dict:
     """Generate and write one shard of frames (a worker's task); returns its files."""
     from ..sensors.depth.synth.frames import frame_rng
     from ..sensors.depth.training import training_sample
 
-    scene, crop = _scene_and_crop(config)
+    scene, crop = scene_and_crop(config)
     jitter = tuple(config["jitter_mm"])
     samples = [training_sample(frame_rng(config["seed"], i), scene, crop, jitter) for i in range(piece["start"], piece["stop"])]
     arrays = {
@@ -115,51 +96,3 @@ def make_frames(folder, frames: FrameSet, *, scheduler=None, workers=None, retri
         progress=progress,
         desc="frame shards",
     )
-
-
-class FrameShards:
-    """The frames of a complete ``depth-dataset`` folder, memory-mapped, for ``train(frames=...)``.
-
-    Attributes: ``folder``, ``seed``, ``crop`` (:class:`~handfusion.sensors.depth.crop.CropConfig`),
-    ``jitter_mm``, and ``len()`` frames.
-    """
-
-    def __init__(self, folder):
-        self.folder = Path(folder)
-        manifest = require_complete(self.folder, KIND)
-        config = manifest["config"]
-        self.seed = int(config["seed"])
-        _, self.crop = _scene_and_crop(config)
-        self.jitter_mm = tuple(config["jitter_mm"])
-        self._shards = [read_arrays(self.folder, p) for p in manifest["pieces"]]
-        self._starts = np.array([p["start"] for p in manifest["pieces"]])
-        if not np.array_equal(self._starts, np.cumsum([0] + [len(s["image"]) for s in self._shards[:-1]])):
-            raise InputError(f"{self.folder / 'manifest.json'}: the shards do not cover consecutive frames")
-        self._n = int(self._starts[-1] + len(self._shards[-1]["image"]))
-
-    def __len__(self) -> int:
-        return self._n
-
-    def check(self, config) -> None:
-        """:class:`InputError` unless frames of this set fit a training of ``config`` (its crop)."""
-        if config.crop != self.crop:
-            raise InputError(f"{self.folder}: frames cropped as {self.crop}, the training crops as {config.crop}")
-
-    def arrays(self, indices) -> dict[str, np.ndarray]:
-        """The fields of frames ``indices (B,)`` (taken modulo the number of frames), each ``(B, ...)``."""
-        idx = np.asarray(indices, np.int64) % self._n
-        shard = np.searchsorted(self._starts, idx, side="right") - 1
-        out = {f: np.empty((len(idx),) + self._shards[0][f].shape[1:], self._shards[0][f].dtype) for f in FIELDS}
-        for s in np.unique(shard):  # the shards the batch touches (one or two for consecutive frames)
-            sel = shard == s
-            local = idx[sel] - self._starts[s]
-            for f in FIELDS:
-                out[f][sel] = self._shards[s][f][local]
-        return out
-
-    def batch(self, indices) -> dict:
-        """Frames ``indices`` as the tensors of :func:`~handfusion.sensors.depth.training.collate`."""
-        import torch
-
-        a = self.arrays(indices)
-        return {"image": torch.from_numpy(a["image"][:, None]), **{f: torch.from_numpy(a[f]) for f in FIELDS[1:]}}

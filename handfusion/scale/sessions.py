@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .store import Plan, build_dataset, file_entry
+from ..io.datasets import file_entry
+from .store import Plan, build_dataset
 
 KIND = "simulated sessions"
 #: Flush interval of dataset recordings (s): long enough never to flush on the wall clock.

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .store import Plan, build_dataset, read_arrays, require_complete, write_arrays
-
-KIND = "glove wearings"
+from ..io.datasets import write_arrays
+from ..sensors.glove.prepared_wearings import KIND
+from .store import Plan, build_dataset
 
 
 def wear_seed(seed: int, user: int, wear: int) -> int:
@@ -86,24 +86,3 @@ def make_wearings(folder, wearings: WearingSet, *, scheduler=None, workers=None,
         progress=progress,
         desc="wearings",
     )
-
-
-def load_wearings(folder) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
-    """A complete ``glove-dataset`` folder as ``readings (N, S)`` pF, ``angles (N, 20)`` rad,
-    ``group (N,)`` (one id per wearing, in manifest order) and a description of it."""
-    manifest = require_complete(folder, KIND)
-    pieces = manifest["pieces"]
-    shards = [read_arrays(folder, p, mmap=False) for p in pieces]
-    groups = np.concatenate([np.full(len(s["readings"]), k) for k, s in enumerate(shards)])
-    users = sorted({p["user"] for p in pieces})
-    c = manifest["config"]
-    info = {
-        "users": [users[0], users[-1]],
-        "n_users": len(users),
-        "wears_per_user": len(pieces) // len(users),
-        "minutes_per_wear": c["minutes_per_wear"],
-        "frames": int(len(groups)),
-        "seed": c["seed"],
-        "data": str(folder),
-    }
-    return np.concatenate([s["readings"] for s in shards]), np.concatenate([s["angles"] for s in shards]), groups, info

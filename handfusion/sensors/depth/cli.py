@@ -87,7 +87,7 @@ def _cmd_train(args) -> int:
             raise InputError(str(exc)) from None
     frames = None
     if args.data:
-        from ...scale.frames import FrameShards
+        from .prepared_frames import FrameShards
 
         frames = FrameShards(args.data)
         config = replace(config, seed=frames.seed, jitter_mm=frames.jitter_mm)  # what the frames were made with

@@ -299,7 +299,7 @@ def train(
     Resuming keeps the checkpoint's settings except ``steps`` and ``budget_minutes`` (taken from
     ``config``, so a run can be extended); a finished run resumed only refits the refiner and the
     confidence and rewrites.
-    ``frames``: prepared frames (:class:`handfusion.scale.frames.FrameShards`) instead of frames
+    ``frames``: prepared frames (:class:`handfusion.sensors.depth.prepared_frames.FrameShards`) instead of frames
     generated here; step ``s`` takes frames ``s * batch ... (s + 1) * batch - 1`` of the set (round
     it again past its end), the frames the same seed generates here.
     ``workers``: processes generating frames while the network trains (default: one if the machine

@@ -54,8 +54,8 @@ def _cmd_train_glove(args) -> int:
 
 
 def _train_on_data(folder, seed: int, config, progress: bool, normalised: bool = False):
-    from ...scale.wearings import load_wearings
     from ...sim.glove.simulator import GloveSimulator
+    from .prepared_wearings import load_wearings
     from .train import fit_default_models
 
     readings, angles, groups, info = load_wearings(folder)
