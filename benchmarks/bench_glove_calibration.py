@@ -46,13 +46,9 @@ def main(argv=None) -> int:
         )
     import math
 
-    from handfusion.sensors.glove.data import GLOVE_HZ
-    from handfusion.sensors.glove.drift import DriftSettings
-    from handfusion.sensors.glove.evaluation import EvaluationConfig, evaluate_calibration
-    from handfusion.sensors.glove.model import GloveModel, RidgeGloveModel
+    from handfusion.sensors.glove.evaluation import EvaluationConfig, evaluate_glove_models
 
     config = EvaluationConfig(users=tuple(range(args.users)), wears_per_user=args.wears, seed=args.seed)
-    drift = None if args.no_drift_tracking else DriftSettings(rate_hz=GLOVE_HZ)
     # The shipped models on raw readings, then on per-wear normalised readings (the tracker's default);
     # the same seed simulates the same wearings for both.
     results = {}
@@ -60,8 +56,7 @@ def main(argv=None) -> int:
         (False, "raw readings (GloveModel.default())"),
         (True, "per-wear normalised readings (GloveModel.default(normalised=True))"),
     ):
-        models = {"ridge": RidgeGloveModel.default(normalised=normalised), "layout": GloveModel.default(normalised=normalised)}
-        results[normalised] = evaluate_calibration(models, config, progress=False, drift=drift)
+        results[normalised] = evaluate_glove_models(config, normalised=normalised, drift_tracking=not args.no_drift_tracking)
         print(("\n" if normalised else "") + f"== the shipped models on {title} ==")
         print(results[normalised].format())
     raw = {m.name: m for m in results[False].models}

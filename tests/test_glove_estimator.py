@@ -330,3 +330,24 @@ def test_the_glove_evaluation_reads_either_family_of_shipped_models():
     # Normalised from the first 20 s of readings, no label, it reads these unseen users better than the raw model does.
     assert normalised.uncalibrated.mean() < raw.uncalibrated.mean()
     assert np.all(np.isfinite(normalised.calibrated)) and np.all(np.isfinite(normalised.oracle))
+
+
+@pytest.mark.slow  # two short simulated wears, each calibrated three ways
+def test_evaluate_glove_reads_the_shipped_models_of_the_readings_asked_for_or_those_given():
+    from handfusion.sensors.glove.evaluation import EvaluationConfig, evaluate_calibration, evaluate_glove_models
+
+    config = EvaluationConfig(
+        users=(0,),
+        calibration_s=20.0,
+        test_window_s=(40.0, 60.0),
+        oracle_windows_s=((0.0, 40.0), (60.0, 80.0)),
+        curve_s=(0.0, 20.0),
+    )
+    shipped = evaluate_glove_models(config, normalised=True, drift_tracking=False)
+    assert [m.name for m in shipped.models] == ["ridge", "layout"]
+    alone = evaluate_calibration({"layout": GloveModel.default(normalised=True)}, config, drift=None).models[0]
+    np.testing.assert_allclose(shipped.models[1].calibrated, alone.calibrated)
+    given = evaluate_glove_models(config, layout=GloveModel.default(), drift_tracking=False)
+    raw = evaluate_calibration({"layout": GloveModel.default()}, config, drift=None).models[0]
+    np.testing.assert_allclose(given.models[1].uncalibrated, raw.uncalibrated)
+    assert not np.allclose(given.models[1].uncalibrated, alone.uncalibrated)  # raw and normalised readings differ

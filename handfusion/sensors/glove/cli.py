@@ -70,21 +70,23 @@ def _train_on_data(folder, seed: int, config, progress: bool, normalised: bool =
 
 
 def _cmd_glove_eval(args) -> int:
-    from .data import GLOVE_HZ, TRAIN_USERS
-    from .drift import DriftSettings
-    from .evaluation import EvaluationConfig, evaluate_calibration
-    from .model import GloveModel, RidgeGloveModel, load_glove_model
+    from .data import TRAIN_USERS
+    from .evaluation import EvaluationConfig, evaluate_glove_models
+    from .model import load_glove_model
 
     if args.users > TRAIN_USERS.start:
         raise InputError(
             f"--users: at most {TRAIN_USERS.start} users: users {TRAIN_USERS.start}-{TRAIN_USERS.stop - 1} "
             "trained the shipped models"
         )
-    layout = load_glove_model(args.model, 44) if args.model else GloveModel.default(normalised=args.normalised)
-    ridge = load_glove_model(args.ridge, 44) if args.ridge else RidgeGloveModel.default(normalised=args.normalised)
-    config = EvaluationConfig(users=tuple(range(args.users)), wears_per_user=args.wears, seed=args.seed)
-    drift = None if args.no_drift_tracking else DriftSettings(rate_hz=GLOVE_HZ)
-    result = evaluate_calibration({"ridge": ridge, "layout": layout}, config, progress=not args.quiet, drift=drift)
+    result = evaluate_glove_models(
+        EvaluationConfig(users=tuple(range(args.users)), wears_per_user=args.wears, seed=args.seed),
+        normalised=args.normalised,
+        layout=load_glove_model(args.model, 44) if args.model else None,
+        ridge=load_glove_model(args.ridge, 44) if args.ridge else None,
+        drift_tracking=not args.no_drift_tracking,
+        progress=not args.quiet,
+    )
     print(result.format())
     return 0
 

@@ -32,7 +32,7 @@ from scipy.stats import spearmanr
 from .calibration import CalibrationSettings, GloveCalibrator
 from .data import DEPTH_HZ, EVAL_USERS, GLOVE_HZ, depth_labels, simulate_wear
 from .drift import DriftSettings, DriftTracker
-from .model import GloveModel
+from .model import GloveModel, RidgeGloveModel
 from .normalisation import WearNormalisation
 
 #: Targets of issue 5: calibrated error over oracle, and over uncalibrated.
@@ -267,6 +267,24 @@ def evaluate_calibration(
             )
         )
     return CalibrationEvaluation(config, tuple(out), time.perf_counter() - start)
+
+
+def evaluate_glove_models(
+    config: EvaluationConfig = EvaluationConfig(),
+    *,
+    normalised: bool = False,
+    layout: GloveModel | None = None,
+    ridge: GloveModel | None = None,
+    drift_tracking: bool = True,
+    progress: bool = False,
+) -> CalibrationEvaluation:
+    """The ridge baseline and the layout network side by side on ``config``'s wearings (what
+    ``evaluate-glove`` prints): the shipped ones on raw or per-wear ``normalised`` readings unless
+    ``layout`` / ``ridge`` are given; ``drift_tracking`` False calibrates on the raw readings."""
+    layout = GloveModel.default(normalised=normalised) if layout is None else layout
+    ridge = RidgeGloveModel.default(normalised=normalised) if ridge is None else ridge
+    drift = DriftSettings(rate_hz=GLOVE_HZ) if drift_tracking else None
+    return evaluate_calibration({"ridge": ridge, "layout": layout}, config, progress=progress, drift=drift)
 
 
 def _calibrated(model, readings, labels, rows, settings) -> GloveCalibrator:
