@@ -278,3 +278,11 @@ def test_train_depth_fine_tunes_a_runtime_file_from_its_export(tmp_path, capsys)
     nets[1].load_state_dict(read_weights(fresh)["state_dict"])
     with torch.no_grad():
         assert float((nets[1](images)[-1] - start).abs().max()) > 0.1 * scale
+    # The fine-tune's file says what it started from, and the report reads the whole chain.
+    from handfusion.eval.depth_benchmark import training_line
+
+    record = read_weights(tuned)["training"]
+    assert record["started_from"] == {"weights": "shipped.npz", "training": read_weights(first)["training"]}
+    assert "started_from" not in read_weights(fresh)["training"]
+    line = training_line(record)
+    assert line.startswith("2 steps, 4 frames") and ", started from shipped.npz (2 steps, 4 frames" in line

@@ -204,6 +204,17 @@ def format_report(r: EvalResult, correct_mm: float = 20.0, cameras: str = "sr305
     return "\n".join(lines)
 
 
+def training_line(training: dict) -> str:
+    """A weights file's ``training`` record in words, with the runs it started from."""
+    line = f"{training.get('steps')} steps, {training.get('frames')} frames, {training.get('minutes', 0):.1f} min of training"
+    before = training.get("started_from")
+    if before:
+        line += f", started from {before['weights']}"
+        if before.get("training"):
+            line += f" ({training_line(before['training'])})"
+    return line
+
+
 def run_eval_command(args) -> int:
     from ..sensors.depth.cascade import DepthPoseCascade, load_estimator
 
@@ -218,7 +229,7 @@ def run_eval_command(args) -> int:
         tr = one.training
         if tr:
             label = f"model {name}" if name else "model"
-            print(f"\n{label}: {tr.get('steps')} steps, {tr.get('frames')} frames, {tr.get('minutes', 0):.1f} min of training")
+            print(f"\n{label}: {training_line(tr)}")
     print(
         f"({time.perf_counter() - start:.1f} s; seed {args.seed}; single-threaded; network run by {est.backend}; "
         f"{'sphere-mesh fit to the depth' if fit else 'no model fit'}"

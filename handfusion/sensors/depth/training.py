@@ -250,6 +250,22 @@ def fit_refiner_and_confidence(
         log(f"confidence calibrated on {calibrate_frames} frames: {report}")
 
 
+def _read_any_weights(path: Path) -> dict:
+    """A weights file's payload, or a runtime file's (``.npz`` / ``.onnx``: no ``state_dict``);
+    a missing or foreign file: FileNotFoundError / ValueError naming it."""
+    if path.suffix in (".npz", ".onnx"):
+        return read_runtime_file(path)
+    from .estimator import read_weights
+
+    return read_weights(path)
+
+
+def started_from(path) -> dict:
+    """What a run from the weights ``path`` records of them: ``{"weights": file name, "training":
+    their own training record}`` (which may hold what they started from in turn)."""
+    return {"weights": Path(path).name, "training": _read_any_weights(Path(path)).get("training")}
+
+
 def init_weights(model: DenseRegressionNet, config: TrainConfig, path) -> None:
     """Load the network weights of the weights file ``path`` into ``model`` (of shape ``config.net``);
     a file of another network shape or crop: ValueError naming both.
@@ -258,12 +274,7 @@ def init_weights(model: DenseRegressionNet, config: TrainConfig, path) -> None:
     as ``mixed-cameras``) is rebuilt from the export (:func:`~.network.model_from_onnx`), its batch
     norms from the statistics of this run's first batch."""
     path = Path(path)
-    if path.suffix in (".npz", ".onnx"):
-        payload = read_runtime_file(path)  # a missing or foreign file: FileNotFoundError / ValueError naming it
-    else:
-        from .estimator import read_weights
-
-        payload = read_weights(path)
+    payload = _read_any_weights(path)
     theirs = NetConfig.from_dict(payload["net"])
     if theirs != config.net:
         raise ValueError(f"{path}: the starting weights are a network of {theirs}, this run trains {config.net}")
@@ -410,6 +421,8 @@ def train(
         "config": json.dumps(config.to_dict()),
         "data": str(frames.folder) if frames is not None else "generated",
     }
+    if config.init:  # the runs before this one, so the file says all the training it holds
+        training["started_from"] = started_from(config.init)
     weights_path = Path(weights_path)
     save_weights(weights_payload(model, config, training, None), weights_path)
     log(f"trained {step} steps ({step * config.batch} frames) in {elapsed / 60:.1f} min -> {weights_path}")
