@@ -262,8 +262,13 @@ def _read_any_weights(path: Path) -> dict:
 
 def started_from(path) -> dict:
     """What a run from the weights ``path`` records of them: ``{"weights": file name, "training":
-    their own training record}`` (which may hold what they started from in turn)."""
-    return {"weights": Path(path).name, "training": _read_any_weights(Path(path)).get("training")}
+    their own training record}`` (which may hold what they started from in turn; None where the
+    file can no longer be read, as when a resumed run's starting file has gone)."""
+    try:
+        training = _read_any_weights(Path(path)).get("training")
+    except (OSError, ValueError):
+        training = None
+    return {"weights": Path(path).name, "training": training}
 
 
 def init_weights(model: DenseRegressionNet, config: TrainConfig, path) -> None:
@@ -344,6 +349,7 @@ def train(
         opt.load_state_dict(ckpt["optimizer"])
         step, elapsed, history = int(ckpt["step"]), float(ckpt["elapsed_s"]), json.loads(ckpt["history"])
         log(f"resumed at step {step} ({elapsed / 60:.1f} min trained)")
+    lineage = started_from(config.init) if config.init else None  # read now, not after hours of training
     log(f"network: {count_parameters(model)} parameters, {config.net}")
     if frames is not None:
         frames.check(config)
@@ -421,8 +427,8 @@ def train(
         "config": json.dumps(config.to_dict()),
         "data": str(frames.folder) if frames is not None else "generated",
     }
-    if config.init:  # the runs before this one, so the file says all the training it holds
-        training["started_from"] = started_from(config.init)
+    if lineage is not None:  # the runs before this one, so the file says all the training it holds
+        training["started_from"] = lineage
     weights_path = Path(weights_path)
     save_weights(weights_payload(model, config, training, None), weights_path)
     log(f"trained {step} steps ({step * config.batch} frames) in {elapsed / 60:.1f} min -> {weights_path}")
