@@ -21,7 +21,7 @@ import numpy as np
 
 from handfusion.camera import CAMERA_MODELS
 from handfusion.hand.model import default_hand
-from handfusion.sensors.depth.eval_real import SURFACE_TOLERANCE_MM, joints_on_surface
+from handfusion.sensors.depth.eval_real import SURFACE_TOLERANCE_MM, disc_depths, joints_on_surface
 from handfusion.sensors.depth.synth.config import SceneConfig
 from handfusion.sensors.depth.synth.frames import frame_rng, synth_frame
 
@@ -29,24 +29,12 @@ from handfusion.sensors.depth.synth.frames import frame_rng, synth_frame
 def median_rule(depth_mm, intrinsics, joints, radii) -> np.ndarray:
     """The replaced rule: the median of the valid depth in the disc (radius at least 2.5 px, and
     at least the 5x5 window) within 30 mm of the sphere's front."""
-    h, w = depth_mm.shape
-    uv = intrinsics.project(joints)
-    r_px = np.maximum(intrinsics.fx * radii / joints[:, 2], 2.0)
-    ok = np.isfinite(uv).all(1) & (uv[:, 0] >= -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < h - 0.5)
-    step = np.arange(-int(min(np.ceil(r_px.max()), 60)), int(min(np.ceil(r_px.max()), 60)) + 1)
-    u = np.where(ok, np.floor(np.nan_to_num(uv[:, 0]) + 0.5), 0).astype(np.intp)
-    v = np.where(ok, np.floor(np.nan_to_num(uv[:, 1]) + 0.5), 0).astype(np.intp)
-    rows, cols = v[:, None] + step, u[:, None] + step
-    win = depth_mm[np.clip(rows, 0, h - 1)[:, :, None], np.clip(cols, 0, w - 1)[:, None, :]]
-    inside = ((rows >= 0) & (rows < h))[:, :, None] & ((cols >= 0) & (cols < w))[:, None, :]
-    disc = (step[None, :, None] ** 2 + step[None, None, :] ** 2) <= np.maximum(r_px, 2.5)[:, None, None] ** 2
-    disc |= (np.abs(step)[None, :, None] <= 2) & (np.abs(step)[None, None, :] <= 2)
-    win = np.where(inside & disc & (win > 0), win, np.nan).reshape(len(joints), -1)
+    in_view, depth = disc_depths(depth_mm, intrinsics, joints, radii, box_px=2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # an empty disc
-        obs = np.nanmedian(win, axis=1)
+        obs = np.nanmedian(depth, axis=1)
     with np.errstate(invalid="ignore"):
-        return ok & (np.abs(joints[:, 2] - radii - obs) <= SURFACE_TOLERANCE_MM)
+        return in_view & (np.abs(joints[:, 2] - radii - obs) <= SURFACE_TOLERANCE_MM)
 
 
 def main() -> None:

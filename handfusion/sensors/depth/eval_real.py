@@ -103,33 +103,43 @@ def gesture_agrees(gesture: int, extended) -> bool | None:
     return None
 
 
-def joints_on_surface(depth_mm, intrinsics, joints, radii) -> np.ndarray:
-    """``(21,)`` bool: of the valid depth inside the joint sphere's image disc (radius at least
-    2.5 px), at least :data:`SURFACE_SUPPORT_SHARE` within 30 mm of the sphere's front (module
-    docstring).  ``depth_mm (H, W)``, ``joints (21, 3)`` mm, ``radii (21,)`` mm."""
+def disc_depths(depth_mm, intrinsics, joints, radii, box_px: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The observed depth about each joint: ``(in_view (N,) bool, depth (N, K) mm)``, the depth of
+    the pixels inside the joint sphere's image disc (radius at least 2.5 px; with ``box_px``, also
+    the ``(2 box_px + 1)^2`` window about its pixel), NaN elsewhere and where there is none.
+    ``depth_mm (H, W)``, ``joints (N, 3)`` mm, ``radii (N,)`` mm."""
     d = np.asarray(depth_mm, np.float64)
     j = np.asarray(joints, float)
     h, w = d.shape
     uv = intrinsics.project(j)
     with np.errstate(invalid="ignore", divide="ignore"):
         r_px = np.maximum(np.nan_to_num(intrinsics.fx * np.asarray(radii, float) / j[:, 2]), 2.0)
-        ok_uv = (
+        in_view = (
             np.isfinite(uv).all(axis=1) & (uv[:, 0] >= -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < h - 0.5)
         )
     big = int(min(np.ceil(r_px.max()), 60))
     step = np.arange(-big, big + 1)
-    u = np.where(ok_uv, np.floor(np.nan_to_num(uv[:, 0]) + 0.5), 0).astype(np.intp)
-    v = np.where(ok_uv, np.floor(np.nan_to_num(uv[:, 1]) + 0.5), 0).astype(np.intp)
+    u = np.where(in_view, np.floor(np.nan_to_num(uv[:, 0]) + 0.5), 0).astype(np.intp)
+    v = np.where(in_view, np.floor(np.nan_to_num(uv[:, 1]) + 0.5), 0).astype(np.intp)
     rows, cols = v[:, None] + step, u[:, None] + step
     win = d[np.clip(rows, 0, h - 1)[:, :, None], np.clip(cols, 0, w - 1)[:, None, :]]
     inside = ((rows >= 0) & (rows < h))[:, :, None] & ((cols >= 0) & (cols < w))[:, None, :]
     disc = (step[None, :, None] ** 2 + step[None, None, :] ** 2) <= np.maximum(r_px, 2.5)[:, None, None] ** 2
-    valid = (inside & disc & (win > 0)).reshape(len(j), -1)
-    front = (j[:, 2] - np.asarray(radii, float))[:, None]
+    if box_px:
+        disc |= (np.abs(step)[None, :, None] <= box_px) & (np.abs(step)[None, None, :] <= box_px)
+    return in_view, np.where(inside & disc & (win > 0), win, np.nan).reshape(len(j), -1)
+
+
+def joints_on_surface(depth_mm, intrinsics, joints, radii) -> np.ndarray:
+    """``(21,)`` bool: of the valid depth inside the joint sphere's image disc (radius at least
+    2.5 px), at least :data:`SURFACE_SUPPORT_SHARE` within 30 mm of the sphere's front (module
+    docstring).  ``depth_mm (H, W)``, ``joints (21, 3)`` mm, ``radii (21,)`` mm."""
+    in_view, depth = disc_depths(depth_mm, intrinsics, joints, radii)
+    front = (np.asarray(joints, float)[:, 2] - np.asarray(radii, float))[:, None]
     with np.errstate(invalid="ignore"):
-        near = valid & (np.abs(win.reshape(len(j), -1) - front) <= SURFACE_TOLERANCE_MM)
+        near = np.abs(depth - front) <= SURFACE_TOLERANCE_MM  # False where there is no depth (NaN)
     support = near.sum(axis=1)
-    return ok_uv & (support > 0) & (support >= SURFACE_SUPPORT_SHARE * valid.sum(axis=1))
+    return in_view & (support > 0) & (support >= SURFACE_SUPPORT_SHARE * np.isfinite(depth).sum(axis=1))
 
 
 @dataclass
